@@ -1,6 +1,6 @@
 # The README's two commands. Both install what they need from pyproject.toml + uv.lock first;
-# `test` adds the [sim] extra (MetaWorld + MuJoCo) and the [lerobot] extra (lerobot writes
-# the datasets the LeRobot reader is tested on).
+# `test` adds the [sim] extra (MetaWorld + MuJoCo), the [lerobot] extra (lerobot writes the
+# datasets the LeRobot reader is tested on) and the [train] extra (torch, peft, safetensors).
 .PHONY: demo test test-all bench
 OUT ?= fierce-demo
 
@@ -8,10 +8,10 @@ demo:
 	bin="$$(scripts/bootstrap.sh)" && "$$bin/fierce" demo --out "$(OUT)"
 
 test:
-	bin="$$(scripts/bootstrap.sh --extra sim --extra lerobot)" && "$$bin/python" -m pytest
+	bin="$$(scripts/bootstrap.sh --extra sim --extra lerobot --extra train)" && "$$bin/python" -m pytest
 
 test-all:  # the default run plus the checks marked slow
-	bin="$$(scripts/bootstrap.sh --extra sim --extra lerobot)" && "$$bin/python" -m pytest -m ''
+	bin="$$(scripts/bootstrap.sh --extra sim --extra lerobot --extra train)" && "$$bin/python" -m pytest -m ''
 
 bench:
 	bin="$$(scripts/bootstrap.sh)" && "$$bin/python" benchmarks/restore_throughput.py
