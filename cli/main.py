@@ -21,6 +21,7 @@ from rich.table import Table
 from fierce_data import __version__
 from fierce_data.branches import BranchError
 from fierce_data.restore import RestoreReport, restore
+from fierce_data.schema import SPLITS
 from fierce_data.shards import read_manifest
 from fierce_data.source_config import ConfigError, load_config
 from fierce_data.split import SplitSpec, find_leaks, parse_ratios
@@ -69,6 +70,8 @@ PHASES = {
     "branches": "running branches",
     "audit": "auditing episodes",
     "export": "exporting episodes",
+    "label": "labelling trajectories",
+    "match": "matching videos to parents",
 }
 
 
@@ -287,7 +290,7 @@ def demo_command(
     workers: Annotated[int, typer.Option(min=1, help="Parallel restore processes.")] = 2,
 ) -> None:
     """Run the pipeline on the bundled simulator sample: restore, split, shard, link branches,
-    audit."""
+    audit, label (samples with per-loss masks)."""
     from fierce_data.demo import run_demo
 
     with _progress() as progress:
@@ -318,6 +321,9 @@ def demo_command(
         f"audit: {counts.get('severe', 0)} severe, {counts.get('warning', 0)} warnings, "
         f"{counts.get('info', 0)} notes (report: {demo.dataset / 'audit' / 'report.md'})"
     )
+    _print_label_report(demo.labels)
+    _print_masks(demo.samples)
+    out_console.print(f"samples: {demo.samples}  (fierce masks {demo.samples})")
     leaks = find_leaks(demo.dataset)
     if leaks:
         err_console.print(f"[red]split leak: {sorted(leaks)}[/red]")
@@ -357,6 +363,140 @@ def audit_command(
     severe = summary["severity_counts"].get("severe", 0)
     err_console.print(f"{severe} severe findings; report in {dataset / 'audit'}")
     raise typer.Exit(EXIT_PROBLEMS if severe else EXIT_OK)
+
+
+def _parse_pairs(values: list[str], option: str) -> dict[str, str]:
+    """KEY=VALUE options into a dict; a malformed one is a usage error naming it."""
+    parsed = {}
+    for value in values:
+        key, sep, rest = value.partition("=")
+        if not sep or not key or not rest:
+            err_console.print(f"[red]error:[/red] {option} {value!r}: expected KEY=VALUE")
+            raise typer.Exit(EXIT_USAGE)
+        parsed[key] = rest
+    return parsed
+
+
+def _print_masks(samples: Path) -> None:
+    """Per source: mask rates by split and sample kind, then the reasons by split."""
+    from fierce_data.labels import LOSSES
+    from fierce_data.samples import mask_table, reason_counts
+
+    rates, reasons = mask_table(samples), reason_counts(samples)
+    splits = [s for s in SPLITS if s in set(reasons["split"]) | set(rates["split"])]
+    for source in rates["source"].unique().sort():
+        table = Table(
+            title=f"{source}: share of samples each loss may supervise",
+            caption="prog progress, pref preference, dyn dynamics, fail failure, rank ranking",
+        )
+        for column in ("split", "kind", "samples", "prog", "pref", "dyn", "fail", "rank"):
+            table.add_column(column, justify="left" if column in ("split", "kind") else "right")
+        for row in rates.filter(pl.col("source") == source).iter_rows(named=True):
+            table.add_row(
+                row["split"],
+                row["sample_kind"],
+                str(row["samples"]),
+                *(f"{row[loss]:.3f}" for loss in LOSSES),
+            )
+        out_console.print(table)
+        table = Table(title=f"{source}: why a loss is masked (samples)")
+        for column in ("loss", "reason", *splits):
+            table.add_column(column, justify="right" if column in splits else "left")
+        mine = reasons.filter(pl.col("source") == source).sort(
+            pl.col("loss").replace_strict({loss: i for i, loss in enumerate(LOSSES)}), "reason"
+        )
+        for (loss, reason), group in mine.group_by("loss", "reason", maintain_order=True):
+            counts = dict(zip(group["split"], group["samples"], strict=True))
+            table.add_row(loss, reason, *(str(counts.get(split, "")) for split in splits))
+        out_console.print(table)
+
+
+@app.command("label")
+def label_command(
+    dataset: Annotated[
+        Path, typer.Argument(help="Restored (and audited) dataset.", exists=True, file_okay=False)
+    ],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Sample directory to write.")],
+    window: Annotated[int, typer.Option(min=1, help="Observation frames per window.")] = 3,
+    window_stride: Annotated[int, typer.Option(min=1, help="Steps between window frames.")] = 2,
+    anchor_stride: Annotated[int, typer.Option(min=1, help="Decisions between windows.")] = 1,
+    success_cutoff: Annotated[
+        list[str],
+        typer.Option(help="SOURCE=C: the task is done after the first C of the frames."),
+    ] = [],  # noqa: B006
+    reference_policy: Annotated[
+        list[str],
+        typer.Option(
+            help="SOURCE=POLICY@ROUND: the policy whose failures label this source "
+            "(default: its latest recorded round)."
+        ),
+    ] = [],  # noqa: B006
+    seed: Annotated[int, typer.Option(help="Seed of the pair and rewind choices.")] = 0,
+) -> None:
+    """Cut labelled samples (windows, targets, per-loss masks with reasons) and preference
+    pairs from a restored dataset; audit findings in DIR/audit mask what they affect."""
+    from fierce_data.labels import LabelConfig
+    from fierce_data.samples import label_dataset
+
+    try:
+        cutoffs = {k: float(v) for k, v in _parse_pairs(success_cutoff, "--success-cutoff").items()}
+    except ValueError:
+        err_console.print("[red]error:[/red] --success-cutoff: C must be a number")
+        raise typer.Exit(EXIT_USAGE) from None
+    policies = {}
+    for source, text in _parse_pairs(reference_policy, "--reference-policy").items():
+        policy, sep, round_ = text.rpartition("@")
+        if not sep or not round_.isdigit():
+            err_console.print(f"[red]error:[/red] --reference-policy {text!r}: use POLICY@ROUND")
+            raise typer.Exit(EXIT_USAGE)
+        policies[source] = (policy, int(round_))
+    config = LabelConfig(
+        window=window,
+        window_stride=window_stride,
+        anchor_stride=anchor_stride,
+        success_cutoff=cutoffs,
+        reference_policy=policies,
+        seed=seed,
+    )
+    try:
+        read_manifest(dataset)
+    except FileNotFoundError as err:
+        err_console.print(f"[red]error:[/red] {err}")
+        raise typer.Exit(EXIT_USAGE) from None
+    with _progress() as progress:
+        bars = _Bars(progress)
+        report = label_dataset(dataset, out, config, progress=bars)
+    _print_label_report(report)
+    _print_masks(out)
+
+
+def _print_label_report(report) -> None:
+    splits = ", ".join(f"{k}={v}" for k, v in report.samples.items())
+    kinds = ", ".join(f"{k} {v}" for k, v in sorted(report.pairs_by_kind.items()))
+    out_console.print(f"samples: {splits}; preference pairs: {report.preference_pairs} ({kinds})")
+    for reason, count in sorted(report.skipped_pairs.items()):
+        out_console.print(f"  pairs not formed: {reason}: {count}")
+    for skipped in report.ranking_sets_skipped:
+        out_console.print(f"  branch set {skipped['branch_set']}: {skipped['reason']}")
+    policies = ", ".join(f"{s}: {p}@{r}" for s, (p, r) in report.reference_policy.items())
+    out_console.print(f"failure labels follow the reference policy of each source: {policies}")
+
+
+@app.command("masks")
+def masks_command(
+    samples: Annotated[
+        Path, typer.Argument(help="Sample directory (fierce label).", exists=True, file_okay=False)
+    ],
+) -> None:
+    """Mask rates per source, split and sample kind, and why losses are masked."""
+    from fierce_data.samples import read_sample_manifest
+
+    try:
+        read_sample_manifest(samples)
+    except (FileNotFoundError, ValueError) as err:
+        err_console.print(f"[red]error:[/red] {err}")
+        raise typer.Exit(EXIT_USAGE) from None
+    _print_masks(samples)
 
 
 @export_app.command("lerobot")

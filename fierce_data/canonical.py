@@ -74,6 +74,21 @@ class CommandLayout:
             rotation_slice = slice(angle_idx[0], angle_idx[0] + width)
         return cls(config, tuple(raw_names), tuple(kinds), rotation_slice)
 
+    @classmethod
+    def from_convention(cls, convention: dict) -> CommandLayout:
+        """The layout a recorded convention (:meth:`convention_json`) describes, to convert
+        raw commands that travel beside the steps (branch candidates) the same way."""
+        config = CommandConfig(
+            topic="(recorded convention)",
+            space=convention["space"],
+            frame=convention["frame"],
+            units={"position": convention["position_unit"], "angle": convention["angle_unit"]},
+            rotation=convention["rotation"],
+            dim_kinds=convention["raw_dim_kinds"],
+            gripper_convention=convention["gripper_convention"],
+        )
+        return cls.build(config, convention["raw_names"])
+
     @property
     def canonical_names(self) -> list[str]:
         names = list(self.raw_names)

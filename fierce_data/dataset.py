@@ -26,7 +26,7 @@ from .schema import (
 from .shards import (
     MANIFEST,
     ShardInfo,
-    StepShardWriter,
+    ShardWriter,
     atomic_write_json,
     dataset_files,
     read_ipc,
@@ -206,7 +206,7 @@ def write_dataset(
         writer = None
         for episode in members:
             steps = read_ipc(Path(episode["steps_file"]))
-            writer = writer or StepShardWriter(out, split, steps.schema)
+            writer = writer or ShardWriter(out, split, steps.schema)
             writer.write(steps)
             written += 1
             if progress:

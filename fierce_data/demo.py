@@ -4,7 +4,8 @@ The sample (``data/sample/metaworld_peg_insert_side/``) holds MetaWorld peg-inse
 rollouts recorded as ROS2 MCAP logs with outcome sidecars and a same-state branch table; it was
 written by ``fierce sim generate`` (the command is in its ``corpus.yaml`` and the README). The
 demo needs no simulator: it restores the logs, splits by parent, writes shards, links the
-branches to their parent steps and audits the declared conventions against the data.
+branches to their parent steps, audits the declared conventions against the data and cuts
+labelled samples with per-loss masks.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from pathlib import Path
 from .audit import audit_dataset
 from .audit_report import write_report
 from .restore import Progress, RestoreReport, restore
+from .samples import LabelReport, label_dataset
 from .source_config import load_config
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -32,6 +34,8 @@ class DemoReport:
     dataset: Path
     restore: RestoreReport
     audit: dict  # the audit summary (fierce_data.audit_report.summarize)
+    samples: Path
+    labels: LabelReport
 
 
 def run_demo(out: Path, workers: int = 1, progress: Progress | None = None) -> DemoReport:
@@ -52,4 +56,7 @@ def run_demo(out: Path, workers: int = 1, progress: Progress | None = None) -> D
     findings = audit_dataset(
         dataset, progress=(lambda d, t: progress("audit", d, t)) if progress else None
     )
-    return DemoReport(SAMPLE, SAMPLE_CONFIG, dataset, report, write_report(dataset, findings))
+    audit = write_report(dataset, findings)
+    samples = out / "samples"
+    labels = label_dataset(dataset, samples, progress=progress)
+    return DemoReport(SAMPLE, SAMPLE_CONFIG, dataset, report, audit, samples, labels)

@@ -206,5 +206,13 @@ def step_schema(layout: StepLayout) -> pa.Schema:
 
 
 def image_columns(schema: pa.Schema) -> list[str]:
-    """Columns holding encoded frames (stored without Parquet compression)."""
-    return [f.name for f in schema if f.name.startswith("camera_") and f.type == pa.binary()]
+    """Columns holding encoded frames (stored without Parquet compression): a step's
+    ``camera_<view>`` and a sample's ``frames`` / ``future_frame``."""
+    frames = (pa.binary(), pa.list_(pa.binary()))
+    return [
+        f.name
+        for f in schema
+        if f.type in frames
+        and (f.name.startswith("camera_") or f.name.endswith("frames"))
+        or f.name == "future_frame"
+    ]

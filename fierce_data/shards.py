@@ -64,8 +64,9 @@ def _leaf_paths(schema: pa.Schema) -> tuple[str, ...]:
 def _writer_options(schema: pa.Schema) -> dict:
     """zstd for every leaf column but already-compressed frames, which are stored as they
     are and without statistics."""
-    images = set(image_columns(schema))
     leaves = _leaf_paths(schema)
+    frames = set(image_columns(schema))
+    images = {leaf for leaf in leaves if leaf.split(".")[0] in frames}
     zstd = [leaf for leaf in leaves if leaf not in images]
     return {
         "compression": {leaf: ("zstd" if leaf in zstd else "none") for leaf in leaves},
@@ -106,13 +107,17 @@ class ShardInfo:
     sha256: str
 
 
-class StepShardWriter:
-    """Writes one split's step rows into shards of whole row groups, rolling files over
-    after ROW_GROUPS_PER_SHARD groups. Row-group size is fixed from the first table's mean
-    row size, so the output depends only on the rows written and their order."""
+class ShardWriter:
+    """Writes one split's rows (steps, or labelled samples) into ``<split>/<stem>-NNNNN.parquet``
+    shards of whole row groups, rolling files over after ROW_GROUPS_PER_SHARD groups.
+    Row-group size is fixed from the first table's mean row size, so the output depends only
+    on the rows written and their order."""
 
-    def __init__(self, root: Path, split: str, schema: pa.Schema):
+    def __init__(
+        self, root: Path, split: str, schema: pa.Schema, stem: str = "steps", table: str = "step"
+    ):
         self.root, self.split, self.schema = root, split, schema
+        self.stem, self.table = stem, table
         self.rows_per_group: int | None = None
         self.buffer: list[pa.Table] = []
         self.buffered = 0
@@ -123,7 +128,7 @@ class StepShardWriter:
         self._tmp: Path | None = None
 
     def _path(self, index: int) -> Path:
-        return self.root / self.split / f"steps-{index:05d}.parquet"
+        return self.root / self.split / f"{self.stem}-{index:05d}.parquet"
 
     def write(self, table: pa.Table) -> None:
         if self.rows_per_group is None:
@@ -158,7 +163,7 @@ class StepShardWriter:
         self.shards.append(
             ShardInfo(
                 str(final.relative_to(self.root)),
-                "step",
+                self.table,
                 self.split,
                 self.rows_in_file,
                 final.stat().st_size,

@@ -87,9 +87,15 @@ def test_demo_as_the_readme_says():
         "branch rows linked",
         "dataset: fierce-demo/dataset",
         "audit: 0 severe",
+        "share of samples each loss may supervise",
+        "why a loss is masked",
+        "policy_round_mismatch",
+        "samples: fierce-demo/samples",
     ):
         assert words in result.stdout, words
     assert (out / "dataset" / "audit" / "report.md").exists()
+    samples = json.loads((out / "samples" / "manifest.json").read_text())
+    assert samples["table"] == "samples" and samples["counts"]["preference_pairs"] > 0
     episodes = pl.read_parquet(out / "dataset" / "*" / "episodes.parquet")
     assert set(episodes["termination"]) == {"success", "deadline", "intervention"}
     assert episodes.filter(pl.col("termination") == "intervention")["outcome"].is_null().all()
