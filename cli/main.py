@@ -43,6 +43,10 @@ export_app = typer.Typer(
 )
 app.add_typer(export_app, name="export")
 app.add_typer(sim_app, name="sim")
+train_app = typer.Typer(
+    help="Train the progress-failure evaluator (needs the [train] extra).", no_args_is_help=True
+)
+app.add_typer(train_app, name="train")
 
 out_console = Console()
 err_console = Console(stderr=True)
@@ -71,6 +75,7 @@ PHASES = {
     "audit": "auditing episodes",
     "export": "exporting episodes",
     "label": "labelling trajectories",
+    "train": "training",
     "match": "matching videos to parents",
 }
 
@@ -497,6 +502,211 @@ def masks_command(
         err_console.print(f"[red]error:[/red] {err}")
         raise typer.Exit(EXIT_USAGE) from None
     _print_masks(samples)
+
+
+def _epoch_line(entry: dict) -> None:
+    parts = " ".join(f"{k} {v:.4f}" for k, v in entry.items() if k != "epoch")
+    err_console.print(f"epoch {entry['epoch']}: {parts}")
+
+
+def _train_config(epochs: int | None, seed: int, lr: float | None, defaults=None):
+    from fierce_train.stages import TrainConfig
+
+    base = defaults or TrainConfig()
+    changes = {"seed": seed}
+    if epochs is not None:
+        changes["epochs"] = epochs
+    if lr is not None:
+        changes["learning_rate"] = lr
+    return TrainConfig(**{**base.to_dict(), **changes})
+
+
+def _print_snapshot(snapshot) -> None:
+    out_console.print(
+        f"snapshot {snapshot.path}: stage {snapshot.card['stage']}, id {snapshot.id[:16]}, "
+        f"calibrator: {snapshot.calibrator.note}"
+    )
+
+
+Epochs = Annotated[int | None, typer.Option(min=1, help="Epochs (default: the stage's).")]
+Seed = Annotated[int, typer.Option(help="Seed: a fixed seed trains the same snapshot on CPU.")]
+LearningRate = Annotated[float | None, typer.Option(help="Learning rate.")]
+Weights = Annotated[
+    list[str],
+    typer.Option(
+        help="LOSS=LAMBDA weights of L_G (progress, preference, dynamics, failure, ranking)."
+    ),
+]
+
+
+@train_app.command("general")
+def train_general_command(
+    samples: Annotated[Path, typer.Argument(help="Sample directory (fierce label).", exists=True)],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Snapshot directory to write.")],
+    epochs: Epochs = None,
+    seed: Seed = 0,
+    lr: LearningRate = None,
+    weight: Weights = [],  # noqa: B006
+    no_action_conditioning: Annotated[
+        bool, typer.Option(help="Baseline: the same model without candidate-action input.")
+    ] = False,
+    backbone: Annotated[
+        str, typer.Option(help="Frame encoder: cnn, or hf:<directory of a saved vision model>.")
+    ] = "cnn",
+) -> None:
+    """General post-training with the masked objective on the train split."""
+    from fierce_train.stages import model_config_for, train_general
+
+    config = _train_config(epochs, seed, lr)
+    if weight:
+        try:
+            changes = {k: float(v) for k, v in _parse_pairs(weight, "--weight").items()}
+        except ValueError:
+            err_console.print("[red]error:[/red] --weight: LAMBDA must be a number")
+            raise typer.Exit(EXIT_USAGE) from None
+        unknown = set(changes) - set(config.weights)
+        if unknown:
+            err_console.print(f"[red]error:[/red] --weight: unknown losses {sorted(unknown)}")
+            raise typer.Exit(EXIT_USAGE)
+        config = type(config)(**{**config.to_dict(), "weights": {**config.weights, **changes}})
+    model_config = model_config_for(
+        samples, action_conditioning=not no_action_conditioning, backbone=backbone
+    )
+    with _progress() as progress:
+        snapshot = train_general(
+            samples, out, config, model_config, progress=_Bars(progress), epoch_log=_epoch_line
+        )
+    _print_snapshot(snapshot)
+
+
+@train_app.command("adapt")
+def train_adapt_command(
+    snapshot: Annotated[Path, typer.Argument(help="Parent snapshot.", exists=True)],
+    samples: Annotated[Path, typer.Argument(help="Samples of local rollouts.", exists=True)],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Snapshot directory to write.")],
+    epochs: Epochs = None,
+    seed: Seed = 0,
+    lr: LearningRate = None,
+) -> None:
+    """Task adaptation: LoRA adapters on the frame encoder plus the heads (merged on save)."""
+    from fierce_train.stages import TrainConfig, adapt
+
+    config = _train_config(epochs, seed, lr, TrainConfig(epochs=3, learning_rate=5e-4))
+    with _progress() as progress:
+        result = adapt(
+            snapshot, samples, out, config, progress=_Bars(progress), epoch_log=_epoch_line
+        )
+    _print_snapshot(result)
+
+
+@train_app.command("refresh")
+def train_refresh_command(
+    snapshot: Annotated[Path, typer.Argument(help="Parent snapshot.", exists=True)],
+    samples: Annotated[Path, typer.Argument(help="Samples with the new round.", exists=True)],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Snapshot directory to write.")],
+    policy: Annotated[str, typer.Option(help="policy_id of the new round's policy.")],
+    round_: Annotated[int, typer.Option("--round", help="The new collection round k.")],
+    epochs: Epochs = None,
+    seed: Seed = 0,
+    lr: LearningRate = None,
+) -> None:
+    """A new round: the round's outcomes refresh the risk head; older data keep supervising
+    progress, preference and dynamics, not failure."""
+    from fierce_train.stages import TrainConfig, refresh
+
+    config = _train_config(epochs, seed, lr, TrainConfig(epochs=3, learning_rate=5e-4))
+    with _progress() as progress:
+        result = refresh(
+            snapshot,
+            samples,
+            out,
+            policy,
+            round_,
+            config,
+            progress=_Bars(progress),
+            epoch_log=_epoch_line,
+        )
+    _print_snapshot(result)
+
+
+@app.command("calibrate")
+def calibrate_command(
+    snapshot: Annotated[Path, typer.Argument(help="Snapshot to calibrate.", exists=True)],
+    samples: Annotated[Path, typer.Argument(help="Sample directory.", exists=True)],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Snapshot directory to write.")],
+    split: Annotated[str, typer.Option(help="Split to fit on (disjoint from training).")] = "calib",
+) -> None:
+    """Fit the failure logit's temperature and bias; with too little data the previous
+    calibrator is kept, and the note says so."""
+    from fierce_train.stages import calibrate
+
+    try:
+        result, note = calibrate(snapshot, samples, out, split)
+    except ValueError as err:
+        err_console.print(f"[red]error:[/red] {err}")
+        raise typer.Exit(EXIT_USAGE) from None
+    _print_snapshot(result)
+
+
+@app.command("evaluate")
+def evaluate_command(
+    samples: Annotated[Path, typer.Argument(help="Sample directory.", exists=True)],
+    snapshot: Annotated[
+        list[str], typer.Option(help="NAME=SNAPSHOT_DIR, one per evaluator (repeatable).")
+    ],
+    out: Annotated[
+        Path, typer.Option("--out", "-o", help="Where metrics.json and signals.png go.")
+    ],
+    split: Annotated[str, typer.Option(help="Held-out split.")] = "test",
+    calib_split: Annotated[str, typer.Option(help="Split for thresholds and isotonic.")] = "calib",
+    progress_only_from: Annotated[
+        str | None,
+        typer.Option(help="NAME of a snapshot to build the progress-only baseline from."),
+    ] = None,
+) -> None:
+    """Score held-out executions: rollout AUROC, prefix AUROC@50%, conformal balanced
+    accuracy, ECE, VOC (Pearson and Spearman), Kendall tau_a; metrics.json + signals.png."""
+    from fierce_train.evaluate import evaluate, write_results
+
+    snapshots = {k: Path(v) for k, v in _parse_pairs(snapshot, "--snapshot").items()}
+    if progress_only_from is not None and progress_only_from not in snapshots:
+        err_console.print(
+            f"[red]error:[/red] --progress-only-from {progress_only_from!r}: not a --snapshot NAME"
+        )
+        raise typer.Exit(EXIT_USAGE)
+    results = evaluate(
+        snapshots, samples, split, calib_split, progress_only_from, plot=out / "signals.png"
+    )
+    write_results(results, out / "metrics.json")
+    columns = (
+        "executions",
+        "failures",
+        "rollout_auroc",
+        "prefix_auroc_50",
+        "balanced_accuracy_conformal",
+        "ece",
+        "voc_pearson",
+        "voc_spearman",
+        "kendall_tau_a",
+    )
+    table = Table(title=f"held-out split {split!r} (calibration: {calib_split!r})")
+    table.add_column("evaluator")
+    for column in columns:
+        table.add_column(column, justify="right")
+    for name, row in results["evaluators"].items():
+        table.add_row(
+            name,
+            *(
+                "-"
+                if row[c] is None
+                else f"{row[c]:.3f}"
+                if isinstance(row[c], float)
+                else str(row[c])
+                for c in columns
+            ),
+        )
+    out_console.print(table)
+    out_console.print(f"metrics: {out / 'metrics.json'}; signals: {out / 'signals.png'}")
 
 
 @export_app.command("lerobot")

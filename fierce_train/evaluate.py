@@ -1,0 +1,183 @@
+"""``fierce evaluate``: score held-out executions with snapshots and report the paper's metrics.
+
+For each evaluator (a snapshot, or the progress-only baseline built from one) every execution
+of the held-out split with a verified outcome is scored decision by decision, in order:
+
+* failure score - the calibrated failure probability σ(ℓ_f / T + b) of the risk head; for the
+  progress-only baseline, 1 - p_t passed through an isotonic map fitted on the calibration
+  split (its executions' decisions against their outcomes);
+* observed progress p_t.
+
+Metrics (:mod:`fierce_train.metrics`): rollout AUROC (max score per execution), prefix AUROC at
+50% (decisions whose chunk ends by half the execution), balanced accuracy at conformal
+thresholds (α ∈ {0.15, 0.20, 0.25}, thresholds from the calibration split's successes), ECE of
+the decision-level failure probabilities, VOC (Pearson and Spearman) of progress on successes,
+and Kendall τ_a of the executions' final progress against their outcome.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from . import metrics
+from .snapshot import Snapshot, load_snapshot
+from .stages import failure_logits
+
+
+@dataclass
+class Scored:
+    name: str
+    runs: list[dict]  # failure_logits() rows with "scores" (failure probability per decision)
+
+
+def _sigmoid(x: np.ndarray) -> np.ndarray:
+    return 1.0 / (1.0 + np.exp(-x))
+
+
+def isotonic_fit(x: np.ndarray, y: np.ndarray):
+    """Non-decreasing least-squares fit of y on x (pool adjacent violators); returns a
+    function mapping new x to the fitted step function (constant beyond the ends)."""
+    order = np.argsort(x, kind="stable")
+    xs, ys = np.asarray(x, float)[order], np.asarray(y, float)[order]
+    blocks: list[list[float]] = []  # [sum, count, x_max]
+    for xv, yv in zip(xs, ys, strict=True):
+        blocks.append([yv, 1.0, xv])
+        while len(blocks) > 1 and blocks[-2][0] / blocks[-2][1] >= blocks[-1][0] / blocks[-1][1]:
+            s, c, xm = blocks.pop()
+            blocks[-1][0] += s
+            blocks[-1][1] += c
+            blocks[-1][2] = xm
+    edges = np.array([b[2] for b in blocks])
+    values = np.array([b[0] / b[1] for b in blocks])
+
+    def apply(new: np.ndarray) -> np.ndarray:
+        index = np.searchsorted(edges, np.asarray(new, float), side="left")
+        return values[np.clip(index, 0, len(values) - 1)]
+
+    return apply
+
+
+def _verified(runs: list[dict]) -> list[dict]:
+    return [r for r in runs if r["outcome"] is not None]
+
+
+def score_snapshot(snapshot: Snapshot, samples: Path, split: str) -> list[dict]:
+    runs = _verified(failure_logits(snapshot.model, samples, split))
+    for run in runs:
+        run["scores"] = np.asarray(snapshot.calibrator.apply(run["failure_logits"]), float)
+    return runs
+
+
+def progress_only(snapshot: Snapshot, samples: Path, split: str, calib_split: str) -> list[dict]:
+    """The progress-only baseline: failure score = isotonic(1 - p_t), fitted on calib."""
+    calib = _verified(failure_logits(snapshot.model, samples, calib_split))
+    if not calib:
+        raise ValueError(f"{samples}: no verified executions in {calib_split!r} to fit on")
+    x = np.concatenate([1 - r["progress"] for r in calib])
+    y = np.concatenate([np.full(len(r["progress"]), 1.0 - r["outcome"]) for r in calib])
+    mapping = isotonic_fit(x, y)
+    runs = _verified(failure_logits(snapshot.model, samples, split))
+    for run in runs:
+        run["scores"] = mapping(1 - run["progress"])
+    return runs
+
+
+def report(runs: list[dict], calib_runs: list[dict]) -> dict:
+    """The metrics of one evaluator on scored executions."""
+    outcomes = np.array([r["outcome"] for r in runs])
+    out: dict = {
+        "executions": len(runs),
+        "failures": int((outcomes == 0).sum()),
+        "successes": int((outcomes == 1).sum()),
+    }
+    scores = [r["scores"] for r in runs]
+    two_classes = 0 < out["failures"] < len(runs)
+    out["rollout_auroc"] = metrics.rollout_auroc(scores, outcomes) if two_classes else None
+    ends = [np.asarray(r["anchor_steps"]) + np.asarray(r["chunk_lengths"]) for r in runs]
+    durations = [max(e.max(), 1) for e in ends]
+    try:
+        out["prefix_auroc_50"] = (
+            metrics.prefix_auroc(scores, ends, durations, outcomes) if two_classes else None
+        )
+    except ValueError as err:
+        out["prefix_auroc_50"], out["prefix_note"] = None, str(err)
+    calib_success = [r["scores"].max() for r in calib_runs if r["outcome"] == 1]
+    if calib_success and two_classes:
+        result = metrics.conformal_balanced_accuracy(
+            np.array(calib_success), metrics.execution_max_scores(scores), outcomes
+        )
+        out["balanced_accuracy_conformal"] = result.mean
+    else:
+        out["balanced_accuracy_conformal"] = None
+    probabilities = np.concatenate(scores) if scores else np.array([])
+    labels = np.concatenate(
+        [np.full(len(s), 1 - r["outcome"]) for s, r in zip(scores, runs, strict=True)]
+    )
+    out["ece"] = metrics.expected_calibration_error(probabilities, labels) if len(labels) else None
+    successes = [r["progress"] for r in runs if r["outcome"] == 1]
+    out["voc_pearson"] = metrics.voc_pearson(successes) if successes else None
+    out["voc_spearman"] = metrics.voc_spearman(successes) if successes else None
+    final = np.array([r["progress"][-1] for r in runs])
+    out["kendall_tau_a"] = metrics.kendall_tau_a(final, outcomes) if two_classes else None
+    return out
+
+
+def evaluate(
+    snapshots: dict[str, Path],
+    samples: Path,
+    split: str = "test",
+    calib_split: str = "calib",
+    baseline_from: str | None = None,
+    plot: Path | None = None,
+) -> dict:
+    """Metrics per evaluator: each named snapshot, plus the progress-only baseline built from
+    ``baseline_from`` (a name in ``snapshots``) when given."""
+    results, scored = {}, {}
+    for name, path in snapshots.items():
+        snapshot = load_snapshot(path)
+        runs = score_snapshot(snapshot, samples, split)
+        calib = score_snapshot(snapshot, samples, calib_split)
+        results[name] = {"snapshot_id": snapshot.id, **report(runs, calib)}
+        scored[name] = runs
+    if baseline_from is not None:
+        snapshot = load_snapshot(snapshots[baseline_from])
+        runs = progress_only(snapshot, samples, split, calib_split)
+        calib = progress_only(snapshot, samples, calib_split, calib_split)
+        results["progress-only"] = {"snapshot_id": snapshot.id, **report(runs, calib)}
+    if plot is not None and scored:
+        first = next(iter(scored))
+        plot_signals(scored[first], plot, title=f"{first} on {split}")
+    return {"split": split, "calibration_split": calib_split, "evaluators": results}
+
+
+def plot_signals(runs: list[dict], path: Path, title: str, per_class: int = 3) -> None:
+    """Progress and failure score over time for a few held-out successes and failures (the
+    paper's figure "signals")."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    picked = [r for r in runs if r["outcome"] == 1][:per_class]
+    picked += [r for r in runs if r["outcome"] == 0][:per_class]
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6), sharex=False)
+    for run in picked:
+        color = "tab:green" if run["outcome"] == 1 else "tab:red"
+        axes[0].plot(run["anchor_steps"], run["progress"], color=color, alpha=0.8)
+        axes[1].plot(run["anchor_steps"], run["scores"], color=color, alpha=0.8)
+    axes[0].set(title="observed progress", xlabel="decision step", ylim=(-0.05, 1.05))
+    axes[1].set(title="failure score", xlabel="decision step", ylim=(-0.05, 1.05))
+    fig.suptitle(f"{title} (green: success, red: failure)")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def write_results(results: dict, path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(results, indent=2, sort_keys=True) + "\n")

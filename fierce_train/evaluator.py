@@ -1,0 +1,159 @@
+"""The progress-failure evaluator (paper, section "Progress--Failure Evaluator Architecture"):
+
+    z_t       = E(h_t, g)                 observation-language encoder
+    p_t       = P(z_t)                    observed progress (two-hot logits over bins)
+    z_{t+H}^  = F(z_t, Enc_a(A_t))        action-conditioned latent predictor
+    f_t       = D(z^_{<=t+H}, b_t)        causal risk head over its own predictions
+
+E embeds each frame of the observation window with a frame encoder (a small CNN trained from
+scratch by default, or a pretrained backbone from a local path, see
+:mod:`fierce_train.backbones`), pools the window (mean and last frame) and fuses it with the
+task's sentence embedding. F predicts the *frame embedding* of o_{t+H}; its target comes from
+an EMA copy of the frame encoder (stop-gradient). D is a unidirectional GRU over the sequence
+of (z^_{t+H}, b_t) of one execution's decisions: the risk at decision t depends only on
+predictions formed at decisions <= t, never on later inputs or observed future frames.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import asdict, dataclass
+
+import torch
+from torch import nn
+
+from .losses import expected_progress
+
+
+@dataclass(frozen=True)
+class EvaluatorConfig:
+    image_size: int = 64
+    frame_dim: int = 128
+    latent_dim: int = 128
+    text_dim: int = 384
+    horizon: int = 8  # H_max of the padded chunks
+    action_dim: int = 8  # D_max of the padded chunks
+    action_hidden: int = 128
+    progress_bins: int = 11
+    risk_hidden: int = 64
+    action_conditioning: bool = True  # False: the "w/o candidate-action conditioning" baseline
+    backbone: str = "cnn"  # or "hf:<directory of a saved transformers vision model>"
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> EvaluatorConfig:
+        return cls(**data)
+
+
+class SmallCNN(nn.Module):
+    """The embedded default frame encoder: four strided convolutions, no downloaded weights."""
+
+    def __init__(self, out_dim: int):
+        super().__init__()
+        layers, channels = [], 3
+        for width, kernel in ((32, 5), (64, 3), (96, 3), (128, 3)):
+            layers += [
+                nn.Conv2d(channels, width, kernel, stride=2, padding=kernel // 2),
+                nn.GroupNorm(8, width),
+                nn.GELU(),
+            ]
+            channels = width
+        self.body = nn.Sequential(*layers)
+        self.head = nn.Linear(channels, out_dim)
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        """(N, 3, S, S) in [0, 1] -> (N, out_dim)."""
+        return self.head(self.body(images * 2 - 1).mean(dim=(2, 3)))
+
+
+def build_frame_encoder(config: EvaluatorConfig) -> nn.Module:
+    if config.backbone == "cnn":
+        return SmallCNN(config.frame_dim)
+    from .backbones import pretrained_frame_encoder
+
+    return pretrained_frame_encoder(config.backbone, config.frame_dim)
+
+
+class Evaluator(nn.Module):
+    def __init__(self, config: EvaluatorConfig):
+        super().__init__()
+        self.config = config
+        d = config.latent_dim
+        self.frame_encoder = build_frame_encoder(config)
+        self.text_projection = nn.Linear(config.text_dim, d)
+        self.fuse = nn.Sequential(
+            nn.Linear(2 * config.frame_dim + d, d), nn.GELU(), nn.Linear(d, d), nn.LayerNorm(d)
+        )
+        self.progress_head = nn.Sequential(
+            nn.Linear(d, d), nn.GELU(), nn.Linear(d, config.progress_bins)
+        )
+        action_in = config.horizon * config.action_dim + config.horizon
+        self.action_encoder = nn.Sequential(
+            nn.Linear(action_in, config.action_hidden),
+            nn.GELU(),
+            nn.Linear(config.action_hidden, config.action_hidden),
+        )
+        self.predictor = nn.Sequential(
+            nn.Linear(d + config.action_hidden, d), nn.GELU(), nn.Linear(d, config.frame_dim)
+        )
+        self.risk_rnn = nn.GRU(config.frame_dim + 1, config.risk_hidden, batch_first=True)
+        self.risk_out = nn.Linear(config.risk_hidden, 1)
+        self.target_frame_encoder = copy.deepcopy(self.frame_encoder).requires_grad_(False)
+
+    # E -------------------------------------------------------------------------------------
+    def encode(
+        self, frames: torch.Tensor, frame_valid: torch.Tensor, text: torch.Tensor
+    ) -> torch.Tensor:
+        """frames (B, W, 3, S, S), frame_valid (B, W), text (B, text_dim) -> z (B, d)."""
+        b, w = frames.shape[:2]
+        embedded = self.frame_encoder(frames.flatten(0, 1)).view(b, w, -1)
+        weight = frame_valid.float().unsqueeze(-1)
+        mean = (embedded * weight).sum(1) / weight.sum(1).clamp(min=1)
+        last_index = (frame_valid.float() * torch.arange(1, w + 1, device=frames.device)).argmax(1)
+        last = embedded[torch.arange(b, device=frames.device), last_index]
+        return self.fuse(torch.cat([mean, last, self.text_projection(text)], dim=-1))
+
+    @torch.no_grad()
+    def target_embedding(self, frames: torch.Tensor) -> torch.Tensor:
+        """sg(E_target(o_{t+H})): (B, 3, S, S) -> (B, frame_dim), from the EMA encoder."""
+        return self.target_frame_encoder(frames)
+
+    # P -------------------------------------------------------------------------------------
+    def progress_logits(self, z: torch.Tensor) -> torch.Tensor:
+        return self.progress_head(z)
+
+    def progress(self, z: torch.Tensor) -> torch.Tensor:
+        return expected_progress(self.progress_logits(z))
+
+    # F -------------------------------------------------------------------------------------
+    def predict_latent(
+        self, z: torch.Tensor, chunk: torch.Tensor, chunk_valid: torch.Tensor
+    ) -> torch.Tensor:
+        """z (..., d), chunk (..., H, D), chunk_valid (..., H) -> z^_{t+H} (..., frame_dim)."""
+        valid = chunk_valid.float()
+        features = torch.cat([(chunk * valid.unsqueeze(-1)).flatten(-2), valid], dim=-1)
+        action = self.action_encoder(features)
+        if not self.config.action_conditioning:
+            action = torch.zeros_like(action)
+        return self.predictor(torch.cat([z, action], dim=-1))
+
+    # D -------------------------------------------------------------------------------------
+    def risk_logits(
+        self, predicted: torch.Tensor, remaining: torch.Tensor, hidden: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Failure logits of a sequence of decisions. predicted (B, T, frame_dim), remaining
+        (B, T) as a fraction of T_max; returns (logits (B, T), hidden states (B, T, h)). The
+        GRU is unidirectional, so logit t sees decisions <= t only."""
+        inputs = torch.cat([predicted, remaining.unsqueeze(-1)], dim=-1)
+        states, _ = self.risk_rnn(inputs, None if hidden is None else hidden.unsqueeze(0))
+        return self.risk_out(states).squeeze(-1), states
+
+    def risk_step(
+        self, predicted: torch.Tensor, remaining: torch.Tensor, hidden: torch.Tensor | None
+    ) -> torch.Tensor:
+        """The failure logit of one more decision after the history summarized by ``hidden``
+        (B, h) or none: used to score candidate chunks at a state (ranking)."""
+        logits, _ = self.risk_logits(predicted.unsqueeze(1), remaining.unsqueeze(1), hidden)
+        return logits[:, 0]

@@ -1,0 +1,484 @@
+"""Training stages of the evaluator (paper, "General-to-Task Evaluator Learning"):
+
+* ``general``   - multi-source post-training with the masked objective L_G (eq. general_loss);
+* ``adapt``     - task adaptation: LoRA adapters (peft) on the frame encoder plus the heads, on
+  local rollouts; the adapters are merged before saving, so scoring needs no peft;
+* ``calibrate`` - failure-logit temperature and bias on a split disjoint from the data the
+  snapshot was trained on; with too little data the previous calibrator is kept (and said);
+* ``refresh``   - a new round k: only outcomes of the round's policy supervise failure (and
+  ranking); older data keep supervising progress, preference and dynamics.
+
+Every stage writes a versioned snapshot (:mod:`fierce_train.snapshot`). Training runs over
+*executions*: the decision windows of one trajectory view in order, so the causal risk head
+sees the history of its own predictions as it would when scoring.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import random
+from collections.abc import Callable, Iterator
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from fierce_data.labels import LOSSES
+from fierce_data.samples import read_sample_manifest
+
+from .calibration import Calibrator, fit_calibrator
+from .data import PreferencePairs, SampleStream, collate, sample_chunk_shape
+from .evaluator import Evaluator, EvaluatorConfig
+from .losses import (
+    combine,
+    dynamics_loss,
+    ema_update,
+    failure_loss,
+    preference_loss,
+    progress_loss,
+    ranking_loss,
+)
+from .snapshot import Snapshot, load_snapshot, save_snapshot
+from .text import TextEmbedder
+
+Progress = Callable[[str, int, int], None]
+EpochLog = Callable[[dict], None]
+LOSS_INDEX = {loss: i for i, loss in enumerate(LOSSES)}
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    epochs: int = 6
+    executions_per_batch: int = 8
+    pairs_per_batch: int = 8
+    learning_rate: float = 1e-3
+    weight_decay: float = 1e-4
+    ema_decay: float = 0.95
+    weights: dict[str, float] = field(
+        default_factory=lambda: {
+            "progress": 1.0,
+            "preference": 0.5,
+            "dynamics": 1.0,
+            "failure": 1.0,
+            "ranking": 0.5,
+        }
+    )
+    progress_kind: str = "two_hot"
+    lora_rank: int = 4  # adapt
+    seed: int = 0
+    split: str = "train"
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def _seed(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+
+
+def executions(stream: SampleStream) -> Iterator[list[dict]]:
+    """Consecutive decision windows of one trajectory view: the label stage writes them in
+    anchor order, so a run of equal (trajectory, view) is one execution in time order."""
+    current: list[dict] = []
+    for sample in stream:
+        key = (sample["trajectory_id"], sample["view"])
+        if current and (current[0]["trajectory_id"], current[0]["view"]) != key:
+            yield current
+            current = []
+        current.append(sample)
+    if current:
+        yield current
+
+
+def _batches(items: list, size: int, rng: random.Random) -> Iterator[list]:
+    order = list(items)
+    rng.shuffle(order)
+    for start in range(0, len(order), size):
+        yield order[start : start + size]
+
+
+class Trainer:
+    """The masked objective over execution batches and preference-pair batches."""
+
+    def __init__(self, model: Evaluator, config: TrainConfig, text: TextEmbedder):
+        self.model, self.config, self.text = model, config, text
+
+    def _encode(self, batch: dict) -> torch.Tensor:
+        return self.model.encode(batch["frames"], batch["frames_valid"], self.text(batch["task"]))
+
+    def execution_losses(
+        self, runs: list[list[dict]], failure_filter: Callable[[dict], bool] | None = None
+    ) -> dict[str, torch.Tensor]:
+        """Progress, dynamics, failure and ranking losses of a batch of executions."""
+        flat = [s for run in runs for s in run]
+        batch = collate(flat)
+        masks = batch["masks"]
+        if failure_filter is not None:  # refresh: failure/ranking only for the round's policy
+            keep = torch.tensor([float(failure_filter(s)) for s in flat])
+            masks = masks.clone()
+            masks[:, LOSS_INDEX["failure"]] *= keep
+            masks[:, LOSS_INDEX["ranking"]] *= keep
+        model = self.model
+        z = self._encode(batch)
+        losses = {
+            "progress": progress_loss(
+                model.progress_logits(z),
+                batch["progress_target"],
+                masks[:, LOSS_INDEX["progress"]],
+                kind=self.config.progress_kind,
+            )
+        }
+        predicted = model.predict_latent(z, batch["chunk"], batch["chunk_valid"])
+        target = model.target_embedding(batch["future_frame"])
+        losses["dynamics"] = dynamics_loss(
+            predicted, target, masks[:, LOSS_INDEX["dynamics"]] * batch["has_future"]
+        )
+        # the risk head runs over each execution in order
+        lengths = [len(run) for run in runs]
+        longest = max(lengths)
+        dim = predicted.shape[-1]
+        padded = predicted.new_zeros(len(runs), longest, dim)
+        remaining = predicted.new_zeros(len(runs), longest)
+        start = 0
+        for i, n in enumerate(lengths):
+            padded[i, :n] = predicted[start : start + n]
+            remaining[i, :n] = batch["remaining"][start : start + n]
+            start += n
+        logits, states = model.risk_logits(padded, remaining)
+        flat_logits = torch.cat([logits[i, :n] for i, n in enumerate(lengths)])
+        losses["failure"] = failure_loss(
+            flat_logits,
+            1.0 - batch["failure_target"],
+            batch["failure_weight"],
+            masks[:, LOSS_INDEX["failure"]],
+        )
+        # ranking: the same history, the two candidate chunks at the branch state
+        previous = []
+        for i, n in enumerate(lengths):
+            history = torch.cat([states.new_zeros(1, states.shape[-1]), states[i, : n - 1]])
+            previous.append(history)
+        hidden = torch.cat(previous)
+        plus = model.predict_latent(z, batch["rank_plus"], batch["rank_plus_valid"])
+        minus = model.predict_latent(z, batch["rank_minus"], batch["rank_minus_valid"])
+        losses["ranking"] = ranking_loss(
+            model.risk_step(plus, batch["remaining"], hidden),
+            model.risk_step(minus, batch["remaining"], hidden),
+            masks[:, LOSS_INDEX["ranking"]],
+        )
+        return losses
+
+    def preference_losses(self, pairs: list[dict]) -> dict[str, torch.Tensor]:
+        chosen = collate([p["chosen"] for p in pairs])
+        rejected = collate([p["rejected"] for p in pairs])
+        z_c, z_r = self._encode(chosen), self._encode(rejected)
+        score_c, score_r = self.model.progress(z_c), self.model.progress(z_r)
+        mask = torch.ones(len(pairs))
+        both = {
+            "preference": preference_loss(score_c, score_r, mask),
+            "progress": progress_loss(
+                self.model.progress_logits(torch.cat([z_c, z_r])),
+                torch.cat([chosen["progress_target"], rejected["progress_target"]]),
+                torch.cat([chosen["masks"], rejected["masks"]])[:, LOSS_INDEX["progress"]],
+                kind=self.config.progress_kind,
+            ),
+        }
+        return both
+
+
+def _manifest_hash(samples: Path) -> str:
+    return hashlib.sha256((samples / "manifest.json").read_bytes()).hexdigest()
+
+
+def _stream(samples: Path, split: str, config: EvaluatorConfig) -> SampleStream:
+    return SampleStream(
+        samples,
+        split,
+        sample_kinds="window",
+        frame_size=config.image_size,
+        chunk_shape=(config.horizon, config.action_dim),
+    )
+
+
+def model_config_for(samples: Path, **overrides) -> EvaluatorConfig:
+    """An evaluator config whose chunk padding fits every chunk of the samples."""
+    horizon, dims = sample_chunk_shape(samples)
+    return EvaluatorConfig(**{"horizon": horizon, "action_dim": dims, **overrides})
+
+
+def train(
+    model: Evaluator,
+    samples: Path,
+    config: TrainConfig,
+    parameters: list[torch.nn.Parameter] | None = None,
+    failure_filter: Callable[[dict], bool] | None = None,
+    progress: Progress | None = None,
+    epoch_log: EpochLog | None = None,
+) -> list[dict]:
+    """Run the masked objective for ``config.epochs`` over one split; returns per-epoch means."""
+    _seed(config.seed)
+    text = TextEmbedder()
+    trainer = Trainer(model, config, text)
+    runs = list(executions(_stream(samples, config.split, model.config)))
+    pairs = list(
+        PreferencePairs(
+            samples,
+            config.split,
+            frame_size=model.config.image_size,
+            chunk_shape=(model.config.horizon, model.config.action_dim),
+        )
+    )
+    if not runs:
+        raise ValueError(f"{samples}: no decision windows in split {config.split!r}")
+    parameters = parameters or [p for p in model.parameters() if p.requires_grad]
+    optimizer = torch.optim.AdamW(
+        parameters, lr=config.learning_rate, weight_decay=config.weight_decay
+    )
+    rng = random.Random(config.seed)
+    history = []
+    steps_per_epoch = -(-len(runs) // config.executions_per_batch)
+    for epoch in range(config.epochs):
+        model.train()
+        totals: dict[str, float] = {}
+        pair_batches = _batches(pairs, config.pairs_per_batch, rng) if pairs else iter(())
+        for step, batch in enumerate(_batches(runs, config.executions_per_batch, rng)):
+            losses = trainer.execution_losses(batch, failure_filter)
+            pair_batch = next(pair_batches, None)
+            if pair_batch:
+                extra = trainer.preference_losses(pair_batch)
+                losses["preference"] = extra["preference"]
+                losses["progress"] = (losses["progress"] + extra["progress"]) / 2
+            else:
+                losses["preference"] = losses["progress"] * 0
+            total, parts = combine(losses, config.weights)
+            optimizer.zero_grad()
+            total.backward()
+            optimizer.step()
+            ema_update(model.target_frame_encoder, model.frame_encoder, config.ema_decay)
+            for key, value in {"total": total.detach(), **parts}.items():
+                totals[key] = totals.get(key, 0.0) + float(value)
+            if progress:
+                progress(
+                    "train", epoch * steps_per_epoch + step + 1, config.epochs * steps_per_epoch
+                )
+        means = {k: v / steps_per_epoch for k, v in totals.items()}
+        history.append({"epoch": epoch + 1, **means})
+        if epoch_log:
+            epoch_log(history[-1])
+    model.eval()
+    return history
+
+
+def _card(stage: str, samples: Path, config: TrainConfig, parent: Snapshot | None, **extra) -> dict:
+    manifest = read_sample_manifest(samples)
+    return {
+        "stage": stage,
+        "parent_snapshot": parent.id if parent else None,
+        "data": {
+            "samples": str(samples),
+            "manifest_sha256": _manifest_hash(samples),
+            "files": {f["path"]: f["sha256"] for f in manifest["files"]},
+        },
+        "trained_on": [
+            *(parent.card.get("trained_on", []) if parent else []),
+            {"manifest_sha256": _manifest_hash(samples), "split": config.split},
+        ],
+        "train_config": config.to_dict(),
+        "text_model": TextEmbedder.model_id(),
+        **extra,
+    }
+
+
+def train_general(
+    samples: Path,
+    out: Path,
+    config: TrainConfig = TrainConfig(),
+    model_config: EvaluatorConfig | None = None,
+    progress: Progress | None = None,
+    epoch_log: EpochLog | None = None,
+) -> Snapshot:
+    _seed(config.seed)
+    model = Evaluator(model_config or model_config_for(samples))
+    if model.config.backbone != "cnn":  # a pretrained backbone stays frozen here
+        for p in model.frame_encoder.model.parameters():
+            p.requires_grad_(False)
+    history = train(model, samples, config, progress=progress, epoch_log=epoch_log)
+    manifest = read_sample_manifest(samples)
+    card = _card(
+        "general",
+        samples,
+        config,
+        None,
+        reference_policy=manifest.get("reference_policy"),
+        history=history,
+    )
+    return save_snapshot(out, model, Calibrator.identity("not calibrated yet"), card)
+
+
+def _lora_targets(model: Evaluator) -> list[str]:
+    return [
+        name
+        for name, module in model.frame_encoder.named_modules()
+        if isinstance(module, torch.nn.Conv2d | torch.nn.Linear) and name
+    ]
+
+
+def adapt(
+    parent: Path,
+    samples: Path,
+    out: Path,
+    config: TrainConfig = TrainConfig(epochs=3, learning_rate=5e-4),
+    progress: Progress | None = None,
+    epoch_log: EpochLog | None = None,
+) -> Snapshot:
+    """LoRA on the frame encoder + full training of the heads on local rollouts."""
+    from peft import LoraConfig, inject_adapter_in_model
+
+    base = load_snapshot(parent)
+    model = base.model
+    targets = _lora_targets(model)
+    lora = LoraConfig(r=config.lora_rank, lora_alpha=2 * config.lora_rank, target_modules=targets)
+    _seed(config.seed)
+    model.frame_encoder = inject_adapter_in_model(lora, model.frame_encoder)
+    for name, p in model.frame_encoder.named_parameters():
+        p.requires_grad_("lora_" in name)
+    trainable = [p for p in model.parameters() if p.requires_grad]
+    history = train(model, samples, config, trainable, progress=progress, epoch_log=epoch_log)
+    _merge_lora(model)
+    card = _card(
+        "adapt",
+        samples,
+        config,
+        base,
+        lora={"rank": config.lora_rank, "targets": targets, "merged": True},
+        reference_policy=read_sample_manifest(samples).get("reference_policy"),
+        history=history,
+    )
+    return save_snapshot(out, model, base.calibrator, card)
+
+
+def _merge_lora(model: Evaluator) -> None:
+    """Fold every injected LoRA layer into its base layer so the saved state dict has the
+    plain evaluator's keys."""
+    from peft.tuners.lora import LoraLayer
+
+    encoder = model.frame_encoder
+    for name, module in list(encoder.named_modules()):
+        if isinstance(module, LoraLayer):
+            module.merge()
+            parent_name, _, child = name.rpartition(".")
+            parent = encoder.get_submodule(parent_name) if parent_name else encoder
+            setattr(parent, child, module.get_base_layer())
+    model.target_frame_encoder.load_state_dict(model.frame_encoder.state_dict())
+
+
+@torch.no_grad()
+def failure_logits(model: Evaluator, samples: Path, split: str) -> list[dict]:
+    """Score every execution of a split in order: per decision the failure logit and the
+    observed progress, with the execution's outcome and timing."""
+    text = TextEmbedder()
+    model.eval()
+    scored = []
+    for run in executions(_stream(samples, split, model.config)):
+        batch = collate(run)
+        z = model.encode(batch["frames"], batch["frames_valid"], text(batch["task"]))
+        predicted = model.predict_latent(z, batch["chunk"], batch["chunk_valid"])
+        logits, _ = model.risk_logits(predicted.unsqueeze(0), batch["remaining"].unsqueeze(0))
+        first = run[0]
+        scored.append(
+            {
+                "trajectory_id": first["trajectory_id"],
+                "view": first["view"],
+                "source": first["source"],
+                "outcome": first["outcome"],
+                "policy_id": first["policy_id"],
+                "collection_round": first["collection_round"],
+                "anchor_steps": [int(s["anchor_frame"]) for s in run],
+                "chunk_lengths": [int(s["chunk_length"]) for s in run],
+                "failure_logits": logits[0].numpy(),
+                "progress": model.progress(z).numpy(),
+                "failure_masks": batch["masks"][:, LOSS_INDEX["failure"]].numpy(),
+            }
+        )
+    return scored
+
+
+def calibrate(
+    parent: Path, samples: Path, out: Path, split: str = "calib", **limits
+) -> tuple[Snapshot, str]:
+    """Fit temperature and bias of the failure logit on ``split`` (which the snapshot must
+    not have been trained on), on the decisions whose failure label is valid."""
+    base = load_snapshot(parent)
+    used = {(t["manifest_sha256"], t["split"]) for t in base.card.get("trained_on", [])}
+    if (_manifest_hash(samples), split) in used:
+        raise ValueError(
+            f"{parent}: trained on split {split!r} of {samples}; calibrate on a disjoint split"
+        )
+    logits, labels, episodes = [], [], []
+    for run in failure_logits(base.model, samples, split):
+        keep = run["failure_masks"] > 0
+        logits += run["failure_logits"][keep].tolist()
+        labels += [1 - run["outcome"]] * int(keep.sum())
+        episodes += [run["trajectory_id"]] * int(keep.sum())
+    calibrator = fit_calibrator(
+        np.asarray(logits), np.asarray(labels), base.calibrator, episode_ids=episodes, **limits
+    )
+    card = {
+        **{k: v for k, v in base.card.items() if k not in ("snapshot_id", "calibrator")},
+        "stage": "calibrate",
+        "parent_snapshot": base.id,
+        "calibration": {
+            "split": split,
+            "decisions": len(logits),
+            "executions": len(set(episodes)),
+            "note": calibrator.note,
+            "manifest_sha256": _manifest_hash(samples),
+        },
+    }
+    return save_snapshot(out, base.model, calibrator, card), calibrator.note
+
+
+def refresh(
+    parent: Path,
+    samples: Path,
+    out: Path,
+    policy_id: str,
+    collection_round: int,
+    config: TrainConfig = TrainConfig(epochs=3, learning_rate=5e-4),
+    progress: Progress | None = None,
+    epoch_log: EpochLog | None = None,
+) -> Snapshot:
+    """Round k: failure and ranking losses only on samples of (policy_id, round); progress,
+    preference and dynamics keep using every sample. The encoder is kept, the heads train."""
+    base = load_snapshot(parent)
+    model = base.model
+    for p in model.frame_encoder.parameters():
+        p.requires_grad_(False)
+    for p in model.text_projection.parameters():
+        p.requires_grad_(False)
+
+    def current(sample: dict) -> bool:
+        return sample["policy_id"] == policy_id and sample["collection_round"] == collection_round
+
+    history = train(
+        model, samples, config, failure_filter=current, progress=progress, epoch_log=epoch_log
+    )
+    card = _card(
+        "refresh",
+        samples,
+        config,
+        base,
+        policy_id=policy_id,
+        round=collection_round,
+        history=history,
+    )
+    return save_snapshot(
+        out, model, Calibrator.identity(f"round {collection_round}: recalibrate"), card
+    )
+
+
+def describe(snapshot: Snapshot) -> str:
+    return json.dumps({k: snapshot.card[k] for k in ("stage", "snapshot_id")}, sort_keys=True)
