@@ -1,0 +1,188 @@
+"""Training-loader throughput: fierce_train.data.SampleStream over the sample shards, against
+the floor of the same decoded samples held in memory, and against LeRobotDataset reading the
+same episodes exported with ``fierce export lerobot``.
+
+    python benchmarks/train_loader.py [--workers 2] [--batch-size 32] [--epochs 3]
+
+Everything runs on the bundled sample (``fierce demo`` into a temporary directory):
+
+* ``fierce`` - ``SampleStream(samples, "train", sample_kinds="window", shuffle=True)`` through a
+  DataLoader with ``--workers`` workers and ``collate``: JPEG decode, resize, targets, masks.
+  At 64 px (the default frame size) and at 128 px (the stored size: no resize, the size
+  LeRobot decodes).
+* ``floor`` - the same samples decoded once into tensors (frames, future frame, chunk and its
+  mask, targets, masks), then ``TensorDataset`` + ``DataLoader(shuffle=True)`` in the main
+  process: batching and copying alone.
+* ``lerobot`` - ``LeRobotDataset`` (lerobot 0.6, offline, PyAV video backend) of the train
+  episodes exported by ``export_lerobot``, with ``delta_timestamps`` asking for what a window
+  sample holds: the three frames t-4, t-2, t of the camera and the next H commands, through a
+  DataLoader with the same workers and batch size. Its items are every frame of every
+  episode (LeRobot has no notion of decision steps), so only rates are compared.
+
+The main process runs torch with one intra-op thread (``--threads``), as DataLoader workers
+do: on a small or shared machine torch's thread pool makes the in-memory floor's batching
+(and a loader without workers) many times slower, which would flatter the other rows.
+
+Rates are samples per second over whole epochs, each epoch timed from creating the loader's
+iterator (worker start-up included) to its last batch; the first epoch is reported apart from
+the mean of the others.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+from torch.utils.data import DataLoader, TensorDataset
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from fierce_data.demo import run_demo  # noqa: E402
+from fierce_data.export.lerobot import export_lerobot  # noqa: E402
+from fierce_train.data import SampleStream, collate  # noqa: E402
+
+FLOOR_KEYS = (
+    "frames",
+    "future_frame",
+    "chunk",
+    "chunk_valid",
+    "remaining",
+    "progress_target",
+    "failure_target",
+    "failure_weight",
+    "masks",
+)
+
+
+def epochs(make_iterator, count: int) -> tuple[list[float], int]:
+    """Seconds of each epoch and the samples of one."""
+    times, samples = [], 0
+    for epoch in range(count):
+        start = time.perf_counter()
+        n = 0
+        for batch in make_iterator(epoch):
+            n += batch
+        times.append(time.perf_counter() - start)
+        samples = n
+    return times, samples
+
+
+def fierce_loader(samples: Path, frame_size: int, workers: int, batch_size: int):
+    stream = SampleStream(
+        samples, "train", sample_kinds="window", frame_size=frame_size, shuffle=True, seed=0
+    )
+    loader = DataLoader(stream, batch_size=batch_size, num_workers=workers, collate_fn=collate)
+
+    def run(epoch: int):
+        stream.set_epoch(epoch)
+        for batch in loader:
+            yield batch["frames"].shape[0]
+
+    return run
+
+
+def floor_loader(samples: Path, frame_size: int, batch_size: int):
+    items = list(SampleStream(samples, "train", sample_kinds="window", frame_size=frame_size))
+    tensors = [torch.stack([item[key] for item in items]) for key in FLOOR_KEYS]
+    loader = DataLoader(TensorDataset(*tensors), batch_size=batch_size, shuffle=True)
+
+    def run(epoch: int):
+        torch.manual_seed(epoch)
+        for batch in loader:
+            yield batch[0].shape[0]
+
+    return run
+
+
+def lerobot_loader(dataset: Path, out: Path, workers: int, batch_size: int, horizon: int):
+    os.environ["HF_HUB_OFFLINE"] = "1"
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    export_lerobot(dataset, out, split="train")
+    fps = LeRobotDataset("fierce/metaworld_peg_insert_side", root=out).fps
+    camera = "observation.images.corner"
+    data = LeRobotDataset(
+        "fierce/metaworld_peg_insert_side",
+        root=out,
+        delta_timestamps={
+            camera: [-4 / fps, -2 / fps, 0.0],
+            "action": [k / fps for k in range(horizon)],
+        },
+        video_backend="pyav",
+    )
+    loader = DataLoader(data, batch_size=batch_size, num_workers=workers, shuffle=True)
+    first = data[0]
+
+    def run(epoch: int):
+        torch.manual_seed(epoch)
+        for batch in loader:
+            yield batch[camera].shape[0]
+
+    return run, tuple(first[camera].shape), tuple(first["action"].shape)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--batch-size", type=int, default=32)
+    parser.add_argument("--epochs", type=int, default=3)
+    parser.add_argument("--lerobot-epochs", type=int, default=2)
+    parser.add_argument("--threads", type=int, default=1, help="torch threads of this process")
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    with tempfile.TemporaryDirectory() as tmp:
+        start = time.perf_counter()
+        demo = run_demo(Path(tmp))
+        print(f"demo restored and labelled in {time.perf_counter() - start:.1f} s")
+        horizon = SampleStream(demo.samples, "train", sample_kinds="window").chunk_shape[0]
+        rows = []  # (loader, frame size, workers, first epoch s, others s, samples)
+
+        def measure(name, size, workers, run, count):
+            times, n = epochs(run, count)
+            rest = statistics.mean(times[1:]) if len(times) > 1 else times[0]
+            rows.append((name, size, workers, times[0], rest, n))
+            seconds = [round(t, 2) for t in times]
+            print(f"  {name} {size}px x{workers}: {n} samples, epochs {seconds} s")
+
+        w, b = args.workers, args.batch_size
+        for size in (64, 128):
+            measure("fierce", size, w, fierce_loader(demo.samples, size, w, b), args.epochs)
+            measure("floor", size, 0, floor_loader(demo.samples, size, b), args.epochs)
+        measure("fierce", 64, 0, fierce_loader(demo.samples, 64, 0, b), args.epochs)
+        start = time.perf_counter()
+        run, image_shape, action_shape = lerobot_loader(
+            demo.dataset, Path(tmp) / "lerobot", w, b, horizon
+        )
+        print(
+            f"  lerobot export + load in {time.perf_counter() - start:.1f} s; items: "
+            f"frames {image_shape}, actions {action_shape}"
+        )
+        measure("lerobot", image_shape[-1], w, run, args.lerobot_epochs)
+
+    rate = {(r[0], r[1], r[2]): r[5] / r[4] for r in rows}
+    print()
+    print(f"batch size {b}; torch threads {torch.get_num_threads()}; CPUs {os.cpu_count()}")
+    print(f"{'loader':<8} {'frames':>6} {'workers':>7} {'samples':>7} {'1st epoch/s':>11} "
+          f"{'later/s':>8}")  # fmt: skip
+    for name, size, workers, first, rest, n in rows:
+        print(f"{name:<8} {size:>4}px {workers:>7} {n:>7} {n / first:>11.0f} {n / rest:>8.0f}")
+    print()
+    for size in (64, 128):
+        ratio = rate[("fierce", size, w)] / rate[("floor", size, 0)]
+        print(f"fierce / floor at {size}px ({w} workers): {ratio:.2f}")
+    lerobot = next(v for k, v in rate.items() if k[0] == "lerobot")
+    print(f"fierce / lerobot at 128px ({w} workers): {rate[('fierce', 128, w)] / lerobot:.2f}")
+    print(
+        f"fierce / lerobot at 64px vs 128px ({w} workers): {rate[('fierce', 64, w)] / lerobot:.2f}"
+    )
+
+
+if __name__ == "__main__":
+    main()

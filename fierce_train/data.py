@@ -1,0 +1,728 @@
+"""Torch datasets over the sample shards of the label stage (``fierce_data.samples``).
+
+* :class:`SampleStream` streams the samples of one or more splits, one row group of one shard
+  at a time, optionally filtered by ``sample_kind``, and yields each sample decoded into
+  tensors (:class:`SampleDecoder`).
+* :class:`PreferencePairs` yields the pairs of ``preferences.parquet`` of a split, each with
+  its chosen and rejected samples decoded the same way.
+* :func:`collate` batches either (tensors stacked, strings as lists, windows of different
+  lengths padded with their masks).
+
+Sharding. A DataLoader worker of a distributed rank is one *consumer*; consumer
+``c = rank * num_workers + worker`` of ``K = world_size * num_workers``. The samples of an
+epoch are laid out in row-group order (shard files in path order, row groups in file order;
+with ``shuffle`` the row-group order and the rows inside each row group are permuted by a
+generator seeded with (seed, epoch)), and consumer c takes the contiguous run
+``[c N / K, (c + 1) N / K)`` of that sequence. Every sample is therefore yielded exactly once
+per epoch over all consumers, each rank gets N / world_size samples to within one (ranks of a
+DistributedDataParallel job stay in step), and a consumer reads only the row groups its run
+overlaps: all of them but at most two boundary ones are read by no other consumer. Runs are
+cut by rows rather than by whole row groups because the label stage writes row groups of up to
+32 MiB (``fierce_data.shards.ROW_GROUP_BYTES``): a small split is a single row group, which
+whole-row-group assignment would hand to one worker while the others idle. A consumer then
+passes its rows through a shuffle buffer of ``shuffle_buffer`` rows (seeded with seed, epoch
+and the consumer), so memory stays bounded by one row group plus the buffer. The order is
+deterministic for a fixed (seed, epoch, world_size, num_workers); call ``set_epoch`` before
+each epoch. With ``persistent_workers=True`` the workers keep the epoch they were started
+with, so use persistent workers only without shuffling.
+
+Decoded sample (tensors are float32 unless noted; W frames, S = ``frame_size``,
+(H, D) = ``chunk_shape``):
+
+======================  ==========  ===========================================================
+key                     shape       meaning
+======================  ==========  ===========================================================
+frames                  (W, 3, S, S) RGB in [0, 1], resized to S x S (aspect not kept)
+frames_valid            (W,) bool    a frame was stored
+future_frame            (3, S, S)    the frame at t + H (zeros without one)
+has_future              () bool
+remaining               ()           b_t / T_max (0 when either is unknown)
+remaining_steps         ()           b_t in steps (0 when unknown)
+t_max_steps             ()           T_max in steps (0 when unknown)
+has_remaining           () bool
+chunk                   (H, D)       the command chunk A_t known at t, zero-padded
+chunk_valid             (H,) bool    rows of the stored chunk
+chunk_executed          (H,) bool    rows < realized length ℓ
+chunk_dims              (D,) bool    command dimensions of the stored chunk
+chunk_length            () int64     ℓ (0 without a chunk)
+horizon                 () int64     H of the episode (0 when unknown)
+progress_target         ()           progress of the last frame (0 when unknown)
+progress_targets        (W,)         per frame (0 when unknown)
+progress_known          (W,) bool
+failure_target          ()           1 - y (0 when not a failure label)
+failure_weight          ()           episode-normalized weight (0 when not a failure label)
+rank_plus, rank_minus   (H, D)       the first same-state ranking pair (A+, A-), zero-padded
+rank_plus_valid, ...    (H,) bool    rows of each (``rank_minus_valid`` likewise)
+rank_dims               (D,) bool    dimensions of the ranking chunks
+rank_success_plus/minus ()           their repeated success estimates
+has_rank                () bool
+masks                   (5,)         mask_<loss> in the order of ``fierce_data.labels.LOSSES``
+======================  ==========  ===========================================================
+
+plus the strings ``sample_id``, ``parent_id``, ``trajectory_id``, ``split``, ``source``,
+``sample_kind``, ``view`` and ``task`` ("" when the sample has none). A null value becomes
+zeros with its mask false; a stored NaN or infinity, a chunk larger than ``chunk_shape``, an
+undecodable frame, or a mask of 1 whose target is null raises ``SampleDataError`` naming the
+file, the row group, the sample and the field. Masks act as per-sample loss weights: the losses
+of ``fierce_train.losses`` take ``masks[:, LOSSES.index(name)]``.
+"""
+
+from __future__ import annotations
+
+import bisect
+import random
+from collections import OrderedDict, defaultdict
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
+import torch
+from torch.utils.data import IterableDataset, get_worker_info
+
+from fierce_data.labels import LOSSES
+from fierce_data.samples import PREFERENCE_SCHEMA, SAMPLE_KINDS, read_sample_manifest
+from fierce_data.schema import SPLITS
+
+FRAME_SIZE = 64
+SHUFFLE_BUFFER = 512
+PAIR_BLOCK = 256
+PREFERENCES = "preferences.parquet"
+_PYTHON_ROWS = 64  # rows of a row group turned into Python objects at a time
+
+STRING_FIELDS = ("sample_id", "parent_id", "trajectory_id", "split", "source", "sample_kind")
+COLUMNS = (
+    *STRING_FIELDS,
+    "view",
+    "task",
+    "frames",
+    "progress_targets",
+    "progress_target",
+    "chunk",
+    "chunk_length",
+    "horizon",
+    "remaining_steps",
+    "t_max_steps",
+    "future_frame",
+    "failure_target",
+    "failure_weight",
+    "ranking_chunks_plus",
+    "ranking_chunks_minus",
+    "ranking_success_plus",
+    "ranking_success_minus",
+    *(f"mask_{loss}" for loss in LOSSES),
+)
+# what a mask of 1 promises is stored (the label stage's contract)
+REQUIRED_BY_MASK = {
+    "progress": ("progress_target",),
+    "preference": (),
+    "dynamics": ("chunk", "future_frame"),
+    "failure": ("chunk", "failure_target", "failure_weight"),
+    "ranking": ("chunk", "ranking_chunks_plus", "ranking_chunks_minus"),
+}
+# per-frame keys: windows of different lengths are padded by collate
+WINDOW_KEYS = frozenset({"frames", "frames_valid", "progress_targets", "progress_known"})
+
+
+class SampleDataError(ValueError):
+    """A sample shard or preference table that cannot be read as the label stage writes it."""
+
+
+# -- the sample directory -----------------------------------------------------------------
+
+
+def _as_tuple(value: str | Sequence[str] | None) -> tuple[str, ...] | None:
+    if value is None:
+        return None
+    return (value,) if isinstance(value, str) else tuple(value)
+
+
+def sample_files(samples: Path, splits: str | Sequence[str]) -> list[Path]:
+    """The sample shards of ``splits`` listed in the directory's manifest, in split then path
+    order. An unknown split, a split without samples or a listed file that is gone raises."""
+    samples = Path(samples)
+    manifest = read_sample_manifest(samples)
+    wanted = _as_tuple(splits) or ()
+    if not wanted:
+        raise ValueError("no split given")
+    unknown = [s for s in wanted if s not in SPLITS]
+    if unknown:
+        raise ValueError(f"unknown split {unknown[0]!r}; the splits are {list(SPLITS)}")
+    by_split: dict[str, list[Path]] = defaultdict(list)
+    for entry in manifest.get("files", []):
+        if entry.get("table") == "sample":
+            by_split[entry["split"]].append(samples / entry["path"])
+    files = []
+    for split in wanted:
+        if not by_split.get(split):
+            present = sorted(by_split, key=SPLITS.index)
+            raise ValueError(
+                f"{samples}: no samples of split {split!r} (splits with samples: {present})"
+            )
+        for path in sorted(by_split[split]):
+            if not path.exists():
+                raise FileNotFoundError(f"{path}: listed in {samples}/manifest.json but missing")
+            files.append(path)
+    return files
+
+
+def _check_columns(path: Path, schema: pa.Schema, columns: Sequence[str]) -> None:
+    missing = [c for c in columns if c not in schema.names]
+    if missing:
+        raise SampleDataError(f"{path}: not a sample shard: no field {missing[0]!r}")
+
+
+def _max_list_length(values: pa.ChunkedArray) -> int:
+    if values.null_count == len(values):
+        return 0
+    return int(pc.max(pc.list_value_length(values)).as_py() or 0)
+
+
+def sample_chunk_shape(samples: Path) -> tuple[int, int]:
+    """(H_max, D_max): the most rows and dimensions of any command or ranking chunk of any
+    split of a sample directory (at least (1, 1)), read from the chunk columns alone. Computed
+    over every split so that every stream of one directory pads alike."""
+    samples = Path(samples)
+    manifest = read_sample_manifest(samples)
+    horizon, dims = 1, 1
+    for split in sorted({e["split"] for e in manifest.get("files", []) if e["table"] == "sample"}):
+        for path in sample_files(samples, split):
+            columns = ["horizon", "chunk", "ranking_chunks_plus", "ranking_chunks_minus"]
+            with pq.ParquetFile(path) as shard:
+                _check_columns(path, shard.schema_arrow, columns)
+                for group in range(shard.num_row_groups):
+                    table = shard.read_row_group(group, columns=columns)
+                    chunks = [table["chunk"]] + [
+                        pc.list_flatten(table[c]) for c in columns[2:] if len(table[c])
+                    ]
+                    for chunk in chunks:
+                        horizon = max(horizon, _max_list_length(chunk))
+                        if len(chunk):
+                            dims = max(dims, _max_list_length(pc.list_flatten(chunk)))
+                    top = pc.max(table["horizon"]).as_py()
+                    horizon = max(horizon, int(top or 0))
+    return horizon, dims
+
+
+# -- decoding -----------------------------------------------------------------------------
+
+
+def decode_image(data: bytes, size: int | None = FRAME_SIZE) -> np.ndarray | None:
+    """An encoded frame (JPEG / PNG) as RGB uint8 (size, size, 3); ``size`` None keeps the
+    stored size. None when the bytes do not decode."""
+    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    if image is None:
+        return None
+    image = cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+    if size is not None and image.shape[:2] != (size, size):
+        shrink = image.shape[0] > size and image.shape[1] > size
+        interpolation = cv2.INTER_AREA if shrink else cv2.INTER_LINEAR
+        image = cv2.resize(image, (size, size), interpolation=interpolation)
+    return image
+
+
+def _unit_float(image: np.ndarray) -> torch.Tensor:
+    """uint8 -> float32 in [0, 1], in numpy: a torch elementwise op of this size would run on
+    torch's intra-op thread pool, which slows a loader without workers (where that pool is
+    the training process's) many times over on a busy machine."""
+    return torch.from_numpy(np.divide(image, np.float32(255), dtype=np.float32, order="C"))
+
+
+def _float(value, where: str, name: str) -> float:
+    value = float(value)
+    if not np.isfinite(value):
+        raise SampleDataError(f"{where}: field {name!r} holds {value}")
+    return value
+
+
+class SampleDecoder:
+    """One shard row (a dict of ``COLUMNS``) -> the tensors of the module docstring."""
+
+    def __init__(self, frame_size: int = FRAME_SIZE, chunk_shape: tuple[int, int] = (1, 1)):
+        if frame_size < 1:
+            raise ValueError(f"frame_size must be positive, got {frame_size}")
+        horizon, dims = chunk_shape
+        if horizon < 1 or dims < 1:
+            raise ValueError(f"chunk_shape must be positive, got {chunk_shape}")
+        self.frame_size, self.chunk_shape = frame_size, (int(horizon), int(dims))
+
+    def _image(self, data: bytes | None, where: str, name: str) -> tuple[np.ndarray, bool]:
+        size = self.frame_size
+        if data is None:
+            return np.zeros((size, size, 3), np.uint8), False
+        image = decode_image(data, size)
+        if image is None:
+            raise SampleDataError(f"{where}: field {name!r}: the frame does not decode")
+        return image, True
+
+    def _chunk(self, chunk, where: str, name: str) -> tuple[torch.Tensor, ...]:
+        horizon, dims = self.chunk_shape
+        out = torch.zeros(horizon, dims)
+        valid, dim_mask = (
+            torch.zeros(horizon, dtype=torch.bool),
+            torch.zeros(dims, dtype=torch.bool),
+        )
+        if chunk is None or len(chunk) == 0:
+            return out, valid, dim_mask
+        try:
+            values = np.asarray(chunk, dtype=np.float32)
+        except (ValueError, TypeError) as error:
+            raise SampleDataError(f"{where}: field {name!r} is not a matrix: {error}") from None
+        if values.ndim != 2:
+            raise SampleDataError(f"{where}: field {name!r} is not a matrix (ndim {values.ndim})")
+        h, d = values.shape
+        if h > horizon or d > dims:
+            raise SampleDataError(
+                f"{where}: field {name!r} has shape {(h, d)}, larger than chunk_shape "
+                f"{self.chunk_shape}; pass a larger chunk_shape (default: fierce_train.data."
+                "sample_chunk_shape of the directory)"
+            )
+        if not np.isfinite(values).all():
+            raise SampleDataError(f"{where}: field {name!r} holds NaN or infinity")
+        out[:h, :d] = torch.from_numpy(values)
+        valid[:h], dim_mask[:d] = True, True
+        return out, valid, dim_mask
+
+    def __call__(self, row: dict, where: str) -> dict:
+        where = f"{where}: sample {row.get('sample_id')!r}"
+        for loss, fields in REQUIRED_BY_MASK.items():
+            if row[f"mask_{loss}"]:
+                for name in fields:
+                    if row[name] is None or (name.startswith("ranking") and not row[name]):
+                        raise SampleDataError(
+                            f"{where}: mask_{loss} is 1 but field {name!r} is null"
+                        )
+        item: dict = {name: row[name] for name in (*STRING_FIELDS, "view")}
+        item["task"] = row["task"] or ""
+
+        stored = row["frames"] or []
+        size = self.frame_size
+        stack, valid = np.zeros((len(stored), size, size, 3), np.uint8), []
+        for i, frame in enumerate(stored):
+            stack[i], ok = self._image(frame, where, f"frames[{i}]")
+            valid.append(ok)
+        item["frames"] = _unit_float(stack.transpose(0, 3, 1, 2))
+        item["frames_valid"] = torch.tensor(valid, dtype=torch.bool)
+        future, has_future = self._image(row["future_frame"], where, "future_frame")
+        item["future_frame"] = _unit_float(future.transpose(2, 0, 1))
+        item["has_future"] = torch.tensor(has_future)
+
+        remaining, t_max = row["remaining_steps"], row["t_max_steps"]
+        known = remaining is not None and t_max is not None and t_max > 0
+        item["remaining"] = torch.tensor(remaining / t_max if known else 0.0)
+        item["remaining_steps"] = torch.tensor(float(remaining or 0))
+        item["t_max_steps"] = torch.tensor(float(t_max or 0))
+        item["has_remaining"] = torch.tensor(known)
+
+        chunk, chunk_valid, chunk_dims = self._chunk(row["chunk"], where, "chunk")
+        length = int(row["chunk_length"] or 0) if row["chunk"] is not None else 0
+        item["chunk"], item["chunk_valid"], item["chunk_dims"] = chunk, chunk_valid, chunk_dims
+        item["chunk_executed"] = torch.arange(self.chunk_shape[0]) < length
+        item["chunk_length"] = torch.tensor(length, dtype=torch.int64)
+        item["horizon"] = torch.tensor(int(row["horizon"] or 0), dtype=torch.int64)
+
+        targets = row["progress_targets"]
+        if targets is not None and len(targets) != len(stored):
+            raise SampleDataError(
+                f"{where}: field 'progress_targets' has {len(targets)} values for "
+                f"{len(stored)} frames"
+            )
+        targets = targets if targets is not None else [None] * len(stored)
+        item["progress_targets"] = torch.tensor(
+            [0.0 if t is None else _float(t, where, "progress_targets") for t in targets],
+            dtype=torch.float32,
+        )
+        item["progress_known"] = torch.tensor([t is not None for t in targets], dtype=torch.bool)
+        for name in ("progress_target", "failure_target", "failure_weight"):
+            value = row[name]
+            item[name] = torch.tensor(0.0 if value is None else _float(value, where, name))
+
+        plus, minus = row["ranking_chunks_plus"] or [], row["ranking_chunks_minus"] or []
+        item["rank_plus"], item["rank_plus_valid"], dims_plus = self._chunk(
+            plus[0] if plus else None, where, "ranking_chunks_plus[0]"
+        )
+        item["rank_minus"], item["rank_minus_valid"], dims_minus = self._chunk(
+            minus[0] if minus else None, where, "ranking_chunks_minus[0]"
+        )
+        item["rank_dims"] = dims_plus & dims_minus if plus and minus else dims_plus | dims_minus
+        item["has_rank"] = torch.tensor(bool(plus) and bool(minus))
+        for side in ("plus", "minus"):
+            rates = row[f"ranking_success_{side}"]
+            value = rates[0] if rates and rates[0] is not None else None
+            name = f"ranking_success_{side}[0]"
+            item[f"rank_success_{side}"] = torch.tensor(
+                0.0 if value is None else _float(value, where, name)
+            )
+        item["masks"] = torch.tensor([float(row[f"mask_{loss}"]) for loss in LOSSES])
+        return item
+
+
+def _stack(key: str, values: list[torch.Tensor]) -> torch.Tensor:
+    if key in WINDOW_KEYS and len({v.shape for v in values}) > 1:
+        longest = max(v.shape[0] for v in values)
+        padded = values[0].new_zeros((len(values), longest, *values[0].shape[1:]))
+        for i, value in enumerate(values):
+            padded[i, : value.shape[0]] = value
+        return padded
+    return torch.stack(values)
+
+
+def collate(items: list[dict]) -> dict:
+    """Batch decoded samples or pairs: tensors stacked on a new first dimension (the per-frame
+    ones zero-padded to the longest window, their masks false there), strings (and anything
+    else) as lists, nested dicts (a pair's chosen / rejected) batched alike."""
+    if not items:
+        raise ValueError("collate of an empty batch")
+    batch = {}
+    for key, first in items[0].items():
+        values = [item[key] for item in items]
+        if isinstance(first, dict):
+            batch[key] = collate(values)
+        elif isinstance(first, torch.Tensor):
+            batch[key] = _stack(key, values)
+        else:
+            batch[key] = values
+    return batch
+
+
+# -- sharding -----------------------------------------------------------------------------
+
+
+def _consumer(rank: int, world_size: int) -> tuple[int, int]:
+    """(index, count) of the calling DataLoader worker of this rank among all consumers."""
+    info = get_worker_info()
+    worker, workers = (info.id, info.num_workers) if info is not None else (0, 1)
+    return rank * workers + worker, world_size * workers
+
+
+def _run(total: int, consumer: int, consumers: int) -> tuple[int, int]:
+    return consumer * total // consumers, (consumer + 1) * total // consumers
+
+
+def _resolve_rank(rank: int | None, world_size: int | None) -> tuple[int, int]:
+    """(rank, world_size): as given, else torch.distributed's when it is initialized, else
+    (0, 1). Resolved when a dataset is built, so DataLoader workers (forked or spawned)
+    need not see the process group."""
+    if (rank is None) != (world_size is None):
+        raise ValueError("give both rank and world_size, or neither")
+    if rank is None:
+        if torch.distributed.is_available() and torch.distributed.is_initialized():
+            return torch.distributed.get_rank(), torch.distributed.get_world_size()
+        return 0, 1
+    if not 0 <= rank < world_size:
+        raise ValueError(f"rank {rank} is not in [0, world_size={world_size})")
+    return int(rank), int(world_size)
+
+
+def _buffered(items: Iterator, size: int, rng: random.Random) -> Iterator:
+    """A shuffle buffer of ``size`` items: each arriving item replaces a random one that
+    leaves; the rest leave in random order at the end."""
+    buffer: list = []
+    for item in items:
+        if len(buffer) < size:
+            buffer.append(item)
+            continue
+        i = rng.randrange(size)
+        yield buffer[i]
+        buffer[i] = item
+    rng.shuffle(buffer)
+    yield from buffer
+
+
+def _load_arrow_conversions() -> None:
+    """pyarrow imports its pandas shim on the first conversion of Python or numpy values to
+    an array (about a second). Done where a dataset is built, forked DataLoader workers
+    inherit it instead of paying it at the start of every epoch."""
+    pa.array(np.zeros(1, np.int64))
+
+
+@dataclass(frozen=True)
+class _RowGroup:
+    file: int  # index into the stream's files
+    group: int
+    rows: np.ndarray  # positions of the selected samples in the row group
+
+
+class _Shards:
+    """Open shard files of one iteration, closed at its end."""
+
+    def __init__(self, files: list[Path]):
+        self.files, self.open = files, {}
+
+    def read(self, file: int, group: int) -> pa.Table:
+        if file not in self.open:
+            self.open[file] = pq.ParquetFile(self.files[file])
+        return self.open[file].read_row_group(group, columns=list(COLUMNS))
+
+    def close(self) -> None:
+        for shard in self.open.values():
+            shard.close()
+        self.open.clear()
+
+
+class SampleStream(IterableDataset):
+    """The decoded samples of ``split`` (one or several) of the sample directory ``samples``,
+    streamed one row group at a time, sharded across DataLoader workers and ranks (module
+    docstring). ``sample_kinds`` keeps only those kinds (``fierce_data.samples.SAMPLE_KINDS``).
+    ``rank`` / ``world_size`` default to torch.distributed's if it is initialized when the
+    stream is built, else a single rank. ``chunk_shape`` (H_max, D_max) defaults to
+    :func:`sample_chunk_shape` of the directory; pass it to skip that scan."""
+
+    def __init__(
+        self,
+        samples: Path,
+        split: str | Sequence[str] = "train",
+        *,
+        sample_kinds: str | Sequence[str] | None = None,
+        frame_size: int = FRAME_SIZE,
+        chunk_shape: tuple[int, int] | None = None,
+        shuffle: bool = False,
+        seed: int = 0,
+        shuffle_buffer: int = SHUFFLE_BUFFER,
+        rank: int | None = None,
+        world_size: int | None = None,
+    ):
+        super().__init__()
+        self.rank, self.world_size = _resolve_rank(rank, world_size)
+        self.samples = Path(samples)
+        self.splits = _as_tuple(split)
+        self.sample_kinds = _as_tuple(sample_kinds)
+        for kind in self.sample_kinds or ():
+            if kind not in SAMPLE_KINDS:
+                raise ValueError(f"unknown sample kind {kind!r}; the kinds are {SAMPLE_KINDS}")
+        if shuffle_buffer < 1:
+            raise ValueError(f"shuffle_buffer must be positive, got {shuffle_buffer}")
+        self.files = sample_files(self.samples, self.splits)
+        self.decoder = SampleDecoder(
+            frame_size, chunk_shape if chunk_shape is not None else sample_chunk_shape(samples)
+        )
+        self.shuffle, self.seed, self.shuffle_buffer = shuffle, seed, shuffle_buffer
+        self.epoch = 0
+        _load_arrow_conversions()
+        self.row_groups = self._index()
+        self.num_samples = sum(len(g.rows) for g in self.row_groups)
+
+    @property
+    def chunk_shape(self) -> tuple[int, int]:
+        return self.decoder.chunk_shape
+
+    def _index(self) -> list[_RowGroup]:
+        """Row groups and the positions of the selected samples in them: from the footer
+        alone, or from the sample_kind column when filtering by kind."""
+        found = []
+        for index, path in enumerate(self.files):
+            with pq.ParquetFile(path) as shard:
+                _check_columns(path, shard.schema_arrow, COLUMNS)
+                for group in range(shard.num_row_groups):
+                    if self.sample_kinds is None:
+                        rows = np.arange(shard.metadata.row_group(group).num_rows)
+                    else:
+                        kinds = shard.read_row_group(group, columns=["sample_kind"])["sample_kind"]
+                        keep = pc.is_in(kinds, value_set=pa.array(self.sample_kinds))
+                        rows = np.flatnonzero(keep.to_numpy(zero_copy_only=False))
+                    if len(rows):
+                        found.append(_RowGroup(index, group, rows.astype(np.int64)))
+        return found
+
+    def set_epoch(self, epoch: int) -> None:
+        """The epoch that seeds the shuffled order (call before iterating each epoch)."""
+        self.epoch = int(epoch)
+
+    def __len__(self) -> int:
+        """Samples this rank yields per epoch (over all its DataLoader workers)."""
+        start, stop = _run(self.num_samples, self.rank, self.world_size)
+        return stop - start
+
+    def _epoch_order(self) -> list[_RowGroup]:
+        if not self.shuffle:
+            return self.row_groups
+        rng = np.random.default_rng([self.seed, self.epoch])
+        order = rng.permutation(len(self.row_groups))
+        return [
+            _RowGroup(g.file, g.group, rng.permutation(g.rows))
+            for g in (self.row_groups[i] for i in order)
+        ]
+
+    def _rows(self, consumer: int, consumers: int) -> Iterator[tuple[dict, str]]:
+        """(row, where) of this consumer's run, one row group read at a time."""
+        groups = self._epoch_order()
+        ends = np.cumsum([len(g.rows) for g in groups]).tolist()
+        start, stop = _run(self.num_samples, consumer, consumers)
+        shards = _Shards(self.files)
+        try:
+            first = bisect.bisect_right(ends, start)
+            for k in range(first, len(groups)):
+                offset = ends[k] - len(groups[k].rows)
+                if offset >= stop:
+                    break
+                g = groups[k]
+                rows = g.rows[max(0, start - offset) : stop - offset]
+                table = shards.read(g.file, g.group).take(pa.array(rows))
+                where = f"{self.files[g.file]} (row group {g.group})"
+                for batch in table.to_batches(max_chunksize=_PYTHON_ROWS):
+                    for row in batch.to_pylist():
+                        yield row, where
+        finally:
+            shards.close()
+
+    def __iter__(self) -> Iterator[dict]:
+        consumer, consumers = _consumer(self.rank, self.world_size)
+        rows = self._rows(consumer, consumers)
+        if self.shuffle:
+            rng = random.Random(f"{self.seed}:{self.epoch}:{consumer}:{consumers}")
+            rows = _buffered(rows, self.shuffle_buffer, rng)
+        for row, where in rows:
+            yield self.decoder(row, where)
+
+
+# -- preference pairs ----------------------------------------------------------------------
+
+
+class PreferencePairs(IterableDataset):
+    """The preference pairs of one split (``preferences.parquet``), optionally only some
+    ``pair_kinds``, each yielded as ``{"pair_id", "pair_kind", "split", "task", "margin",
+    "has_margin", "chosen": sample, "rejected": sample}`` with both samples decoded by
+    :class:`SampleDecoder`. Pairs are sharded across workers and ranks like the samples of
+    :class:`SampleStream` (contiguous runs of the pair list, shuffled per (seed, epoch) when
+    asked). The samples are found through an index sample_id -> (file, row group, row) built
+    from the sample_id column alone; pairs are resolved ``block_pairs`` at a time, reading each
+    row group a block needs once, and keeping the last ``cache_row_groups`` row groups read."""
+
+    def __init__(
+        self,
+        samples: Path,
+        split: str = "train",
+        *,
+        pair_kinds: str | Sequence[str] | None = None,
+        frame_size: int = FRAME_SIZE,
+        chunk_shape: tuple[int, int] | None = None,
+        shuffle: bool = False,
+        seed: int = 0,
+        rank: int | None = None,
+        world_size: int | None = None,
+        block_pairs: int = PAIR_BLOCK,
+        cache_row_groups: int = 2,
+    ):
+        super().__init__()
+        self.rank, self.world_size = _resolve_rank(rank, world_size)
+        if block_pairs < 1 or cache_row_groups < 1:
+            raise ValueError("block_pairs and cache_row_groups must be positive")
+        self.samples, self.split = Path(samples), split
+        self.files = sample_files(self.samples, split)
+        self.decoder = SampleDecoder(
+            frame_size, chunk_shape if chunk_shape is not None else sample_chunk_shape(samples)
+        )
+        self.shuffle, self.seed, self.epoch = shuffle, seed, 0
+        self.block_pairs, self.cache_row_groups = block_pairs, cache_row_groups
+        _load_arrow_conversions()
+        self.pairs = self._read_pairs(_as_tuple(pair_kinds))
+        self.locations = self._locate()
+
+    @property
+    def chunk_shape(self) -> tuple[int, int]:
+        return self.decoder.chunk_shape
+
+    def _read_pairs(self, kinds: tuple[str, ...] | None) -> list[dict]:
+        path = self.samples / PREFERENCES
+        if not path.exists():
+            raise FileNotFoundError(f"{path}: missing; the sample directory has no pair table")
+        schema = pq.read_schema(path)
+        _check_columns(path, schema, PREFERENCE_SCHEMA.names)
+        table = pq.read_table(path, filters=pc.field("split") == self.split)
+        pairs = table.to_pylist()
+        if kinds is not None:
+            pairs = [p for p in pairs if p["pair_kind"] in kinds]
+        return sorted(pairs, key=lambda p: p["pair_id"])
+
+    def _locate(self) -> dict[str, tuple[int, int, int]]:
+        wanted = {p[f"{side}_sample_id"] for p in self.pairs for side in ("chosen", "rejected")}
+        if not wanted:
+            return {}
+        value_set = pa.array(sorted(wanted))
+        found: dict[str, tuple[int, int, int]] = {}
+        for index, path in enumerate(self.files):
+            with pq.ParquetFile(path) as shard:
+                _check_columns(path, shard.schema_arrow, COLUMNS)
+                for group in range(shard.num_row_groups):
+                    ids = shard.read_row_group(group, columns=["sample_id"])["sample_id"]
+                    hits = np.flatnonzero(
+                        pc.is_in(ids, value_set=value_set).to_numpy(zero_copy_only=False)
+                    )
+                    taken = ids.take(pa.array(hits)).to_pylist()
+                    for row, sample in zip(hits.tolist(), taken, strict=True):
+                        found[sample] = (index, group, row)
+        for pair in self.pairs:
+            for side in ("chosen", "rejected"):
+                if pair[f"{side}_sample_id"] not in found:
+                    raise SampleDataError(
+                        f"{self.samples / PREFERENCES}: pair {pair['pair_id']!r}: field "
+                        f"'{side}_sample_id' names {pair[f'{side}_sample_id']!r}, which no "
+                        f"sample shard of split {self.split!r} holds"
+                    )
+        return found
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = int(epoch)
+
+    def __len__(self) -> int:
+        start, stop = _run(len(self.pairs), self.rank, self.world_size)
+        return stop - start
+
+    def __iter__(self) -> Iterator[dict]:
+        consumer, consumers = _consumer(self.rank, self.world_size)
+        order = np.arange(len(self.pairs))
+        if self.shuffle:
+            order = np.random.default_rng([self.seed, self.epoch]).permutation(order)
+        start, stop = _run(len(order), consumer, consumers)
+        mine = [self.pairs[i] for i in order[start:stop]]
+        cache: OrderedDict[tuple[int, int], pa.Table] = OrderedDict()
+        shards = _Shards(self.files)
+        try:
+            for block_start in range(0, len(mine), self.block_pairs):
+                block = mine[block_start : block_start + self.block_pairs]
+                decoded = self._decode_block(block, shards, cache)
+                for pair in block:
+                    margin = pair["margin"]
+                    yield {
+                        "pair_id": pair["pair_id"],
+                        "pair_kind": pair["pair_kind"],
+                        "split": pair["split"],
+                        "task": pair["task"] or "",
+                        "margin": torch.tensor(
+                            0.0
+                            if margin is None
+                            else _float(margin, f"{self.samples / PREFERENCES}", "margin")
+                        ),
+                        "has_margin": torch.tensor(margin is not None),
+                        "chosen": decoded[pair["chosen_sample_id"]],
+                        "rejected": decoded[pair["rejected_sample_id"]],
+                    }
+        finally:
+            shards.close()
+
+    def _decode_block(self, block: list[dict], shards: _Shards, cache: OrderedDict) -> dict:
+        by_group: dict[tuple[int, int], dict[int, str]] = defaultdict(dict)
+        for pair in block:
+            for side in ("chosen", "rejected"):
+                sample = pair[f"{side}_sample_id"]
+                file, group, row = self.locations[sample]
+                by_group[(file, group)][row] = sample
+        decoded = {}
+        for key in sorted(by_group):
+            if key in cache:
+                cache.move_to_end(key)
+            else:
+                cache[key] = shards.read(*key)
+                while len(cache) > self.cache_row_groups:
+                    cache.popitem(last=False)
+            rows = sorted(by_group[key])
+            where = f"{self.files[key[0]]} (row group {key[1]})"
+            for position, row in zip(
+                rows, cache[key].take(pa.array(rows)).to_pylist(), strict=True
+            ):
+                decoded[by_group[key][position]] = self.decoder(row, where)
+        return decoded
