@@ -659,9 +659,9 @@ def evaluate_command(
     ],
     split: Annotated[str, typer.Option(help="Held-out split.")] = "test",
     calib_split: Annotated[str, typer.Option(help="Split for thresholds and isotonic.")] = "calib",
-    progress_only_from: Annotated[
-        str | None,
-        typer.Option(help="NAME of a snapshot to build the progress-only baseline from."),
+    progress_only: Annotated[
+        Path | None,
+        typer.Option(help="Snapshot for the progress-only baseline (1 - p, isotonic on calib)."),
     ] = None,
 ) -> None:
     """Score held-out executions: rollout AUROC, prefix AUROC@50%, conformal balanced
@@ -669,13 +669,8 @@ def evaluate_command(
     from fierce_train.evaluate import evaluate, write_results
 
     snapshots = {k: Path(v) for k, v in _parse_pairs(snapshot, "--snapshot").items()}
-    if progress_only_from is not None and progress_only_from not in snapshots:
-        err_console.print(
-            f"[red]error:[/red] --progress-only-from {progress_only_from!r}: not a --snapshot NAME"
-        )
-        raise typer.Exit(EXIT_USAGE)
     results = evaluate(
-        snapshots, samples, split, calib_split, progress_only_from, plot=out / "signals.png"
+        snapshots, samples, split, calib_split, progress_only, plot=out / "signals.png"
     )
     write_results(results, out / "metrics.json")
     columns = (

@@ -83,6 +83,8 @@ SAMPLE_SCHEMA = pa.schema(
         pa.field("anchor_frame", pa.int32(), False),  # index into the trajectory's frames
         pa.field("anchor_step", pa.int32()),  # parent step of the anchor (null: unmatched)
         pa.field("timestamp_ns", pa.int64()),
+        pa.field("episode_start_ns", pa.int64()),  # the execution's first and last step
+        pa.field("episode_end_ns", pa.int64()),
         pa.field("window_frames", pa.list_(pa.int32()), False),
         pa.field("window_steps", pa.list_(pa.int32())),
         pa.field("frames", pa.list_(pa.binary()), False),
@@ -90,6 +92,7 @@ SAMPLE_SCHEMA = pa.schema(
         pa.field("progress_target", pa.float32()),  # of the last frame
         pa.field("chunk", _chunk),
         pa.field("chunk_length", pa.int16()),
+        pa.field("chunk_end_ns", pa.int64()),  # when the realized chunk ends (t + l periods)
         pa.field("horizon", pa.int16()),
         pa.field("remaining_steps", pa.int32()),  # b_t
         pa.field("t_max_steps", pa.int32()),
@@ -330,6 +333,8 @@ class SampleBuilder:
             "anchor_frame": int(order[-1]) if kind == "window" else anchor,
             "anchor_step": steps[-1] if kind == "window" else None,
             "timestamp_ns": int(traj.timestamps_ns[order[-1]]),
+            "episode_start_ns": int(traj.timestamps_ns[0]),
+            "episode_end_ns": int(traj.timestamps_ns[-1]),
             "window_frames": used,
             "window_steps": steps,
             "frames": frames,
@@ -421,6 +426,8 @@ class SampleBuilder:
                 self._mask(row, loss, "no_chunk_at_t")
             return
         row["chunk"], row["chunk_length"] = at["chunk"], at["chunk_length"]
+        period = ep.get("command_period_ns") or self._step_period(traj)
+        row["chunk_end_ns"] = int(at["timestamp_ns"] + at["chunk_length"] * period)
         # dynamics: a fully executed prefix and the frame at t + H command periods
         if at["chunk_length"] < horizon:
             self._mask(row, "dynamics", "prefix_not_fully_executed")
@@ -448,6 +455,11 @@ class SampleBuilder:
             row["ranking_chunks_minus"] = [canonical(p["chunk_minus"]) for p in pairs]
             row["ranking_success_plus"] = [p["success_rate_preferred"] for p in pairs]
             row["ranking_success_minus"] = [p["success_rate_other"] for p in pairs]
+
+    @staticmethod
+    def _step_period(traj: Trajectory) -> int:
+        times = traj.step_rows["timestamp_ns"].to_numpy()
+        return int(np.median(np.diff(times))) if len(times) > 1 else 0
 
     @staticmethod
     def _future_step(traj: Trajectory, step: int, horizon: int) -> int | None:

@@ -60,7 +60,9 @@ masks                   (5,)         mask_<loss> in the order of ``fierce_data.l
 ======================  ==========  ===========================================================
 
 plus the strings ``sample_id``, ``parent_id``, ``trajectory_id``, ``split``, ``source``,
-``sample_kind``, ``view`` and ``task`` ("" when the sample has none). A null value becomes
+``sample_kind``, ``view`` and ``task`` ("" when the sample has none), and as plain values
+(None when null) ``anchor_frame``, ``anchor_step``, ``outcome``, ``policy_id``,
+``collection_round``, ``chunk_end_ns``, ``episode_start_ns``, ``episode_end_ns``. A null becomes
 zeros with its mask false; a stored NaN or infinity, a chunk larger than ``chunk_shape``, an
 undecodable frame, or a mask of 1 whose target is null raises ``SampleDataError`` naming the
 file, the row group, the sample and the field. Masks act as per-sample loss weights: the losses
@@ -95,8 +97,20 @@ PREFERENCES = "preferences.parquet"
 _PYTHON_ROWS = 64  # rows of a row group turned into Python objects at a time
 
 STRING_FIELDS = ("sample_id", "parent_id", "trajectory_id", "split", "source", "sample_kind")
+# passed through as Python values (None when null): what scoring and round filters need
+META_FIELDS = (
+    "anchor_frame",
+    "anchor_step",
+    "outcome",
+    "policy_id",
+    "collection_round",
+    "chunk_end_ns",
+    "episode_start_ns",
+    "episode_end_ns",
+)
 COLUMNS = (
     *STRING_FIELDS,
+    *META_FIELDS,
     "view",
     "task",
     "frames",
@@ -296,7 +310,7 @@ class SampleDecoder:
                         raise SampleDataError(
                             f"{where}: mask_{loss} is 1 but field {name!r} is null"
                         )
-        item: dict = {name: row[name] for name in (*STRING_FIELDS, "view")}
+        item: dict = {name: row[name] for name in (*STRING_FIELDS, "view", *META_FIELDS)}
         item["task"] = row["task"] or ""
 
         stored = row["frames"] or []

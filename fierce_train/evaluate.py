@@ -72,14 +72,18 @@ def score_snapshot(snapshot: Snapshot, samples: Path, split: str) -> list[dict]:
     return runs
 
 
-def progress_only(snapshot: Snapshot, samples: Path, split: str, calib_split: str) -> list[dict]:
+def progress_only_scores(
+    snapshot: Snapshot, samples: Path, split: str, calib_split: str
+) -> list[dict]:
     """The progress-only baseline: failure score = isotonic(1 - p_t), fitted on calib."""
     calib = _verified(failure_logits(snapshot.model, samples, calib_split))
     if not calib:
         raise ValueError(f"{samples}: no verified executions in {calib_split!r} to fit on")
     x = np.concatenate([1 - r["progress"] for r in calib])
     y = np.concatenate([np.full(len(r["progress"]), 1.0 - r["outcome"]) for r in calib])
-    mapping = isotonic_fit(x, y)
+    # with one outcome class in the calibration split the isotonic map is a constant that
+    # would erase the ranking; keep 1 - p then (a monotone map changes no AUROC)
+    mapping = isotonic_fit(x, y) if len(set(y.tolist())) > 1 else (lambda v: np.asarray(v))
     runs = _verified(failure_logits(snapshot.model, samples, split))
     for run in runs:
         run["scores"] = mapping(1 - run["progress"])
@@ -97,14 +101,21 @@ def report(runs: list[dict], calib_runs: list[dict]) -> dict:
     scores = [r["scores"] for r in runs]
     two_classes = 0 < out["failures"] < len(runs)
     out["rollout_auroc"] = metrics.rollout_auroc(scores, outcomes) if two_classes else None
-    ends = [np.asarray(r["anchor_steps"]) + np.asarray(r["chunk_lengths"]) for r in runs]
-    durations = [max(e.max(), 1) for e in ends]
-    try:
-        out["prefix_auroc_50"] = (
-            metrics.prefix_auroc(scores, ends, durations, outcomes) if two_classes else None
+    # prefix at 50%: an execution whose first chunk ends after half its duration has no
+    # complete query block by then; it is left out (and counted), not scored
+    prefix = [i for i, r in enumerate(runs) if min(r["block_ends_s"]) <= 0.5 * r["duration_s"]]
+    out["prefix_excluded"] = len(runs) - len(prefix)
+    kept = outcomes[prefix]
+    out["prefix_auroc_50"] = (
+        metrics.prefix_auroc(
+            [scores[i] for i in prefix],
+            [runs[i]["block_ends_s"] for i in prefix],
+            [runs[i]["duration_s"] for i in prefix],
+            kept,
         )
-    except ValueError as err:
-        out["prefix_auroc_50"], out["prefix_note"] = None, str(err)
+        if 0 < (kept == 0).sum() < len(kept)
+        else None
+    )
     calib_success = [r["scores"].max() for r in calib_runs if r["outcome"] == 1]
     if calib_success and two_classes:
         result = metrics.conformal_balanced_accuracy(
@@ -131,11 +142,12 @@ def evaluate(
     samples: Path,
     split: str = "test",
     calib_split: str = "calib",
-    baseline_from: str | None = None,
+    progress_only: Path | None = None,
     plot: Path | None = None,
 ) -> dict:
-    """Metrics per evaluator: each named snapshot, plus the progress-only baseline built from
-    ``baseline_from`` (a name in ``snapshots``) when given."""
+    """Metrics per evaluator: each named snapshot scored by its risk head, plus the
+    progress-only baseline (1 - p_t, isotonic on ``calib_split``) from the snapshot
+    ``progress_only`` when given."""
     results, scored = {}, {}
     for name, path in snapshots.items():
         snapshot = load_snapshot(path)
@@ -143,10 +155,10 @@ def evaluate(
         calib = score_snapshot(snapshot, samples, calib_split)
         results[name] = {"snapshot_id": snapshot.id, **report(runs, calib)}
         scored[name] = runs
-    if baseline_from is not None:
-        snapshot = load_snapshot(snapshots[baseline_from])
-        runs = progress_only(snapshot, samples, split, calib_split)
-        calib = progress_only(snapshot, samples, calib_split, calib_split)
+    if progress_only is not None:
+        snapshot = load_snapshot(progress_only)
+        runs = progress_only_scores(snapshot, samples, split, calib_split)
+        calib = progress_only_scores(snapshot, samples, calib_split, calib_split)
         results["progress-only"] = {"snapshot_id": snapshot.id, **report(runs, calib)}
     if plot is not None and scored:
         first = next(iter(scored))

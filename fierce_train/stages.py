@@ -217,8 +217,11 @@ def train(
     failure_filter: Callable[[dict], bool] | None = None,
     progress: Progress | None = None,
     epoch_log: EpochLog | None = None,
+    ema: bool = True,
 ) -> list[dict]:
-    """Run the masked objective for ``config.epochs`` over one split; returns per-epoch means."""
+    """Run the masked objective for ``config.epochs`` over one split; returns per-epoch means.
+    ``ema=False`` keeps the dynamics target encoder fixed (adaptation: the online encoder
+    carries LoRA adapters the target does not have)."""
     _seed(config.seed)
     text = TextEmbedder()
     trainer = Trainer(model, config, text)
@@ -257,7 +260,8 @@ def train(
             optimizer.zero_grad()
             total.backward()
             optimizer.step()
-            ema_update(model.target_frame_encoder, model.frame_encoder, config.ema_decay)
+            if ema:
+                ema_update(model.target_frame_encoder, model.frame_encoder, config.ema_decay)
             for key, value in {"total": total.detach(), **parts}.items():
                 totals[key] = totals.get(key, 0.0) + float(value)
             if progress:
@@ -346,7 +350,9 @@ def adapt(
     for name, p in model.frame_encoder.named_parameters():
         p.requires_grad_("lora_" in name)
     trainable = [p for p in model.parameters() if p.requires_grad]
-    history = train(model, samples, config, trainable, progress=progress, epoch_log=epoch_log)
+    history = train(
+        model, samples, config, trainable, progress=progress, epoch_log=epoch_log, ema=False
+    )
     _merge_lora(model)
     card = _card(
         "adapt",
@@ -397,7 +403,8 @@ def failure_logits(model: Evaluator, samples: Path, split: str) -> list[dict]:
                 "policy_id": first["policy_id"],
                 "collection_round": first["collection_round"],
                 "anchor_steps": [int(s["anchor_frame"]) for s in run],
-                "chunk_lengths": [int(s["chunk_length"]) for s in run],
+                "block_ends_s": [(s["chunk_end_ns"] - s["episode_start_ns"]) / 1e9 for s in run],
+                "duration_s": (first["episode_end_ns"] - first["episode_start_ns"]) / 1e9,
                 "failure_logits": logits[0].numpy(),
                 "progress": model.progress(z).numpy(),
                 "failure_masks": batch["masks"][:, LOSS_INDEX["failure"]].numpy(),

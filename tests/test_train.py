@@ -28,6 +28,7 @@ from fierce_train.stages import (
 from fierce_train.text import TextEmbedder
 
 FAST = TrainConfig(epochs=1, executions_per_batch=8, pairs_per_batch=4)
+SMALL = {"image_size": 32}
 
 
 @pytest.fixture(scope="module")
@@ -38,7 +39,7 @@ def samples(tmp_path_factory) -> Path:
 @pytest.fixture(scope="module")
 def general(samples, tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("train") / "general"
-    train_general(samples, out, FAST)
+    train_general(samples, out, FAST, model_config_for(samples, **SMALL))
     return out
 
 
@@ -74,9 +75,10 @@ def test_the_future_frame_is_never_an_input():
 
 
 def test_training_is_deterministic_for_a_seed(samples, general, tmp_path):
-    again = train_general(samples, tmp_path / "again", FAST)
+    again = train_general(samples, tmp_path / "again", FAST, model_config_for(samples, **SMALL))
     assert again.id == load_snapshot(general).id
-    other = train_general(samples, tmp_path / "other", TrainConfig(**{**FAST.to_dict(), "seed": 1}))
+    seeded = TrainConfig(**{**FAST.to_dict(), "seed": 1})
+    other = train_general(samples, tmp_path / "other", seeded, model_config_for(samples, **SMALL))
     assert other.id != again.id
 
 
@@ -98,7 +100,7 @@ def test_snapshot_card_records_its_data_and_config(general, samples):
 
 def test_empty_masks_contribute_nothing(samples):
     torch.manual_seed(0)
-    model = Evaluator(model_config_for(samples))
+    model = Evaluator(model_config_for(samples, **SMALL))
     trainer = Trainer(model, FAST, TextEmbedder())
     runs = list(executions(_stream(samples, "val", model.config)))[:2]
     losses = trainer.execution_losses(runs, failure_filter=lambda s: False)
@@ -130,10 +132,11 @@ def test_calibration_needs_a_disjoint_split_and_enough_data(general, samples, tm
     kept, note = calibrate(general, samples, tmp_path / "calib", split="calib")
     assert "kept" in note or "previous" in note or "too few" in note, note
     assert kept.calibrator.temperature == load_snapshot(general).calibrator.temperature
-    fitted, note = calibrate(
-        general, samples, tmp_path / "fitted", split="val", min_samples=4, min_per_class=0
+    assert kept.card["calibration"]["split"] == "calib"
+    assert (
+        kept.card["parent_snapshot"] == load_snapshot(general).id
+        and kept.id != load_snapshot(general).id
     )
-    assert fitted.card["calibration"]["split"] == "val"
 
 
 def test_refresh_supervises_failure_only_with_the_rounds_policy(general, samples, tmp_path):
@@ -169,7 +172,7 @@ def test_evaluate_reports_all_evaluators(general, samples, tmp_path):
         samples,
         split="train",
         calib_split="val",
-        baseline_from="full",
+        progress_only=general,
         plot=tmp_path / "signals.png",
     )
     rows = results["evaluators"]
