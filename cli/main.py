@@ -725,6 +725,13 @@ def export_lerobot_command(
             "lerobot (its add_frame with the streaming encoder) or lerobot-png (its default)."
         ),
     ] = "direct",
+    labels: Annotated[
+        Path | None,
+        typer.Option(
+            help="Sample directory of fierce label: progress targets and loss masks "
+            "travel as extra features."
+        ),
+    ] = None,
 ) -> None:
     """Write a LeRobot v3.0 dataset that lerobot loads offline: cameras as videos,
     observation.state, action (canonical command), tasks, FIERCE columns as extra features."""
@@ -741,6 +748,7 @@ def export_lerobot_command(
                 video_codec=video_codec,
                 writer=writer,
                 progress=lambda d, t: bars("export", d, t),
+                labels=labels,
             )
         except ExportError as err:
             err_console.print(f"[red]error:[/red] {err}")

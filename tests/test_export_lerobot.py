@@ -222,3 +222,42 @@ def test_files_roll_over_between_episodes_and_load_the_same(exported, tmp_path):
             * 255
             < 4.0
         )
+
+
+def test_labels_travel_as_extra_features(exported, tmp_path):
+    """With the label stage's samples, every frame carries its decision window's progress
+    target and loss masks, equal to the sample shards; frames without a window have none."""
+    from fierce_data.samples import label_dataset
+
+    dataset, _, _ = exported
+    samples = tmp_path / "samples"
+    label_dataset(dataset, samples)
+    out = tmp_path / "lerobot"
+    export_lerobot(dataset, out, labels=samples)
+    loaded = _load(out)
+    assert {"fierce.progress_target", "fierce.mask_failure", "fierce.outcome"} <= set(
+        loaded.features
+    )
+    windows = pl.read_parquet(samples / "*" / "samples-*.parquet").filter(
+        pl.col("sample_kind") == "window"
+    )
+    provenance = pl.read_parquet(out / "meta" / "fierce_episodes.parquet")
+    parent_of = dict(provenance.select("episode_index", "parent_id").iter_rows())
+    outcome_of = dict(provenance.select("episode_index", "outcome").iter_rows())
+    labelled = {(r["parent_id"], r["anchor_step"]): r for r in windows.iter_rows(named=True)}
+    seen = 0
+    for row in loaded.hf_dataset.with_format(None):
+        episode = int(row["episode_index"])
+        key = (parent_of[episode], int(np.atleast_1d(row["fierce.step"])[0]))
+        mask = bool(np.atleast_1d(row["fierce.mask_dynamics"])[0])
+        expected_outcome = -1 if outcome_of[episode] is None else outcome_of[episode]
+        assert int(np.atleast_1d(row["fierce.outcome"])[0]) == expected_outcome
+        if key in labelled:
+            seen += 1
+            assert mask == bool(labelled[key]["mask_dynamics"])
+            target = labelled[key]["progress_target"]
+            got = float(np.atleast_1d(row["fierce.progress_target"])[0])
+            assert got == pytest.approx(-1.0 if target is None else target)
+        else:
+            assert not mask
+    assert seen > 20

@@ -9,7 +9,10 @@ exported; both are listed in
 ``meta/fierce_export.json``, never dropped silently. Per-episode provenance (parent_id, split,
 outcome, termination) goes to ``meta/fierce_episodes.parquet``; per-frame FIERCE columns
 travel as extra features (``fierce.step``, ``fierce.decision``, ``fierce.chunk_length``,
-``fierce.remaining_steps`` when T_max is known for all episodes).
+``fierce.outcome`` (-1 unknown), ``fierce.remaining_steps`` when T_max is known for all
+episodes). Given the sample directory of ``fierce label`` (``labels=``), each frame also gets
+its decision window's labels: ``fierce.progress_target`` (-1 unknown), ``fierce.mask_<loss>``
+for the five losses and ``fierce.failure_weight`` (frames without a window: masks false).
 
 Writers (``writer=``):
 
@@ -37,6 +40,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from ..labels import LOSSES
 from ..schema import SPLITS
 from ..shards import episode_steps
 
@@ -93,8 +97,73 @@ def _episode_rows(dataset: Path, split: str | None) -> list[dict]:
     )
 
 
+def _label_features(with_labels: bool) -> dict:
+    if not with_labels:
+        return {}
+    scalar = {"shape": (1,), "names": None}
+    return {
+        "fierce.progress_target": {"dtype": "float32", **scalar},
+        **{f"fierce.mask_{loss}": {"dtype": "bool", **scalar} for loss in LOSSES},
+        "fierce.failure_weight": {"dtype": "float32", **scalar},
+    }
+
+
+def _window_labels(samples: Path) -> dict[str, dict[int, dict]]:
+    """parent_id -> anchor step -> the labels of its decision window (first view)."""
+    import polars as pl
+
+    frame = (
+        pl.scan_parquet(samples / "*" / "samples-*.parquet")
+        .filter(pl.col("sample_kind") == "window")
+        .select(
+            "parent_id",
+            "anchor_step",
+            "view",
+            "progress_target",
+            "failure_weight",
+            *[f"mask_{loss}" for loss in LOSSES],
+        )
+        .sort("parent_id", "anchor_step", "view")
+        .unique(["parent_id", "anchor_step"], keep="first", maintain_order=True)
+        .collect()
+    )
+    found: dict[str, dict[int, dict]] = {}
+    for row in frame.iter_rows(named=True):
+        found.setdefault(row["parent_id"], {})[row["anchor_step"]] = row
+    return found
+
+
+def _label_values(rows: dict[int, dict], steps: np.ndarray) -> dict[str, np.ndarray]:
+    picked = [rows.get(int(step)) for step in steps]
+    values = {
+        "fierce.progress_target": np.array(
+            [
+                -1.0 if r is None or r["progress_target"] is None else r["progress_target"]
+                for r in picked
+            ],
+            dtype=np.float32,
+        ),
+        "fierce.failure_weight": np.array(
+            [
+                0.0 if r is None or r["failure_weight"] is None else r["failure_weight"]
+                for r in picked
+            ],
+            dtype=np.float32,
+        ),
+    }
+    for loss in LOSSES:
+        values[f"fierce.mask_{loss}"] = np.array(
+            [r is not None and bool(r[f"mask_{loss}"]) for r in picked], dtype=bool
+        )
+    return values
+
+
 def _features(
-    first: dict, image_shape: tuple[int, int, int], views: list[str], with_remaining: bool
+    first: dict,
+    image_shape: tuple[int, int, int],
+    views: list[str],
+    with_remaining: bool,
+    with_labels: bool = False,
 ) -> dict:
     features = {
         f"observation.images.{view}": {
@@ -117,9 +186,10 @@ def _features(
     features["fierce.step"] = {"dtype": "int64", "shape": (1,), "names": None}
     features["fierce.decision"] = {"dtype": "bool", "shape": (1,), "names": None}
     features["fierce.chunk_length"] = {"dtype": "int64", "shape": (1,), "names": None}
+    features["fierce.outcome"] = {"dtype": "int64", "shape": (1,), "names": None}
     if with_remaining:
         features["fierce.remaining_steps"] = {"dtype": "int64", "shape": (1,), "names": None}
-    return features
+    return {**features, **_label_features(with_labels)}
 
 
 def _on_grid(
@@ -129,6 +199,7 @@ def _on_grid(
     fps: float,
     with_remaining: bool,
     report: ExportReport,
+    labels: dict[str, dict[int, dict]] | None = None,
 ) -> Iterator[EpisodeFrames]:
     """Every exportable episode put on the grid; the others are recorded in the report."""
     wanted = {r["parent_id"]: r for r in episodes}
@@ -169,10 +240,16 @@ def _on_grid(
                 .to_numpy()[index]
                 .astype(np.int64),
             }
+            outcome = wanted[parent]["outcome"]
+            values["fierce.outcome"] = np.full(
+                len(index), -1 if outcome is None else outcome, dtype=np.int64
+            )
             if with_remaining:
                 values["fierce.remaining_steps"] = (
                     steps["remaining_steps"].to_numpy()[index].astype(np.int64)
                 )
+            if labels is not None:
+                values.update(_label_values(labels.get(parent, {}), values["fierce.step"]))
             encoded = {view: [steps[f"camera_{view}"][i] for i in index.tolist()] for view in views}
             blind = [view for view in views if any(frame is None for frame in encoded[view])]
             if blind:
@@ -438,8 +515,10 @@ def export_lerobot(
     writer: str = "direct",
     progress: Callable[[int, int], None] | None = None,
     file_size_in_mb: tuple[float, float] | None = None,
+    labels: Path | None = None,
 ) -> ExportReport:
-    """Write ``out`` (which must not exist) from the restored dataset ``dataset``;
+    """Write ``out`` (which must not exist) from the restored dataset ``dataset`` (and the
+    labels of its sample directory ``labels``, when given);
     ``video_codec`` is an FFmpeg encoder name (lerobot's default: libsvtav1);
     ``file_size_in_mb`` (data, video) overrides lerobot's file rollover sizes (100, 200 MB)."""
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
@@ -480,10 +559,14 @@ def export_lerobot(
     encoder = RGBEncoderConfig(vcodec=video_codec) if video_codec else None
     report = ExportReport(str(out), fps, writer)
     sink, provenance = None, []
-    for n, episode in enumerate(_on_grid(dataset, episodes, views, fps, with_remaining, report)):
+    window_labels = _window_labels(labels) if labels is not None else None
+    grid = _on_grid(dataset, episodes, views, fps, with_remaining, report, window_labels)
+    for n, episode in enumerate(grid):
         if sink is None:
             image_shape = episode.images[views[0]][0].shape if views else (0, 0, 3)
-            features = _features(first, tuple(image_shape), views, with_remaining)
+            features = _features(
+                first, tuple(image_shape), views, with_remaining, labels is not None
+            )
             args = (out, f"fierce/{first['source']}", int(fps), features, first["robot"], encoder)
             sink = (
                 _DirectWriter(*args, *(file_size_in_mb or (None, None)))
