@@ -1,0 +1,120 @@
+"""Ground-truth Robometer-style corpora for the tests, made from restored fierce datasets.
+
+A corpus video is a parent episode's camera frames as the corpus would publish them: cropped
+about the centre, resized, re-timed to the corpus's own frame rate (each corpus frame shows
+the parent frame presented at that time, or a uniform subsample of the episode as robometer's
+LeRobot upload takes it) and re-encoded with H.264. The parent step that every corpus frame
+shows is kept as the truth.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from fractions import Fraction
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+
+from fierce_data.shards import episode_steps, read_manifest
+
+
+@dataclass
+class ParentVideo:
+    parent_id: str
+    split: str
+    task: str
+    view: str
+    frames: list[np.ndarray]  # RGB
+    timestamps_ns: np.ndarray
+
+
+def parent_videos(dataset: Path, view: str) -> dict[str, ParentVideo]:
+    """Every parent's decoded frames of one camera view, by parent id."""
+    manifest = read_manifest(dataset)
+    out: dict[str, ParentVideo] = {}
+    for split in sorted(manifest["counts"]["by_split"]):
+        episodes = pq.read_table(dataset / split / "episodes.parquet").to_pylist()
+        tasks = {e["parent_id"]: e["task"] for e in episodes}
+        for parent_id, steps in episode_steps(dataset, split):
+            frames = [
+                cv2.cvtColor(
+                    cv2.imdecode(np.frombuffer(b, np.uint8), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB
+                )
+                for b in steps[f"camera_{view}"].to_list()
+            ]
+            out[parent_id] = ParentVideo(
+                parent_id, split, tasks[parent_id], view, frames, steps["timestamp_ns"].to_numpy()
+            )
+    return out
+
+
+def center_crop(frame: np.ndarray, keep: float, size: tuple[int, int] | None = None) -> np.ndarray:
+    """The centre of a frame keeping ``keep`` of each side, resized to ``size`` (w, h) or
+    back to the frame's size."""
+    h, w = frame.shape[:2]
+    ch, cw = round(h * keep), round(w * keep)
+    y, x = (h - ch) // 2, (w - cw) // 2
+    return cv2.resize(frame[y : y + ch, x : x + cw], size or (w, h), interpolation=cv2.INTER_AREA)
+
+
+def retime(num_steps: int, parent_hz: float, fps: float) -> np.ndarray:
+    """The parent step shown by each frame of a re-encode at ``fps`` (as presented: the
+    latest step at or before the frame's time)."""
+    count = int(np.floor((num_steps / parent_hz) * fps + 1e-9))
+    times = np.arange(count) / fps
+    return np.minimum(np.floor(times * parent_hz + 1e-9).astype(int), num_steps - 1)
+
+
+def subsample(num_steps: int, frames: int) -> np.ndarray:
+    """Robometer's upload: ``frames`` indices spread uniformly over the episode."""
+    if frames >= num_steps:
+        return np.arange(num_steps)
+    return np.round(np.arange(frames) * (num_steps - 1) / (frames - 1)).astype(int)
+
+
+def corpus_frames(
+    parent: ParentVideo, truth: np.ndarray, keep: float = 0.9, size: tuple[int, int] | None = None
+) -> list[np.ndarray]:
+    return [center_crop(parent.frames[i], keep, size) for i in truth]
+
+
+def encode_mp4(frames: list[np.ndarray], fps: float, path: Path, crf: int = 23) -> Path:
+    """H.264 (yuv420p) MP4 at ``fps``; frame i is presented at i / fps."""
+    import av
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    height, width = frames[0].shape[:2]
+    with av.open(str(path), "w") as container:
+        stream = container.add_stream("libx264", rate=Fraction(fps).limit_denominator(1000))
+        stream.width, stream.height, stream.pix_fmt = width, height, "yuv420p"
+        stream.options = {"crf": str(crf)}
+        for frame in frames:
+            for packet in stream.encode(av.VideoFrame.from_ndarray(frame, format="rgb24")):
+                container.mux(packet)
+        for packet in stream.encode():
+            container.mux(packet)
+    return path
+
+
+def write_metadata(path: Path, rows: list[dict]) -> Path:
+    """An RBM-1M metadata table; every column as given (strings stay strings)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    columns = sorted({k for r in rows for k in r})
+    pq.write_table(pa.table({c: [r.get(c) for r in rows] for c in columns}), path)
+    return path
+
+
+@pytest.fixture(scope="session")
+def restored_sample(tmp_path_factory) -> Path:
+    """The bundled MetaWorld sample restored once for the Robometer and matching tests."""
+    from fierce_data.demo import SAMPLE, SAMPLE_CONFIG
+    from fierce_data.restore import restore
+    from fierce_data.source_config import load_config
+
+    out = tmp_path_factory.mktemp("robometer-sample") / "dataset"
+    restore([SAMPLE], load_config(SAMPLE_CONFIG), out, workers=2)
+    return out
