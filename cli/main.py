@@ -437,9 +437,23 @@ def label_command(
         ),
     ] = [],  # noqa: B006
     seed: Annotated[int, typer.Option(help="Seed of the pair and rewind choices.")] = 0,
+    robometer: Annotated[
+        Path | None,
+        typer.Option(
+            help="A Robometer corpus (RBM-1M metadata + MP4s, or its LeRobot export): its "
+            "videos are matched to DIR's parents and labelled with them.",
+            exists=True,
+        ),
+    ] = None,
+    source_map: Annotated[
+        list[str],
+        typer.Option(help="DATA_SOURCE=SOURCE: the corpus data_source whose parents are SOURCE."),
+    ] = [],  # noqa: B006
 ) -> None:
     """Cut labelled samples (windows, targets, per-loss masks with reasons) and preference
-    pairs from a restored dataset; audit findings in DIR/audit mask what they affect."""
+    pairs from a restored dataset; audit findings in DIR/audit mask what they affect. With
+    --robometer, action-free corpus videos join their matched parents (or, unmatched,
+    supervise progress and preference only); every match decision is in OUT/matches.parquet."""
     from fierce_data.labels import LabelConfig
     from fierce_data.samples import label_dataset
 
@@ -468,11 +482,56 @@ def label_command(
     except FileNotFoundError as err:
         err_console.print(f"[red]error:[/red] {err}")
         raise typer.Exit(EXIT_USAGE) from None
+    mapping = _parse_pairs(source_map, "--source-map")
     with _progress() as progress:
         bars = _Bars(progress)
-        report = label_dataset(dataset, out, config, progress=bars)
+        corpus = None
+        if robometer is not None:
+            corpus = _match_corpus(robometer, dataset, mapping, bars)
+        report = label_dataset(dataset, out, config, corpus=corpus, progress=bars)
+    if corpus is not None:
+        _print_matches(corpus)
     _print_label_report(report)
     _print_masks(out)
+
+
+def _match_corpus(corpus: Path, dataset: Path, mapping: dict[str, str], bars):
+    from fierce_data.corpus_labels import match_for_labels
+    from fierce_data.sources.robometer import RobometerError
+
+    try:
+        return match_for_labels(
+            corpus, dataset, mapping, progress=lambda done, total: bars("match", done, total)
+        )
+    except RobometerError as err:
+        err_console.print(f"[red]error:[/red] {err}")
+        raise typer.Exit(EXIT_USAGE) from None
+
+
+def _print_matches(corpus) -> None:
+    summary = corpus.summary()
+    matching = summary["matching"]
+    table = Table(title=f"parent matches of {summary['corpus']}", show_header=False)
+    table.add_row("trajectories", str(matching["trajectories"]))
+    table.add_row("accepted", f"{matching['accepted']} ({matching['match_rate']:.1%})")
+    for name in ("confidence_accepted", "confidence_best_candidate"):
+        q = matching[name]
+        if q:
+            table.add_row(
+                name.replace("_", " "),
+                " / ".join(f"{q[k]:.2f}" for k in q) + "  (min/p10/p50/p90/max)",
+            )
+    for reason, count in matching["reasons"].items():
+        table.add_row(f"  {reason}", str(count))
+    if matching["unmapped_data_sources"]:
+        table.add_row("unmapped data sources", ", ".join(matching["unmapped_data_sources"]))
+    for n in summary["normalizations"]:
+        table.add_row(f"normalized {n['field']}", f"{n['raw']!r} -> {n['value']!r} x{n['count']}")
+    if summary["errors"]:
+        table.add_row(
+            "[yellow]unreadable[/yellow]", f"{len(summary['errors'])} (listed in the manifest)"
+        )
+    out_console.print(table)
 
 
 def _print_label_report(report) -> None:

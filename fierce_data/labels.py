@@ -56,6 +56,7 @@ REASONS = {
     "policy_round_mismatch": "episode policy / round differ from the source's reference policy",
     "no_policy_recorded": "no policy_id / collection round recorded",
     "no_same_state_branches": "no clearly ordered same-state branch pair at this step",
+    "counted_on_parent": "a matched corpus video: the parent's own views carry its outcome",
 }
 
 

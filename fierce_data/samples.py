@@ -21,6 +21,7 @@ Layout of a sample directory::
     manifest.json                 written last: label config, dataset it was built from, counts
     <split>/samples-NNNNN.parquet
     preferences.parquet
+    matches.parquet               with a corpus: every match decision (fierce_data.matching)
 """
 
 from __future__ import annotations
@@ -28,9 +29,10 @@ from __future__ import annotations
 import json
 import random
 from collections import defaultdict
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import polars as pl
@@ -49,6 +51,7 @@ from .labels import (
     progress_targets,
     reference_policies,
 )
+from .matching import match_table
 from .ranking import ranking_pairs
 from .schema import SCHEMA_VERSION, SPLITS, camera_column
 from .shards import (
@@ -64,6 +67,10 @@ from .shards import (
 from .split import normalize_task
 
 Progress = Callable[[str, int, int], None]
+MATCHES = "matches.parquet"  # the parent-match record of a labelled corpus
+
+if TYPE_CHECKING:
+    from .corpus_labels import MatchedCorpus
 SAMPLE_KINDS = ("window", "trajectory", "rewound", "reversed", "instruction_mismatch")
 DERIVED_KINDS = ("rewound", "reversed", "instruction_mismatch")
 PREFERENCE_FRAMES = 8
@@ -226,7 +233,7 @@ def plan_pairs(infos: list[TrajectoryInfo], config: LabelConfig) -> PairPlan:
 
     for (split, _source, _task, view), members in sorted(groups.items()):
         members = sorted(members, key=lambda i: i.trajectory_id)
-        good = [i for i in members if i.quality == "successful" and i.partial_success is None]
+        good = [i for i in members if i.quality == "successful" and _complete(i.partial_success)]
         for info in good:
             kinds = plan.derived.setdefault(info.trajectory_id, {})
             others = [t for t in tasks_by_split[split] if normalize_task(t) != _task]
@@ -255,6 +262,11 @@ def plan_pairs(infos: list[TrajectoryInfo], config: LabelConfig) -> PairPlan:
     return plan
 
 
+def _complete(partial_success: float | None) -> bool:
+    """A successful trajectory without a partial-success value below 1."""
+    return partial_success is None or abs(partial_success - 1.0) <= 1e-6
+
+
 def _derived_order(n: int, kind: str, rng: random.Random) -> list[int]:
     """Frame indices of a derived video of an n-frame trajectory: rewound goes forward to a
     point in its second half and back to a point in its first half (Robometer's start <
@@ -279,6 +291,12 @@ def _spread(order: list[int], count: int) -> list[int]:
         inner = sorted(picks - {0, len(order) - 1}, key=lambda i: (abs(i - turn), i))
         picks = (picks - {inner[0]}) | {turn}
     return [order[i] for i in sorted(picks)]
+
+
+def _frame_of_step(traj: Trajectory, step: int) -> bytes | None:
+    """The trajectory's first frame that shows parent step ``step`` (steps never decrease)."""
+    i = int(np.searchsorted(traj.steps, step))
+    return traj.frames[i] if i < len(traj.steps) and traj.steps[i] == step else None
 
 
 def _frame_at(frames: list[bytes | None], index: int) -> tuple[int, bytes | None]:
@@ -435,13 +453,17 @@ class SampleBuilder:
             future = self._future_step(traj, step, horizon)
             frame = None
             if future is not None and steps["valid"][future]:
-                frame = steps[camera_column(traj.view)][future]
+                frame = _frame_of_step(traj, future)
             if frame is None:
                 self._mask(row, "dynamics", "no_future_frame")
             else:
                 row["future_step"], row["future_frame"] = future, frame
         reason = failure_reason(ep, self.reference)
-        if reason:
+        if traj.trajectory_id != traj.parent_id:
+            # a matched corpus video: the parent's own views carry its outcome and branches
+            for loss in ("failure", "ranking"):
+                self._mask(row, loss, "counted_on_parent")
+        elif reason:
             self._mask(row, "failure", reason)
         else:
             row["failure_target"] = float(1 - ep["outcome"])
@@ -516,29 +538,28 @@ def _ranking_index(dataset: Path, confidence: float) -> tuple[dict, list[dict]]:
     return dict(index), skipped
 
 
-def episode_trajectories(dataset: Path, split: str, episodes: dict[str, dict]):
-    """One :class:`Trajectory` per camera view of every restored episode of a split."""
-    for parent_id, steps in episode_steps(dataset, split):
-        steps = steps.sort("step")
-        ep = episodes[parent_id]
-        quality = {1: "successful", 0: "failure"}.get(ep["outcome"])
-        index = np.arange(len(steps))
-        for view in ep["camera_views"]:
-            yield Trajectory(
-                trajectory_id=parent_id,
-                parent_id=parent_id,
-                split=split,
-                source=ep["source"],
-                task=ep["task"],
-                view=view,
-                frames=steps[camera_column(view)].to_list(),
-                steps=index,
-                timestamps_ns=steps["timestamp_ns"].to_numpy(),
-                quality=quality,
-                episode=ep,
-                step_rows=steps,
-                view_count=len(ep["camera_views"]),
-            )
+def episode_trajectories(episode: dict, split: str, steps: pl.DataFrame) -> list[Trajectory]:
+    """One :class:`Trajectory` per camera view of a restored episode (steps sorted)."""
+    quality = {1: "successful", 0: "failure"}.get(episode["outcome"])
+    index = np.arange(len(steps))
+    return [
+        Trajectory(
+            trajectory_id=episode["parent_id"],
+            parent_id=episode["parent_id"],
+            split=split,
+            source=episode["source"],
+            task=episode["task"],
+            view=view,
+            frames=steps[camera_column(view)].to_list(),
+            steps=index,
+            timestamps_ns=steps["timestamp_ns"].to_numpy(),
+            quality=quality,
+            episode=episode,
+            step_rows=steps,
+            view_count=len(episode["camera_views"]),
+        )
+        for view in episode["camera_views"]
+    ]
 
 
 @dataclass
@@ -566,12 +587,12 @@ def label_dataset(
     dataset: Path,
     out: Path,
     config: LabelConfig | None = None,
-    extra: list[tuple[TrajectoryInfo, Callable[[], Iterator[Trajectory]]]] | None = None,
+    corpus: MatchedCorpus | None = None,
     progress: Progress | None = None,
 ) -> LabelReport:
-    """Write the sample shards of a restored (and audited) dataset. ``extra`` adds
-    trajectories from elsewhere (action-free videos matched to parents), each as its info
-    and a loader of its views."""
+    """Write the sample shards of a restored (and audited) dataset. ``corpus`` adds the
+    action-free videos of a matched corpus (:func:`fierce_data.corpus_labels.match_for_labels`):
+    a matched video is labelled right after its parent, with the parent's steps."""
     config = config or LabelConfig()
     dataset_manifest = read_manifest(dataset)
     episodes = read_episodes(dataset)
@@ -589,40 +610,50 @@ def label_dataset(
         )
         for ep in episodes.values()
     ]
-    extra = extra or []
-    plan = plan_pairs(infos + [info for info, _ in extra], config)
+    videos = corpus.videos if corpus is not None else []
+    plan = plan_pairs(infos + [v.info for v in videos], config)
     builder = SampleBuilder(config, AuditMasks.load(dataset), reference, ranking, plan)
 
     written: list[ShardInfo] = []
     counts: dict[str, int] = {}
-    total, done = len(infos) + len(extra), 0
-    extra_by_split: dict[str, list] = defaultdict(list)
-    for info, load in extra:
-        extra_by_split[info.split].append(load)
+    total, done = len(infos) + len(videos), 0
+    attached: dict[str, list] = defaultdict(list)  # parent id -> its matched videos
+    unattached: dict[str, list] = defaultdict(list)  # split -> videos without a parent
+    for video in videos:
+        if video.matched_parent is not None:
+            attached[video.matched_parent].append(video)
+        else:
+            unattached[video.info.split].append(video)
     for split in SPLITS:
         writer = ShardWriter(out, split, SAMPLE_SCHEMA, stem="samples", table="sample")
         count = 0
 
-        def sources(split=split):
-            yield from ((t,) for t in episode_trajectories(dataset, split, episodes))
-            for load in extra_by_split[split]:
-                yield tuple(load())
+        def trajectories(split=split):
+            for parent_id, steps in episode_steps(dataset, split):
+                steps = steps.sort("step")
+                yield from episode_trajectories(episodes[parent_id], split, steps)
+                for video in attached.get(parent_id, ()):
+                    yield video.load(episodes[parent_id], steps)
+            for video in unattached[split]:
+                yield video.load()
 
         last = None
-        for views in sources():
-            for traj in views:
-                rows = builder.samples(traj)
-                if rows:
-                    writer.write(pa.Table.from_pylist(rows, schema=SAMPLE_SCHEMA))
-                    count += len(rows)
-                if traj.trajectory_id != last:
-                    last, done = traj.trajectory_id, done + 1
-                    if progress:
-                        progress("label", done, total)
+        for traj in trajectories():
+            rows = builder.samples(traj)
+            if rows:
+                writer.write(pa.Table.from_pylist(rows, schema=SAMPLE_SCHEMA))
+                count += len(rows)
+            if traj.trajectory_id != last:
+                last, done = traj.trajectory_id, done + 1
+                if progress:
+                    progress("label", done, total)
         shards = writer.close()
         if count:
             counts[split] = count
             written += shards
+    if corpus is not None:
+        write_table_atomic(out / MATCHES, match_table(corpus.records))
+        written.append(table_info(out, out / MATCHES, "parent_matches", "all", len(corpus.records)))
     pairs = pa.Table.from_pylist(
         sorted(plan.pairs, key=lambda p: p["pair_id"]), schema=PREFERENCE_SCHEMA
     )
@@ -653,6 +684,7 @@ def label_dataset(
             "config": config.to_json(),
             "reference_policy": report.reference_policy,
             "counts": {"samples": counts, "preference_pairs": pairs.num_rows, **by_kind},
+            "corpus": corpus.summary() if corpus is not None else None,
             "files": [s.__dict__ for s in written],
         },
     )

@@ -108,6 +108,50 @@ def write_metadata(path: Path, rows: list[dict]) -> Path:
     return path
 
 
+def ground_truth_corpus(root, parents, variants, parent_hz, data_source):
+    """An RBM-1M corpus of every parent in every variant; returns (root, truth) with truth
+    trajectory id -> (parent id, parent step per frame)."""
+    rows, truth = [], {}
+    for name, fps, frames, keep, size in variants:
+        for number, parent in enumerate(parents):
+            n = len(parent.frames)
+            shown = retime(n, parent_hz, fps) if frames == "retime" else subsample(n, frames)
+            trajectory_id = f"{name}-{number:02d}"
+            video = f"videos/{trajectory_id}.mp4"
+            encode_mp4(corpus_frames(parent, shown, keep, size), fps, root / "train" / video)
+            truth[trajectory_id] = (parent.parent_id, shown)
+            rows.append(
+                {
+                    "id": trajectory_id,
+                    "task": parent.task,
+                    "data_source": data_source,
+                    "quality_label": "successful",
+                    "partial_success": "1.0",
+                    "is_robot": "true",
+                    "file_name": video,
+                }
+            )
+    write_metadata(root / "train" / "metadata.parquet", rows)
+    return root, truth
+
+
+def match_accuracy(records, truth) -> dict:
+    """Parent accuracy over all trajectories, and frame accuracy (exact step, mean |step
+    error|) over the accepted ones."""
+    right, exact, errors = 0, [], []
+    for record in records:
+        parent_id, shown = truth[record.trajectory_id]
+        if record.accepted and record.parent_id == parent_id:
+            right += 1
+            exact.append(float(np.mean(record.frame_steps == shown)))
+            errors.append(float(np.mean(np.abs(record.frame_steps - shown))))
+    return {
+        "parent_accuracy": right / len(records),
+        "frame_exact": float(np.mean(exact)) if exact else 0.0,
+        "mean_step_error": float(np.mean(errors)) if errors else float("inf"),
+    }
+
+
 @pytest.fixture(scope="session")
 def restored_sample(tmp_path_factory) -> Path:
     """The bundled MetaWorld sample restored once for the Robometer and matching tests."""

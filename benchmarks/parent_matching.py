@@ -1,0 +1,139 @@
+"""Parent matching on ground truth: accuracy, confidences, and speed.
+
+    python benchmarks/parent_matching.py [--variants all]
+
+The bundled MetaWorld sample (30 parents, 128 px) and the Bridge fixture (25 parents, 64 px,
+four views) are restored into a temporary directory; every parent's camera frames become a
+corpus video the way an RBM-1M corpus publishes them (centre crop, resize, re-timed to the
+corpus fps or uniformly subsampled, H.264 at CRF 23) and are matched back through the
+Robometer reader against an index of all parents. Reported per variant: parent accuracy
+(accepted and right), the fraction of frames mapped to exactly the step they show, the mean
+|step error|, the confidence of the true parent and of the best other parent, and the same
+with the true parent left out of the index (all must be rejected). Speed: trajectories per
+second of matching (decode + fingerprint + search + alignment) against the floor of decoding
+the same videos and nothing else, in the same run; and index build in parent frames per
+second.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from fierce_data.demo import SAMPLE, SAMPLE_CONFIG  # noqa: E402
+from fierce_data.matching import ParentIndex, match_corpus, match_frames  # noqa: E402
+from fierce_data.restore import restore  # noqa: E402
+from fierce_data.source_config import load_config  # noqa: E402
+from fierce_data.sources.robometer import open_robometer  # noqa: E402
+from tests.robometer_corpus import ground_truth_corpus, match_accuracy, parent_videos  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+BRIDGE = ROOT.parent / "shared" / "fixtures" / "rlds" / "bridge_dataset" / "1.0.0"
+BRIDGE_CONFIG = ROOT / "manifests" / "sources" / "oxe" / "bridge.yaml"
+
+CASES = {
+    # name: (dataset, view, parent Hz, source, variants (name, fps, frames, keep, size))
+    "sample": (
+        "sample",
+        "corner",
+        10.0,
+        "metaworld_peg_insert_side",
+        [
+            ("retimed-15fps-crop90", 15.0, "retime", 0.90, None),
+            ("retimed-30fps-crop95", 30.0, "retime", 0.95, None),
+            ("subsampled-32-crop88-112px", 10.0, 32, 0.88, (112, 112)),
+            ("subsampled-16-crop92-96px", 8.0, 16, 0.92, (96, 96)),
+        ],
+    ),
+    "bridge": (
+        "bridge",
+        "image_0",
+        5.0,
+        "bridge",
+        [
+            ("retimed-15fps-crop90", 15.0, "retime", 0.90, None),
+            ("subsampled-8-crop92", 5.0, 8, 0.92, None),
+        ],
+    ),
+}
+
+
+def quantiles(values) -> str:
+    if not values:
+        return "-"
+    q = np.quantile(np.asarray(values, float), [0.0, 0.5, 1.0])
+    return f"{q[0]:.2f} / {q[1]:.2f} / {q[2]:.2f}"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--cases", default="sample,bridge")
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        datasets = {}
+        if "sample" in args.cases:
+            datasets["sample"] = tmp / "sample"
+            restore([SAMPLE], load_config(SAMPLE_CONFIG), datasets["sample"], workers=1)
+        if "bridge" in args.cases:
+            datasets["bridge"] = tmp / "bridge"
+            restore([BRIDGE], load_config(BRIDGE_CONFIG), datasets["bridge"], workers=1)
+        print(
+            "| corpus | variant | videos | parent accuracy | exact frames | mean step error "
+            "| confidence true (min/med/max) | best other | rejected w/o parent | match traj/s "
+            "| decode-only traj/s | ratio |"
+        )
+        print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+        for case in args.cases.split(","):
+            dataset_name, view, hz, source, variants = CASES[case]
+            dataset = datasets[dataset_name]
+            start = time.perf_counter()
+            index = ParentIndex.build([dataset])
+            build = time.perf_counter() - start
+            frames = len(index.steps)
+            print(f"<!-- {case}: index of {frames} parent frames in {build:.1f} s -->")
+            parents = [v for _, v in sorted(parent_videos(dataset, view).items())]
+            for variant in variants:
+                root, truth = ground_truth_corpus(
+                    tmp / case / variant[0], parents, [variant], hz, "corpus"
+                )
+                corpus = open_robometer(root)
+                start = time.perf_counter()
+                decoded = [corpus.frames(t) for t in corpus.trajectories]
+                decode = time.perf_counter() - start
+                start = time.perf_counter()
+                records, _ = match_corpus(corpus, index, {"corpus": source})
+                match = time.perf_counter() - start
+                accuracy = match_accuracy(records, truth)
+                rejected = 0
+                for trajectory, (video, times) in zip(corpus.trajectories, decoded, strict=True):
+                    alone = match_frames(
+                        trajectory.id,
+                        video,
+                        times,
+                        index.drop([truth[trajectory.id][0]]),
+                        data_source="corpus",
+                        task=trajectory.task,
+                        source_map={"corpus": source},
+                    )
+                    rejected += not alone.accepted
+                n = len(records)
+                print(
+                    f"| {case} | {variant[0]} | {n} | {accuracy['parent_accuracy']:.3f} "
+                    f"| {accuracy['frame_exact']:.3f} | {accuracy['mean_step_error']:.3f} "
+                    f"| {quantiles([r.confidence for r in records])} "
+                    f"| {quantiles([r.runner_up_confidence or 0 for r in records])} "
+                    f"| {rejected}/{n} | {n / match:.1f} | {n / decode:.1f} "
+                    f"| {decode / match:.2f} |"
+                )
+
+
+if __name__ == "__main__":
+    main()

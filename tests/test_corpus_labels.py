@@ -1,0 +1,249 @@
+"""Robometer videos in the label stage: a corpus made from the bundled sample's own parents
+(so the parent and the step of every frame are known), plus videos that have no parent here,
+labelled together with the sample."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import polars as pl
+import pytest
+
+from fierce_data.audit import audit_dataset
+from fierce_data.audit_report import write_report
+from fierce_data.corpus_labels import CORPUS_VIEW, ID_PREFIX, match_for_labels
+from fierce_data.demo import SAMPLE, SAMPLE_CONFIG
+from fierce_data.labels import ACTION_LOSSES
+from fierce_data.restore import restore
+from fierce_data.samples import MATCHES, label_dataset
+from fierce_data.source_config import load_config
+
+from .robometer_corpus import corpus_frames, encode_mp4, parent_videos, retime, write_metadata
+
+SOURCE = "metaworld_peg_insert_side"
+FPS = 15.0
+MATCHED = 6  # the first parents get a corpus video each
+# (quality_label, partial_success) of the matched videos, as RBM-1M spells them
+LABELS = [("success", "1.0"), ("successful", "1"), ("failure", "0"), ("suboptimal", "0.4")] + [
+    ("successful", "1.0")
+] * 2
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("corpus-labels") / "dataset"
+    restore(
+        [SAMPLE], load_config(SAMPLE_CONFIG), out, workers=2, branches=[SAMPLE / "branches.parquet"]
+    )
+    write_report(out, audit_dataset(out))
+    return out
+
+
+@pytest.fixture(scope="module")
+def corpus(dataset, tmp_path_factory):
+    """Matched videos of the first parents, a mirrored video (no parent looks like it) and a
+    video of a data source mapped to a source that is not in the dataset."""
+    root = tmp_path_factory.mktemp("corpus-labels") / "rbm"
+    videos = parent_videos(dataset, "corner")
+    parents = [videos[k] for k in sorted(videos) if len(videos[k].frames) >= 40]  # whole rollouts
+    rows, truth = [], {}
+    for number, parent in enumerate(parents[:MATCHED]):
+        shown = retime(len(parent.frames), 10.0, FPS)
+        frames = corpus_frames(parent, shown, keep=0.9)
+        name = f"videos/m{number}.mp4"
+        encode_mp4(frames, FPS, root / name)
+        quality, partial = LABELS[number]
+        rows.append(
+            dict(
+                id=f"m{number}",
+                task=parent.task,
+                data_source="mw",
+                file_name=name,
+                quality_label=quality,
+                partial_success=partial,
+                is_robot="true",
+            )
+        )
+        truth[f"m{number}"] = (parent.parent_id, shown, frames)
+    mirrored = [f[:, ::-1].copy() for f in corpus_frames(parents[-1], np.arange(40), keep=0.9)]
+    encode_mp4(mirrored, FPS, root / "videos/mirrored.mp4")
+    rows.append(
+        dict(
+            id="mirrored",
+            task=parents[-1].task,
+            data_source="mw",
+            file_name="videos/mirrored.mp4",
+            quality_label="successful",
+            partial_success="1.0",
+            is_robot="true",
+        )
+    )
+    encode_mp4(corpus_frames(parents[0], np.arange(30), keep=0.9), FPS, root / "videos/lab.mp4")
+    rows.append(
+        dict(
+            id="elsewhere",
+            task="stack the cups",
+            data_source="other_lab",
+            file_name="videos/lab.mp4",
+            quality_label="successful",
+            partial_success="1.0",
+            is_robot="true",
+        )
+    )
+    write_metadata(root / "metadata.parquet", rows)
+    return root, truth
+
+
+@pytest.fixture(scope="module")
+def labelled(dataset, corpus, tmp_path_factory):
+    root, _ = corpus
+    matched = match_for_labels(root, dataset, {"mw": SOURCE, "other_lab": "other_lab_robot"})
+    out = tmp_path_factory.mktemp("corpus-labels") / "samples"
+    label_dataset(dataset, out, corpus=matched)
+    samples = pl.read_parquet(out / "*" / "samples-*.parquet")
+    return out, matched, samples
+
+
+def _of(samples: pl.DataFrame, trajectory: str) -> pl.DataFrame:
+    return samples.filter(pl.col("trajectory_id") == ID_PREFIX + trajectory)
+
+
+def test_matched_videos_join_their_parent(labelled, corpus, dataset):
+    out, matched, samples = labelled
+    _, truth = corpus
+    by_id = {r.trajectory_id: r for r in matched.records}
+    episodes = pl.read_parquet(dataset / "*" / "episodes.parquet")
+    for trajectory, (parent_id, shown, _) in truth.items():
+        assert by_id[trajectory].accepted and by_id[trajectory].parent_id == parent_id
+        mine = _of(samples, trajectory)
+        split = episodes.filter(pl.col("parent_id") == parent_id)["split"][0]
+        assert set(mine["parent_id"]) == {parent_id} and set(mine["split"]) == {split}
+        assert set(mine["view"]) == {CORPUS_VIEW} and set(mine["source"]) == {SOURCE}
+        assert (mine["match_confidence"] >= 0.7).all()
+        windows = mine.filter(pl.col("sample_kind") == "window")
+        # every frame at a decision of the parent is an anchor, its step the one it shows
+        decisions = set(
+            samples.filter(
+                (pl.col("trajectory_id") == parent_id) & (pl.col("sample_kind") == "window")
+            )["anchor_step"]
+        )
+        windows = windows.sort("anchor_frame")
+        assert set(windows["anchor_step"]) <= decisions
+        assert len(windows) >= 0.9 * len(shown)
+        error = np.abs(windows["anchor_step"].to_numpy() - shown[windows["anchor_frame"]])
+        assert error.mean() <= 0.3, (trajectory, error)
+
+
+def test_matched_windows_carry_the_parents_chunk_and_their_own_future_frame(labelled, corpus):
+    out, _, samples = labelled
+    parents = samples.filter(
+        (pl.col("sample_kind") == "window") & ~pl.col("trajectory_id").str.starts_with(ID_PREFIX)
+    )
+    chunks = {
+        (r["parent_id"], r["anchor_step"]): r["chunk"]
+        for r in parents.select("parent_id", "anchor_step", "chunk").iter_rows(named=True)
+    }
+    checked = 0
+    for trajectory, (parent_id, shown, frames) in corpus[1].items():
+        windows = _of(samples, trajectory).filter(pl.col("sample_kind") == "window")
+        for row in windows.iter_rows(named=True):
+            if row["chunk"] is not None and (parent_id, row["anchor_step"]) in chunks:
+                assert row["chunk"] == chunks[(parent_id, row["anchor_step"])]
+                checked += 1
+            for loss in ("failure", "ranking"):
+                assert (row[f"mask_{loss}"], row[f"reason_{loss}"]) == (0, "counted_on_parent")
+            if row["mask_dynamics"]:
+                # the future frame is the corpus frame that shows step t+H, not a parent view
+                frame = np.flatnonzero(shown == row["future_step"])[0]
+                decoded = cv2.imdecode(np.frombuffer(row["future_frame"], np.uint8), 1)
+                error = np.abs(decoded[..., ::-1].astype(int) - frames[frame].astype(int)).mean()
+                assert error < 6
+        assert windows["mask_dynamics"].sum() > 0
+    assert checked > 50
+
+
+def test_videos_without_a_parent_supervise_progress_and_preference_only(labelled):
+    out, matched, samples = labelled
+    by_id = {r.trajectory_id: r for r in matched.records}
+    assert by_id["mirrored"].reason in ("below_threshold", "ambiguous_runner_up")
+    assert by_id["elsewhere"].reason == "no_candidate_parent"
+    for trajectory in ("mirrored", "elsewhere"):
+        mine = _of(samples, trajectory)
+        assert set(mine["parent_id"]) == {ID_PREFIX + trajectory}
+        assert mine["anchor_step"].is_null().all() and mine["chunk"].is_null().all()
+        windows = mine.filter(pl.col("sample_kind") == "window")
+        assert len(windows) > 0 and (windows["mask_progress"] == 1).all()
+        for loss in ACTION_LOSSES:
+            assert (windows[f"mask_{loss}"] == 0).all()
+            assert set(windows[f"reason_{loss}"]) == {"parent_unmatched"}
+    assert set(_of(samples, "elsewhere")["source"]) == {"other_lab_robot"}
+
+
+def test_corpus_labels_set_progress_and_preference(labelled):
+    out, _, samples = labelled
+    failed = _of(samples, "m2")  # quality "failure", partial success 0
+    trajectory = failed.filter(pl.col("sample_kind") == "trajectory").row(0, named=True)
+    assert trajectory["progress_target"] == 0.0  # the one known value: its last frame
+    partial = _of(samples, "m3").filter(pl.col("sample_kind") == "window")
+    assert set(partial["reason_progress"].drop_nulls()) == {"partial_success_not_final"}
+    good = _of(samples, "m0").filter(pl.col("sample_kind") == "window").sort("anchor_frame")
+    whole = _of(samples, "m0").filter(pl.col("sample_kind") == "trajectory")
+    frames = whole["window_frames"][0][-1] + 1  # the whole-trajectory sample ends on the last
+    expected = good["anchor_frame"].to_numpy() / (frames - 1)  # first-frame relative
+    assert np.allclose(good["progress_target"].to_numpy(), expected, atol=1e-6)
+    pairs = pl.read_parquet(out / "preferences.parquet")
+    mine = pairs.filter(pl.col("chosen_sample_id").str.starts_with(ID_PREFIX))
+    assert {"rewound", "reversed"} <= set(mine["pair_kind"])
+    split_of = dict(samples.select("sample_id", "split").iter_rows())
+    for row in pairs.iter_rows(named=True):
+        assert split_of[row["chosen_sample_id"]] == split_of[row["rejected_sample_id"]]
+
+
+def test_no_parent_crosses_splits_and_the_record_is_kept(labelled):
+    out, matched, samples = labelled
+    per_parent = samples.group_by("parent_id").agg(pl.col("split").n_unique().alias("n"))
+    assert (per_parent["n"] == 1).all()
+    table = pl.read_parquet(out / MATCHES)
+    assert table.height == len(matched.records) == MATCHED + 2
+    manifest = json.loads((out / "manifest.json").read_text())
+    summary = manifest["corpus"]["matching"]
+    assert summary["accepted"] == MATCHED and summary["trajectories"] == MATCHED + 2
+    normalized = {(n["field"], n["raw"]) for n in manifest["corpus"]["normalizations"]}
+    assert ("quality_label", "success") in normalized
+
+
+def test_the_cli_labels_with_a_corpus_and_prints_the_matches(dataset, corpus, tmp_path):
+    from typer.testing import CliRunner
+
+    from cli.main import app
+
+    root, _ = corpus
+    out = tmp_path / "samples"
+    result = CliRunner().invoke(
+        app,
+        [
+            "label",
+            str(dataset),
+            "--out",
+            str(out),
+            "--robometer",
+            str(root),
+            "--source-map",
+            f"mw={SOURCE}",
+        ],
+    )
+    assert result.exit_code == 0, result.output
+    assert "parent matches" in result.output and "unmapped data sources" in result.output
+    assert f"{MATCHED} (75.0%)" in result.output  # 6 of 8 accepted
+    assert "parent_unmatched" in result.output  # the mask table's reasons
+    table = pl.read_parquet(out / MATCHES)
+    assert table.filter(pl.col("trajectory_id") == "elsewhere")["source_mapping"][0] == (
+        "unmapped_all_sources"
+    )
+    bad = CliRunner().invoke(
+        app, ["label", str(dataset), "--out", str(tmp_path / "x"), "--robometer", str(tmp_path)]
+    )
+    assert bad.exit_code != 0 and "not a Robometer corpus" in " ".join(bad.output.split())

@@ -1,0 +1,261 @@
+"""Parent matching on ground truth: corpus videos made from real parent frames (the bundled
+MetaWorld sample and the Bridge fixture), cropped, resized, re-timed or subsampled and
+re-encoded with H.264, read back through the Robometer reader, matched against the restored
+datasets. The parent and the step each corpus frame shows are known."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from fierce_data.matching import (
+    REASONS,
+    MatchSettings,
+    ParentIndex,
+    candidates,
+    fingerprints,
+    hamming,
+    match_corpus,
+    match_frames,
+    match_summary,
+    match_table,
+    phash,
+)
+from fierce_data.restore import restore
+from fierce_data.source_config import load_config
+from fierce_data.sources.robometer import open_robometer
+
+from .conftest import FIXTURES, ROOT
+from .robometer_corpus import (
+    ground_truth_corpus,
+    match_accuracy,
+    parent_videos,
+    restored_sample,  # noqa: F401  (the session fixture)
+)
+
+SAMPLE_SOURCE = "metaworld_peg_insert_side"
+BRIDGE = FIXTURES / "rlds" / "bridge_dataset" / "1.0.0"
+# (name, corpus fps, frames: "retime" or a subsample count, centre crop kept, output size)
+SAMPLE_VARIANTS = [
+    ("retimed-15fps-crop90", 15.0, "retime", 0.90, None),
+    ("subsampled-32-crop88-112px", 10.0, 32, 0.88, (112, 112)),
+]
+
+
+@pytest.fixture(scope="module")
+def sample_index(restored_sample):  # noqa: F811
+    return ParentIndex.build([restored_sample])
+
+
+@pytest.fixture(scope="module")
+def sample_parents(restored_sample):  # noqa: F811
+    videos = parent_videos(restored_sample, "corner")
+    return [videos[k] for k in sorted(videos)]
+
+
+@pytest.fixture(scope="module")
+def sample_corpus(tmp_path_factory, sample_parents):
+    root = tmp_path_factory.mktemp("rbm-sample")
+    return ground_truth_corpus(root, sample_parents, SAMPLE_VARIANTS, 10.0, "metaworld_sim")
+
+
+@pytest.fixture(scope="module")
+def sample_matches(sample_corpus, sample_index):
+    root, _ = sample_corpus
+    corpus = open_robometer(root)
+    records, errors = match_corpus(corpus, sample_index, {"metaworld_sim": SAMPLE_SOURCE})
+    assert errors == [] and corpus.errors == []
+    return records
+
+
+def test_sample_videos_find_their_parent_and_frames(sample_matches, sample_corpus, sample_parents):
+    parents = sample_parents
+    _, truth = sample_corpus
+    assert len(sample_matches) == len(truth) == 60
+    for name, *_ in SAMPLE_VARIANTS:
+        mine = [r for r in sample_matches if r.trajectory_id.startswith(name)]
+        accuracy = match_accuracy(mine, truth)
+        assert accuracy["parent_accuracy"] == 1.0, (name, accuracy)
+        assert accuracy["frame_exact"] >= 0.9, (name, accuracy)
+        assert accuracy["mean_step_error"] <= 0.2, (name, accuracy)
+    for record in sample_matches:
+        assert record.reason == "accepted" and record.source == SAMPLE_SOURCE
+        assert record.view == "corner" and record.task_match == "exact"
+        assert record.confidence >= 0.8
+        assert record.runner_up_confidence is not None  # siblings share the scene
+        assert record.confidence - record.runner_up_confidence >= 0.3
+        assert np.all(np.diff(record.frame_steps) >= 0)  # monotonic
+        assert record.frame_confidence.shape == record.frame_steps.shape
+        parent_id, shown = truth[record.trajectory_id]
+        fps = 15.0 if record.trajectory_id.startswith("retimed") else 10.0
+        steps = len(next(p for p in parents if p.parent_id == parent_id).frames)
+        expected = ((steps - 1) / 10.0) / ((len(shown) - 1) / fps)  # parent s per video s
+        assert record.time_ratio == pytest.approx(expected, rel=0.1)
+
+
+def test_a_video_whose_parent_is_absent_is_rejected(sample_corpus, sample_index):
+    root, truth = sample_corpus
+    corpus = open_robometer(root)
+    chosen = [t for t in corpus.trajectories if t.id.endswith(("-00", "-07", "-13", "-21"))]
+    assert len(chosen) == 8
+    for trajectory in chosen:
+        parent_id, _ = truth[trajectory.id]
+        frames, times = corpus.frames(trajectory)
+        index = sample_index.drop([parent_id])
+        assert parent_id not in index.parent_ids
+        record = match_frames(
+            trajectory.id,
+            frames,
+            times,
+            index,
+            data_source="metaworld_sim",
+            task=trajectory.task,
+            source_map={"metaworld_sim": SAMPLE_SOURCE},
+        )
+        assert not record.accepted, record
+        assert record.reason in ("below_threshold", "ambiguous_runner_up")
+        assert record.confidence < MatchSettings().min_confidence
+        assert record.frame_steps is None and record.frame_confidence is None
+
+
+def test_candidates_follow_the_source_map_and_the_task(sample_index):
+    task = sample_index.entries[0].task
+    mapped = candidates(sample_index, "metaworld_sim", task, {"metaworld_sim": SAMPLE_SOURCE})
+    assert mapped.reason is None and mapped.task_match == "exact"
+    assert len(mapped.entries) == len(sample_index)
+    elsewhere = candidates(sample_index, "metaworld_sim", task, {"metaworld_sim": "bridge"})
+    assert elsewhere.reason == "no_candidate_parent" and elsewhere.entries == []
+    unmapped = candidates(sample_index, "unknown_source", task, {})
+    assert unmapped.source_mapping == "unmapped_all_sources" and unmapped.reason is None
+    reworded = candidates(
+        sample_index,
+        "metaworld_sim",
+        f"please {task.upper()} now",
+        {"metaworld_sim": SAMPLE_SOURCE},
+    )
+    assert reworded.task_match == "token_overlap" and len(reworded.entries) == len(sample_index)
+    other = candidates(
+        sample_index, "metaworld_sim", "fold the towel", {"metaworld_sim": SAMPLE_SOURCE}
+    )
+    assert other.reason == "task_mismatch" and other.entries == []
+    lenient = candidates(
+        sample_index,
+        "metaworld_sim",
+        "fold the towel",
+        {"metaworld_sim": SAMPLE_SOURCE},
+        MatchSettings(require_task=False),
+    )
+    assert lenient.reason is None and lenient.task_match == "none"
+
+
+def test_a_task_mismatch_and_an_unmapped_source_are_recorded(sample_corpus, sample_index):
+    root, truth = sample_corpus
+    corpus = open_robometer(root)
+    trajectory = corpus.trajectories[0]
+    frames, times = corpus.frames(trajectory)
+    wrong = match_frames(
+        "t",
+        frames,
+        times,
+        sample_index,
+        data_source="metaworld_sim",
+        task="fold the towel",
+        source_map={"metaworld_sim": SAMPLE_SOURCE},
+    )
+    assert (wrong.accepted, wrong.reason, wrong.parent_id) == (False, "task_mismatch", None)
+    unmapped = match_frames(
+        "t", frames, times, sample_index, data_source="elsewhere", task=trajectory.task
+    )
+    assert unmapped.accepted and unmapped.parent_id == truth[trajectory.id][0]
+    assert any("not mapped" in note for note in unmapped.notes)
+
+
+def test_the_index_round_trips_through_parquet(tmp_path, sample_index, sample_corpus):
+    path = sample_index.save(tmp_path / "index.parquet")
+    loaded = ParentIndex.load(path)
+    assert loaded.entries == sample_index.entries
+    assert np.array_equal(loaded.hashes, sample_index.hashes)
+    assert np.array_equal(loaded.steps, sample_index.steps)
+    assert np.array_equal(loaded.timestamps_ns, sample_index.timestamps_ns)
+    assert (loaded.crops, loaded.regions) == (sample_index.crops, sample_index.regions)
+    root, _ = sample_corpus
+    corpus = open_robometer(root)
+    trajectory = corpus.trajectories[5]
+    frames, times = corpus.frames(trajectory)
+    kwargs = dict(
+        data_source="metaworld_sim",
+        task=trajectory.task,
+        source_map={"metaworld_sim": SAMPLE_SOURCE},
+    )
+    a = match_frames("t", frames, times, sample_index, **kwargs)
+    b = match_frames("t", frames, times, loaded, **kwargs)
+    assert (a.parent_id, a.confidence) == (b.parent_id, b.confidence)
+    assert np.array_equal(a.frame_steps, b.frame_steps)
+
+
+def test_the_match_table_and_summary_report_rate_and_confidence(sample_matches):
+    table = match_table(sample_matches)
+    assert table.num_rows == len(sample_matches)
+    assert set(table.column("reason").to_pylist()) <= set(REASONS)
+    summary = match_summary(table)
+    assert summary["trajectories"] == 60 and summary["accepted"] == 60
+    assert summary["match_rate"] == 1.0
+    assert summary["confidence_accepted"]["min"] >= 0.8
+    assert summary["reasons"] == {"accepted": 60}
+    json.dumps(summary)  # a report can be written as it is
+
+
+def test_fingerprints_are_stable_under_reencoding_and_tell_frames_apart(sample_parents):
+    parent = sample_parents[0]
+    first, last = parent.frames[0], parent.frames[-1]
+    assert phash(first) == phash(first.copy())
+    noisy = np.clip(
+        first.astype(int) + np.random.default_rng(0).integers(-3, 4, first.shape), 0, 255
+    )
+    hashes, informative = fingerprints([first, noisy.astype(np.uint8), last])
+    assert informative.all()
+    distances = hamming(hashes[0, 0], hashes[0, 0])
+    assert distances[0, 1] <= 4 < distances[0, 2]
+    blank, informative = fingerprints([np.full((64, 64, 3), 128, np.uint8)])
+    assert not informative[0] and blank[0, 0, 0] == 0
+
+
+@pytest.fixture(scope="module")
+def bridge(tmp_path_factory):
+    out = tmp_path_factory.mktemp("bridge") / "dataset"
+    restore([BRIDGE], load_config(ROOT / "manifests" / "sources" / "oxe" / "bridge.yaml"), out)
+    return out
+
+
+def test_bridge_videos_find_their_parent_and_frames(tmp_path, bridge):
+    parents = [v for _, v in sorted(parent_videos(bridge, "image_0").items())]
+    assert len(parents) == 25
+    variants = [("bridge-15fps-crop90", 15.0, "retime", 0.90, None)]
+    root, truth = ground_truth_corpus(tmp_path / "rbm", parents, variants, 5.0, "bridge")
+    index = ParentIndex.build([bridge])
+    assert {e.view for e in index.entries} == {"image_0", "image_1", "image_2", "image_3"}
+    records, errors = match_corpus(open_robometer(root), index, {"bridge": "bridge"})
+    assert errors == []
+    accuracy = match_accuracy(records, truth)
+    assert accuracy["parent_accuracy"] == 1.0, accuracy
+    assert accuracy["frame_exact"] >= 0.8 and accuracy["mean_step_error"] <= 0.3, accuracy
+    assert {r.view for r in records} == {"image_0"}
+    # without its parent, every Bridge video is rejected
+    for record in records[:6]:
+        parent_id, _ = truth[record.trajectory_id]
+        trajectory = next(
+            t for t in open_robometer(root).trajectories if t.id == record.trajectory_id
+        )
+        frames, times = open_robometer(root).frames(trajectory)
+        alone = match_frames(
+            record.trajectory_id,
+            frames,
+            times,
+            index.drop([parent_id]),
+            data_source="bridge",
+            task=trajectory.task,
+            source_map={"bridge": "bridge"},
+        )
+        assert not alone.accepted, alone
