@@ -27,7 +27,14 @@ from pathlib import Path
 import numpy as np
 import polars as pl
 
-from .matching import MatchRecord, MatchSettings, ParentIndex, match_corpus, match_summary
+from .matching import (
+    MatchRecord,
+    MatchSettings,
+    ParentIndex,
+    TaskEmbedder,
+    match_corpus,
+    match_summary,
+)
 from .samples import Trajectory, TrajectoryInfo
 from .shards import read_manifest
 from .sources.robometer import RobometerCorpus, RobometerTrajectory, open_robometer
@@ -121,6 +128,7 @@ def match_for_labels(
     settings: MatchSettings | None = None,
     *,
     index: ParentIndex | None = None,
+    embedder: TaskEmbedder | None = None,
     progress: Callable[[int, int], None] | None = None,
 ) -> MatchedCorpus:
     """Open a Robometer corpus, match every trajectory to the dataset's parents and give
@@ -128,7 +136,7 @@ def match_for_labels(
     corpus = open_robometer(corpus_path)
     index = index if index is not None else ParentIndex.build([dataset])
     records, errors = match_corpus(
-        corpus, index, source_map, settings or MatchSettings(), progress=progress
+        corpus, index, source_map, settings or MatchSettings(), embedder=embedder, progress=progress
     )
     split = SplitSpec(**_split_rule(dataset))
     videos = []

@@ -170,17 +170,35 @@ def fingerprints(
 
     Returns ``(hashes, informative)``: uint64 ``(len(windows), len(regions), T)`` and bool
     ``(T,)``, False for a frame with (almost) no contrast, whose hashes are 0."""
+    blurred, informative = _prepare(frames, regions)
+    return _hash(blurred, informative, windows, regions), informative
+
+
+def _prepare(
+    frames: Sequence[np.ndarray] | np.ndarray, regions: Sequence[float]
+) -> tuple[list[list[np.ndarray]], np.ndarray]:
+    """Grey frames low-passed for each region's downscale, and which have contrast."""
     images = [grey(f) for f in frames]
-    out = np.zeros((len(windows), len(regions), len(images)), np.uint64)
-    if not images:
-        return out, np.zeros(0, bool)
-    informative = np.array([float(i.std()) >= MIN_CONTRAST for i in images])
+    informative = np.array([float(i.std()) >= MIN_CONTRAST for i in images], bool)
+    return [[_blurred(i, region) for i in images] for region in regions], informative
+
+
+def _hash(
+    blurred: list[list[np.ndarray]],
+    informative: np.ndarray,
+    windows: Sequence[tuple[float, float, float]],
+    regions: Sequence[float],
+) -> np.ndarray:
+    count = len(informative)
+    out = np.zeros((len(windows), len(regions), count), np.uint64)
+    if count == 0:
+        return out
     for r, region in enumerate(regions):
-        blurred = [_blurred(i, region) for i in images]
         for v, (keep, dx, dy) in enumerate(windows):
-            out[v, r] = _bits(np.stack([_sample(b, keep * region, dx, dy) for b in blurred]))
+            small = np.stack([_sample(b, keep * region, dx, dy) for b in blurred[r]])
+            out[v, r] = _bits(small)
     out[:, :, ~informative] = 0
-    return out, informative
+    return out
 
 
 def phash(frame: np.ndarray, keep: float = 1.0) -> int:
@@ -719,15 +737,26 @@ class MatchRecord:
     notes: tuple[str, ...] = field(default=())
 
 
+PROBE_FRAMES = 24  # frames of a trajectory hashed at every window to choose one
+
+
 @dataclass(frozen=True)
 class QueryFingerprint:
-    """A trajectory's frame hashes at every search window: uint64 (windows, regions, N)."""
+    """A trajectory's frame hashes: every frame at window (1, 0, 0) (``base``, (regions, N));
+    up to PROBE_FRAMES informative frames, evenly spread, at every search window
+    (``probe_hashes``, (windows, regions, P)) to choose the window; every frame at the chosen
+    window on demand (:meth:`hashes_at`, cached). The crop of a corpus is one per video, so a
+    probe of the frames finds it; hashing every frame at every window cost ~85 % of a match."""
 
-    hashes: np.ndarray
+    base: np.ndarray
     informative: np.ndarray  # (N,) bool
     timestamps_s: np.ndarray  # (N,)
     windows: tuple[tuple[float, float, float], ...]
+    probe: np.ndarray  # (P,) frame indices
+    probe_hashes: np.ndarray
     noise_bits: float  # distance of window (1, 0, 0) to its half-pixel shifts: the noise scale
+    _blurred: list = field(default_factory=list, repr=False, compare=False)
+    _cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     @classmethod
     def of(
@@ -739,25 +768,39 @@ class QueryFingerprint:
         if windows is None:
             windows = query_windows(frames[0].shape[:2] if len(frames) else None)
         windows = tuple(windows)
-        hashes, informative = fingerprints(frames, windows)
+        blurred, informative = _prepare(frames, REGIONS)
+        base = _hash(blurred, informative, windows[:1], REGIONS)[0]
+        rows = np.flatnonzero(informative)
+        if len(rows) > PROBE_FRAMES:
+            rows = rows[np.round(np.linspace(0, len(rows) - 1, PROBE_FRAMES)).astype(int)]
+        probe_images = [[region[i] for i in rows] for region in blurred]
+        probe_hashes = _hash(probe_images, np.ones(len(rows), bool), windows, REGIONS)
         times = np.asarray(timestamps_s, np.float64)
-        return cls(hashes, informative, times, windows, _noise_bits(hashes, informative, windows))
+        noise = _noise_bits(probe_hashes, windows)
+        return cls(base, informative, times, windows, rows, probe_hashes, noise, blurred)
+
+    def hashes_at(self, window: int) -> np.ndarray:
+        """(regions, N) hashes of every frame at one of the windows."""
+        if window == 0:
+            return self.base
+        if window not in self._cache:
+            self._cache[window] = _hash(
+                self._blurred, self.informative, self.windows[window : window + 1], REGIONS
+            )[0]
+        return self._cache[window]
 
     def __len__(self) -> int:
-        return self.hashes.shape[-1]
+        return self.base.shape[-1]
 
 
-def _noise_bits(
-    hashes: np.ndarray, informative: np.ndarray, windows: Sequence[tuple[float, float, float]]
-) -> float:
-    """How many bits a half-pixel shift of the frames flips (mean over frames, regions and
-    the shifted windows at scale 1): the trajectory's own hash noise, which grows as its
-    resolution falls (about 2 bits at 128 px, 4 at 64 px)."""
+def _noise_bits(hashes: np.ndarray, windows: Sequence[tuple[float, float, float]]) -> float:
+    """How many bits a half-pixel shift of the frames flips (mean over the probe frames,
+    regions and the shifted windows at scale 1): the trajectory's own hash noise, which grows
+    as its resolution falls (about 2 bits at 128 px, 4 at 64 px)."""
     shifted = [i for i, (k, dx, dy) in enumerate(windows) if k == 1.0 and (dx, dy) != (0, 0)]
-    if not shifted or not informative.any():
+    if not shifted or hashes.shape[-1] == 0:
         return DEFAULT_NOISE_BITS
-    base = hashes[0][:, informative]
-    flips = [np.bitwise_count(base ^ hashes[i][:, informative]).mean() for i in shifted]
+    flips = [np.bitwise_count(hashes[0] ^ hashes[i]).mean() for i in shifted]
     return max(MIN_NOISE_BITS, float(np.mean(flips)))
 
 
@@ -774,14 +817,14 @@ def _nearest_score(query: np.ndarray, parent: np.ndarray) -> float:
 
 
 def _fine_search(
-    query: QueryFingerprint, parent: np.ndarray, crop_order: list[int]
+    query: QueryFingerprint, parent: np.ndarray, crop_order: list[int], keep: int = 3
 ) -> tuple[int, int]:
-    """The (window, parent crop) pair with the best pre-score, over every window and the
-    given parent crops (vectorized over windows, in chunks that bound the memory)."""
-    rows = query.informative
-    hashes = query.hashes[:, :, rows]  # (W, R, n)
+    """The (window, parent crop) pair with the best pre-score: every window and the given
+    parent crops scored on the probe frames (vectorized over windows, in chunks that bound
+    the memory), then the ``keep`` best rescored on every frame."""
+    hashes = query.probe_hashes  # (W, R, P)
     chunk = max(1, int(4e7 // max(1, hashes.shape[-1] * parent.shape[-1])))
-    best = (math.inf, 0, crop_order[0])
+    found: list[tuple[float, int, int]] = []
     for c in crop_order:
         for start in range(0, len(hashes), chunk):
             block = hashes[start : start + chunk]
@@ -789,10 +832,14 @@ def _fine_search(
             for r in range(block.shape[1]):
                 total += np.bitwise_count(block[:, r, :, None] ^ parent[c, r][None, None, :])
             scores = total.min(axis=2).mean(axis=1) / block.shape[1]
-            w = int(np.argmin(scores))
-            if scores[w] < best[0]:
-                best = (float(scores[w]), start + w, c)
-    return best[1], best[2]
+            found += [(float(v), start + w, c) for w, v in enumerate(scores)]
+    found.sort()
+    rows = query.informative
+    rescored = [
+        (_nearest_score(query.hashes_at(w)[:, rows], parent[c]), w, c) for _, w, c in found[:keep]
+    ]
+    _, window, crop = min(rescored)
+    return window, crop
 
 
 def match_fingerprint(
@@ -843,7 +890,7 @@ def match_fingerprint(
         if entry.length == 0:
             continue
         parent, _, _ = index.entry_arrays(entry)
-        scores = [_nearest_score(query.hashes[0][:, rows], parent[c]) for c in range(len(parent))]
+        scores = [_nearest_score(query.base[:, rows], parent[c]) for c in range(len(parent))]
         crop = int(np.argmin(scores))
         coarse.append((scores[crop], entry.parent_id, entry.view, entry, crop))
     if not coarse:
@@ -854,7 +901,7 @@ def match_fingerprint(
         parent, _, times_ns = index.entry_arrays(entry)
         near = sorted(range(len(parent)), key=lambda c: abs(c - crop))[:3]
         window, chosen = _fine_search(query, parent, near)
-        distances = frame_distances(query.hashes[window], parent[chosen])
+        distances = frame_distances(query.hashes_at(window), parent[chosen])
         alignment = align(
             distances, query.timestamps_s, times_ns / 1e9, settings, rows, query.noise_bits
         )

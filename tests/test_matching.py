@@ -259,3 +259,20 @@ def test_bridge_videos_find_their_parent_and_frames(tmp_path, bridge):
             source_map={"bridge": "bridge"},
         )
         assert not alone.accepted, alone
+
+
+def test_sentence_embeddings_match_a_paraphrased_task(sample_index):
+    from fierce_data.matching import TaskEmbedder
+
+    assert TaskEmbedder.available()  # the [train] extra installs it
+    embedder = TaskEmbedder()
+    source_map = {"metaworld_sim": SAMPLE_SOURCE}
+    paraphrase = "push the peg sideways into the slot"  # word overlap 0.3: below the fallback
+    without = candidates(sample_index, "metaworld_sim", paraphrase, source_map)
+    assert without.reason == "task_mismatch"
+    found = candidates(sample_index, "metaworld_sim", paraphrase, source_map, embedder=embedder)
+    assert found.task_match == "embedding" and len(found.entries) == len(sample_index)
+    unrelated = candidates(
+        sample_index, "metaworld_sim", "fold the towel", source_map, embedder=embedder
+    )
+    assert unrelated.reason == "task_mismatch"
