@@ -87,10 +87,11 @@ def main() -> None:
             restore([BRIDGE], load_config(BRIDGE_CONFIG), datasets["bridge"], workers=1)
         print(
             "| corpus | variant | videos | parent accuracy | exact frames | mean step error "
-            "| confidence true (min/med/max) | best other | rejected w/o parent | match traj/s "
+            "| confidence true (min/med/max) | best other | rejected w/o parent | best w/o parent "
+            "(med/max) | match traj/s "
             "| decode-only traj/s | ratio |"
         )
-        print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+        print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
         for case in args.cases.split(","):
             dataset_name, view, hz, source, variants = CASES[case]
             dataset = datasets[dataset_name]
@@ -112,7 +113,7 @@ def main() -> None:
                 records, _ = match_corpus(corpus, index, {"corpus": source})
                 match = time.perf_counter() - start
                 accuracy = match_accuracy(records, truth)
-                rejected = 0
+                rejected, alone_confidence = 0, []
                 for trajectory, (video, times) in zip(corpus.trajectories, decoded, strict=True):
                     alone = match_frames(
                         trajectory.id,
@@ -124,13 +125,15 @@ def main() -> None:
                         source_map={"corpus": source},
                     )
                     rejected += not alone.accepted
+                    alone_confidence.append(alone.confidence or 0.0)
                 n = len(records)
                 print(
                     f"| {case} | {variant[0]} | {n} | {accuracy['parent_accuracy']:.3f} "
                     f"| {accuracy['frame_exact']:.3f} | {accuracy['mean_step_error']:.3f} "
                     f"| {quantiles([r.confidence for r in records])} "
                     f"| {quantiles([r.runner_up_confidence or 0 for r in records])} "
-                    f"| {rejected}/{n} | {n / match:.1f} | {n / decode:.1f} "
+                    f"| {rejected}/{n} | {np.median(alone_confidence):.2f} / "
+                    f"{max(alone_confidence):.2f} | {n / match:.1f} | {n / decode:.1f} "
                     f"| {decode / match:.2f} |"
                 )
 

@@ -120,13 +120,17 @@ def grey(frame: np.ndarray) -> np.ndarray:
     return cv2.cvtColor(np.ascontiguousarray(frame), cv2.COLOR_RGB2GRAY)
 
 
-def _sample(image: np.ndarray, keep: float, dx: float = 0.0, dy: float = 0.0) -> np.ndarray:
-    """The centred square-ish window keeping ``keep`` of each side (its centre moved by dx,
-    dy of the width / height) resampled to HASH_SIZE^2, with sub-pixel geometry: the image is
-    low-passed for the downscale, then warped bilinearly."""
+CHANNELS = 512  # OpenCV's most channels per image: frames are warped and blurred this many at once
+
+
+def _sample(stack: np.ndarray, keep: float, dx: float = 0.0, dy: float = 0.0) -> np.ndarray:
+    """The centred window keeping ``keep`` of each side (its centre moved by dx, dy of the
+    width / height) of every frame of a (H, W, T) stack, resampled to (T, HASH_SIZE,
+    HASH_SIZE) with sub-pixel geometry: the stack was low-passed for the downscale
+    (:func:`_blurred`), then is warped bilinearly (one OpenCV call per CHANNELS frames)."""
     import cv2
 
-    h, w = image.shape[:2]
+    h, w, count = stack.shape
     sx, sy = HASH_SIZE / (keep * w), HASH_SIZE / (keep * h)
     cx, cy = w / 2 + dx * w, h / 2 + dy * h
     matrix = np.array(
@@ -135,23 +139,36 @@ def _sample(image: np.ndarray, keep: float, dx: float = 0.0, dy: float = 0.0) ->
             [0.0, sy, 0.5 * sy - sy * cy + HASH_SIZE / 2 - 0.5],
         ]
     )
-    return cv2.warpAffine(
-        image,
-        matrix,
-        (HASH_SIZE, HASH_SIZE),
-        flags=cv2.INTER_LINEAR,
-        borderMode=cv2.BORDER_REFLECT,
-    )
+    out = np.empty((count, HASH_SIZE, HASH_SIZE), np.float32)
+    for start in range(0, count, CHANNELS):
+        warped = cv2.warpAffine(
+            np.ascontiguousarray(stack[:, :, start : start + CHANNELS]),
+            matrix,
+            (HASH_SIZE, HASH_SIZE),
+            flags=cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_REFLECT,
+        )
+        out[start : start + CHANNELS] = warped.reshape(HASH_SIZE, HASH_SIZE, -1).transpose(2, 0, 1)
+    return out
 
 
-def _blurred(image: np.ndarray, region: float) -> np.ndarray:
+def _blurred(stack: np.ndarray, region: float) -> np.ndarray:
+    """A (H, W, T) float32 stack of grey frames low-passed for the downscale of a region."""
     import cv2
 
-    h, w = image.shape[:2]
+    h, w = stack.shape[:2]
     sigma_x, sigma_y = 0.5 * region * w / HASH_SIZE, 0.5 * region * h / HASH_SIZE
-    out = image.astype(np.float32)
-    if min(sigma_x, sigma_y) > 0.3:
-        out = cv2.GaussianBlur(out, (0, 0), sigmaX=sigma_x, sigmaY=sigma_y)
+    if min(sigma_x, sigma_y) <= 0.3:
+        return stack
+    out = np.empty_like(stack)
+    for start in range(0, stack.shape[2], CHANNELS):
+        part = cv2.GaussianBlur(
+            np.ascontiguousarray(stack[:, :, start : start + CHANNELS]),
+            (0, 0),
+            sigmaX=sigma_x,
+            sigmaY=sigma_y,
+        )
+        out[:, :, start : start + CHANNELS] = part.reshape(h, w, -1)
     return out
 
 
@@ -176,15 +193,21 @@ def fingerprints(
 
 def _prepare(
     frames: Sequence[np.ndarray] | np.ndarray, regions: Sequence[float]
-) -> tuple[list[list[np.ndarray]], np.ndarray]:
-    """Grey frames low-passed for each region's downscale, and which have contrast."""
+) -> tuple[list[np.ndarray], np.ndarray]:
+    """Per region, the grey frames as one (H, W, T) float32 stack low-passed for its
+    downscale; and which frames have contrast. The frames must share one size."""
     images = [grey(f) for f in frames]
     informative = np.array([float(i.std()) >= MIN_CONTRAST for i in images], bool)
-    return [[_blurred(i, region) for i in images] for region in regions], informative
+    if not images:
+        return [np.zeros((1, 1, 0), np.float32) for _ in regions], informative
+    if len({i.shape for i in images}) > 1:
+        raise ValueError(f"frames of one video differ in size: {sorted({i.shape for i in images})}")
+    stack = np.stack(images, axis=-1).astype(np.float32)
+    return [_blurred(stack, region) for region in regions], informative
 
 
 def _hash(
-    blurred: list[list[np.ndarray]],
+    stacks: list[np.ndarray],
     informative: np.ndarray,
     windows: Sequence[tuple[float, float, float]],
     regions: Sequence[float],
@@ -195,8 +218,7 @@ def _hash(
         return out
     for r, region in enumerate(regions):
         for v, (keep, dx, dy) in enumerate(windows):
-            small = np.stack([_sample(b, keep * region, dx, dy) for b in blurred[r]])
-            out[v, r] = _bits(small)
+            out[v, r] = _bits(_sample(stacks[r], keep * region, dx, dy))
     out[:, :, ~informative] = 0
     return out
 
@@ -773,8 +795,8 @@ class QueryFingerprint:
         rows = np.flatnonzero(informative)
         if len(rows) > PROBE_FRAMES:
             rows = rows[np.round(np.linspace(0, len(rows) - 1, PROBE_FRAMES)).astype(int)]
-        probe_images = [[region[i] for i in rows] for region in blurred]
-        probe_hashes = _hash(probe_images, np.ones(len(rows), bool), windows, REGIONS)
+        probe_stacks = [stack[:, :, rows] for stack in blurred]
+        probe_hashes = _hash(probe_stacks, np.ones(len(rows), bool), windows, REGIONS)
         times = np.asarray(timestamps_s, np.float64)
         noise = _noise_bits(probe_hashes, windows)
         return cls(base, informative, times, windows, rows, probe_hashes, noise, blurred)
