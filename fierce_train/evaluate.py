@@ -75,7 +75,10 @@ def score_snapshot(snapshot: Snapshot, samples: Path, split: str) -> list[dict]:
 def progress_only_scores(
     snapshot: Snapshot, samples: Path, split: str, calib_split: str
 ) -> list[dict]:
-    """The progress-only baseline: failure score = isotonic(1 - p_t), fitted on calib."""
+    """The progress-only baseline: failure score = isotonic(1 - p_t), fitted on calib; the
+    rank metrics use 1 - p_t itself (``rank_scores``): the isotonic map is monotone but
+    flattens ties, and fitted on a calibration split with few failures it maps every test
+    score to one value, which would make the baseline a constant rather than progress."""
     calib = _verified(failure_logits(snapshot.model, samples, calib_split))
     if not calib:
         raise ValueError(f"{samples}: no verified executions in {calib_split!r} to fit on")
@@ -86,19 +89,22 @@ def progress_only_scores(
     mapping = isotonic_fit(x, y) if len(set(y.tolist())) > 1 else (lambda v: np.asarray(v))
     runs = _verified(failure_logits(snapshot.model, samples, split))
     for run in runs:
-        run["scores"] = mapping(1 - run["progress"])
+        run["rank_scores"] = 1 - run["progress"]
+        run["scores"] = mapping(run["rank_scores"])
     return runs
 
 
 def report(runs: list[dict], calib_runs: list[dict]) -> dict:
-    """The metrics of one evaluator on scored executions."""
+    """The metrics of one evaluator on scored executions: ECE on ``scores``, the rank
+    metrics (AUROCs, conformal thresholds) on ``rank_scores`` where a run has them (a
+    strictly monotone calibrator changes none of them)."""
     outcomes = np.array([r["outcome"] for r in runs])
     out: dict = {
         "executions": len(runs),
         "failures": int((outcomes == 0).sum()),
         "successes": int((outcomes == 1).sum()),
     }
-    scores = [r["scores"] for r in runs]
+    scores = [r.get("rank_scores", r["scores"]) for r in runs]
     two_classes = 0 < out["failures"] < len(runs)
     out["rollout_auroc"] = metrics.rollout_auroc(scores, outcomes) if two_classes else None
     # prefix at 50%: an execution whose first chunk ends after half its duration has no
@@ -116,7 +122,9 @@ def report(runs: list[dict], calib_runs: list[dict]) -> dict:
         if 0 < (kept == 0).sum() < len(kept)
         else None
     )
-    calib_success = [r["scores"].max() for r in calib_runs if r["outcome"] == 1]
+    calib_success = [
+        r.get("rank_scores", r["scores"]).max() for r in calib_runs if r["outcome"] == 1
+    ]
     if calib_success and two_classes:
         result = metrics.conformal_balanced_accuracy(
             np.array(calib_success), metrics.execution_max_scores(scores), outcomes
@@ -124,9 +132,9 @@ def report(runs: list[dict], calib_runs: list[dict]) -> dict:
         out["balanced_accuracy_conformal"] = result.mean
     else:
         out["balanced_accuracy_conformal"] = None
-    probabilities = np.concatenate(scores) if scores else np.array([])
+    probabilities = np.concatenate([r["scores"] for r in runs]) if runs else np.array([])
     labels = np.concatenate(
-        [np.full(len(s), 1 - r["outcome"]) for s, r in zip(scores, runs, strict=True)]
+        [np.full(len(r["scores"]), 1 - r["outcome"]) for r in runs] or [np.array([])]
     )
     out["ece"] = metrics.expected_calibration_error(probabilities, labels) if len(labels) else None
     successes = [r["progress"] for r in runs if r["outcome"] == 1]

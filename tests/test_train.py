@@ -183,6 +183,25 @@ def test_evaluate_reports_all_evaluators(general, samples, tmp_path):
     assert (tmp_path / "signals.png").stat().st_size > 10_000
 
 
+def test_the_progress_only_baseline_ranks_by_progress_and_calibrates_by_isotonic(
+    general, samples
+):
+    from fierce_train import metrics
+    from fierce_train.evaluate import progress_only_scores, report
+
+    snapshot = load_snapshot(general)
+    runs = progress_only_scores(snapshot, samples, "train", "train")  # both outcomes in train
+    calib = progress_only_scores(snapshot, samples, "train", "train")
+    outcomes = np.array([r["outcome"] for r in runs])
+    row = report(runs, calib)
+    raw = [1 - r["progress"] for r in runs]
+    assert row["rollout_auroc"] == pytest.approx(metrics.rollout_auroc(raw, outcomes))
+    labels = np.concatenate([np.full(len(r["scores"]), 1 - r["outcome"]) for r in runs])
+    isotonic = np.concatenate([r["scores"] for r in runs])
+    assert row["ece"] == pytest.approx(metrics.expected_calibration_error(isotonic, labels))
+    assert not np.allclose(isotonic, np.concatenate(raw))  # the map was applied
+
+
 def test_a_pretrained_backbone_from_a_local_directory(tmp_path):
     from transformers import ViTConfig, ViTModel
 
