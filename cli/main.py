@@ -753,7 +753,7 @@ def evaluate_command(
         snapshots, samples, split, calib_split, progress_only, plot=out / "signals.png"
     )
     write_results(results, out / "metrics.json")
-    columns = (
+    metrics = (
         "executions",
         "failures",
         "rollout_auroc",
@@ -764,21 +764,16 @@ def evaluate_command(
         "voc_spearman",
         "kendall_tau_a",
     )
+    rows = results["evaluators"]
     table = Table(title=f"held-out split {split!r} (calibration: {calib_split!r})")
-    table.add_column("evaluator")
-    for column in columns:
-        table.add_column(column, justify="right")
-    for name, row in results["evaluators"].items():
+    table.add_column("metric")  # one column per evaluator: fits a narrow terminal
+    for name in rows:
+        table.add_column(name, justify="right")
+    for metric in metrics:
+        cells = [rows[name][metric] for name in rows]
         table.add_row(
-            name,
-            *(
-                "-"
-                if row[c] is None
-                else f"{row[c]:.3f}"
-                if isinstance(row[c], float)
-                else str(row[c])
-                for c in columns
-            ),
+            metric,
+            *("-" if v is None else f"{v:.3f}" if isinstance(v, float) else str(v) for v in cells),
         )
     out_console.print(table)
     out_console.print(f"metrics: {out / 'metrics.json'}; signals: {out / 'signals.png'}")
