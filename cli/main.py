@@ -633,6 +633,9 @@ def train_general_command(
     backbone: Annotated[
         str, typer.Option(help="Frame encoder: cnn, or hf:<directory of a saved vision model>.")
     ] = "cnn",
+    image_size: Annotated[
+        int | None, typer.Option(min=16, help="Frame side the encoder sees (default 64).")
+    ] = None,
 ) -> None:
     """General post-training with the masked objective on the train split."""
     from fierce_train.stages import model_config_for, train_general
@@ -649,8 +652,9 @@ def train_general_command(
             err_console.print(f"[red]error:[/red] --weight: unknown losses {sorted(unknown)}")
             raise typer.Exit(EXIT_USAGE)
         config = type(config)(**{**config.to_dict(), "weights": {**config.weights, **changes}})
+    sizes = {"image_size": image_size} if image_size else {}
     model_config = model_config_for(
-        samples, action_conditioning=not no_action_conditioning, backbone=backbone
+        samples, action_conditioning=not no_action_conditioning, backbone=backbone, **sizes
     )
     with _progress() as progress:
         snapshot = train_general(

@@ -183,9 +183,7 @@ def test_evaluate_reports_all_evaluators(general, samples, tmp_path):
     assert (tmp_path / "signals.png").stat().st_size > 10_000
 
 
-def test_the_progress_only_baseline_ranks_by_progress_and_calibrates_by_isotonic(
-    general, samples
-):
+def test_the_progress_only_baseline_ranks_by_progress_and_calibrates_by_isotonic(general, samples):
     from fierce_train import metrics
     from fierce_train.evaluate import progress_only_scores, report
 
@@ -220,3 +218,56 @@ def test_a_pretrained_backbone_from_a_local_directory(tmp_path):
         torch.rand(2, 3, 3, 64, 64), torch.ones(2, 3, dtype=torch.bool), torch.randn(2, 384)
     )
     assert z.shape == (2, 128) and torch.isfinite(z).all()
+
+
+def test_the_cli_trains_calibrates_and_evaluates(samples, tmp_path):
+    from typer.testing import CliRunner
+
+    from cli.main import app
+
+    runner = CliRunner()
+    snapshot = tmp_path / "general"
+    trained = runner.invoke(
+        app,
+        [
+            "train",
+            "general",
+            str(samples),
+            "--out",
+            str(snapshot),
+            "--epochs",
+            "1",
+            "--image-size",
+            "32",
+        ],
+    )
+    assert trained.exit_code == 0, trained.output
+    assert "epoch 1" in trained.output and "snapshot" in trained.output
+    assert (snapshot / "weights.safetensors").exists() and (snapshot / "card.json").exists()
+    calibrated = runner.invoke(
+        app, ["calibrate", str(snapshot), str(samples), "--out", str(tmp_path / "cal")]
+    )
+    assert calibrated.exit_code == 0, calibrated.output
+    assert "previous calibrator kept" in calibrated.output  # the sample's calib split is small
+    evaluated = runner.invoke(
+        app,
+        [
+            "evaluate",
+            str(samples),
+            "--snapshot",
+            f"full={tmp_path / 'cal'}",
+            "--progress-only",
+            str(snapshot),
+            "--out",
+            str(tmp_path / "eval"),
+            "--split",
+            "train",
+            "--calib-split",
+            "val",
+        ],
+    )
+    assert evaluated.exit_code == 0, evaluated.output
+    assert "rollout_auroc" in evaluated.output and "progress-only" in evaluated.output
+    results = json.loads((tmp_path / "eval" / "metrics.json").read_text())
+    assert set(results["evaluators"]) == {"full", "progress-only"}
+    assert (tmp_path / "eval" / "signals.png").exists()
