@@ -10,9 +10,9 @@ Robometer reader against an index of all parents. Reported per variant: parent a
 (accepted and right), the fraction of frames mapped to exactly the step they show, the mean
 |step error|, the confidence of the true parent and of the best other parent, and the same
 with the true parent left out of the index (all must be rejected). Speed: trajectories per
-second of matching (decode + fingerprint + search + alignment) against the floor of decoding
-the same videos and nothing else, in the same run; and index build in parent frames per
-second.
+second of matching (decode + fingerprint + search + alignment; ``--workers`` processes)
+against the floor of decoding the same videos in one process and nothing else, in the same
+run; and the index build time.
 """
 
 from __future__ import annotations
@@ -75,6 +75,7 @@ def quantiles(values) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cases", default="sample,bridge")
+    parser.add_argument("--workers", type=int, default=1, help="processes matching")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
@@ -110,7 +111,7 @@ def main() -> None:
                 decoded = [corpus.frames(t) for t in corpus.trajectories]
                 decode = time.perf_counter() - start
                 start = time.perf_counter()
-                records, _ = match_corpus(corpus, index, {"corpus": source})
+                records, _ = match_corpus(corpus, index, {"corpus": source}, workers=args.workers)
                 match = time.perf_counter() - start
                 accuracy = match_accuracy(records, truth)
                 rejected, alone_confidence = 0, []

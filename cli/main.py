@@ -456,6 +456,7 @@ def label_command(
             "when no task text matches exactly or by word overlap."
         ),
     ] = False,
+    workers: Annotated[int, typer.Option(min=1, help="Processes matching corpus videos.")] = 1,
 ) -> None:
     """Cut labelled samples (windows, targets, per-loss masks with reasons) and preference
     pairs from a restored dataset; audit findings in DIR/audit mask what they affect. With
@@ -494,7 +495,7 @@ def label_command(
         bars = _Bars(progress)
         corpus = None
         if robometer is not None:
-            corpus = _match_corpus(robometer, dataset, mapping, bars, task_embeddings)
+            corpus = _match_corpus(robometer, dataset, mapping, bars, task_embeddings, workers)
         report = label_dataset(dataset, out, config, corpus=corpus, progress=bars)
     if corpus is not None:
         _print_matches(corpus)
@@ -502,7 +503,9 @@ def label_command(
     _print_masks(out)
 
 
-def _match_corpus(corpus: Path, dataset: Path, mapping: dict[str, str], bars, embeddings: bool):
+def _match_corpus(
+    corpus: Path, dataset: Path, mapping: dict[str, str], bars, embeddings: bool, workers: int
+):
     from fierce_data.corpus_labels import match_for_labels
     from fierce_data.matching import TaskEmbedder
     from fierce_data.sources.robometer import RobometerError
@@ -523,6 +526,7 @@ def _match_corpus(corpus: Path, dataset: Path, mapping: dict[str, str], bars, em
             mapping,
             embedder=embedder,
             progress=lambda done, total: bars("match", done, total),
+            workers=workers,
         )
     except RobometerError as err:
         err_console.print(f"[red]error:[/red] {err}")

@@ -130,13 +130,20 @@ def match_for_labels(
     index: ParentIndex | None = None,
     embedder: TaskEmbedder | None = None,
     progress: Callable[[int, int], None] | None = None,
+    workers: int = 1,
 ) -> MatchedCorpus:
     """Open a Robometer corpus, match every trajectory to the dataset's parents and give
     each its label-stage identity (parent, split, source)."""
     corpus = open_robometer(corpus_path)
     index = index if index is not None else ParentIndex.build([dataset])
     records, errors = match_corpus(
-        corpus, index, source_map, settings or MatchSettings(), embedder=embedder, progress=progress
+        corpus,
+        index,
+        source_map,
+        settings or MatchSettings(),
+        embedder=embedder,
+        progress=progress,
+        workers=workers,
     )
     split = SplitSpec(**_split_rule(dataset))
     videos = []

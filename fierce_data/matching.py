@@ -995,59 +995,109 @@ def match_corpus(
     *,
     embedder: TaskEmbedder | None = None,
     progress: Callable[[int, int], None] | None = None,
+    workers: int = 1,
+    batch: int = 16,
 ) -> tuple[list[MatchRecord], list[dict]]:
-    """Match every trajectory of a :class:`~fierce_data.sources.robometer.RobometerCorpus`.
-    A video that does not decode gives an ``unreadable_video`` record and an error record."""
+    """Match every trajectory of a :class:`~fierce_data.sources.robometer.RobometerCorpus`,
+    in corpus order. A video that does not decode gives an ``unreadable_video`` record and
+    an error record. With ``workers`` > 1, batches of ``batch`` trajectories are matched in
+    worker processes, each loading the index once (saved to a temporary Parquet file) and,
+    when ``embedder`` is given, its own sentence-embedding model."""
+    import tempfile
+
+    from .engine.local import LocalEngine
+
+    trajectories = list(corpus.trajectories)
+    total, done = len(trajectories), 0
+    found: dict[int, tuple[MatchRecord, dict | None]] = {}
+    with tempfile.TemporaryDirectory(prefix="fierce-index-") as tmp:
+        if workers > 1:
+            path = str(index.save(Path(tmp) / "index.parquet"))
+            embeddings = embedder is not None  # each worker loads its own model
+            jobs = [
+                (path, start, trajectories[start : start + batch], source_map, settings, embeddings)
+                for start in range(0, total, batch)
+            ]
+            results = LocalEngine(workers).map_unordered(_match_batch, jobs)
+        else:
+            results = (
+                [(n, *_match_one(t, index, source_map, settings, embedder))]
+                for n, t in enumerate(trajectories)
+            )
+        for part in results:
+            for number, record, error in part:
+                found[number] = (record, error)
+            done += len(part)
+            if progress is not None:
+                progress(done, total)
+    ordered = [found[n] for n in range(total)]
+    return [r for r, _ in ordered], [e for _, e in ordered if e is not None]
+
+
+_WORKER: dict[str, object] = {}  # a worker's index (by path) and embedder, loaded once
+
+
+def _match_batch(job) -> list[tuple[int, MatchRecord, dict | None]]:
+    path, start, trajectories, source_map, settings, embeddings = job
+    if _WORKER.get("path") != path:
+        _WORKER.update(path=path, index=ParentIndex.load(Path(path)))
+    embedder = None
+    if embeddings:
+        if "embedder" not in _WORKER:
+            _WORKER["embedder"] = TaskEmbedder()
+        embedder = _WORKER["embedder"]
+    return [
+        (start + k, *_match_one(t, _WORKER["index"], source_map, settings, embedder))
+        for k, t in enumerate(trajectories)
+    ]
+
+
+def _match_one(
+    trajectory,
+    index: ParentIndex,
+    source_map: dict[str, str | Sequence[str]],
+    settings: MatchSettings,
+    embedder: TaskEmbedder | None,
+) -> tuple[MatchRecord, dict | None]:
     from .sources.robometer import STAGE_DECODE, RobometerError
 
-    records: list[MatchRecord] = []
-    errors: list[dict] = []
-    total = len(corpus.trajectories)
-    for number, trajectory in enumerate(corpus.trajectories):
-        try:
-            frames, times = corpus.frames(trajectory)
-        except RobometerError as err:
-            errors.append(err.record(STAGE_DECODE))
-            records.append(
-                MatchRecord(
-                    trajectory.id,
-                    trajectory.data_source,
-                    trajectory.task,
-                    None,
-                    "not_matched",
-                    "not_matched",
-                    0,
-                    0,
-                    None,
-                    None,
-                    None,
-                    None,
-                    None,
-                    None,
-                    None,
-                    None,
-                    False,
-                    "unreadable_video",
-                    notes=(str(err),),
-                )
-            )
-        else:
-            records.append(
-                match_frames(
-                    trajectory.id,
-                    frames,
-                    times,
-                    index,
-                    data_source=trajectory.data_source,
-                    task=trajectory.task,
-                    source_map=source_map,
-                    settings=settings,
-                    embedder=embedder,
-                )
-            )
-        if progress is not None:
-            progress(number + 1, total)
-    return records, errors
+    try:
+        frames, times = trajectory.decode()
+    except RobometerError as err:
+        record = MatchRecord(
+            trajectory.id,
+            trajectory.data_source,
+            trajectory.task,
+            None,
+            "not_matched",
+            "not_matched",
+            0,
+            0,
+            None,
+            None,
+            None,
+            None,
+            None,
+            None,
+            None,
+            None,
+            False,
+            "unreadable_video",
+            notes=(str(err),),
+        )
+        return record, err.record(STAGE_DECODE)
+    record = match_frames(
+        trajectory.id,
+        frames,
+        times,
+        index,
+        data_source=trajectory.data_source,
+        task=trajectory.task,
+        source_map=source_map,
+        settings=settings,
+        embedder=embedder,
+    )
+    return record, None
 
 
 # ----------------------------------------------------------------------------- the table

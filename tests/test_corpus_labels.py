@@ -233,6 +233,8 @@ def test_the_cli_labels_with_a_corpus_and_prints_the_matches(dataset, corpus, tm
             str(root),
             "--source-map",
             f"mw={SOURCE}",
+            "--workers",
+            "2",
         ],
     )
     assert result.exit_code == 0, result.output

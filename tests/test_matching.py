@@ -95,6 +95,26 @@ def test_sample_videos_find_their_parent_and_frames(sample_matches, sample_corpu
         assert record.time_ratio == pytest.approx(expected, rel=0.1)
 
 
+def test_worker_processes_give_the_same_records_in_corpus_order(
+    sample_matches, sample_corpus, sample_index
+):
+    root, _ = sample_corpus
+    calls = []
+    records, errors = match_corpus(
+        open_robometer(root),
+        sample_index,
+        {"metaworld_sim": SAMPLE_SOURCE},
+        workers=2,
+        batch=7,
+        progress=lambda done, total: calls.append((done, total)),
+    )
+    assert errors == [] and calls[-1] == (60, 60)
+    assert [r.trajectory_id for r in records] == [r.trajectory_id for r in sample_matches]
+    for a, b in zip(records, sample_matches, strict=True):
+        assert (a.parent_id, a.reason, a.confidence) == (b.parent_id, b.reason, b.confidence)
+        assert np.array_equal(a.frame_steps, b.frame_steps)
+
+
 def test_a_video_whose_parent_is_absent_is_rejected(sample_corpus, sample_index):
     root, truth = sample_corpus
     corpus = open_robometer(root)

@@ -145,6 +145,11 @@ class RobometerTrajectory:
     episode_index: int | None = None  # LeRobot episode or metadata row
     metadata_path: Path | None = None
 
+    def decode(self) -> tuple[np.ndarray, np.ndarray]:
+        """(T, H, W, 3) uint8 RGB frames and their times in seconds (T,); raises
+        :class:`RobometerError` for a video that does not decode."""
+        return decode_video(self.video, self.start_s, self.end_s, self.fps, trajectory=self.id)
+
 
 @dataclass
 class RobometerCorpus:
@@ -159,13 +164,7 @@ class RobometerCorpus:
 
     def frames(self, trajectory: RobometerTrajectory) -> tuple[np.ndarray, np.ndarray]:
         """(T, H, W, 3) uint8 RGB frames and their times in seconds (T,)."""
-        return decode_video(
-            trajectory.video,
-            trajectory.start_s,
-            trajectory.end_s,
-            trajectory.fps,
-            trajectory=trajectory.id,
-        )
+        return trajectory.decode()
 
     def iter_frames(
         self,
