@@ -88,11 +88,11 @@ def main() -> None:
             restore([BRIDGE], load_config(BRIDGE_CONFIG), datasets["bridge"], workers=1)
         print(
             "| corpus | variant | videos | parent accuracy | exact frames | mean step error "
-            "| confidence true (min/med/max) | best other | rejected w/o parent | best w/o parent "
-            "(med/max) | match traj/s "
+            "| confidence true (min/med/max) | best other (min/med/max) | rejected w/o parent "
+            "| match traj/s "
             "| decode-only traj/s | ratio |"
         )
-        print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+        print("|---|---|---|---|---|---|---|---|---|---|---|---|")
         for case in args.cases.split(","):
             dataset_name, view, hz, source, variants = CASES[case]
             dataset = datasets[dataset_name]
@@ -102,9 +102,11 @@ def main() -> None:
             frames = len(index.steps)
             print(f"<!-- {case}: index of {frames} parent frames in {build:.1f} s -->")
             parents = [v for _, v in sorted(parent_videos(dataset, view).items())]
-            for variant in variants:
+            # each variant alone, then all of them in one corpus (worker start-up amortized)
+            for chosen in [[v] for v in variants] + [variants]:
+                name = chosen[0][0] if len(chosen) == 1 else f"all {len(chosen)} in one corpus"
                 root, truth = ground_truth_corpus(
-                    tmp / case / variant[0], parents, [variant], hz, "corpus"
+                    tmp / case / name.replace(" ", "-"), parents, chosen, hz, "corpus"
                 )
                 corpus = open_robometer(root)
                 start = time.perf_counter()
@@ -114,8 +116,9 @@ def main() -> None:
                 records, _ = match_corpus(corpus, index, {"corpus": source}, workers=args.workers)
                 match = time.perf_counter() - start
                 accuracy = match_accuracy(records, truth)
-                rejected, alone_confidence = 0, []
-                for trajectory, (video, times) in zip(corpus.trajectories, decoded, strict=True):
+                rejected = 0
+                pairs = zip(corpus.trajectories, decoded, strict=True) if len(chosen) == 1 else ()
+                for trajectory, (video, times) in pairs:
                     alone = match_frames(
                         trajectory.id,
                         video,
@@ -126,15 +129,14 @@ def main() -> None:
                         source_map={"corpus": source},
                     )
                     rejected += not alone.accepted
-                    alone_confidence.append(alone.confidence or 0.0)
                 n = len(records)
+                rejections = f"{rejected}/{n}" if len(chosen) == 1 else "-"
                 print(
-                    f"| {case} | {variant[0]} | {n} | {accuracy['parent_accuracy']:.3f} "
+                    f"| {case} | {name} | {n} | {accuracy['parent_accuracy']:.3f} "
                     f"| {accuracy['frame_exact']:.3f} | {accuracy['mean_step_error']:.3f} "
                     f"| {quantiles([r.confidence for r in records])} "
                     f"| {quantiles([r.runner_up_confidence or 0 for r in records])} "
-                    f"| {rejected}/{n} | {np.median(alone_confidence):.2f} / "
-                    f"{max(alone_confidence):.2f} | {n / match:.1f} | {n / decode:.1f} "
+                    f"| {rejections} | {n / match:.1f} | {n / decode:.1f} "
                     f"| {decode / match:.2f} |"
                 )
 

@@ -593,11 +593,11 @@ def _epoch_line(entry: dict) -> None:
     err_console.print(f"epoch {entry['epoch']}: {parts}")
 
 
-def _train_config(epochs: int | None, seed: int, lr: float | None, defaults=None):
+def _train_config(epochs: int | None, seed: int, lr: float | None, device: str, defaults=None):
     from fierce_train.stages import TrainConfig
 
     base = defaults or TrainConfig()
-    changes = {"seed": seed}
+    changes = {"seed": seed, "device": device}
     if epochs is not None:
         changes["epochs"] = epochs
     if lr is not None:
@@ -615,6 +615,9 @@ def _print_snapshot(snapshot) -> None:
 Epochs = Annotated[int | None, typer.Option(min=1, help="Epochs (default: the stage's).")]
 Seed = Annotated[int, typer.Option(help="Seed: a fixed seed trains the same snapshot on CPU.")]
 LearningRate = Annotated[float | None, typer.Option(help="Learning rate.")]
+Device = Annotated[
+    str, typer.Option(help="Torch device: auto (cuda when available, else cpu), cpu, cuda:N.")
+]
 Weights = Annotated[
     list[str],
     typer.Option(
@@ -630,6 +633,7 @@ def train_general_command(
     epochs: Epochs = None,
     seed: Seed = 0,
     lr: LearningRate = None,
+    device: Device = "auto",
     weight: Weights = [],  # noqa: B006
     no_action_conditioning: Annotated[
         bool, typer.Option(help="Baseline: the same model without candidate-action input.")
@@ -644,7 +648,7 @@ def train_general_command(
     """General post-training with the masked objective on the train split."""
     from fierce_train.stages import model_config_for, train_general
 
-    config = _train_config(epochs, seed, lr)
+    config = _train_config(epochs, seed, lr, device)
     if weight:
         try:
             changes = {k: float(v) for k, v in _parse_pairs(weight, "--weight").items()}
@@ -675,11 +679,12 @@ def train_adapt_command(
     epochs: Epochs = None,
     seed: Seed = 0,
     lr: LearningRate = None,
+    device: Device = "auto",
 ) -> None:
     """Task adaptation: LoRA adapters on the frame encoder plus the heads (merged on save)."""
     from fierce_train.stages import TrainConfig, adapt
 
-    config = _train_config(epochs, seed, lr, TrainConfig(epochs=3, learning_rate=5e-4))
+    config = _train_config(epochs, seed, lr, device, TrainConfig(epochs=3, learning_rate=5e-4))
     with _progress() as progress:
         result = adapt(
             snapshot, samples, out, config, progress=_Bars(progress), epoch_log=_epoch_line
@@ -697,12 +702,13 @@ def train_refresh_command(
     epochs: Epochs = None,
     seed: Seed = 0,
     lr: LearningRate = None,
+    device: Device = "auto",
 ) -> None:
     """A new round: the round's outcomes refresh the risk head; older data keep supervising
     progress, preference and dynamics, not failure."""
     from fierce_train.stages import TrainConfig, refresh
 
-    config = _train_config(epochs, seed, lr, TrainConfig(epochs=3, learning_rate=5e-4))
+    config = _train_config(epochs, seed, lr, device, TrainConfig(epochs=3, learning_rate=5e-4))
     with _progress() as progress:
         result = refresh(
             snapshot,

@@ -5,7 +5,8 @@ failure, ranking. Every sample carries ``mask_<loss>`` (1 = may supervise) and, 
 ``reason_<loss>``: one code of ``REASONS``. The rules are DESIGN.md's:
 
 * unknown action semantics (a severe audit finding on the command, e.g. measured
-  displacement) or an unmatched parent mask dynamics, failure and ranking;
+  displacement) or an unmatched parent mask dynamics, failure and ranking; a matched corpus
+  video leaves failure and ranking to its parent's own views (one execution, counted once);
 * rewound / reversed / instruction-mismatched videos supervise preference only;
 * unknown or unverified outcomes, interventions and external stops (time-limit truncation)
   are never failure labels;

@@ -52,10 +52,10 @@ trajectory may start and end anywhere in the parent.
 trajectory's confidence is the mean over its frames. A match is accepted when the best
 parent's confidence is at least ``min_confidence`` (0.7) and at least ``min_margin`` (0.1)
 above the best *other* parent's; otherwise the record says why (:data:`REASONS`). Measured
-on re-encoded, re-timed (15 and 5 fps, 32-frame subsamples) and cropped (88 - 95 %) copies
-of the bundled MetaWorld sample and the Bridge fixture (see tests/test_matching.py): true
-parents score 0.82 - 1.0, the best other parent at most 0.56 (0.3 with the default drift
-weight), with the true parent in the index or not.
+on H.264 copies of the bundled MetaWorld sample and the Bridge fixture, re-timed (15, 30 fps)
+or subsampled (8 - 32 frames), cropped to 88 - 95 % and resized (benchmarks/parent_matching.py,
+tests/test_matching.py): every video found its parent, true parents scored 0.82 - 1.0, the
+best other parent at most 0.41, and every video was rejected with its parent left out.
 """
 
 from __future__ import annotations

@@ -71,6 +71,7 @@ MATCHES = "matches.parquet"  # the parent-match record of a labelled corpus
 
 if TYPE_CHECKING:
     from .corpus_labels import MatchedCorpus
+
 SAMPLE_KINDS = ("window", "trajectory", "rewound", "reversed", "instruction_mismatch")
 DERIVED_KINDS = ("rewound", "reversed", "instruction_mismatch")
 PREFERENCE_FRAMES = 8

@@ -18,7 +18,7 @@ from __future__ import annotations
 import hashlib
 import json
 import random
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -69,6 +69,8 @@ class TrainConfig:
     lora_rank: int = 4  # adapt
     seed: int = 0
     split: str = "train"
+    shuffle_buffer: int = 256  # executions (and pairs) held to shuffle the shard stream
+    device: str = "auto"  # auto: cuda when available, else cpu; or any torch device name
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -94,31 +96,94 @@ def executions(stream: SampleStream) -> Iterator[list[dict]]:
         yield current
 
 
-def _batches(items: list, size: int, rng: random.Random) -> Iterator[list]:
-    order = list(items)
-    rng.shuffle(order)
-    for start in range(0, len(order), size):
-        yield order[start : start + size]
+def shuffled(items: Iterable, buffer: int, rng: random.Random) -> Iterator:
+    """The items in a random order drawn from a buffer of ``buffer`` of them: the stream is
+    never held whole (a buffer as large as the stream is a full shuffle)."""
+    pool: list = []
+    for item in items:
+        pool.append(item)
+        if len(pool) >= buffer:
+            i = rng.randrange(len(pool))
+            pool[i], pool[-1] = pool[-1], pool[i]
+            yield pool.pop()
+    rng.shuffle(pool)
+    yield from pool
+
+
+def _batches(items: Iterable, size: int) -> Iterator[list]:
+    batch: list = []
+    for item in items:
+        batch.append(item)
+        if len(batch) == size:
+            yield batch
+            batch = []
+    if batch:
+        yield batch
+
+
+def count_executions(samples: Path, split: str) -> int:
+    """Executions (trajectory views with decision windows) of a split, from two columns."""
+    import polars as pl
+
+    from .data import sample_files
+
+    files = sample_files(samples, split)
+    if not files:
+        return 0
+    return (
+        pl.scan_parquet(files)
+        .filter(pl.col("sample_kind") == "window")
+        .select("trajectory_id", "view")
+        .unique()
+        .collect()
+        .height
+    )
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(name)
+
+
+def to_device(batch: dict, device: torch.device) -> dict:
+    """A collated batch with its tensors (nested ones too) on ``device``."""
+    out = {}
+    for key, value in batch.items():
+        if isinstance(value, torch.Tensor):
+            value = value.to(device, non_blocking=True)
+        elif isinstance(value, dict):
+            value = to_device(value, device)
+        out[key] = value
+    return out
 
 
 class Trainer:
     """The masked objective over execution batches and preference-pair batches."""
 
-    def __init__(self, model: Evaluator, config: TrainConfig, text: TextEmbedder):
+    def __init__(
+        self,
+        model: Evaluator,
+        config: TrainConfig,
+        text: TextEmbedder,
+        device: torch.device | None = None,
+    ):
         self.model, self.config, self.text = model, config, text
+        self.device = device or torch.device("cpu")
 
     def _encode(self, batch: dict) -> torch.Tensor:
-        return self.model.encode(batch["frames"], batch["frames_valid"], self.text(batch["task"]))
+        text = self.text(batch["task"]).to(self.device)
+        return self.model.encode(batch["frames"], batch["frames_valid"], text)
 
     def execution_losses(
         self, runs: list[list[dict]], failure_filter: Callable[[dict], bool] | None = None
     ) -> dict[str, torch.Tensor]:
         """Progress, dynamics, failure and ranking losses of a batch of executions."""
         flat = [s for run in runs for s in run]
-        batch = collate(flat)
+        batch = to_device(collate(flat), self.device)
         masks = batch["masks"]
         if failure_filter is not None:  # refresh: failure/ranking only for the round's policy
-            keep = torch.tensor([float(failure_filter(s)) for s in flat])
+            keep = torch.tensor([float(failure_filter(s)) for s in flat], device=self.device)
             masks = masks.clone()
             masks[:, LOSS_INDEX["failure"]] *= keep
             masks[:, LOSS_INDEX["ranking"]] *= keep
@@ -172,11 +237,11 @@ class Trainer:
         return losses
 
     def preference_losses(self, pairs: list[dict]) -> dict[str, torch.Tensor]:
-        chosen = collate([p["chosen"] for p in pairs])
-        rejected = collate([p["rejected"] for p in pairs])
+        chosen = to_device(collate([p["chosen"] for p in pairs]), self.device)
+        rejected = to_device(collate([p["rejected"] for p in pairs]), self.device)
         z_c, z_r = self._encode(chosen), self._encode(rejected)
         score_c, score_r = self.model.progress(z_c), self.model.progress(z_r)
-        mask = torch.ones(len(pairs))
+        mask = torch.ones(len(pairs), device=self.device)
         both = {
             "preference": preference_loss(score_c, score_r, mask),
             "progress": progress_loss(
@@ -220,34 +285,43 @@ def train(
     ema: bool = True,
 ) -> list[dict]:
     """Run the masked objective for ``config.epochs`` over one split; returns per-epoch means.
+    Each epoch streams the split's executions and preference pairs from the shards through a
+    shuffle buffer (``config.shuffle_buffer``), so memory does not grow with the data; the
+    model trains on ``config.device`` and is returned on the CPU.
     ``ema=False`` keeps the dynamics target encoder fixed (adaptation: the online encoder
     carries LoRA adapters the target does not have)."""
     _seed(config.seed)
+    device = resolve_device(config.device)
     text = TextEmbedder()
-    trainer = Trainer(model, config, text)
-    runs = list(executions(_stream(samples, config.split, model.config)))
-    pairs = list(
-        PreferencePairs(
-            samples,
-            config.split,
-            frame_size=model.config.image_size,
-            chunk_shape=(model.config.horizon, model.config.action_dim),
-        )
-    )
-    if not runs:
+    trainer = Trainer(model.to(device), config, text, device)
+    total_runs = count_executions(samples, config.split)
+    if not total_runs:
         raise ValueError(f"{samples}: no decision windows in split {config.split!r}")
+    pairs = PreferencePairs(
+        samples,
+        config.split,
+        frame_size=model.config.image_size,
+        chunk_shape=(model.config.horizon, model.config.action_dim),
+    )
     parameters = parameters or [p for p in model.parameters() if p.requires_grad]
     optimizer = torch.optim.AdamW(
         parameters, lr=config.learning_rate, weight_decay=config.weight_decay
     )
     rng = random.Random(config.seed)
     history = []
-    steps_per_epoch = -(-len(runs) // config.executions_per_batch)
+    steps_per_epoch = -(-total_runs // config.executions_per_batch)
     for epoch in range(config.epochs):
         model.train()
         totals: dict[str, float] = {}
-        pair_batches = _batches(pairs, config.pairs_per_batch, rng) if pairs else iter(())
-        for step, batch in enumerate(_batches(runs, config.executions_per_batch, rng)):
+        stream = executions(_stream(samples, config.split, model.config))
+        run_batches = _batches(
+            shuffled(stream, config.shuffle_buffer, rng), config.executions_per_batch
+        )
+        pair_batches = _batches(
+            shuffled(iter(pairs), config.shuffle_buffer, rng), config.pairs_per_batch
+        )
+        steps = 0
+        for step, batch in enumerate(run_batches):
             losses = trainer.execution_losses(batch, failure_filter)
             pair_batch = next(pair_batches, None)
             if pair_batch:
@@ -264,15 +338,16 @@ def train(
                 ema_update(model.target_frame_encoder, model.frame_encoder, config.ema_decay)
             for key, value in {"total": total.detach(), **parts}.items():
                 totals[key] = totals.get(key, 0.0) + float(value)
+            steps = step + 1
             if progress:
                 progress(
                     "train", epoch * steps_per_epoch + step + 1, config.epochs * steps_per_epoch
                 )
-        means = {k: v / steps_per_epoch for k, v in totals.items()}
+        means = {k: v / max(1, steps) for k, v in totals.items()}
         history.append({"epoch": epoch + 1, **means})
         if epoch_log:
             epoch_log(history[-1])
-    model.eval()
+    model.cpu().eval()
     return history
 
 

@@ -271,3 +271,18 @@ def test_the_cli_trains_calibrates_and_evaluates(samples, tmp_path):
     results = json.loads((tmp_path / "eval" / "metrics.json").read_text())
     assert set(results["evaluators"]) == {"full", "progress-only"}
     assert (tmp_path / "eval" / "signals.png").exists()
+
+
+def test_the_shuffle_buffer_streams_a_permutation():
+    import itertools
+    import random
+
+    from fierce_train.stages import shuffled
+
+    out = list(shuffled(range(1000), 64, random.Random(3)))
+    assert sorted(out) == list(range(1000)) and out != list(range(1000))
+    assert out == list(shuffled(range(1000), 64, random.Random(3)))  # seeded
+    pulled = []
+    source = (pulled.append(i) or i for i in itertools.count())
+    first = list(itertools.islice(shuffled(source, 8, random.Random(0)), 5))
+    assert len(pulled) == 8 + 4 and all(x < 12 for x in first)  # never more than the buffer
