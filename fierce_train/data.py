@@ -74,7 +74,7 @@ from __future__ import annotations
 import bisect
 import random
 from collections import OrderedDict, defaultdict
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -432,7 +432,7 @@ def _resolve_rank(rank: int | None, world_size: int | None) -> tuple[int, int]:
     return int(rank), int(world_size)
 
 
-def _buffered(items: Iterator, size: int, rng: random.Random) -> Iterator:
+def shuffle_buffered(items: Iterable, size: int, rng: random.Random) -> Iterator:
     """A shuffle buffer of ``size`` items: each arriving item replaces a random one that
     leaves; the rest leave in random order at the end."""
     buffer: list = []
@@ -588,7 +588,7 @@ class SampleStream(IterableDataset):
         rows = self._rows(consumer, consumers)
         if self.shuffle:
             rng = random.Random(f"{self.seed}:{self.epoch}:{consumer}:{consumers}")
-            rows = _buffered(rows, self.shuffle_buffer, rng)
+            rows = shuffle_buffered(rows, self.shuffle_buffer, rng)
         for row, where in rows:
             yield self.decoder(row, where)
 

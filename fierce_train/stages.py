@@ -16,6 +16,7 @@ sees the history of its own predictions as it would when scoring.
 from __future__ import annotations
 
 import hashlib
+import itertools
 import json
 import random
 from collections.abc import Callable, Iterable, Iterator
@@ -29,7 +30,13 @@ from fierce_data.labels import LOSSES
 from fierce_data.samples import read_sample_manifest
 
 from .calibration import Calibrator, fit_calibrator
-from .data import PreferencePairs, SampleStream, collate, sample_chunk_shape
+from .data import (
+    PreferencePairs,
+    SampleStream,
+    collate,
+    sample_chunk_shape,
+    shuffle_buffered,
+)
 from .evaluator import Evaluator, EvaluatorConfig
 from .losses import (
     combine,
@@ -96,20 +103,6 @@ def executions(stream: SampleStream) -> Iterator[list[dict]]:
         yield current
 
 
-def shuffled(items: Iterable, buffer: int, rng: random.Random) -> Iterator:
-    """The items in a random order drawn from a buffer of ``buffer`` of them: the stream is
-    never held whole (a buffer as large as the stream is a full shuffle)."""
-    pool: list = []
-    for item in items:
-        pool.append(item)
-        if len(pool) >= buffer:
-            i = rng.randrange(len(pool))
-            pool[i], pool[-1] = pool[-1], pool[i]
-            yield pool.pop()
-    rng.shuffle(pool)
-    yield from pool
-
-
 def _batches(items: Iterable, size: int) -> Iterator[list]:
     batch: list = []
     for item in items:
@@ -138,6 +131,43 @@ def count_executions(samples: Path, split: str) -> int:
         .collect()
         .height
     )
+
+
+def _distributed() -> bool:
+    return torch.distributed.is_available() and torch.distributed.is_initialized()
+
+
+def _save(out: Path, model: Evaluator, calibrator: Calibrator, card: dict) -> Snapshot:
+    """Rank 0 writes the snapshot; under torch.distributed the other ranks wait, then load
+    it, so every rank returns the same snapshot."""
+    if not _distributed():
+        return save_snapshot(out, model, calibrator, card)
+    if torch.distributed.get_rank() == 0:
+        save_snapshot(out, model, calibrator, card)
+    torch.distributed.barrier()
+    return load_snapshot(out)
+
+
+def _synchronize(model: Evaluator) -> None:
+    """Every rank starts from rank 0's weights (and EMA target)."""
+    for tensor in model.state_dict().values():
+        torch.distributed.broadcast(tensor, src=0)
+
+
+def _average_gradients(parameters: list[torch.nn.Parameter]) -> None:
+    world = torch.distributed.get_world_size()
+    for p in parameters:
+        if p.grad is not None:
+            torch.distributed.all_reduce(p.grad)
+            p.grad /= world
+
+
+def _all_have(batch, device: torch.device) -> bool:
+    """Whether every rank has another batch (ranks' shares of a split differ by a few
+    executions; all stop at the shortest, so the gradient all-reduce never waits alone)."""
+    flag = torch.tensor([0 if batch is None else 1], device=device)
+    torch.distributed.all_reduce(flag, op=torch.distributed.ReduceOp.MIN)
+    return bool(flag.item())
 
 
 def resolve_device(name: str) -> torch.device:
@@ -287,7 +317,9 @@ def train(
     """Run the masked objective for ``config.epochs`` over one split; returns per-epoch means.
     Each epoch streams the split's executions and preference pairs from the shards through a
     shuffle buffer (``config.shuffle_buffer``), so memory does not grow with the data; the
-    model trains on ``config.device`` and is returned on the CPU.
+    model trains on ``config.device`` and is returned on the CPU. Under torch.distributed
+    (e.g. ``torchrun``) each rank streams its share of the shards, starts from rank 0's
+    weights and averages gradients with the others every step (data parallel).
     ``ema=False`` keeps the dynamics target encoder fixed (adaptation: the online encoder
     carries LoRA adapters the target does not have)."""
     _seed(config.seed)
@@ -307,21 +339,28 @@ def train(
     optimizer = torch.optim.AdamW(
         parameters, lr=config.learning_rate, weight_decay=config.weight_decay
     )
+    distributed = _distributed()
+    world = torch.distributed.get_world_size() if distributed else 1
+    if distributed:
+        _synchronize(model)
     rng = random.Random(config.seed)
     history = []
-    steps_per_epoch = -(-total_runs // config.executions_per_batch)
+    steps_per_epoch = -(-total_runs // (config.executions_per_batch * world))
     for epoch in range(config.epochs):
         model.train()
         totals: dict[str, float] = {}
         stream = executions(_stream(samples, config.split, model.config))
         run_batches = _batches(
-            shuffled(stream, config.shuffle_buffer, rng), config.executions_per_batch
+            shuffle_buffered(stream, config.shuffle_buffer, rng), config.executions_per_batch
         )
         pair_batches = _batches(
-            shuffled(iter(pairs), config.shuffle_buffer, rng), config.pairs_per_batch
+            shuffle_buffered(iter(pairs), config.shuffle_buffer, rng), config.pairs_per_batch
         )
         steps = 0
-        for step, batch in enumerate(run_batches):
+        for step in itertools.count():
+            batch = next(run_batches, None)
+            if not (_all_have(batch, device) if distributed else batch is not None):
+                break
             losses = trainer.execution_losses(batch, failure_filter)
             pair_batch = next(pair_batches, None)
             if pair_batch:
@@ -333,6 +372,8 @@ def train(
             total, parts = combine(losses, config.weights)
             optimizer.zero_grad()
             total.backward()
+            if distributed:
+                _average_gradients(parameters)
             optimizer.step()
             if ema:
                 ema_update(model.target_frame_encoder, model.frame_encoder, config.ema_decay)
@@ -394,7 +435,7 @@ def train_general(
         reference_policy=manifest.get("reference_policy"),
         history=history,
     )
-    return save_snapshot(out, model, Calibrator.identity("not calibrated yet"), card)
+    return _save(out, model, Calibrator.identity("not calibrated yet"), card)
 
 
 def _lora_targets(model: Evaluator) -> list[str]:
@@ -438,7 +479,7 @@ def adapt(
         reference_policy=read_sample_manifest(samples).get("reference_policy"),
         history=history,
     )
-    return save_snapshot(out, model, base.calibrator, card)
+    return _save(out, model, base.calibrator, card)
 
 
 def _merge_lora(model: Evaluator) -> None:
@@ -557,9 +598,7 @@ def refresh(
         round=collection_round,
         history=history,
     )
-    return save_snapshot(
-        out, model, Calibrator.identity(f"round {collection_round}: recalibrate"), card
-    )
+    return _save(out, model, Calibrator.identity(f"round {collection_round}: recalibrate"), card)
 
 
 def describe(snapshot: Snapshot) -> str:
