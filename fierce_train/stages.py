@@ -76,7 +76,7 @@ class TrainConfig:
     lora_rank: int = 4  # adapt
     seed: int = 0
     split: str = "train"
-    shuffle_buffer: int = 256  # executions (and pairs) held to shuffle the shard stream
+    shuffle_buffer: int = 256  # executions held to shuffle the shard stream
     device: str = "auto"  # auto: cuda when available, else cpu; or any torch device name
 
     def to_dict(self) -> dict:
@@ -315,8 +315,9 @@ def train(
     ema: bool = True,
 ) -> list[dict]:
     """Run the masked objective for ``config.epochs`` over one split; returns per-epoch means.
-    Each epoch streams the split's executions and preference pairs from the shards through a
-    shuffle buffer (``config.shuffle_buffer``), so memory does not grow with the data; the
+    Each epoch streams the split's executions from the shards through a shuffle buffer
+    (``config.shuffle_buffer``) and its preference pairs in a fresh permutation, so memory
+    does not grow with the data; the
     model trains on ``config.device`` and is returned on the CPU. Under torch.distributed
     (e.g. ``torchrun``) each rank streams its share of the shards, starts from rank 0's
     weights and averages gradients with the others every step (data parallel).
@@ -334,6 +335,8 @@ def train(
         config.split,
         frame_size=model.config.image_size,
         chunk_shape=(model.config.horizon, model.config.action_dim),
+        shuffle=True,  # a permutation of the pair list per epoch; blocks read row groups once
+        seed=config.seed,
     )
     parameters = parameters or [p for p in model.parameters() if p.requires_grad]
     optimizer = torch.optim.AdamW(
@@ -353,9 +356,8 @@ def train(
         run_batches = _batches(
             shuffle_buffered(stream, config.shuffle_buffer, rng), config.executions_per_batch
         )
-        pair_batches = _batches(
-            shuffle_buffered(iter(pairs), config.shuffle_buffer, rng), config.pairs_per_batch
-        )
+        pairs.set_epoch(epoch)
+        pair_batches = _batches(iter(pairs), config.pairs_per_batch)
         steps = 0
         for step in itertools.count():
             batch = next(run_batches, None)
