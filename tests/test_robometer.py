@@ -267,3 +267,22 @@ def test_lerobot_export_is_read_episode_by_episode(lerobot_corpus):
     assert corpus.trajectories[0].start_s == 0.0
     assert corpus.trajectories[1].start_s == pytest.approx(1.2)  # second episode's segment
     assert corpus.normalizations == []  # every stored label was already canonical
+
+
+def test_lerobot_export_videos_match_their_parents(lerobot_corpus, restored_sample):  # noqa: F811
+    """lerobot's own AV1 writer, episodes concatenated in one video file: each episode's
+    segment is matched to the parent it was made from, step by step."""
+    from fierce_data.matching import ParentIndex, match_corpus
+
+    root, written = lerobot_corpus
+    source = "metaworld_peg_insert_side"
+    records, errors = match_corpus(
+        open_robometer(root),
+        ParentIndex.build([restored_sample]),
+        {"metaworld_a": source, "metaworld_b": source},
+    )
+    assert errors == []
+    for record, (parent, _) in zip(records, written, strict=True):
+        assert record.accepted and record.parent_id == parent.parent_id, record
+        shown = subsample(len(parent.frames), 12)
+        assert np.abs(record.frame_steps - shown).mean() <= 0.5
