@@ -795,7 +795,7 @@ class QueryFingerprint:
         rows = np.flatnonzero(informative)
         if len(rows) > PROBE_FRAMES:
             rows = rows[np.round(np.linspace(0, len(rows) - 1, PROBE_FRAMES)).astype(int)]
-        probe_stacks = [stack[:, :, rows] for stack in blurred]
+        probe_stacks = [np.ascontiguousarray(stack[:, :, rows]) for stack in blurred]
         probe_hashes = _hash(probe_stacks, np.ones(len(rows), bool), windows, REGIONS)
         times = np.asarray(timestamps_s, np.float64)
         noise = _noise_bits(probe_hashes, windows)
