@@ -10,8 +10,11 @@ restores it with a larger test share, audits and labels it, then trains on the t
 * progress-only - the evaluator trained with progress and preference only; failure score
   1 - p_t, isotonic-fitted on the calib split.
 
-and evaluates all three on the test split. Needs the [sim] and [train] extras; about 30-40
-minutes on 2 CPU cores with the defaults.
+and evaluates all three on the test split, for ``--seeds`` training seeds on the same data
+(the test split has a few dozen executions, so one seed's AUROC moves by several hundredths
+with the batch order alone): the table gives the mean and the range over seeds. Needs the
+[sim] and [train] extras; about 20 minutes on 2 CPU cores with the defaults. A second run
+with the same ``--out`` reuses the corpus and the samples.
 
     .venv/bin/python benchmarks/evaluator_table.py --out /tmp/fierce-eval [--rollouts 120]
 """
@@ -51,13 +54,25 @@ COLUMNS = (
 )
 
 
-def table(results: dict) -> str:
+def table(per_seed: list[dict]) -> str:
+    """Mean over seeds, with the range when there are several."""
     head = "| evaluator | executions (failures) | " + " | ".join(t for _, t in COLUMNS) + " |"
     lines = [head, "|" + "---|" * (len(COLUMNS) + 2)]
-    for name, row in results["evaluators"].items():
-        cells = ["-" if row[key] is None else f"{row[key]:.3f}" for key, _ in COLUMNS]
+    for name, first in per_seed[0]["evaluators"].items():
+        cells = []
+        for key, _ in COLUMNS:
+            values = [r["evaluators"][name][key] for r in per_seed]
+            values = [v for v in values if v is not None]
+            if not values:
+                cells.append("-")
+            elif len(per_seed) == 1:
+                cells.append(f"{values[0]:.3f}")
+            else:
+                cells.append(
+                    f"{sum(values) / len(values):.3f} ({min(values):.3f}–{max(values):.3f})"
+                )
         lines.append(
-            f"| {name} | {row['executions']} ({row['failures']}) | " + " | ".join(cells) + " |"
+            f"| {name} | {first['executions']} ({first['failures']}) | " + " | ".join(cells) + " |"
         )
     return "\n".join(lines)
 
@@ -69,6 +84,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--epochs", type=int, default=6)
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--seeds", type=int, default=3, help="training seeds 0 .. N-1")
     args = parser.parse_args()
     from fierce_data.sim.peg_insert import CorpusSpec, generate_corpus
 
@@ -78,52 +94,58 @@ def main() -> None:
         generate_corpus(corpus, CorpusSpec(seed=args.seed, rollouts=args.rollouts))
     print(f"corpus: {corpus} ({time.perf_counter() - started:.0f} s)")
     dataset = args.out / "dataset"
-    spec = SplitSpec(ratios={"train": 0.6, "val": 0.1, "test": 0.2, "calib": 0.1})
-    restore(
-        [corpus],
-        load_config(SAMPLE_CONFIG),
-        dataset,
-        workers=args.workers,
-        split_spec=spec,
-        branches=[corpus / "branches.parquet"],
-    )
-    write_report(dataset, audit_dataset(dataset))
     samples = args.out / "samples"
-    label_dataset(dataset, samples)
+    if not (samples / "manifest.json").exists():
+        spec = SplitSpec(ratios={"train": 0.6, "val": 0.1, "test": 0.2, "calib": 0.1})
+        restore(
+            [corpus],
+            load_config(SAMPLE_CONFIG),
+            dataset,
+            workers=args.workers,
+            split_spec=spec,
+            branches=[corpus / "branches.parquet"],
+        )
+        write_report(dataset, audit_dataset(dataset))
+        label_dataset(dataset, samples)
     print(f"restored, audited, labelled ({time.perf_counter() - started:.0f} s)")
 
-    config = TrainConfig(epochs=args.epochs)
-    progress_only = TrainConfig(
-        **{
-            **config.to_dict(),
-            "weights": {**config.weights, "dynamics": 0.0, "failure": 0.0, "ranking": 0.0},
-        }
-    )
-    snapshots = {}
-    for name, train_config, model_config in (
-        ("full", config, model_config_for(samples)),
-        ("no-action", config, model_config_for(samples, action_conditioning=False)),
-        ("progress-only", progress_only, model_config_for(samples)),
-    ):
-        trained = args.out / "snapshots" / name
-        train_general(samples, trained, train_config, model_config, epoch_log=print)
-        if name != "progress-only":
-            calibrated, note = calibrate(trained, samples, args.out / "snapshots" / f"{name}-cal")
-            print(f"{name}: calibration: {note}")
-            trained = calibrated.path
-        snapshots[name] = trained
-        print(f"trained {name} ({time.perf_counter() - started:.0f} s)")
-    results = evaluate(
-        {"full": snapshots["full"], "no-action": snapshots["no-action"]},
-        samples,
-        split="test",
-        calib_split="calib",
-        progress_only=snapshots["progress-only"],
-        plot=args.out / "signals.png",
-    )
-    results["command"] = " ".join(sys.argv)
-    write_results(results, args.out / "metrics.json")
-    print(table(results))
+    per_seed = []
+    for seed in range(args.seeds):
+        config = TrainConfig(epochs=args.epochs, seed=seed)
+        progress_only = TrainConfig(
+            **{
+                **config.to_dict(),
+                "weights": {**config.weights, "dynamics": 0.0, "failure": 0.0, "ranking": 0.0},
+            }
+        )
+        snapshots = {}
+        for name, train_config, model_config in (
+            ("full", config, model_config_for(samples)),
+            ("no-action", config, model_config_for(samples, action_conditioning=False)),
+            ("progress-only", progress_only, model_config_for(samples)),
+        ):
+            trained = args.out / "snapshots" / f"seed{seed}" / name
+            train_general(samples, trained, train_config, model_config)
+            if name != "progress-only":
+                calibrated, note = calibrate(trained, samples, trained.with_name(f"{name}-cal"))
+                print(f"seed {seed} {name}: calibration: {note}")
+                trained = calibrated.path
+            snapshots[name] = trained
+            print(f"seed {seed}: trained {name} ({time.perf_counter() - started:.0f} s)")
+        results = evaluate(
+            {"full": snapshots["full"], "no-action": snapshots["no-action"]},
+            samples,
+            split="test",
+            calib_split="calib",
+            progress_only=snapshots["progress-only"],
+            plot=args.out / "signals.png" if seed == 0 else None,
+        )
+        results["seed"] = seed
+        per_seed.append(results)
+        print(table([results]))
+    summary = {"command": " ".join(sys.argv), "seeds": per_seed}
+    write_results(summary, args.out / "metrics.json")
+    print(table(per_seed))
     print(f"done in {time.perf_counter() - started:.0f} s; {args.out / 'metrics.json'}")
 
 
