@@ -37,7 +37,7 @@ from .matching import (
 )
 from .samples import Trajectory, TrajectoryInfo
 from .shards import read_manifest
-from .sources.robometer import RobometerCorpus, RobometerTrajectory, open_robometer
+from .sources.robometer import RobometerTrajectory, open_robometer
 from .split import SplitSpec
 
 CORPUS_VIEW = "video"  # the view name of a corpus video in the samples
@@ -50,7 +50,6 @@ class CorpusVideo:
 
     info: TrajectoryInfo
     trajectory: RobometerTrajectory
-    corpus: RobometerCorpus
     match: MatchRecord
 
     @property
@@ -62,7 +61,7 @@ class CorpusVideo:
         a matched video needs its parent's episode row and step rows."""
         import cv2
 
-        frames, times = self.corpus.frames(self.trajectory)
+        frames, times = self.trajectory.decode()  # decoded again: matching kept only hashes
         encoded = [
             cv2.imencode(
                 ".jpg", cv2.cvtColor(f, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 95]
@@ -167,7 +166,7 @@ def match_for_labels(
             quality=trajectory.quality_label,
             partial_success=trajectory.partial_success,
         )
-        videos.append(CorpusVideo(info, trajectory, corpus, record))
+        videos.append(CorpusVideo(info, trajectory, record))
     return MatchedCorpus(
         corpus.root, videos, records, corpus.normalizations, corpus.errors + index.errors + errors
     )
