@@ -457,6 +457,13 @@ def label_command(
         ),
     ] = False,
     workers: Annotated[int, typer.Option(min=1, help="Processes matching corpus videos.")] = 1,
+    parent_index: Annotated[
+        Path | None,
+        typer.Option(
+            help="Parquet file of DIR's parent fingerprints: read when it exists, else built "
+            "and written there (building hashes every parent frame)."
+        ),
+    ] = None,
 ) -> None:
     """Cut labelled samples (windows, targets, per-loss masks with reasons) and preference
     pairs from a restored dataset; audit findings in DIR/audit mask what they affect. With
@@ -495,7 +502,9 @@ def label_command(
         bars = _Bars(progress)
         corpus = None
         if robometer is not None:
-            corpus = _match_corpus(robometer, dataset, mapping, bars, task_embeddings, workers)
+            corpus = _match_corpus(
+                robometer, dataset, mapping, bars, task_embeddings, workers, parent_index
+            )
         report = label_dataset(dataset, out, config, corpus=corpus, progress=bars)
     if corpus is not None:
         _print_matches(corpus)
@@ -504,11 +513,34 @@ def label_command(
 
 
 def _match_corpus(
-    corpus: Path, dataset: Path, mapping: dict[str, str], bars, embeddings: bool, workers: int
+    corpus: Path,
+    dataset: Path,
+    mapping: dict[str, str],
+    bars,
+    embeddings: bool,
+    workers: int,
+    index_path: Path | None,
 ):
     from fierce_data.corpus_labels import match_for_labels
-    from fierce_data.matching import TaskEmbedder
+    from fierce_data.matching import ParentIndex, TaskEmbedder
     from fierce_data.sources.robometer import RobometerError
+
+    index = None
+    if index_path is not None:
+        try:
+            index = ParentIndex.load(index_path) if index_path.exists() else None
+        except (OSError, ValueError, KeyError) as err:
+            err_console.print(f"[red]error:[/red] --parent-index {index_path}: {err}")
+            raise typer.Exit(EXIT_USAGE) from None
+        if index is not None and not index.fits([dataset]):
+            err_console.print(
+                f"[red]error:[/red] --parent-index {index_path} was built from another version "
+                f"of {dataset}; remove it to rebuild"
+            )
+            raise typer.Exit(EXIT_USAGE)
+        if index is None:
+            index = ParentIndex.build([dataset])
+            index.save(index_path)
 
     embedder = None
     if embeddings:
@@ -524,6 +556,7 @@ def _match_corpus(
             corpus,
             dataset,
             mapping,
+            index=index,
             embedder=embedder,
             progress=lambda done, total: bars("match", done, total),
             workers=workers,

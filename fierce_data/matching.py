@@ -312,8 +312,10 @@ class ParentIndex:
         crops: Sequence[float] = DEFAULT_CROPS,
         regions: Sequence[float] = REGIONS,
         errors: list[dict] | None = None,
+        datasets: Sequence[str] = (),
     ):
         self.entries = entries
+        self.datasets = tuple(datasets)  # run keys of the dataset manifests it was built from
         self.steps = np.asarray(steps, np.int32)
         self.timestamps_ns = np.asarray(timestamps_ns, np.int64)
         self.hashes = np.asarray(hashes, np.uint64)
@@ -362,10 +364,12 @@ class ParentIndex:
         entries: list[ParentEntry] = []
         parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
         errors: list[dict] = []
+        keys: list[str] = []
         offset = 0
         for dataset in datasets:
             dataset = Path(dataset)
             manifest = read_manifest(dataset)
+            keys.append(str(manifest.get("run_key")))
             for split in _manifest_splits(dataset, manifest):
                 episodes = pq.read_table(
                     dataset / split / "episodes.parquet",
@@ -425,14 +429,21 @@ class ParentIndex:
         else:
             steps_all, times_all = np.zeros(0, np.int32), np.zeros(0, np.int64)
             hashes_all = np.zeros((len(crops), len(REGIONS), 0), np.uint64)
-        return cls(entries, steps_all, times_all, hashes_all, crops, REGIONS, errors)
+        return cls(entries, steps_all, times_all, hashes_all, crops, REGIONS, errors, keys)
 
     def drop(self, parent_ids: Iterable[str]) -> ParentIndex:
         """The index without some parents (the arrays are shared, not copied)."""
         gone = set(parent_ids)
         kept = [e for e in self.entries if e.parent_id not in gone]
         return ParentIndex(
-            kept, self.steps, self.timestamps_ns, self.hashes, self.crops, self.regions, self.errors
+            kept,
+            self.steps,
+            self.timestamps_ns,
+            self.hashes,
+            self.crops,
+            self.regions,
+            self.errors,
+            self.datasets,
         )
 
     def save(self, path: Path) -> Path:
@@ -452,6 +463,7 @@ class ParentIndex:
             "fierce.fingerprint": FINGERPRINT,
             "fierce.crops": json.dumps(self.crops),
             "fierce.regions": json.dumps(self.regions),
+            "fierce.datasets": json.dumps(self.datasets),
         }
         table = pa.table(columns, schema=INDEX_SCHEMA.with_metadata(metadata))
         path = Path(path)
@@ -507,7 +519,14 @@ class ParentIndex:
             hashes,
             crops,
             regions,
+            datasets=json.loads(metadata.get("fierce.datasets", "[]")),
         )
+
+    def fits(self, datasets: Iterable[Path]) -> bool:
+        """Whether the index was built from these datasets as they are now (run keys)."""
+        from .shards import read_manifest
+
+        return self.datasets == tuple(str(read_manifest(Path(d)).get("run_key")) for d in datasets)
 
 
 def _manifest_splits(dataset: Path, manifest: dict) -> list[str]:

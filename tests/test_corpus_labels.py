@@ -235,6 +235,8 @@ def test_the_cli_labels_with_a_corpus_and_prints_the_matches(dataset, corpus, tm
             f"mw={SOURCE}",
             "--workers",
             "2",
+            "--parent-index",
+            str(tmp_path / "index.parquet"),
         ],
     )
     assert result.exit_code == 0, result.output
@@ -245,6 +247,24 @@ def test_the_cli_labels_with_a_corpus_and_prints_the_matches(dataset, corpus, tm
     assert table.filter(pl.col("trajectory_id") == "elsewhere")["source_mapping"][0] == (
         "unmapped_all_sources"
     )
+    assert (tmp_path / "index.parquet").exists()  # built, written, and reused by a rerun:
+    again = CliRunner().invoke(
+        app,
+        [
+            "label",
+            str(dataset),
+            "--out",
+            str(tmp_path / "again"),
+            "--robometer",
+            str(root),
+            "--source-map",
+            f"mw={SOURCE}",
+            "--parent-index",
+            str(tmp_path / "index.parquet"),
+        ],
+    )
+    assert again.exit_code == 0, again.output
+    assert pl.read_parquet(tmp_path / "again" / MATCHES).equals(table)
     bad = CliRunner().invoke(
         app, ["label", str(dataset), "--out", str(tmp_path / "x"), "--robometer", str(tmp_path)]
     )

@@ -192,7 +192,12 @@ def test_a_task_mismatch_and_an_unmapped_source_are_recorded(sample_corpus, samp
     assert any("not mapped" in note for note in unmapped.notes)
 
 
-def test_the_index_round_trips_through_parquet(tmp_path, sample_index, sample_corpus):
+def test_the_index_round_trips_through_parquet(
+    tmp_path,
+    sample_index,
+    sample_corpus,
+    restored_sample,  # noqa: F811
+):
     path = sample_index.save(tmp_path / "index.parquet")
     loaded = ParentIndex.load(path)
     assert loaded.entries == sample_index.entries
@@ -200,6 +205,12 @@ def test_the_index_round_trips_through_parquet(tmp_path, sample_index, sample_co
     assert np.array_equal(loaded.steps, sample_index.steps)
     assert np.array_equal(loaded.timestamps_ns, sample_index.timestamps_ns)
     assert (loaded.crops, loaded.regions) == (sample_index.crops, sample_index.regions)
+    assert loaded.datasets == sample_index.datasets and len(loaded.datasets) == 1
+    assert loaded.fits([restored_sample])
+    stale = ParentIndex(
+        loaded.entries, loaded.steps, loaded.timestamps_ns, loaded.hashes, datasets=("old run",)
+    )
+    assert not stale.fits([restored_sample])
     root, _ = sample_corpus
     corpus = open_robometer(root)
     trajectory = corpus.trajectories[5]
