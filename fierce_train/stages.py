@@ -500,17 +500,25 @@ def _merge_lora(model: Evaluator) -> None:
 
 
 @torch.no_grad()
-def failure_logits(model: Evaluator, samples: Path, split: str) -> list[dict]:
+def failure_logits(model: Evaluator, samples: Path, split: str, device: str = "auto") -> list[dict]:
     """Score every execution of a split in order: per decision the failure logit and the
-    observed progress, with the execution's outcome and timing."""
+    observed progress, with the execution's outcome and timing. The model runs on ``device``
+    (auto: CUDA when available) and is left on the CPU."""
     text = TextEmbedder()
-    model.eval()
+    target = resolve_device(device)
+    model.to(target).eval()
     scored = []
     for run in executions(_stream(samples, split, model.config)):
-        batch = collate(run)
-        z = model.encode(batch["frames"], batch["frames_valid"], text(batch["task"]))
+        batch = to_device(collate(run), target)
+        tasks = text(batch["task"]).to(target)
+        z = model.encode(batch["frames"], batch["frames_valid"], tasks)
         predicted = model.predict_latent(z, batch["chunk"], batch["chunk_valid"])
         logits, _ = model.risk_logits(predicted.unsqueeze(0), batch["remaining"].unsqueeze(0))
+        logits, progress, masks = (
+            logits[0].cpu().numpy(),
+            model.progress(z).cpu().numpy(),
+            batch["masks"][:, LOSS_INDEX["failure"]].cpu().numpy(),
+        )
         first = run[0]
         scored.append(
             {
@@ -523,11 +531,12 @@ def failure_logits(model: Evaluator, samples: Path, split: str) -> list[dict]:
                 "anchor_steps": [int(s["anchor_frame"]) for s in run],
                 "block_ends_s": [(s["chunk_end_ns"] - s["episode_start_ns"]) / 1e9 for s in run],
                 "duration_s": (first["episode_end_ns"] - first["episode_start_ns"]) / 1e9,
-                "failure_logits": logits[0].numpy(),
-                "progress": model.progress(z).numpy(),
-                "failure_masks": batch["masks"][:, LOSS_INDEX["failure"]].numpy(),
+                "failure_logits": logits,
+                "progress": progress,
+                "failure_masks": masks,
             }
         )
+    model.cpu()
     return scored
 
 
