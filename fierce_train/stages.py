@@ -155,11 +155,21 @@ def _synchronize(model: Evaluator) -> None:
 
 
 def _average_gradients(parameters: list[torch.nn.Parameter]) -> None:
+    """Mean of every rank's gradients, in one all-reduce of a flat buffer; a parameter with
+    no gradient on a rank counts as zero there (every rank sends the same sizes in the same
+    order whatever its batch touched), and keeps no gradient only if no rank had one."""
     world = torch.distributed.get_world_size()
-    for p in parameters:
-        if p.grad is not None:
-            torch.distributed.all_reduce(p.grad)
-            p.grad /= world
+    flat = torch.cat(
+        [(p.grad if p.grad is not None else torch.zeros_like(p)).reshape(-1) for p in parameters]
+    )
+    present = torch.tensor([float(p.grad is not None) for p in parameters], device=flat.device)
+    torch.distributed.all_reduce(flat)
+    torch.distributed.all_reduce(present)
+    offset = 0
+    for p, seen in zip(parameters, present.tolist(), strict=True):
+        size = p.numel()
+        p.grad = (flat[offset : offset + size].view_as(p) / world).clone() if seen else None
+        offset += size
 
 
 def _all_have(batch, device: torch.device) -> bool:

@@ -290,6 +290,7 @@ def test_the_shuffle_buffer_streams_a_permutation():
 
 
 def _train_rank(rank: int, world: int, samples: str, out: str, rendezvous: str) -> None:
+    torch.set_num_threads(1)  # two ranks on a small machine: one core each
     torch.distributed.init_process_group(
         "gloo", init_method=f"file://{rendezvous}", rank=rank, world_size=world
     )
