@@ -327,10 +327,10 @@ def train(
     """Run the masked objective for ``config.epochs`` over one split; returns per-epoch means.
     Each epoch streams the split's executions from the shards through a shuffle buffer
     (``config.shuffle_buffer``) and its preference pairs in a fresh permutation, so memory
-    does not grow with the data; the
-    model trains on ``config.device`` and is returned on the CPU. Under torch.distributed
-    (e.g. ``torchrun``) each rank streams its share of the shards, starts from rank 0's
-    weights and averages gradients with the others every step (data parallel).
+    does not grow with the data; the model trains on ``config.device`` and is returned on
+    the CPU. Under torch.distributed (e.g. ``torchrun``) each rank streams its share of the
+    shards, starts from rank 0's weights and averages gradients with the others every step
+    (data parallel; the per-epoch means returned are the rank's own).
     ``ema=False`` keeps the dynamics target encoder fixed (adaptation: the online encoder
     carries LoRA adapters the target does not have)."""
     _seed(config.seed)
