@@ -587,9 +587,14 @@ def _print_matches(corpus) -> None:
         table.add_row(f"normalized {n['field']}", f"{n['raw']!r} -> {n['value']!r} x{n['count']}")
     if summary["errors"]:
         table.add_row(
-            "[yellow]unreadable[/yellow]", f"{len(summary['errors'])} (listed in the manifest)"
+            "[yellow]unreadable[/yellow]", f"{len(summary['errors'])} (all in the manifest)"
         )
     out_console.print(table)
+    for error in summary["errors"][:5]:
+        err_console.print(
+            f"[yellow]not read:[/yellow] {error['input_path']}: {error['episode_key']}: "
+            f"{error['field']}: {error['reason']}"
+        )
 
 
 def _print_label_report(report) -> None:

@@ -93,6 +93,17 @@ def corpus(dataset, tmp_path_factory):
             is_robot="true",
         )
     )
+    rows.append(
+        dict(
+            id="gone",
+            task=parents[0].task,
+            data_source="mw",
+            file_name="videos/missing.mp4",
+            quality_label="successful",
+            partial_success="1.0",
+            is_robot="true",
+        )
+    )  # no such video: an error record, the rest is labelled
     write_metadata(root / "metadata.parquet", rows)
     return root, truth
 
@@ -211,6 +222,8 @@ def test_no_parent_crosses_splits_and_the_record_is_kept(labelled):
     manifest = json.loads((out / "manifest.json").read_text())
     summary = manifest["corpus"]["matching"]
     assert summary["accepted"] == MATCHED and summary["trajectories"] == MATCHED + 2
+    [error] = manifest["corpus"]["errors"]
+    assert (error["episode_key"], error["field"]) == ("gone", "file_name")
     normalized = {(n["field"], n["raw"]) for n in manifest["corpus"]["normalizations"]}
     assert ("quality_label", "success") in normalized
 
@@ -242,6 +255,9 @@ def test_the_cli_labels_with_a_corpus_and_prints_the_matches(dataset, corpus, tm
     assert result.exit_code == 0, result.output
     assert "parent matches" in result.output and "unmapped data sources" in result.output
     assert f"{MATCHED} (75.0%)" in result.output  # 6 of 8 accepted
+    assert "not read:" in result.output and "missing.mp4: gone: file_name: video file" in (
+        " ".join(result.output.split())
+    )
     assert "parent_unmatched" in result.output  # the mask table's reasons
     table = pl.read_parquet(out / MATCHES)
     assert table.filter(pl.col("trajectory_id") == "elsewhere")["source_mapping"][0] == (
