@@ -766,7 +766,8 @@ class MatchRecord:
     parent_id: str | None  # best candidate (also when not accepted)
     parent_split: str | None
     view: str | None
-    crop: float | None  # parent crop x trajectory window scale: the corpus's crop estimate
+    crop: float | None  # parent crop x window scale of the best pair: a rough crop estimate
+    # (hash distances are nearly flat over a few % of crop: 0.85 was found for a 0.90 crop)
     confidence: float | None
     runner_up_parent_id: str | None
     runner_up_confidence: float | None
@@ -1134,7 +1135,7 @@ MATCH_SCHEMA = pa.schema(
         ("parent_id", pa.string()),  # best candidate, also when not accepted
         ("parent_split", pa.string()),
         ("view", pa.string()),
-        ("crop", pa.float32()),  # the centre crop of the parent that matched best
+        ("crop", pa.float32()),  # parent crop x window scale that matched best (rough)
         ("confidence", pa.float32()),
         ("runner_up_parent_id", pa.string()),
         ("runner_up_confidence", pa.float32()),
