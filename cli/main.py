@@ -25,6 +25,7 @@ from fierce_data.schema import SPLITS
 from fierce_data.shards import read_manifest
 from fierce_data.source_config import ConfigError, load_config
 from fierce_data.split import SplitSpec, find_leaks, parse_ratios
+from fierce_train.calibration import DEFAULT_MIN_PER_CLASS, DEFAULT_MIN_SAMPLES
 
 EXIT_OK, EXIT_PROBLEMS, EXIT_USAGE, EXIT_QUARANTINED = 0, 1, 2, 3
 
@@ -767,13 +768,26 @@ def calibrate_command(
     samples: Annotated[Path, typer.Argument(help="Sample directory.", exists=True)],
     out: Annotated[Path, typer.Option("--out", "-o", help="Snapshot directory to write.")],
     split: Annotated[str, typer.Option(help="Split to fit on (disjoint from training).")] = "calib",
+    min_executions: Annotated[
+        int, typer.Option(min=2, help="Fewest executions to fit on; else keep the previous.")
+    ] = DEFAULT_MIN_SAMPLES,
+    min_per_outcome: Annotated[
+        int, typer.Option(min=1, help="Fewest failed and fewest successful executions.")
+    ] = DEFAULT_MIN_PER_CLASS,
 ) -> None:
     """Fit the failure logit's temperature and bias; with too little data the previous
     calibrator is kept, and the note says so."""
     from fierce_train.stages import calibrate
 
     try:
-        result, note = calibrate(snapshot, samples, out, split)
+        result, note = calibrate(
+            snapshot,
+            samples,
+            out,
+            split,
+            min_samples=min_executions,
+            min_per_class=min_per_outcome,
+        )
     except ValueError as err:
         err_console.print(f"[red]error:[/red] {err}")
         raise typer.Exit(EXIT_USAGE) from None

@@ -250,6 +250,23 @@ def test_the_cli_trains_calibrates_and_evaluates(samples, tmp_path):
     )
     assert calibrated.exit_code == 0, calibrated.output
     assert "previous calibrator kept" in calibrated.output  # the sample's calib split is small
+    lowered = runner.invoke(
+        app,
+        [
+            "calibrate",
+            str(snapshot),
+            str(samples),
+            "--out",
+            str(tmp_path / "cal2"),
+            "--min-executions",
+            "2",
+            "--min-per-outcome",
+            "1",
+        ],
+    )
+    assert lowered.exit_code == 0, lowered.output
+    # the sample's calib split has one usable execution: kept, but against the given minimum
+    assert "1 episodes < min_samples 2" in " ".join(lowered.output.split())
     evaluated = runner.invoke(
         app,
         [
