@@ -16,7 +16,7 @@ with the batch order alone): the table gives the mean and the range over seeds. 
 [sim] and [train] extras; about 20 minutes on 2 CPU cores with the defaults. A second run
 with the same ``--out`` reuses the corpus and the samples.
 
-    .venv/bin/python benchmarks/evaluator_table.py --out /tmp/fierce-eval [--rollouts 120]
+    .venv/bin/python benchmarks/evaluator_table.py --out fierce-eval [--rollouts 120]
 """
 
 from __future__ import annotations

@@ -529,19 +529,10 @@ def _match_corpus(
     index = None
     if index_path is not None:
         try:
-            index = ParentIndex.load(index_path) if index_path.exists() else None
-        except (OSError, ValueError, KeyError) as err:
-            err_console.print(f"[red]error:[/red] --parent-index {index_path}: {err}")
+            index = ParentIndex.kept_at(index_path, [dataset])
+        except ValueError as err:
+            err_console.print(f"[red]error:[/red] --parent-index {err}")
             raise typer.Exit(EXIT_USAGE) from None
-        if index is not None and not index.fits([dataset]):
-            err_console.print(
-                f"[red]error:[/red] --parent-index {index_path} was built from another version "
-                f"of {dataset}; remove it to rebuild"
-            )
-            raise typer.Exit(EXIT_USAGE)
-        if index is None:
-            index = ParentIndex.build([dataset])
-            index.save(index_path)
 
     embedder = None
     if embeddings:

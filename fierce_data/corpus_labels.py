@@ -144,7 +144,7 @@ def match_for_labels(
         progress=progress,
         workers=workers,
     )
-    split = SplitSpec(**_split_rule(dataset))
+    split = SplitSpec.from_description(read_manifest(dataset).get("split") or {})
     videos = []
     for trajectory, record in zip(corpus.trajectories, records, strict=True):
         if record.reason == "unreadable_video":
@@ -170,14 +170,3 @@ def match_for_labels(
     return MatchedCorpus(
         corpus.root, videos, records, corpus.normalizations, corpus.errors + index.errors + errors
     )
-
-
-def _split_rule(dataset: Path) -> dict:
-    """The dataset's split rule (salt, ratios, held-out sources and tasks) from its manifest."""
-    rule = read_manifest(dataset).get("split") or {}
-    return {
-        "salt": rule.get("salt", "fierce-v1"),
-        **({"ratios": rule["ratios"]} if rule.get("ratios") else {}),
-        "holdout_sources": tuple(rule.get("holdout_sources") or ()),
-        "holdout_tasks": tuple(rule.get("holdout_tasks") or ()),
-    }

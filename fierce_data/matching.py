@@ -528,6 +528,27 @@ class ParentIndex:
 
         return self.datasets == tuple(str(read_manifest(Path(d)).get("run_key")) for d in datasets)
 
+    @classmethod
+    def kept_at(cls, path: Path, datasets: Sequence[Path]) -> ParentIndex:
+        """The index saved at ``path`` when it was built from ``datasets`` as they are now;
+        built and saved there when there is none. A stale or unreadable file raises
+        ValueError naming it (it is never silently rebuilt over)."""
+        path = Path(path)
+        if not path.exists():
+            index = cls.build(datasets)
+            index.save(path)
+            return index
+        try:
+            index = cls.load(path)
+        except (OSError, KeyError, pa.ArrowException) as err:
+            raise ValueError(f"{path}: not a readable parent index: {err}") from None
+        if not index.fits(datasets):
+            raise ValueError(
+                f"{path}: built from another version of {', '.join(map(str, datasets))}; "
+                "remove it to rebuild"
+            )
+        return index
+
 
 def _manifest_splits(dataset: Path, manifest: dict) -> list[str]:
     by_split = (manifest.get("counts") or {}).get("by_split") or {}
@@ -1088,21 +1109,21 @@ def _match_one(
             trajectory.id,
             trajectory.data_source,
             trajectory.task,
-            None,
-            "not_matched",
-            "not_matched",
-            0,
-            0,
-            None,
-            None,
-            None,
-            None,
-            None,
-            None,
-            None,
-            None,
-            False,
-            "unreadable_video",
+            source=None,
+            source_mapping="not_matched",
+            task_match="not_matched",
+            candidates=0,
+            num_frames=0,
+            parent_id=None,
+            parent_split=None,
+            view=None,
+            crop=None,
+            confidence=None,
+            runner_up_parent_id=None,
+            runner_up_confidence=None,
+            time_ratio=None,
+            accepted=False,
+            reason="unreadable_video",
             notes=(str(err),),
         )
         return record, err.record(STAGE_DECODE)

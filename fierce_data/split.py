@@ -48,6 +48,17 @@ class SplitSpec:
                 return name
         return names[-1]
 
+    @classmethod
+    def from_description(cls, rule: dict) -> SplitSpec:
+        """The spec a :meth:`describe` dict (a dataset manifest's ``split``) records."""
+        defaults = cls()
+        return cls(
+            salt=rule.get("salt", defaults.salt),
+            ratios=rule.get("ratios") or defaults.ratios,
+            holdout_sources=tuple(rule.get("holdout_sources") or ()),
+            holdout_tasks=tuple(rule.get("holdout_tasks") or ()),
+        )
+
     def describe(self) -> dict:
         return {
             "salt": self.salt,

@@ -54,3 +54,42 @@ def quarantine_of(dataset: Path) -> pl.DataFrame:
 @pytest.fixture
 def example_config() -> SourceConfig:
     return config_with()
+
+
+@pytest.fixture(scope="session")
+def restored_sample(tmp_path_factory) -> Path:
+    """The bundled MetaWorld sample restored once for the Robometer and matching tests."""
+    from fierce_data.demo import SAMPLE, SAMPLE_CONFIG
+    from fierce_data.restore import restore
+    from fierce_data.source_config import load_config
+
+    out = tmp_path_factory.mktemp("robometer-sample") / "dataset"
+    restore([SAMPLE], load_config(SAMPLE_CONFIG), out, workers=2)
+    return out
+
+
+@pytest.fixture(scope="session")
+def sample_parents(restored_sample) -> list:
+    """The restored sample's parents with their decoded corner-camera frames, sorted by id."""
+    from .robometer_corpus import parent_videos
+
+    videos = parent_videos(restored_sample, "corner")
+    return [videos[k] for k in sorted(videos)]
+
+
+@pytest.fixture(scope="session")
+def audited_sample(tmp_path_factory) -> Path:
+    """The bundled sample restored with its same-state branches and audited, as the label
+    stage reads it (tests copy it before changing it)."""
+    from fierce_data.audit import audit_dataset
+    from fierce_data.audit_report import write_report
+    from fierce_data.demo import SAMPLE, SAMPLE_CONFIG
+    from fierce_data.restore import restore
+    from fierce_data.source_config import load_config
+
+    out = tmp_path_factory.mktemp("audited-sample") / "dataset"
+    restore(
+        [SAMPLE], load_config(SAMPLE_CONFIG), out, workers=2, branches=[SAMPLE / "branches.parquet"]
+    )
+    write_report(out, audit_dataset(out))
+    return out

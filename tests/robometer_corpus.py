@@ -17,7 +17,6 @@ import cv2
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
-import pytest
 
 from fierce_data.shards import episode_steps, read_manifest
 
@@ -150,15 +149,3 @@ def match_accuracy(records, truth) -> dict:
         "frame_exact": float(np.mean(exact)) if exact else 0.0,
         "mean_step_error": float(np.mean(errors)) if errors else float("inf"),
     }
-
-
-@pytest.fixture(scope="session")
-def restored_sample(tmp_path_factory) -> Path:
-    """The bundled MetaWorld sample restored once for the Robometer and matching tests."""
-    from fierce_data.demo import SAMPLE, SAMPLE_CONFIG
-    from fierce_data.restore import restore
-    from fierce_data.source_config import load_config
-
-    out = tmp_path_factory.mktemp("robometer-sample") / "dataset"
-    restore([SAMPLE], load_config(SAMPLE_CONFIG), out, workers=2)
-    return out

@@ -12,14 +12,9 @@ import numpy as np
 import polars as pl
 import pytest
 
-from fierce_data.audit import audit_dataset
-from fierce_data.audit_report import write_report
 from fierce_data.corpus_labels import CORPUS_VIEW, ID_PREFIX, match_for_labels
-from fierce_data.demo import SAMPLE, SAMPLE_CONFIG
 from fierce_data.labels import ACTION_LOSSES
-from fierce_data.restore import restore
 from fierce_data.samples import MATCHES, label_dataset
-from fierce_data.source_config import load_config
 
 from .robometer_corpus import corpus_frames, encode_mp4, parent_videos, retime, write_metadata
 
@@ -33,13 +28,8 @@ LABELS = [("success", "1.0"), ("successful", "1"), ("failure", "0"), ("suboptima
 
 
 @pytest.fixture(scope="module")
-def dataset(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("corpus-labels") / "dataset"
-    restore(
-        [SAMPLE], load_config(SAMPLE_CONFIG), out, workers=2, branches=[SAMPLE / "branches.parquet"]
-    )
-    write_report(out, audit_dataset(out))
-    return out
+def dataset(audited_sample) -> Path:
+    return audited_sample  # shared, read only: tests that change it work on a copy
 
 
 @pytest.fixture(scope="module")

@@ -13,13 +13,9 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from fierce_data.audit import FINDING_SCHEMA, audit_dataset
-from fierce_data.audit_report import write_report
-from fierce_data.demo import SAMPLE, SAMPLE_CONFIG
+from fierce_data.audit import FINDING_SCHEMA
 from fierce_data.labels import LOSSES, REASONS, LabelConfig, progress_targets
-from fierce_data.restore import restore
 from fierce_data.samples import label_dataset
-from fierce_data.source_config import load_config
 
 from .conftest import steps_of
 
@@ -27,13 +23,8 @@ SOURCE = "metaworld_peg_insert_side"
 
 
 @pytest.fixture(scope="module")
-def dataset(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("labels") / "dataset"
-    restore(
-        [SAMPLE], load_config(SAMPLE_CONFIG), out, workers=2, branches=[SAMPLE / "branches.parquet"]
-    )
-    write_report(out, audit_dataset(out))
-    return out
+def dataset(audited_sample) -> Path:
+    return audited_sample  # shared, read only: tests that change it work on a copy
 
 
 @pytest.fixture(scope="module")

@@ -32,7 +32,6 @@ from .robometer_corpus import (
     ground_truth_corpus,
     match_accuracy,
     parent_videos,
-    restored_sample,  # noqa: F401  (the session fixture)
 )
 
 SAMPLE_SOURCE = "metaworld_peg_insert_side"
@@ -45,14 +44,8 @@ SAMPLE_VARIANTS = [
 
 
 @pytest.fixture(scope="module")
-def sample_index(restored_sample):  # noqa: F811
+def sample_index(restored_sample):
     return ParentIndex.build([restored_sample])
-
-
-@pytest.fixture(scope="module")
-def sample_parents(restored_sample):  # noqa: F811
-    videos = parent_videos(restored_sample, "corner")
-    return [videos[k] for k in sorted(videos)]
 
 
 @pytest.fixture(scope="module")
@@ -196,7 +189,7 @@ def test_the_index_round_trips_through_parquet(
     tmp_path,
     sample_index,
     sample_corpus,
-    restored_sample,  # noqa: F811
+    restored_sample,
 ):
     path = sample_index.save(tmp_path / "index.parquet")
     loaded = ParentIndex.load(path)

@@ -21,8 +21,6 @@ from fierce_data.sources.robometer import (
 from .robometer_corpus import (
     corpus_frames,
     encode_mp4,
-    parent_videos,
-    restored_sample,  # noqa: F401  (the session fixture)
     retime,
     subsample,
     write_metadata,
@@ -68,19 +66,13 @@ EXPECTED_NORMALIZATIONS = {
 
 
 @pytest.fixture(scope="module")
-def parents(restored_sample):  # noqa: F811
-    videos = parent_videos(restored_sample, "corner")
-    return [videos[k] for k in sorted(videos)]
-
-
-@pytest.fixture(scope="module")
-def rbm_corpus(tmp_path_factory, parents):
+def rbm_corpus(tmp_path_factory, sample_parents):
     """An RBM-1M corpus laid out like robometer/rbm-1m-ood: meta/info.json naming
     train/metadata.parquet, MP4s beside it in train/videos/."""
     root = tmp_path_factory.mktemp("rbm") / "rbm-1m-test"
     rows, truth = [], {}
     for number, (parent, (quality, partial, robot)) in enumerate(
-        zip(parents, LABELS, strict=False)
+        zip(sample_parents, LABELS, strict=False)
     ):
         steps = retime(len(parent.frames), 10.0, FPS)
         frames = corpus_frames(parent, steps, keep=0.9)
@@ -138,12 +130,12 @@ def test_frames_decode_with_their_times(rbm_corpus):
         assert swapped > 2 * error
 
 
-def test_bad_rows_are_errors_and_the_rest_is_read(tmp_path, parents):
+def test_bad_rows_are_errors_and_the_rest_is_read(tmp_path, sample_parents):
     root = tmp_path / "messy"
     good = []
     for number in range(2):
-        steps = subsample(len(parents[number].frames), 8)
-        encode_mp4(corpus_frames(parents[number], steps), 10.0, root / f"v{number}.mp4")
+        steps = subsample(len(sample_parents[number].frames), 8)
+        encode_mp4(corpus_frames(sample_parents[number], steps), 10.0, root / f"v{number}.mp4")
         good.append(f"good-{number}")
     (root / "broken.mp4").write_bytes(b"\x00\x00\x00\x18ftypmp42" + os.urandom(2000))
     rows = [
@@ -193,7 +185,7 @@ LEROBOT_EPISODES = [  # quality id, data source id, is_robot, partial_success
 
 
 @pytest.fixture(scope="module")
-def lerobot_corpus(tmp_path_factory, parents):
+def lerobot_corpus(tmp_path_factory, sample_parents):
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
@@ -209,7 +201,9 @@ def lerobot_corpus(tmp_path_factory, parents):
     }
     dataset = LeRobotDataset.create("local/rbm-mw", fps=10, features=features, root=root)
     written = []
-    for parent, (quality, source, robot, partial) in zip(parents, LEROBOT_EPISODES, strict=False):
+    for parent, (quality, source, robot, partial) in zip(
+        sample_parents, LEROBOT_EPISODES, strict=False
+    ):
         steps = subsample(len(parent.frames), 12)
         frames = corpus_frames(parent, steps, keep=1.0)
         written.append((parent, frames))
@@ -269,7 +263,7 @@ def test_lerobot_export_is_read_episode_by_episode(lerobot_corpus):
     assert corpus.normalizations == []  # every stored label was already canonical
 
 
-def test_lerobot_export_videos_match_their_parents(lerobot_corpus, restored_sample):  # noqa: F811
+def test_lerobot_export_videos_match_their_parents(lerobot_corpus, restored_sample):
     """lerobot's own AV1 writer, episodes concatenated in one video file: each episode's
     segment is matched to the parent it was made from, step by step."""
     from fierce_data.matching import ParentIndex, match_corpus

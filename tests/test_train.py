@@ -226,66 +226,31 @@ def test_the_cli_trains_calibrates_and_evaluates(samples, tmp_path):
 
     from cli.main import app
 
-    runner = CliRunner()
+    def fierce(*args) -> str:
+        """Run one CLI command on str() of its arguments; it must succeed; its output."""
+        result = CliRunner().invoke(app, [str(a) for a in args])
+        assert result.exit_code == 0, result.output
+        return result.output
+
     snapshot = tmp_path / "general"
-    trained = runner.invoke(
-        app,
-        [
-            "train",
-            "general",
-            str(samples),
-            "--out",
-            str(snapshot),
-            "--epochs",
-            "1",
-            "--image-size",
-            "32",
-        ],
+    trained = fierce(
+        "train", "general", samples, "--out", snapshot, "--epochs", 1, "--image-size", 32
     )
-    assert trained.exit_code == 0, trained.output
-    assert "epoch 1" in trained.output and "snapshot" in trained.output
+    assert "epoch 1" in trained and "snapshot" in trained
     assert (snapshot / "weights.safetensors").exists() and (snapshot / "card.json").exists()
-    calibrated = runner.invoke(
-        app, ["calibrate", str(snapshot), str(samples), "--out", str(tmp_path / "cal")]
-    )
-    assert calibrated.exit_code == 0, calibrated.output
-    assert "previous calibrator kept" in calibrated.output  # the sample's calib split is small
-    lowered = runner.invoke(
-        app,
-        [
-            "calibrate",
-            str(snapshot),
-            str(samples),
-            "--out",
-            str(tmp_path / "cal2"),
-            "--min-executions",
-            "2",
-            "--min-per-outcome",
-            "1",
-        ],
-    )
-    assert lowered.exit_code == 0, lowered.output
+    calibrated = fierce("calibrate", snapshot, samples, "--out", tmp_path / "cal")
+    assert "previous calibrator kept" in calibrated  # the sample's calib split is small
+    lowered = fierce(
+        "calibrate", snapshot, samples, "--out", tmp_path / "cal2",
+        "--min-executions", 2, "--min-per-outcome", 1,
+    )  # fmt: skip
     # the sample's calib split has one usable execution: kept, but against the given minimum
-    assert "1 episodes < min_samples 2" in " ".join(lowered.output.split())
-    evaluated = runner.invoke(
-        app,
-        [
-            "evaluate",
-            str(samples),
-            "--snapshot",
-            f"full={tmp_path / 'cal'}",
-            "--progress-only",
-            str(snapshot),
-            "--out",
-            str(tmp_path / "eval"),
-            "--split",
-            "train",
-            "--calib-split",
-            "val",
-        ],
-    )
-    assert evaluated.exit_code == 0, evaluated.output
-    assert "rollout_auroc" in evaluated.output and "progress-only" in evaluated.output
+    assert "1 episodes < min_samples 2" in " ".join(lowered.split())
+    evaluated = fierce(
+        "evaluate", samples, "--snapshot", f"full={tmp_path / 'cal'}", "--progress-only",
+        snapshot, "--out", tmp_path / "eval", "--split", "train", "--calib-split", "val",
+    )  # fmt: skip
+    assert "rollout_auroc" in evaluated and "progress-only" in evaluated
     results = json.loads((tmp_path / "eval" / "metrics.json").read_text())
     assert set(results["evaluators"]) == {"full", "progress-only"}
     assert (tmp_path / "eval" / "signals.png").exists()
