@@ -1,17 +1,22 @@
 # The README's two commands. Both install what they need from pyproject.toml + uv.lock first;
 # `test` adds the [sim] extra (MetaWorld + MuJoCo), the [lerobot] extra (lerobot writes the
-# datasets the LeRobot reader is tested on) and the [train] extra (torch, peft, safetensors).
-.PHONY: demo test test-all bench
+# datasets the LeRobot reader is tested on) and the [train] extra (torch, peft, safetensors),
+# after scripts/system-deps.sh has installed OSMesa (or said how to).
+.PHONY: demo test test-all bench system-deps
 OUT ?= fierce-demo
+TEST_EXTRAS = --extra sim --extra lerobot --extra train
 
 demo:
 	bin="$$(scripts/bootstrap.sh)" && "$$bin/fierce" demo --out "$(OUT)"
 
-test:
-	bin="$$(scripts/bootstrap.sh --extra sim --extra lerobot --extra train)" && "$$bin/python" -m pytest
+system-deps:
+	scripts/system-deps.sh
 
-test-all:  # the default run plus the checks marked slow
-	bin="$$(scripts/bootstrap.sh --extra sim --extra lerobot --extra train)" && "$$bin/python" -m pytest -m ''
+test: system-deps
+	bin="$$(scripts/bootstrap.sh $(TEST_EXTRAS))" && "$$bin/python" -m pytest
+
+test-all: system-deps  # the default run plus the checks marked slow
+	bin="$$(scripts/bootstrap.sh $(TEST_EXTRAS))" && "$$bin/python" -m pytest -m ''
 
 bench:
 	bin="$$(scripts/bootstrap.sh)" && "$$bin/python" benchmarks/restore_throughput.py

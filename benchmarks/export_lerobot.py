@@ -34,7 +34,7 @@ sys.path.insert(0, str(ROOT))
 
 from fierce_data.demo import SAMPLE, SAMPLE_CONFIG  # noqa: E402
 from fierce_data.export.lerobot import export_lerobot  # noqa: E402
-from fierce_data.restore import restore  # noqa: E402
+from fierce_data.restore.run import restore  # noqa: E402
 from fierce_data.source_config import load_config  # noqa: E402
 
 

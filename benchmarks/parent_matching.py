@@ -28,14 +28,15 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from fierce_data.demo import SAMPLE, SAMPLE_CONFIG  # noqa: E402
-from fierce_data.matching import ParentIndex, match_corpus, match_frames  # noqa: E402
-from fierce_data.restore import restore  # noqa: E402
+from fierce_data.ingest.robometer import open_robometer  # noqa: E402
+from fierce_data.match.index import ParentIndex
+from fierce_data.match.matcher import match_corpus, match_frames
+from fierce_data.restore.run import restore  # noqa: E402
 from fierce_data.source_config import load_config  # noqa: E402
-from fierce_data.sources.robometer import open_robometer  # noqa: E402
 from tests.robometer_corpus import ground_truth_corpus, match_accuracy, parent_videos  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-BRIDGE = ROOT.parent / "shared" / "fixtures" / "rlds" / "bridge_dataset" / "1.0.0"
+BRIDGE = ROOT / "tests" / "fixtures" / "rlds" / "bridge_dataset" / "1.0.0"
 BRIDGE_CONFIG = ROOT / "manifests" / "sources" / "oxe" / "bridge.yaml"
 
 CASES = {

@@ -6,7 +6,7 @@ Records logs with the real writers (all three formats), then, in the same run an
 
 * baseline: open every log with rosbags' AnyReader (the mcap reader for bare .mcap), iterate
   the topics the source config uses and deserialize every message; nothing else.
-* restore:  ``fierce_data.restore.restore`` with one worker into a fresh directory (hash,
+* restore:  ``fierce_data.restore.run.restore`` with one worker into a fresh directory (hash,
   ingest, align, encode, shard, manifest).
 
 Prints steps/s and MB/s of both and their ratio (restore / baseline; 1.0 means restore costs no
@@ -32,10 +32,10 @@ from rosbags.highlevel import AnyReader
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from fierce_data.example_logs import ReachingEpisode, write_reaching_log  # noqa: E402
-from fierce_data.restore import restore  # noqa: E402
+from fierce_data.ingest.ros_log import discover_logs, log_files  # noqa: E402
+from fierce_data.restore.run import restore  # noqa: E402
+from fierce_data.sim.reaching import ReachingEpisode, write_reaching_log  # noqa: E402
 from fierce_data.source_config import SourceConfig, load_config  # noqa: E402
-from fierce_data.sources.ros_log import discover_logs, log_files  # noqa: E402
 
 CONFIG = ROOT / "manifests" / "sources" / "example_reaching.yaml"
 FORMATS = ("ros1", "ros2_sqlite3", "ros2_mcap")

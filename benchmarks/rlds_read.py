@@ -23,9 +23,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from fierce_data.sources.rlds import RldsDataset, RldsEpisode  # noqa: E402
+from fierce_data.ingest.rlds import RldsDataset, RldsEpisode  # noqa: E402
 
-BRIDGE = ROOT.parent / "shared" / "fixtures" / "rlds" / "bridge_dataset" / "1.0.0"
+BRIDGE = ROOT / "tests" / "fixtures" / "rlds" / "bridge_dataset" / "1.0.0"
 SHARD = "bridge_dataset-train.tfrecord-00000-of-00001"
 
 

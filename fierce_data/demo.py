@@ -13,10 +13,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from .audit import audit_dataset
-from .audit_report import write_report
-from .restore import Progress, RestoreReport, restore
-from .samples import LabelReport, label_dataset
+from .audit.checks import audit_dataset
+from .audit.report import write_report
+from .label.samples import LabelReport, label_dataset
+from .restore.run import Progress, RestoreReport, restore
 from .source_config import load_config
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -33,7 +33,7 @@ class DemoReport:
     config: Path
     dataset: Path
     restore: RestoreReport
-    audit: dict  # the audit summary (fierce_data.audit_report.summarize)
+    audit: dict  # the audit summary (fierce_data.audit.report.summarize)
     samples: Path
     labels: LabelReport
 

@@ -1,4 +1,4 @@
-"""Torch datasets over the sample shards of the label stage (``fierce_data.samples``).
+"""Torch datasets over the sample shards of the label stage (``fierce_data.label.samples``).
 
 * :class:`SampleStream` streams the samples of one or more splits, one row group of one shard
   at a time, optionally filtered by ``sample_kind``, and yields each sample decoded into
@@ -18,7 +18,7 @@ per epoch over all consumers, each rank gets N / world_size samples to within on
 DistributedDataParallel job stay in step), and a consumer reads only the row groups its run
 overlaps: all of them but at most two boundary ones are read by no other consumer. Runs are
 cut by rows rather than by whole row groups because the label stage writes row groups of up to
-32 MiB (``fierce_data.shards.ROW_GROUP_BYTES``): a small split is a single row group, which
+32 MiB (``fierce_data.dataset.shards.ROW_GROUP_BYTES``): a small split is a single row group, which
 whole-row-group assignment would hand to one worker while the others idle. A consumer then
 passes its rows through a shuffle buffer of ``shuffle_buffer`` rows (seeded with seed, epoch
 and the consumer), so memory stays bounded by one row group plus the buffer. The order is
@@ -56,7 +56,7 @@ rank_plus_valid, ...    (H,) bool    rows of each (``rank_minus_valid`` likewise
 rank_dims               (D,) bool    dimensions of the ranking chunks
 rank_success_plus/minus ()           their repeated success estimates
 has_rank                () bool
-masks                   (5,)         mask_<loss> in the order of ``fierce_data.labels.LOSSES``
+masks                   (5,)         mask_<loss> in the order of ``fierce_data.label.rules.LOSSES``
 ======================  ==========  ===========================================================
 
 plus the strings ``sample_id``, ``parent_id``, ``trajectory_id``, ``split``, ``source``,
@@ -86,9 +86,9 @@ import pyarrow.parquet as pq
 import torch
 from torch.utils.data import IterableDataset, get_worker_info
 
-from fierce_data.labels import LOSSES
-from fierce_data.samples import PREFERENCE_SCHEMA, SAMPLE_KINDS, read_sample_manifest
-from fierce_data.schema import SPLITS
+from fierce_data.dataset.schema import SPLITS
+from fierce_data.label.rules import LOSSES
+from fierce_data.label.samples import PREFERENCE_SCHEMA, SAMPLE_KINDS, read_sample_manifest
 
 FRAME_SIZE = 64
 SHUFFLE_BUFFER = 512
@@ -481,10 +481,11 @@ class _Shards:
 class SampleStream(IterableDataset):
     """The decoded samples of ``split`` (one or several) of the sample directory ``samples``,
     streamed one row group at a time, sharded across DataLoader workers and ranks (module
-    docstring). ``sample_kinds`` keeps only those kinds (``fierce_data.samples.SAMPLE_KINDS``).
-    ``rank`` / ``world_size`` default to torch.distributed's if it is initialized when the
-    stream is built, else a single rank. ``chunk_shape`` (H_max, D_max) defaults to
-    :func:`sample_chunk_shape` of the directory; pass it to skip that scan."""
+    docstring). ``sample_kinds`` keeps only those kinds
+    (``fierce_data.label.samples.SAMPLE_KINDS``). ``rank`` / ``world_size`` default to
+    torch.distributed's if it is initialized when the stream is built, else a single rank.
+    ``chunk_shape`` (H_max, D_max) defaults to :func:`sample_chunk_shape` of the directory;
+    pass it to skip that scan."""
 
     def __init__(
         self,

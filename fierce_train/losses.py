@@ -49,7 +49,7 @@ short episodes twice.
 
 Ranking (eq. ranking): -log σ(ℓ_f(A-) - ℓ_f(A+)) where A+ is the chunk with the higher repeated
 success estimate ȳ, so A+ should receive the lower failure logit. Which chunk is A+ is the
-labeling stage's decision (fierce_data.ranking); the loss trusts it.
+labeling stage's decision (fierce_data.label.ranking); the loss trusts it.
 """
 
 from __future__ import annotations

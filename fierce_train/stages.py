@@ -26,8 +26,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from fierce_data.labels import LOSSES
-from fierce_data.samples import read_sample_manifest
+from fierce_data.label.rules import LOSSES
+from fierce_data.label.samples import read_sample_manifest
 
 from .calibration import Calibrator, fit_calibrator
 from .data import (

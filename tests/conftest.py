@@ -13,7 +13,8 @@ from fierce_data.source_config import SourceConfig, parse_config
 
 ROOT = Path(__file__).resolve().parent.parent
 EXAMPLE_CONFIG = ROOT / "manifests" / "sources" / "example_reaching.yaml"
-FIXTURES = ROOT.parent / "shared" / "fixtures"
+FIXTURES = ROOT / "tests" / "fixtures"  # real files recorded elsewhere (README.md there)
+BRIDGE = FIXTURES / "rlds" / "bridge_dataset" / "1.0.0"
 
 
 def example_config_dict() -> dict:
@@ -60,7 +61,7 @@ def example_config() -> SourceConfig:
 def restored_sample(tmp_path_factory) -> Path:
     """The bundled MetaWorld sample restored once for the Robometer and matching tests."""
     from fierce_data.demo import SAMPLE, SAMPLE_CONFIG
-    from fierce_data.restore import restore
+    from fierce_data.restore.run import restore
     from fierce_data.source_config import load_config
 
     out = tmp_path_factory.mktemp("robometer-sample") / "dataset"
@@ -81,10 +82,10 @@ def sample_parents(restored_sample) -> list:
 def audited_sample(tmp_path_factory) -> Path:
     """The bundled sample restored with its same-state branches and audited, as the label
     stage reads it (tests copy it before changing it)."""
-    from fierce_data.audit import audit_dataset
-    from fierce_data.audit_report import write_report
+    from fierce_data.audit.checks import audit_dataset
+    from fierce_data.audit.report import write_report
     from fierce_data.demo import SAMPLE, SAMPLE_CONFIG
-    from fierce_data.restore import restore
+    from fierce_data.restore.run import restore
     from fierce_data.source_config import load_config
 
     out = tmp_path_factory.mktemp("audited-sample") / "dataset"

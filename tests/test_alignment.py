@@ -7,9 +7,9 @@ import numpy as np
 import polars as pl
 import pytest
 
-from fierce_data.restore import restore
+from fierce_data.restore.run import restore
+from fierce_data.sim.log_writer import LogWriter
 from fierce_data.source_config import parse_config
-from fierce_data.sources.log_writer import LogWriter
 
 from .conftest import quarantine_of, steps_of
 

@@ -12,13 +12,13 @@ import yaml
 from typer.testing import CliRunner
 
 from cli.main import app
-from fierce_data.audit import audit_dataset
-from fierce_data.audit_report import write_report
+from fierce_data.audit.checks import audit_dataset
+from fierce_data.audit.report import write_report
 from fierce_data.demo import SAMPLE, SAMPLE_CONFIG
-from fierce_data.example_logs import ReachingEpisode, write_reaching_log
-from fierce_data.restore import restore
+from fierce_data.restore.run import restore
+from fierce_data.sim.log_writer import LogWriter
+from fierce_data.sim.reaching import ReachingEpisode, write_reaching_log
 from fierce_data.source_config import parse_config
-from fierce_data.sources.log_writer import LogWriter
 
 from .conftest import config_with
 from .test_alignment import MS, T0, base_config

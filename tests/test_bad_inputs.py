@@ -7,13 +7,13 @@ import sqlite3
 
 import pytest
 
-from fierce_data.example_logs import (
+from fierce_data.restore.run import restore
+from fierce_data.sim.reaching import (
     CONTROLLER_STATE_MSG,
     CONTROLLER_STATE_TYPE,
     ReachingEpisode,
     write_reaching_log,
 )
-from fierce_data.restore import restore
 from fierce_data.source_config import ConfigError, load_config, parse_config
 
 from .conftest import config_with, episodes_of, example_config_dict, quarantine_of

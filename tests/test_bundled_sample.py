@@ -10,7 +10,7 @@ import pytest
 import yaml
 
 from fierce_data.demo import SAMPLE, SAMPLE_CONFIG
-from fierce_data.restore import restore
+from fierce_data.restore.run import restore
 from fierce_data.source_config import load_config
 
 from .conftest import episodes_of

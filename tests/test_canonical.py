@@ -7,8 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from fierce_data.canonical import CommandLayout, gripper_closedness
-from fierce_data.rotations import euler_to_rotvec, quaternion_wxyz_to_rotvec, to_rotvec
+from fierce_data.restore.canonical import CommandLayout, gripper_closedness
+from fierce_data.restore.rotations import euler_to_rotvec, quaternion_wxyz_to_rotvec, to_rotvec
 from fierce_data.source_config import CommandConfig, GripperConvention
 
 

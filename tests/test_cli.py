@@ -11,8 +11,9 @@ import polars as pl
 import pytest
 from typer.testing import CliRunner
 
-from cli.main import EXIT_QUARANTINED, EXIT_USAGE, app
-from fierce_data.example_logs import ReachingEpisode, write_reaching_log
+from cli.console import EXIT_QUARANTINED, EXIT_USAGE
+from cli.main import app
+from fierce_data.sim.reaching import ReachingEpisode, write_reaching_log
 
 from .conftest import EXAMPLE_CONFIG, ROOT
 

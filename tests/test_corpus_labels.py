@@ -12,9 +12,9 @@ import numpy as np
 import polars as pl
 import pytest
 
-from fierce_data.corpus_labels import CORPUS_VIEW, ID_PREFIX, match_for_labels
-from fierce_data.labels import ACTION_LOSSES
-from fierce_data.samples import MATCHES, label_dataset
+from fierce_data.label.corpus import CORPUS_VIEW, ID_PREFIX, match_for_labels
+from fierce_data.label.rules import ACTION_LOSSES
+from fierce_data.label.samples import MATCHES, label_dataset
 
 from .robometer_corpus import corpus_frames, encode_mp4, parent_videos, retime, write_metadata
 

@@ -18,9 +18,9 @@ import pytest
 from typer.testing import CliRunner
 
 from cli.main import app
-from fierce_data.example_logs import ReachingEpisode, write_reaching_log
-from fierce_data.restore import restore
-from fierce_data.split import SplitSpec, find_leaks
+from fierce_data.dataset.split import SplitSpec, find_leaks
+from fierce_data.restore.run import restore
+from fierce_data.sim.reaching import ReachingEpisode, write_reaching_log
 
 from .conftest import EXAMPLE_CONFIG, episodes_of, quarantine_of, steps_of
 

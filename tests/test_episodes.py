@@ -6,11 +6,12 @@ import numpy as np
 import polars as pl
 import pytest
 
-from fierce_data.example_logs import ReachingEpisode, write_reaching_log
-from fierce_data.outcomes import OutcomeError, decide
-from fierce_data.restore import restore
+from fierce_data.ingest.sidecars import OutcomeError
+from fierce_data.restore.outcomes import decide
+from fierce_data.restore.run import restore
+from fierce_data.sim.log_writer import LogWriter
+from fierce_data.sim.reaching import ReachingEpisode, write_reaching_log
 from fierce_data.source_config import parse_config
-from fierce_data.sources.log_writer import LogWriter
 
 from .conftest import config_with, episodes_of, quarantine_of, steps_of
 from .test_alignment import MS, T0, base_config

@@ -11,7 +11,7 @@ import pytest
 
 from fierce_data.demo import SAMPLE, SAMPLE_CONFIG
 from fierce_data.export.lerobot import ExportError, export_lerobot, grid_rows
-from fierce_data.restore import restore
+from fierce_data.restore.run import restore
 from fierce_data.source_config import load_config
 
 FRAME_TOLERANCE = 10.0  # mean |pixel error| after JPEG -> AV1 (lerobot's CRF 30), 0..255
@@ -166,7 +166,7 @@ def test_an_episode_without_frames_of_a_camera_is_listed_not_exported(tmp_path):
     frames. LeRobot videos cannot have holes, so that episode is reported, the rest exported."""
     import json
 
-    from fierce_data.example_logs import ReachingEpisode, write_reaching_log
+    from fierce_data.sim.reaching import ReachingEpisode, write_reaching_log
 
     from .conftest import config_with
 
@@ -227,7 +227,7 @@ def test_files_roll_over_between_episodes_and_load_the_same(exported, tmp_path):
 def test_labels_travel_as_extra_features(exported, tmp_path):
     """With the label stage's samples, every frame carries its decision window's progress
     target and loss masks, equal to the sample shards; frames without a window have none."""
-    from fierce_data.samples import label_dataset
+    from fierce_data.label.samples import label_dataset
 
     dataset, _, _ = exported
     samples = tmp_path / "samples"

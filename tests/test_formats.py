@@ -10,8 +10,8 @@ import pytest
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
-from fierce_data.example_logs import CONTROLLER_STATE_TYPE, ReachingEpisode, write_reaching_log
-from fierce_data.restore import restore
+from fierce_data.restore.run import restore
+from fierce_data.sim.reaching import CONTROLLER_STATE_TYPE, ReachingEpisode, write_reaching_log
 
 from .conftest import config_with, episodes_of, quarantine_of, steps_of
 

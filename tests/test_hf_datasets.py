@@ -6,9 +6,9 @@ import numpy as np
 import polars as pl
 import pytest
 
+from fierce_data.dataset.schema import EPISODE_SCHEMA
 from fierce_data.demo import SAMPLE, SAMPLE_CONFIG
-from fierce_data.restore import restore
-from fierce_data.schema import EPISODE_SCHEMA
+from fierce_data.restore.run import restore
 from fierce_data.source_config import load_config
 
 

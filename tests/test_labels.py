@@ -1,5 +1,5 @@
 """The label stage on the bundled simulator sample: targets, per-loss masks (one test per rule
-of DESIGN.md, each with a sample that must be masked and one that must not), preference pairs,
+of docs/design.md, each with a sample that must be masked and one that must not), preference pairs,
 ranking pairs, and parent-level splits of every window."""
 
 from __future__ import annotations
@@ -13,9 +13,9 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from fierce_data.audit import FINDING_SCHEMA
-from fierce_data.labels import LOSSES, REASONS, LabelConfig, progress_targets
-from fierce_data.samples import label_dataset
+from fierce_data.audit.checks import FINDING_SCHEMA
+from fierce_data.label.rules import LOSSES, REASONS, LabelConfig, progress_targets
+from fierce_data.label.samples import label_dataset
 
 from .conftest import steps_of
 

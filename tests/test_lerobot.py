@@ -9,9 +9,9 @@ import numpy as np
 import polars as pl
 import pytest
 
-from fierce_data.restore import restore
+from fierce_data.ingest.lerobot import LeRobotDatasetDir, LeRobotEpisode, LeRobotError
+from fierce_data.restore.run import restore
 from fierce_data.source_config import parse_config
-from fierce_data.sources.lerobot import LeRobotDatasetDir, LeRobotEpisode, LeRobotError
 
 from .conftest import episodes_of, quarantine_of, steps_of
 

@@ -10,24 +10,22 @@ import json
 import numpy as np
 import pytest
 
-from fierce_data.matching import (
+from fierce_data.ingest.robometer import open_robometer
+from fierce_data.match.alignment import MatchSettings
+from fierce_data.match.candidates import candidates
+from fierce_data.match.fingerprint import fingerprints, hamming, phash
+from fierce_data.match.index import ParentIndex
+from fierce_data.match.matcher import (
     REASONS,
-    MatchSettings,
-    ParentIndex,
-    candidates,
-    fingerprints,
-    hamming,
     match_corpus,
     match_frames,
     match_summary,
     match_table,
-    phash,
 )
-from fierce_data.restore import restore
+from fierce_data.restore.run import restore
 from fierce_data.source_config import load_config
-from fierce_data.sources.robometer import open_robometer
 
-from .conftest import FIXTURES, ROOT
+from .conftest import BRIDGE, ROOT
 from .robometer_corpus import (
     ground_truth_corpus,
     match_accuracy,
@@ -35,7 +33,6 @@ from .robometer_corpus import (
 )
 
 SAMPLE_SOURCE = "metaworld_peg_insert_side"
-BRIDGE = FIXTURES / "rlds" / "bridge_dataset" / "1.0.0"
 # (name, corpus fps, frames: "retime" or a subsample count, centre crop kept, output size)
 SAMPLE_VARIANTS = [
     ("retimed-15fps-crop90", 15.0, "retime", 0.90, None),
@@ -286,7 +283,7 @@ def test_bridge_videos_find_their_parent_and_frames(tmp_path, bridge):
 
 
 def test_sentence_embeddings_match_a_paraphrased_task(sample_index):
-    from fierce_data.matching import TaskEmbedder
+    from fierce_data.match.candidates import TaskEmbedder
 
     assert TaskEmbedder.available()  # the [train] extra installs it
     embedder = TaskEmbedder()

@@ -7,8 +7,8 @@ import pytest
 from scipy.stats import binomtest
 
 from fierce_data.demo import SAMPLE, SAMPLE_CONFIG
-from fierce_data.ranking import ranking_pairs, wilson_interval
-from fierce_data.restore import restore
+from fierce_data.label.ranking import ranking_pairs, wilson_interval
+from fierce_data.restore.run import restore
 from fierce_data.source_config import load_config
 
 

@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fierce_data.canonical import CommandLayout
+from fierce_data.ingest.array_streams import _text
+from fierce_data.restore.canonical import CommandLayout
 from fierce_data.source_config import load_config
-from fierce_data.sources.array_streams import _text
 
 from .conftest import ROOT
 

@@ -10,16 +10,15 @@ import numpy as np
 import polars as pl
 import pytest
 
-from fierce_data.restore import restore
-from fierce_data.rotations import euler_to_rotvec
+from fierce_data.ingest.rlds import RldsDataset, RldsEpisode, RldsError
+from fierce_data.ingest.tf_example import parse_example
+from fierce_data.ingest.tfrecord import Record, read_records
+from fierce_data.restore.rotations import euler_to_rotvec
+from fierce_data.restore.run import restore
 from fierce_data.source_config import load_config
-from fierce_data.sources.rlds import RldsDataset, RldsEpisode, RldsError
-from fierce_data.sources.tf_example import parse_example
-from fierce_data.sources.tfrecord import Record, read_records
 
-from .conftest import FIXTURES, ROOT, episodes_of, quarantine_of, steps_of
+from .conftest import BRIDGE, ROOT, episodes_of, quarantine_of, steps_of
 
-BRIDGE = FIXTURES / "rlds" / "bridge_dataset" / "1.0.0"
 SHARD = "bridge_dataset-train.tfrecord-00000-of-00001"
 VIEWS = ("image_0", "image_1", "image_2", "image_3")
 

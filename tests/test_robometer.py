@@ -12,11 +12,7 @@ import pyarrow as pa
 import pyarrow.feather as feather
 import pytest
 
-from fierce_data.sources.robometer import (
-    Normalization,
-    RobometerError,
-    open_robometer,
-)
+from fierce_data.ingest.robometer import Normalization, RobometerError, open_robometer
 
 from .robometer_corpus import (
     corpus_frames,
@@ -266,7 +262,8 @@ def test_lerobot_export_is_read_episode_by_episode(lerobot_corpus):
 def test_lerobot_export_videos_match_their_parents(lerobot_corpus, restored_sample):
     """lerobot's own AV1 writer, episodes concatenated in one video file: each episode's
     segment is matched to the parent it was made from, step by step."""
-    from fierce_data.matching import ParentIndex, match_corpus
+    from fierce_data.match.index import ParentIndex
+    from fierce_data.match.matcher import match_corpus
 
     root, written = lerobot_corpus
     source = "metaworld_peg_insert_side"

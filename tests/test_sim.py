@@ -10,7 +10,7 @@ import pytest
 import yaml
 from rosbags.highlevel import AnyReader
 
-from fierce_data.restore import restore
+from fierce_data.restore.run import restore
 from fierce_data.sim.peg_insert import TOPICS, CorpusSpec, PolicySpec, generate_corpus
 from fierce_data.source_config import load_config
 

@@ -17,7 +17,7 @@ import torch.multiprocessing as mp
 from torch.utils.data import DataLoader
 
 from fierce_data.demo import run_demo
-from fierce_data.labels import LOSSES
+from fierce_data.label.rules import LOSSES
 from fierce_train.data import (
     PreferencePairs,
     SampleDataError,

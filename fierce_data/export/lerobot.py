@@ -40,9 +40,9 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from ..labels import LOSSES
-from ..schema import SPLITS
-from ..shards import episode_steps
+from ..dataset.schema import SPLITS
+from ..dataset.shards import episode_steps
+from ..label.rules import LOSSES
 
 WRITERS = ("direct", "lerobot", "lerobot-png")
 

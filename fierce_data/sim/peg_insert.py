@@ -39,8 +39,8 @@ import pyarrow as pa  # noqa: E402
 import pyarrow.parquet as pq  # noqa: E402
 import yaml  # noqa: E402
 
-from ..schema import BRANCH_SCHEMA  # noqa: E402
-from ..sources.log_writer import LogWriter  # noqa: E402
+from ..dataset.schema import BRANCH_SCHEMA  # noqa: E402
+from .log_writer import LogWriter  # noqa: E402
 
 ENV_NAME = "peg-insert-side-v3"
 CONTROL_DT_NS = 12_500_000  # MetaWorld: frame_skip 5 x 2.5 ms

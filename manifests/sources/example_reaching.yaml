@@ -1,5 +1,5 @@
 # Source config of the scripted two-link reaching logs that the tests and benchmarks record
-# (fierce_data/example_logs.py). Every key is documented in fierce_data/source_config.py.
+# (fierce_data/sim/reaching.py). Every key is documented in fierce_data/source_config.py.
 source: example_reaching
 robot: planar-2link
 clock:

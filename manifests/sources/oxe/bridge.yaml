@@ -1,5 +1,5 @@
 # Bridge V2 (WidowX 250, 5 Hz) as RLDS: the convention of its logged data, not of any loader's
-# relabeled copy. The fixture in ../shared/fixtures/rlds/bridge_dataset is Octo's debug copy.
+# relabeled copy. The test fixture in tests/fixtures/rlds/bridge_dataset is Octo's debug copy.
 format: rlds
 source: bridge
 dataset: bridge_dataset

@@ -1,0 +1,47 @@
+"""``fierce audit``: declared conventions against the restored data."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from fierce_data.dataset.shards import read_manifest
+
+from .console import EXIT_OK, EXIT_PROBLEMS, EXIT_USAGE, Bars, err_console, progress_bars
+
+
+def audit_command(
+    dataset: Annotated[
+        Path, typer.Argument(help="Dataset directory.", exists=True, file_okay=False)
+    ],
+    output_format: Annotated[
+        str, typer.Option("--format", help="What to print: md (the readable report) or json.")
+    ] = "md",
+) -> None:
+    """Compare each source's declared conventions with its data; write audit/findings.parquet,
+    audit/report.json, audit/report.md and plots. Exit 1 if a finding is severe."""
+    from fierce_data.audit.checks import audit_dataset
+    from fierce_data.audit.report import write_report
+
+    if output_format not in ("md", "json"):
+        err_console.print(f"[red]error:[/red] --format {output_format!r}: use md or json")
+        raise typer.Exit(EXIT_USAGE)
+    try:
+        read_manifest(dataset)
+    except FileNotFoundError as err:
+        err_console.print(f"[red]error:[/red] {err}")
+        raise typer.Exit(EXIT_USAGE) from None
+    with progress_bars() as progress:
+        bars = Bars(progress)
+        findings = audit_dataset(dataset, progress=lambda d, t: bars("audit", d, t))
+    summary = write_report(dataset, findings)
+    if output_format == "json":
+        print(json.dumps(summary, indent=2, sort_keys=True))
+    else:
+        print((dataset / "audit" / "report.md").read_text())
+    severe = summary["severity_counts"].get("severe", 0)
+    err_console.print(f"{severe} severe findings; report in {dataset / 'audit'}")
+    raise typer.Exit(EXIT_PROBLEMS if severe else EXIT_OK)

@@ -1,0 +1,71 @@
+"""``fierce export lerobot``: a restored dataset as a LeRobot v3.0 dataset."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from .console import EXIT_USAGE, Bars, err_console, out_console, progress_bars
+
+export_app = typer.Typer(
+    help="Export datasets to other tools (needs the \\[lerobot] extra).", no_args_is_help=True
+)
+
+
+@export_app.command("lerobot")
+def export_lerobot_command(
+    dataset: Annotated[
+        Path, typer.Argument(help="Restored dataset directory.", exists=True, file_okay=False)
+    ],
+    out: Annotated[Path, typer.Option("--out", "-o", help="LeRobot dataset root to create.")],
+    split: Annotated[str | None, typer.Option(help="Export only this split.")] = None,
+    fps: Annotated[
+        float | None,
+        typer.Option(help="Frame rate of the LeRobot grid (default: the reference clock's rate)."),
+    ] = None,
+    video_codec: Annotated[
+        str | None, typer.Option(help="FFmpeg video encoder (default: lerobot's, libsvtav1).")
+    ] = None,
+    writer: Annotated[
+        str,
+        typer.Option(
+            help="direct (fast: pyarrow + one PyAV encoder per video, lerobot's metadata code), "
+            "lerobot (its add_frame with the streaming encoder) or lerobot-png (its default)."
+        ),
+    ] = "direct",
+    labels: Annotated[
+        Path | None,
+        typer.Option(
+            help="Sample directory of fierce label: progress targets and loss masks "
+            "travel as extra features."
+        ),
+    ] = None,
+) -> None:
+    """Write a LeRobot v3.0 dataset that lerobot loads offline: cameras as videos,
+    observation.state, action (canonical command), tasks, FIERCE columns as extra features."""
+    from fierce_data.export.lerobot import ExportError, export_lerobot
+
+    with progress_bars() as progress:
+        bars = Bars(progress)
+        try:
+            report = export_lerobot(
+                dataset,
+                out,
+                split=split,
+                fps=fps,
+                video_codec=video_codec,
+                writer=writer,
+                progress=lambda d, t: bars("export", d, t),
+                labels=labels,
+            )
+        except ExportError as err:
+            err_console.print(f"[red]error:[/red] {err}")
+            raise typer.Exit(EXIT_USAGE) from None
+    out_console.print(
+        f"{out}: {report.episodes} episodes, {report.frames} frames at "
+        f"{report.fps:g} fps; {report.trimmed_steps} invalid edge steps trimmed"
+    )
+    for skipped in report.skipped:
+        out_console.print(f"  not exported: {skipped['parent_id']}: {skipped['reason']}")

@@ -1,0 +1,218 @@
+"""``fierce restore`` (logs in, a parent-split dataset out), ``fierce manifest show`` and
+``fierce split check``.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import polars as pl
+import typer
+from rich.markup import escape
+from rich.table import Table
+
+from fierce_data.dataset.branches import BranchError
+from fierce_data.dataset.shards import read_manifest
+from fierce_data.dataset.split import SplitSpec, find_leaks, parse_ratios
+from fierce_data.restore.run import RestoreReport, restore
+from fierce_data.source_config import ConfigError, load_config
+
+from .console import (
+    EXIT_OK,
+    EXIT_PROBLEMS,
+    EXIT_QUARANTINED,
+    EXIT_USAGE,
+    Bars,
+    err_console,
+    out_console,
+    progress_bars,
+)
+
+manifest_app = typer.Typer(help="Inspect a dataset's manifest.", no_args_is_help=True)
+
+
+split_app = typer.Typer(help="Check a dataset's parent-level splits.", no_args_is_help=True)
+
+
+def print_report(report: RestoreReport) -> None:
+    table = Table(title=f"dataset {report.out}", show_header=False)
+    rows = [
+        ("logs", report.inputs),
+        ("skipped (already restored)", report.skipped_inputs),
+        ("episodes restored", report.episodes),
+        ("steps", report.steps),
+        ("valid steps", report.valid_steps),
+        ("quarantined", report.quarantined),
+        ("splits", ", ".join(f"{k}={v}" for k, v in report.by_split.items()) or "-"),
+    ]
+    if report.branch_rows:
+        rows.append(("branch rows linked", f"{report.branch_rows_linked}/{report.branch_rows}"))
+    for key, value in rows:
+        table.add_row(key, str(value))
+    out_console.print(table)
+    if report.up_to_date:
+        out_console.print("shards were already up to date; nothing rewritten")
+
+
+def print_quarantine(out: Path) -> None:
+    frame = pl.read_parquet(out / "quarantine.parquet")
+    if frame.is_empty():
+        return
+    out_console.print(f"[yellow]quarantined[/yellow] (all rows: {out / 'quarantine.parquet'}):")
+    for row in frame.iter_rows(named=True):
+        where = " ".join(f"{k} {row[k]}" for k in ("topic", "field") if row[k])
+        line = (
+            f"  {row['input_path']} episode {row['episode_key']} ({row['stage']})"
+            f"{' ' + where if where else ''}: {row['reason']}"
+        )
+        out_console.print(escape(line), soft_wrap=True)
+
+
+def restore_command(
+    inputs: Annotated[
+        list[Path],
+        typer.Argument(
+            help="Logs: ROS1 .bag files, ROS2 bag directories (sqlite3 or MCAP), bare .mcap "
+            "files, or directories searched for them; for rlds sources, TFDS dataset "
+            "directories (with dataset_info.json and features.json); for lerobot sources, "
+            "LeRobot v3.0 dataset roots (with meta/info.json).",
+            exists=True,
+        ),
+    ],
+    config: Annotated[
+        Path,
+        typer.Option("--config", "-c", help="Source config YAML.", exists=True, dir_okay=False),
+    ],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Dataset directory to write.")],
+    workers: Annotated[int, typer.Option(min=1, help="Processes restoring logs in parallel.")] = 1,
+    split_salt: Annotated[str, typer.Option(help="Salt of the parent-id hash.")] = "fierce-v1",
+    split_ratios: Annotated[
+        str, typer.Option(help="Fractions per split, summing to 1.")
+    ] = "train=0.8,val=0.1,test=0.05,calib=0.05",
+    holdout_source: Annotated[
+        list[str] | None,
+        typer.Option(help="Source whose parents all go to the held-out 'ood' split (repeatable)."),
+    ] = None,
+    holdout_task: Annotated[
+        list[str] | None,
+        typer.Option(
+            help="Task text whose parents go to 'ood' (case and spacing ignored; repeatable)."
+        ),
+    ] = None,
+    branches: Annotated[
+        list[Path] | None,
+        typer.Option(
+            help="Same-state branch table (Parquet) to link to its parent steps (repeatable).",
+            exists=True,
+            dir_okay=False,
+        ),
+    ] = None,
+    input_format: Annotated[
+        str,
+        typer.Option(
+            "--format",
+            help="auto (the config's `format`), rosbag, rlds or lerobot; a value other than "
+            "auto must match the config.",
+        ),
+    ] = "auto",
+) -> None:
+    """Restore commands, streams and outcomes from logs into parent-split Parquet shards.
+
+    Re-running on the same inputs skips what is done and rewrites nothing that is current;
+    a killed run resumes where it stopped. Exit code 3 means some inputs were quarantined.
+    """
+    try:
+        source = load_config(config)
+        if input_format not in ("auto", "rosbag", "rlds", "lerobot"):
+            raise ValueError(f"--format {input_format!r}: use auto, rosbag, rlds or lerobot")
+        if input_format not in ("auto", source.format):
+            raise ValueError(
+                f"--format {input_format} but {config} declares format {source.format}"
+            )
+        spec = SplitSpec(
+            split_salt,
+            parse_ratios(split_ratios),
+            tuple(holdout_source or ()),
+            tuple(holdout_task or ()),
+        )
+    except (ConfigError, ValueError) as err:
+        err_console.print(f"[red]error:[/red] {err}")
+        raise typer.Exit(EXIT_USAGE) from None
+    with progress_bars() as progress:
+        try:
+            report = restore(
+                inputs,
+                source,
+                out,
+                workers=workers,
+                split_spec=spec,
+                progress=Bars(progress),
+                branches=branches or [],
+            )
+        except (FileNotFoundError, BranchError) as err:
+            err_console.print(f"[red]error:[/red] {err}")
+            raise typer.Exit(EXIT_USAGE) from None
+    print_report(report)
+    print_quarantine(out)
+    raise typer.Exit(EXIT_QUARANTINED if report.quarantined else EXIT_OK)
+
+
+@manifest_app.command("show")
+def manifest_show(
+    dataset: Annotated[
+        Path, typer.Argument(help="Dataset directory.", exists=True, file_okay=False)
+    ],
+    as_json: Annotated[bool, typer.Option("--json", help="Print the manifest as JSON.")] = False,
+) -> None:
+    """Show what a dataset holds: versions, config, counts, shards, and how to read it."""
+    try:
+        manifest = read_manifest(dataset)
+    except FileNotFoundError as err:
+        err_console.print(f"[red]error:[/red] {err}")
+        raise typer.Exit(EXIT_PROBLEMS) from None
+    if as_json:
+        print(json.dumps(manifest, indent=2, sort_keys=True))
+        return
+    counts = manifest["counts"]
+    out_console.print(
+        f"[bold]{dataset}[/bold]  schema {manifest['schema_version']}  "
+        f"fierce {manifest['tool_version']}  source {manifest['config']['source']} "
+        f"(config {manifest['config']['sha256'][:12]})"
+    )
+    out_console.print(
+        f"logs {counts['inputs']}  episodes {counts['episodes']}  steps "
+        f"{counts['steps']} ({counts['valid_steps']} valid)  quarantined "
+        f"{counts['quarantined']}  splits {counts['by_split']}"
+    )
+    table = Table(title="files")
+    for column in ("path", "table", "split", "rows", "bytes", "sha256"):
+        table.add_column(column)
+    for f in manifest["files"]:
+        table.add_row(
+            f["path"], f["table"], f["split"], str(f["rows"]), str(f["bytes"]), f["sha256"][:12]
+        )
+    out_console.print(table)
+    out_console.print(
+        "read lazily with polars: "
+        f"pl.scan_parquet('{dataset}/train/steps-*.parquet'), "
+        f"pl.scan_parquet('{dataset}/*/episodes.parquet')"
+    )
+
+
+@split_app.command("check")
+def split_check(
+    dataset: Annotated[
+        Path, typer.Argument(help="Dataset directory.", exists=True, file_okay=False)
+    ],
+) -> None:
+    """Exit 1 and name the parents that appear in more than one split."""
+    leaks = find_leaks(dataset)
+    if not leaks:
+        out_console.print(f"{dataset}: every parent is in exactly one split")
+        return
+    err_console.print(f"[red]{len(leaks)} parent(s) appear in more than one split:[/red]")
+    for parent, places in leaks.items():
+        err_console.print(f"  {parent}: {', '.join(places)}")
+    raise typer.Exit(EXIT_PROBLEMS)

@@ -1,0 +1,243 @@
+"""``fierce train general | adapt | refresh``, ``fierce calibrate`` and ``fierce evaluate``
+(the ``[train]`` extra).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.table import Table
+
+from fierce_train.calibration import DEFAULT_MIN_PER_CLASS, DEFAULT_MIN_SAMPLES
+
+from .console import EXIT_USAGE, Bars, err_console, out_console, parse_pairs, progress_bars
+
+train_app = typer.Typer(
+    help="Train the progress-failure evaluator (needs the \\[train] extra).", no_args_is_help=True
+)
+
+
+def _epoch_line(entry: dict) -> None:
+    parts = " ".join(f"{k} {v:.4f}" for k, v in entry.items() if k != "epoch")
+    err_console.print(f"epoch {entry['epoch']}: {parts}")
+
+
+def _train_config(epochs: int | None, seed: int, lr: float | None, device: str, defaults=None):
+    from fierce_train.stages import TrainConfig
+
+    base = defaults or TrainConfig()
+    changes = {"seed": seed, "device": device}
+    if epochs is not None:
+        changes["epochs"] = epochs
+    if lr is not None:
+        changes["learning_rate"] = lr
+    return TrainConfig(**{**base.to_dict(), **changes})
+
+
+def _print_snapshot(snapshot) -> None:
+    out_console.print(
+        f"snapshot {snapshot.path}: stage {snapshot.card['stage']}, id {snapshot.id[:16]}, "
+        f"calibrator: {snapshot.calibrator.note}"
+    )
+
+
+Epochs = Annotated[int | None, typer.Option(min=1, help="Epochs (default: the stage's).")]
+
+
+Seed = Annotated[int, typer.Option(help="Seed: a fixed seed trains the same snapshot on CPU.")]
+
+
+LearningRate = Annotated[float | None, typer.Option(help="Learning rate.")]
+
+
+Device = Annotated[
+    str, typer.Option(help="Torch device: auto (cuda when available, else cpu), cpu, cuda:N.")
+]
+
+
+Weights = Annotated[
+    list[str],
+    typer.Option(
+        help="LOSS=LAMBDA weights of L_G (progress, preference, dynamics, failure, ranking)."
+    ),
+]
+
+
+@train_app.command("general")
+def train_general_command(
+    samples: Annotated[Path, typer.Argument(help="Sample directory (fierce label).", exists=True)],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Snapshot directory to write.")],
+    epochs: Epochs = None,
+    seed: Seed = 0,
+    lr: LearningRate = None,
+    device: Device = "auto",
+    weight: Weights = [],  # noqa: B006
+    no_action_conditioning: Annotated[
+        bool, typer.Option(help="Baseline: the same model without candidate-action input.")
+    ] = False,
+    backbone: Annotated[
+        str, typer.Option(help="Frame encoder: cnn, or hf:<directory of a saved vision model>.")
+    ] = "cnn",
+    image_size: Annotated[
+        int | None, typer.Option(min=16, help="Frame side the encoder sees (default 64).")
+    ] = None,
+) -> None:
+    """General post-training with the masked objective on the train split."""
+    from fierce_train.stages import model_config_for, train_general
+
+    config = _train_config(epochs, seed, lr, device)
+    if weight:
+        try:
+            changes = {k: float(v) for k, v in parse_pairs(weight, "--weight").items()}
+        except ValueError:
+            err_console.print("[red]error:[/red] --weight: LAMBDA must be a number")
+            raise typer.Exit(EXIT_USAGE) from None
+        unknown = set(changes) - set(config.weights)
+        if unknown:
+            err_console.print(f"[red]error:[/red] --weight: unknown losses {sorted(unknown)}")
+            raise typer.Exit(EXIT_USAGE)
+        config = type(config)(**{**config.to_dict(), "weights": {**config.weights, **changes}})
+    sizes = {"image_size": image_size} if image_size else {}
+    model_config = model_config_for(
+        samples, action_conditioning=not no_action_conditioning, backbone=backbone, **sizes
+    )
+    with progress_bars() as progress:
+        snapshot = train_general(
+            samples, out, config, model_config, progress=Bars(progress), epoch_log=_epoch_line
+        )
+    _print_snapshot(snapshot)
+
+
+@train_app.command("adapt")
+def train_adapt_command(
+    snapshot: Annotated[Path, typer.Argument(help="Parent snapshot.", exists=True)],
+    samples: Annotated[Path, typer.Argument(help="Samples of local rollouts.", exists=True)],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Snapshot directory to write.")],
+    epochs: Epochs = None,
+    seed: Seed = 0,
+    lr: LearningRate = None,
+    device: Device = "auto",
+) -> None:
+    """Task adaptation: LoRA adapters on the frame encoder plus the heads (merged on save)."""
+    from fierce_train.stages import TrainConfig, adapt
+
+    config = _train_config(epochs, seed, lr, device, TrainConfig(epochs=3, learning_rate=5e-4))
+    with progress_bars() as progress:
+        result = adapt(
+            snapshot, samples, out, config, progress=Bars(progress), epoch_log=_epoch_line
+        )
+    _print_snapshot(result)
+
+
+@train_app.command("refresh")
+def train_refresh_command(
+    snapshot: Annotated[Path, typer.Argument(help="Parent snapshot.", exists=True)],
+    samples: Annotated[Path, typer.Argument(help="Samples with the new round.", exists=True)],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Snapshot directory to write.")],
+    policy: Annotated[str, typer.Option(help="policy_id of the new round's policy.")],
+    round_: Annotated[int, typer.Option("--round", help="The new collection round k.")],
+    epochs: Epochs = None,
+    seed: Seed = 0,
+    lr: LearningRate = None,
+    device: Device = "auto",
+) -> None:
+    """A new round: the round's outcomes refresh the risk head; older data keep supervising
+    progress, preference and dynamics, not failure."""
+    from fierce_train.stages import TrainConfig, refresh
+
+    config = _train_config(epochs, seed, lr, device, TrainConfig(epochs=3, learning_rate=5e-4))
+    with progress_bars() as progress:
+        result = refresh(
+            snapshot,
+            samples,
+            out,
+            policy,
+            round_,
+            config,
+            progress=Bars(progress),
+            epoch_log=_epoch_line,
+        )
+    _print_snapshot(result)
+
+
+def calibrate_command(
+    snapshot: Annotated[Path, typer.Argument(help="Snapshot to calibrate.", exists=True)],
+    samples: Annotated[Path, typer.Argument(help="Sample directory.", exists=True)],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Snapshot directory to write.")],
+    split: Annotated[str, typer.Option(help="Split to fit on (disjoint from training).")] = "calib",
+    min_executions: Annotated[
+        int, typer.Option(min=2, help="Fewest executions to fit on; else keep the previous.")
+    ] = DEFAULT_MIN_SAMPLES,
+    min_per_outcome: Annotated[
+        int, typer.Option(min=1, help="Fewest failed and fewest successful executions.")
+    ] = DEFAULT_MIN_PER_CLASS,
+) -> None:
+    """Fit the failure logit's temperature and bias; with too little data the previous
+    calibrator is kept, and the note says so."""
+    from fierce_train.stages import calibrate
+
+    try:
+        result, note = calibrate(
+            snapshot,
+            samples,
+            out,
+            split,
+            min_samples=min_executions,
+            min_per_class=min_per_outcome,
+        )
+    except ValueError as err:
+        err_console.print(f"[red]error:[/red] {err}")
+        raise typer.Exit(EXIT_USAGE) from None
+    _print_snapshot(result)
+
+
+def evaluate_command(
+    samples: Annotated[Path, typer.Argument(help="Sample directory.", exists=True)],
+    snapshot: Annotated[
+        list[str], typer.Option(help="NAME=SNAPSHOT_DIR, one per evaluator (repeatable).")
+    ],
+    out: Annotated[
+        Path, typer.Option("--out", "-o", help="Where metrics.json and signals.png go.")
+    ],
+    split: Annotated[str, typer.Option(help="Held-out split.")] = "test",
+    calib_split: Annotated[str, typer.Option(help="Split for thresholds and isotonic.")] = "calib",
+    progress_only: Annotated[
+        Path | None,
+        typer.Option(help="Snapshot for the progress-only baseline (1 - p, isotonic on calib)."),
+    ] = None,
+) -> None:
+    """Score held-out executions: rollout AUROC, prefix AUROC@50%, conformal balanced
+    accuracy, ECE, VOC (Pearson and Spearman), Kendall tau_a; metrics.json + signals.png."""
+    from fierce_train.evaluate import evaluate, write_results
+
+    snapshots = {k: Path(v) for k, v in parse_pairs(snapshot, "--snapshot").items()}
+    results = evaluate(
+        snapshots, samples, split, calib_split, progress_only, plot=out / "signals.png"
+    )
+    write_results(results, out / "metrics.json")
+    metrics = (
+        "executions",
+        "failures",
+        "rollout_auroc",
+        "prefix_auroc_50",
+        "balanced_accuracy_conformal",
+        "ece",
+        "voc_pearson",
+        "voc_spearman",
+        "kendall_tau_a",
+    )
+    rows = results["evaluators"]
+    table = Table(title=f"held-out split {split!r} (calibration: {calib_split!r})")
+    table.add_column("metric")  # one column per evaluator: fits a narrow terminal
+    for name in rows:
+        table.add_column(name, justify="right")
+    for metric in metrics:
+        cells = [rows[name][metric] for name in rows]
+        table.add_row(
+            metric,
+            *("-" if v is None else f"{v:.3f}" if isinstance(v, float) else str(v) for v in cells),
+        )
+    out_console.print(table)
+    out_console.print(f"metrics: {out / 'metrics.json'}; signals: {out / 'signals.png'}")

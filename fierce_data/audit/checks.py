@@ -1,0 +1,613 @@
+"""The audit: a source's declared conventions against what its restored data shows.
+
+Every check reads one episode (its row and steps) and emits findings ``(source, parent_id,
+field, check, severity, value, evidence)``. Severities: ``severe`` means the declaration and
+the data disagree in a way that corrupts labels (later stages mask the losses the field
+feeds); ``warning`` means something to look at; ``info`` records what a check could not test.
+Nothing is fixed here: the data stays as restored, the findings travel beside it.
+
+Checks (``CHECKS``): finite values; gripper range and binarity; gripper command against the
+measured gripper (an inverted convention); a gripper "command" that equals the measured
+state; angle magnitudes against radians / degrees; position scale against metres /
+millimetres; absolute against delta commands; commands that are really measured
+displacement (command = state[t+1] - state[t]); timestamp jitter and gaps per stream; frozen
+streams; raw quaternion norms; the share of invalid steps; and, from the quarantine,
+non-monotonic timestamps.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import re
+from collections.abc import Callable, Iterator
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+import pyarrow as pa
+
+from ..dataset.shards import episode_steps
+
+SEVERITIES = ("severe", "warning", "info")
+FINDING_SCHEMA = pa.schema(
+    [
+        ("source", pa.string(), False),
+        ("parent_id", pa.string()),
+        ("field", pa.string(), False),
+        ("check", pa.string(), False),
+        ("severity", pa.string(), False),
+        ("value", pa.float64()),
+        ("evidence", pa.string(), False),
+    ]
+)
+
+MAX_SPEED_M_S = 3.0  # no manipulator end effector moves faster; a larger delta is a unit error
+MAX_ABS_POSITION_M = 3.0  # workspace bound for absolute end-effector positions
+GRIPPER_TOLERANCE = 0.05
+
+
+@dataclass(frozen=True)
+class Finding:
+    source: str
+    parent_id: str | None
+    field: str
+    check: str
+    severity: str
+    value: float | None
+    evidence: str
+
+
+@dataclass
+class EpisodeData:
+    """What the checks see of one episode."""
+
+    row: dict
+    steps: pl.DataFrame
+    convention: dict
+    _matrices: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
+
+    @property
+    def source(self) -> str:
+        return self.row["source"]
+
+    @property
+    def parent_id(self) -> str:
+        return self.row["parent_id"]
+
+    def finding(
+        self, field: str, check: str, severity: str, value: float | None, evidence: str
+    ) -> Finding:
+        return Finding(
+            self.source,
+            self.parent_id,
+            field,
+            check,
+            severity,
+            None if value is None else float(value),
+            evidence,
+        )
+
+    def matrix(self, column: str) -> np.ndarray:
+        """Rows of a vector column as (N, D) float64, NaN where null (built once per
+        episode; checks must not modify it)."""
+        if column not in self._matrices:
+            self._matrices[column] = self._build_matrix(column)
+        return self._matrices[column]
+
+    def _build_matrix(self, column: str) -> np.ndarray:
+        series = self.steps[column]
+        width = series.dtype.size if hasattr(series.dtype, "size") else None
+        values = series.to_list()
+        width = width or next((len(v) for v in values if v is not None), 0)
+        return np.array(
+            [v if v is not None else [np.nan] * width for v in values], dtype=np.float64
+        ).reshape(len(values), width)
+
+    def column(self, column: str) -> np.ndarray:
+        return self.steps[column].cast(pl.Float64).fill_null(np.nan).to_numpy()
+
+    def kinds(self) -> list[str]:
+        """Canonical command dimension kinds (the rotation block is 3 'angle' dims)."""
+        kinds = list(self.convention["raw_dim_kinds"])
+        if self.convention.get("canonical_rotation") == "axis_angle":
+            first = kinds.index("angle")
+            width = sum(1 for k in kinds if k == "angle")
+            kinds = kinds[:first] + ["angle"] * 3 + kinds[first + width :]
+        return kinds
+
+    def gripper_command(self) -> np.ndarray | None:
+        kinds = self.kinds()
+        if "gripper" in kinds:
+            return self.matrix("command")[:, kinds.index("gripper")]
+        if "gripper_command" in self.steps.columns:
+            return self.column("gripper_command")
+        return None
+
+    def gripper_convention(self) -> dict | None:
+        if "gripper" in self.convention["raw_dim_kinds"]:
+            return self.convention.get("gripper_convention")
+        text = self.row.get("gripper_command_convention")
+        return json.loads(text) if text else None
+
+
+def _corr(a: np.ndarray, b: np.ndarray) -> float:
+    keep = np.isfinite(a) & np.isfinite(b)
+    a, b = a[keep], b[keep]
+    if len(a) < 3 or a.std() < 1e-9 or b.std() < 1e-9:
+        return float("nan")
+    return float(np.corrcoef(a, b)[0, 1])
+
+
+def check_finite(ep: EpisodeData) -> Iterator[Finding]:
+    for column in ("state", "command"):
+        values = ep.matrix(column)
+        present = ~np.isnan(values).all(axis=1)  # a null row is a missing value, not NaN
+        bad = ~np.isfinite(values[present])
+        if bad.any():
+            yield ep.finding(
+                column,
+                "finite",
+                "severe",
+                int(bad.any(axis=1).sum()),
+                f"{int(bad.sum())} NaN or infinite values in {column}",
+            )
+
+
+def check_gripper_range(ep: EpisodeData) -> Iterator[Finding]:
+    closedness, convention = ep.gripper_command(), ep.gripper_convention()
+    if closedness is None or convention is None or convention.get("relative"):
+        return
+    values = closedness[np.isfinite(closedness)]
+    if not len(values):
+        return
+    outside = np.mean((values < -GRIPPER_TOLERANCE) | (values > 1 + GRIPPER_TOLERANCE))
+    if outside > 0.01:
+        yield ep.finding(
+            "gripper_command",
+            "gripper_range",
+            "severe",
+            outside,
+            f"{outside:.0%} of gripper commands map outside [0, 1] (closedness "
+            f"{values.min():.3g} .. {values.max():.3g}); the declared open "
+            f"{convention['open']} / closed {convention['closed']} do not bound "
+            "the data",
+        )
+    binary_share = np.mean((np.abs(values) < 0.02) | (np.abs(values - 1) < 0.02))
+    if convention.get("binary") and binary_share < 0.95:
+        yield ep.finding(
+            "gripper_command",
+            "gripper_binarity",
+            "warning",
+            binary_share,
+            f"declared binary, but only {binary_share:.0%} of commands are at the "
+            "open or closed value",
+        )
+    if (
+        not convention.get("binary")
+        and len(np.unique(np.round(values, 3))) <= 2
+        and len(values) > 10
+    ):
+        yield ep.finding(
+            "gripper_command",
+            "gripper_binarity",
+            "info",
+            binary_share,
+            "declared continuous, but commands take two values",
+        )
+
+
+def check_gripper_agreement(ep: EpisodeData) -> Iterator[Finding]:
+    command = ep.gripper_command()
+    if command is None or "gripper_state" not in ep.steps.columns:
+        return
+    state = ep.column("gripper_state")
+    if np.nanstd(command) < 0.05 or np.nanstd(state) < 0.05:
+        yield ep.finding(
+            "gripper_command",
+            "gripper_agreement",
+            "info",
+            None,
+            "gripper command or state does not move in this episode",
+        )
+        return
+    lags = range(0, max(1, min(10, len(command) // 4)))
+    corrs = [_corr(command[: len(command) - k], state[k:]) for k in lags]
+    best = int(np.nanargmax(np.abs(corrs))) if np.isfinite(corrs).any() else None
+    if best is None:
+        return
+    corr = corrs[best]
+    if corr < -0.5:
+        yield ep.finding(
+            "gripper_command",
+            "gripper_agreement",
+            "severe",
+            corr,
+            f"gripper command closedness and measured closedness anti-correlate "
+            f"(r = {corr:.2f} at lag {best}): the declared convention looks "
+            "inverted",
+        )
+    else:
+        yield ep.finding(
+            "gripper_command",
+            "gripper_agreement",
+            "info",
+            corr,
+            f"r(command closedness, measured closedness) = {corr:.2f} at lag {best}",
+        )
+    same = np.nanmean(np.abs(command - state))
+    if _corr(command, state) > 0.98 and same < 0.02:
+        yield ep.finding(
+            "gripper_command",
+            "gripper_command_is_state",
+            "severe",
+            same,
+            f"the gripper command equals the measured gripper state (mean |diff| "
+            f"{same:.3g}, r = {_corr(command, state):.3f}): action semantics "
+            "unknown",
+        )
+
+
+def check_angle_units(ep: EpisodeData) -> Iterator[Finding]:
+    kinds = ep.kinds()
+    angles = ep.matrix("command")[:, [i for i, k in enumerate(kinds) if k == "angle"]]
+    angles = angles[np.isfinite(angles).all(axis=1)]
+    if not angles.size:
+        return
+    p99 = float(np.percentile(np.abs(angles), 99))
+    absolute = ep.convention["space"] in ("joint_position", "eef_pose_absolute")
+    limit = 2 * np.pi + 0.5 if absolute else np.pi
+    unit = ep.convention["angle_unit"]
+    if p99 > limit:
+        yield ep.finding(
+            "command",
+            "angle_units",
+            "severe",
+            p99,
+            f"99th percentile |angle| is {p99:.3g} rad after converting from the "
+            f"declared {unit}, beyond {limit:.2f} for {ep.convention['space']}: "
+            "the angles look like degrees",
+        )
+    elif unit == "deg" and absolute and 0 < p99 < 0.02:
+        yield ep.finding(
+            "command",
+            "angle_units",
+            "warning",
+            p99,
+            f"declared degrees, but all angles are below {p99:.3g} rad after "
+            "conversion: they may already be radians",
+        )
+
+
+def check_position_scale(ep: EpisodeData) -> Iterator[Finding]:
+    kinds, space = ep.kinds(), ep.convention["space"]
+    if not space.startswith("eef"):
+        return
+    positions = ep.matrix("command")[:, [i for i, k in enumerate(kinds) if k == "position"]]
+    positions = positions[np.isfinite(positions).all(axis=1)]
+    if not positions.size:
+        return
+    unit = ep.convention["position_unit"]
+    if space == "eef_pose_absolute":
+        p99 = float(np.percentile(np.abs(positions), 99))
+        if p99 > MAX_ABS_POSITION_M:
+            yield ep.finding(
+                "command",
+                "position_scale",
+                "severe",
+                p99,
+                f"absolute positions reach {p99:.3g} m (99th percentile) after "
+                f"converting from the declared {unit}: they look like millimetres",
+            )
+        return
+    period = ep.row.get("command_period_ns")
+    if not period:
+        return
+    rate = np.linalg.norm(positions, axis=1) / (period / 1e9)
+    if space == "eef_twist":
+        rate = np.linalg.norm(positions, axis=1)
+    p99 = float(np.percentile(rate, 99))
+    if p99 > MAX_SPEED_M_S:
+        yield ep.finding(
+            "command",
+            "position_scale",
+            "severe",
+            p99,
+            f"commands imply {p99:.3g} m/s (99th percentile, one command per "
+            f"{period / 1e6:.1f} ms) after converting from the declared {unit}; "
+            f"no arm moves faster than {MAX_SPEED_M_S} m/s: the unit is too large "
+            "(millimetres or centimetres declared as metres?)",
+        )
+
+
+_AXIS = re.compile(r"(?:^|[._\[])(x|y|z)\]?$")
+
+
+def paired_dims(ep: EpisodeData) -> list[tuple[int, int, str]]:
+    """(command dim, state dim, name) pairs to compare: joints by name, end-effector
+    positions by axis name (x, y, z)."""
+    kinds, state_names = ep.kinds(), list(ep.row["state_names"])
+    command_names = list(ep.row["command_names"])
+    if ep.convention["space"].startswith("joint"):
+        return [
+            (i, state_names.index(n), n)
+            for i, n in enumerate(command_names)
+            if n in state_names and kinds[i] == "angle"
+        ]
+    axes = {m.group(1): j for j, n in enumerate(state_names) if (m := _AXIS.search(n))}
+    positions = [i for i, k in enumerate(kinds) if k == "position"][:3]
+    return [(i, axes[a], a) for i, a in zip(positions, "xyz", strict=False) if a in axes]
+
+
+def check_action_semantics(ep: EpisodeData) -> Iterator[Finding]:
+    """Absolute vs delta, and measured displacement, on synchronous sources (one command
+    per step), comparing each command with the state it was followed by."""
+    pairs = paired_dims(ep)
+    period, times = ep.row.get("command_period_ns"), ep.column("timestamp_ns")
+    if not pairs or not period or len(times) < 6:
+        return
+    step = float(np.median(np.diff(times)))
+    if abs(period - step) > 0.1 * step:
+        yield ep.finding(
+            "command",
+            "action_semantics",
+            "info",
+            None,
+            f"one command per {period / 1e6:.1f} ms against steps of "
+            f"{step / 1e6:.1f} ms: not synchronous, semantics not compared",
+        )
+        return
+    command, state = ep.matrix("command"), ep.matrix("state")
+    c = command[:-1, [i for i, _, _ in pairs]]
+    s_next = state[1:, [j for _, j, _ in pairs]]
+    delta = s_next - state[:-1, [j for _, j, _ in pairs]]
+    corr_abs = np.nanmean([_corr(c[:, d], s_next[:, d]) for d in range(c.shape[1])])
+    corr_delta = np.nanmean([_corr(c[:, d], delta[:, d]) for d in range(c.shape[1])])
+    delta_declared = ep.convention["space"] in (
+        "joint_delta",
+        "eef_pose_delta",
+        "joint_velocity",
+        "eef_twist",
+    )
+    names = ", ".join(name for *_, name in pairs)
+    yield ep.finding(
+        "command",
+        "action_semantics",
+        "info",
+        corr_delta,
+        f"r(command, next state) = {corr_abs:.2f}, r(command, state change) = "
+        f"{corr_delta:.2f} over {len(c)} steps ({names})",
+    )
+    keep = np.isfinite(c).all(axis=1) & np.isfinite(delta).all(axis=1)
+    if keep.sum() >= 5 and delta_declared:
+        residual = np.median(np.abs(c[keep] - delta[keep]))
+        scale = np.median(np.abs(delta[keep])) or 1e-12
+        if corr_delta > 0.99 and residual / scale < 0.05:
+            yield ep.finding(
+                "command",
+                "measured_displacement",
+                "severe",
+                residual / scale,
+                f"commands equal state[t+1] - state[t] within noise (r = "
+                f"{corr_delta:.3f}, median residual {residual / scale:.1%} of the "
+                "motion): they are measured displacement, action semantics unknown",
+            )
+    if delta_declared and corr_abs > 0.9 and corr_abs > corr_delta + 0.3:
+        yield ep.finding(
+            "command",
+            "absolute_vs_delta",
+            "severe",
+            corr_abs,
+            f"declared {ep.convention['space']}, but commands follow the next state "
+            f"(r = {corr_abs:.2f}) rather than its change (r = {corr_delta:.2f}): "
+            "they look absolute",
+        )
+    if not delta_declared and corr_delta > corr_abs + 0.3 and corr_abs < 0.5:
+        yield ep.finding(
+            "command",
+            "absolute_vs_delta",
+            "severe",
+            corr_delta,
+            f"declared {ep.convention['space']}, but commands follow the state's "
+            f"change (r = {corr_delta:.2f}) rather than the state (r = "
+            f"{corr_abs:.2f}): they look like deltas",
+        )
+
+
+def check_timestamps(ep: EpisodeData) -> Iterator[Finding]:
+    """Gaps and jitter of every stream's own stamps (summarized at restore)."""
+    for stream in ep.row["streams"]:
+        median = stream["interval_median_ns"]
+        if stream["messages"] < 5 or not median:
+            continue
+        field = stream["role"]
+        if stream["gaps"]:
+            yield ep.finding(
+                field,
+                "timestamp_gap",
+                "warning",
+                stream["max_interval_ns"] / 1e6,
+                f"{stream['gaps']} gaps longer than 2.5x the median interval "
+                f"({median / 1e6:.1f} ms) on {stream['topic']}; the longest is "
+                f"{stream['max_interval_ns'] / 1e6:.1f} ms",
+            )
+        jitter = 1.4826 * stream["interval_mad_ns"] / median  # robust std / median
+        if jitter > 0.25:
+            yield ep.finding(
+                field,
+                "timestamp_jitter",
+                "warning",
+                jitter,
+                f"interval jitter is {jitter:.0%} of the median interval "
+                f"({median / 1e6:.1f} ms) on {stream['topic']}",
+            )
+
+
+def _identical_runs(frames: list, stamps: list) -> list[tuple[int, int]]:
+    """(first, last) step of every run of new messages (new stamps) with the same bytes."""
+    runs, start, previous = [], None, None
+    for i, (frame, stamp) in enumerate(zip(frames, stamps, strict=True)):
+        key = None if frame is None else (hashlib.blake2b(frame, digest_size=16).digest(), stamp)
+        same = key is not None and previous is not None and key[0] == previous[0]
+        if same and key[1] != previous[1]:
+            start = i - 1 if start is None else start
+        elif not same or key[1] != previous[1]:
+            if start is not None:
+                runs.append((start, i - 1))
+            start = None
+        previous = key
+    if start is not None:
+        runs.append((start, len(frames) - 1))
+    return runs
+
+
+def check_frozen(ep: EpisodeData) -> Iterator[Finding]:
+    """A camera repeating its last frame while the robot moves is frozen; identical frames of
+    a robot at rest (a static simulated scene) are only reported."""
+    times = ep.column("timestamp_ns")
+    step = float(np.median(np.diff(times))) if len(times) > 1 else 0.0
+    state = ep.matrix("state")
+    for column in ep.steps.columns:
+        if not column.startswith("camera_") or column.endswith("_stamp_ns"):
+            continue
+        frames = ep.steps[column].to_list()
+        stamps = ep.steps[f"{column}_stamp_ns"].to_list()
+        for first, last in _identical_runs(frames, stamps):
+            seconds = (last - first) * step / 1e9
+            if last - first < 4 or seconds < 0.5:
+                continue
+            motion = np.nanmax(np.ptp(state[first : last + 1], axis=0))
+            moving = np.isfinite(motion) and motion > 1e-3
+            yield ep.finding(
+                column,
+                "frozen_stream",
+                "severe" if moving else "info",
+                seconds,
+                f"{last - first + 1} consecutive new frames are byte-identical ({seconds:.1f} "
+                f"s) while the state moves by up to {motion:.3g}: the camera is frozen"
+                if moving
+                else f"{last - first + 1} consecutive new frames are byte-identical "
+                f"({seconds:.1f} s) while the robot is at rest (a static scene, or frozen)",
+            )
+    finite = state[np.isfinite(state).all(axis=1)]
+    if len(finite) > 10 and np.ptp(finite, axis=0).max() == 0:
+        yield ep.finding(
+            "state",
+            "frozen_stream",
+            "severe",
+            float(len(finite)),
+            f"all {len(finite)} state vectors are identical: the state stream is frozen",
+        )
+
+
+def check_quaternion_norm(ep: EpisodeData) -> Iterator[Finding]:
+    low, high = ep.row.get("rotation_norm_min"), ep.row.get("rotation_norm_max")
+    if low is None or high is None:
+        return
+    worst = max(abs(1 - low), abs(high - 1))
+    if worst > 0.01:
+        yield ep.finding(
+            "command",
+            "quaternion_norm",
+            "severe",
+            worst,
+            f"raw command quaternions have norms {low:.3g} .. {high:.3g}, not 1: "
+            f"wrong component order or not a {ep.convention['rotation']}",
+        )
+
+
+def check_invalid_share(ep: EpisodeData) -> Iterator[Finding]:
+    share = 1.0 - ep.row["num_valid_steps"] / max(1, ep.row["num_steps"])
+    if share > 0.2:
+        reasons = ep.steps["invalid_reason"].drop_nulls().str.replace(r" \(.*", "")
+        common = reasons.value_counts(sort=True).head(1).rows()
+        yield ep.finding(
+            "steps",
+            "invalid_steps",
+            "warning",
+            share,
+            f"{share:.0%} of steps are invalid, mostly {common[0][0]!r}",
+        )
+
+
+CHECKS: dict[str, Callable[[EpisodeData], Iterator[Finding]]] = {
+    "finite": check_finite,
+    "gripper_range": check_gripper_range,
+    "gripper_agreement": check_gripper_agreement,
+    "angle_units": check_angle_units,
+    "position_scale": check_position_scale,
+    "action_semantics": check_action_semantics,
+    "timestamps": check_timestamps,
+    "frozen": check_frozen,
+    "quaternion_norm": check_quaternion_norm,
+    "invalid_steps": check_invalid_share,
+}
+
+
+def quarantine_findings(dataset: Path) -> Iterator[Finding]:
+    """Inputs the restore rejected for reasons an audit reports (non-monotonic stamps)."""
+    path = dataset / "quarantine.parquet"
+    if not path.exists():
+        return
+    source = json.loads((dataset / "manifest.json").read_text())["config"]["source"]
+    for row in pl.read_parquet(path).iter_rows(named=True):
+        if "not monotonic" in row["reason"]:
+            yield Finding(
+                source,
+                None,
+                row["topic"] or "",
+                "timestamp_monotonic",
+                "severe",
+                None,
+                f"{row['input_path']}: {row['reason']}",
+            )
+
+
+def audit_dataset(
+    dataset: Path, progress: Callable[[int, int], None] | None = None
+) -> list[Finding]:
+    """Run every check on every episode of a restored dataset."""
+    episodes = pl.read_parquet(dataset / "*" / "episodes.parquet")
+    rows = {row["parent_id"]: row for row in episodes.iter_rows(named=True)}
+    findings = list(quarantine_findings(dataset))
+    done = 0
+    for split in sorted(set(episodes["split"])):
+        for parent, steps in episode_steps(dataset, split):
+            row = rows[parent]
+            data = EpisodeData(row, steps.sort("step"), json.loads(row["command_convention"]))
+            for check in CHECKS.values():
+                findings.extend(check(data))
+            done += 1
+            if progress:
+                progress(done, len(rows))
+    findings += list(source_findings(findings))
+    return sorted(findings, key=lambda f: (f.source, f.parent_id or "", f.check, f.field))
+
+
+def source_findings(findings: list[Finding]) -> Iterator[Finding]:
+    """Conventions belong to a source: per-episode evidence too weak to flag alone (noisy
+    episodes) is pooled. A source whose episodes' gripper agreement is negative in the
+    median is flagged as a whole (parent_id null)."""
+    by_source: dict[str, list[float]] = {}
+    for f in findings:
+        if f.check == "gripper_agreement" and f.value is not None:
+            by_source.setdefault(f.source, []).append(f.value)
+    for source, values in sorted(by_source.items()):
+        median = float(np.median(values))
+        if len(values) >= 3 and median < -0.2:
+            yield Finding(
+                source,
+                None,
+                "gripper_command",
+                "gripper_agreement",
+                "severe",
+                median,
+                f"across {len(values)} episodes with gripper motion the command and "
+                f"the measured gripper anti-correlate (median r = {median:.2f}): the "
+                "source's declared gripper convention looks inverted",
+            )
+
+
+def findings_table(findings: list[Finding]) -> pa.Table:
+    return pa.Table.from_pylist([asdict(f) for f in findings], schema=FINDING_SCHEMA)

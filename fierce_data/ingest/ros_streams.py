@@ -1,0 +1,347 @@
+"""Ingest: one pass over a log, turning the topics a source config names into typed streams.
+
+Each configured role (a camera, proprio state, command, gripper streams, task, outcome,
+intervention and episode-boundary markers) becomes a :class:`Stream`: strictly ordered integer
+nanosecond stamps and one value per message. Nothing is aligned or filled here.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..source_config import CommandConfig, SourceConfig, StampSource, StreamConfig
+from .message_fields import FieldError, VectorReader, duration_ns, field_getter, resolve, stamp_ns
+from .ros_log import LogError, RosLog
+
+IMAGE_TYPES = ("sensor_msgs/msg/CompressedImage", "sensor_msgs/msg/Image")
+
+
+@dataclass
+class Stream:
+    role: str
+    topic: str
+    msgtype: str
+    stamp_source: StampSource
+    stamps: np.ndarray  # int64, non-decreasing
+    values: list  # one per message (vector, matrix, frame or text)
+    names: list[str] = field(default_factory=list)
+    offsets: list = field(default_factory=list)  # trajectory: planned offsets per point (ns)
+
+    def __len__(self) -> int:
+        return len(self.stamps)
+
+
+@dataclass(frozen=True)
+class RawImage:
+    """An uncompressed sensor_msgs/Image, kept as logged until a step selects it."""
+
+    height: int
+    width: int
+    encoding: str
+    row_bytes: int
+    data: bytes
+
+
+@dataclass(frozen=True)
+class CompressedFrame:
+    format: str
+    data: bytes
+
+
+class _Handler:
+    """Turns one role's messages into stamps and values."""
+
+    def __init__(self, role: str, topic: str, stamp: StampSource, log: RosLog):
+        self.role, self.topic, self.stamp_source = role, topic, stamp
+        self.msgtype = log.topics[topic]
+        self.path = log.path
+        self.stamps: list[int] = []
+        self.values: list = []
+        self.names: list[str] = []
+        self.offsets: list = []
+
+    def error(self, message: str, field_name: str = "") -> LogError:
+        return LogError(self.path, message, topic=self.topic, field=field_name)
+
+    def add(self, log_ns: int, message: object) -> None:
+        if self.stamp_source == "header":
+            try:
+                stamp = stamp_ns(message)
+            except AttributeError:
+                raise self.error(
+                    f"{self.msgtype} has no header; declare stamp: receive", "header.stamp"
+                ) from None
+        else:
+            stamp = log_ns
+        self.values.append(self.value(message))
+        self.stamps.append(stamp)
+
+    def value(self, message: object) -> object:
+        return None
+
+    def finish(self) -> Stream:
+        stamps = np.asarray(self.stamps, dtype=np.int64)
+        if self.stamp_source == "header" and (unset := int(np.count_nonzero(stamps == 0))):
+            raise self.error(
+                f"header.stamp is zero in {unset} of {len(stamps)} messages (the publisher does "
+                "not stamp them); declare stamp: receive for this stream",
+                "header.stamp",
+            )
+        if len(stamps) > 1 and (back := np.flatnonzero(np.diff(stamps) < 0)).size:
+            i = int(back[0])
+            raise self.error(
+                f"{self.stamp_source} timestamps are not monotonic: message {i + 1} at "
+                f"{stamps[i + 1]} ns follows {stamps[i]} ns ({back.size} backward steps)",
+                "header.stamp" if self.stamp_source == "header" else "",
+            )
+        return Stream(
+            self.role,
+            self.topic,
+            self.msgtype,
+            self.stamp_source,
+            stamps,
+            self.values,
+            self.names,
+            self.offsets,
+        )
+
+
+class _ImageHandler(_Handler):
+    def __init__(self, *args):
+        super().__init__(*args)
+        if self.msgtype not in IMAGE_TYPES:
+            raise self.error(f"camera topic has type {self.msgtype}, expected one of {IMAGE_TYPES}")
+
+    def value(self, message):
+        if self.msgtype.endswith("CompressedImage"):
+            return CompressedFrame(message.format, message.data.tobytes())
+        return RawImage(
+            message.height, message.width, message.encoding, message.step, message.data.tobytes()
+        )
+
+
+class _VectorHandler(_Handler):
+    def __init__(self, role, topic, stamp, log, fields, names=None, names_field=None):
+        super().__init__(role, topic, stamp, log)
+        self.reader = VectorReader(fields)
+        self.declared_names, self.names_field = names, names_field
+        self.order: np.ndarray | None = None
+        self.first_names: list[str] | None = None
+
+    def read(self, message) -> np.ndarray:
+        try:
+            return self.reader.read(message)
+        except FieldError as err:
+            raise self.error(str(err), ",".join(self.reader.paths)) from None
+
+    def message_names(self, message) -> list[str] | None:
+        if self.names_field is None:
+            return None
+        try:
+            return list(resolve(message, self.names_field))
+        except FieldError as err:
+            raise self.error(str(err), self.names_field) from None
+
+    def vector(self, message) -> np.ndarray:
+        return self.reorder(self.message_names(message), self.read(message))
+
+    def reorder(self, names: list[str] | None, vec: np.ndarray) -> np.ndarray:
+        """Keep dimensions in the first message's name order (JointState order may change)."""
+        if names is None:
+            return vec
+        if self.first_names is None:
+            self.first_names = names
+        if names == self.first_names:
+            return vec
+        if sorted(names) != sorted(self.first_names) or len(names) != len(vec):
+            raise self.error(
+                f"dimension names changed from {self.first_names} to {names}",
+                self.names_field or "",
+            )
+        index = {n: i for i, n in enumerate(names)}
+        return vec[[index[n] for n in self.first_names]]
+
+    def value(self, message):
+        vec = self.vector(message)
+        if not self.values:
+            self.names = self._names(message, len(vec))
+        elif len(vec) != len(self.values[0]):
+            raise self.error(
+                f"vector length changes from {len(self.values[0])} to {len(vec)} "
+                f"at message {len(self.values)}",
+                ",".join(self.reader.paths),
+            )
+        return vec
+
+    def _names(self, message, width: int) -> list[str]:
+        if self.declared_names is not None:
+            names = list(self.declared_names)
+        elif self.first_names is not None:
+            names = list(self.first_names)
+        else:
+            names = self.reader.names(message)
+        if len(names) != width:
+            raise self.error(
+                f"{len(names)} names declared for {width} values", self.names_field or "names"
+            )
+        return names
+
+
+class _TrajectoryHandler(_VectorHandler):
+    """Each message is a chunk planned at its stamp: points x dims, with planned offsets."""
+
+    def __init__(self, role, topic, stamp, log, config: CommandConfig):
+        super().__init__(role, topic, stamp, log, config.fields, config.names, config.names_field)
+        self.config = config
+        self.time_from_start = (
+            field_getter(config.time_from_start_field) if config.time_from_start_field else None
+        )
+
+    def value(self, message):
+        try:
+            points = resolve(message, self.config.points_field)
+        except FieldError as err:
+            raise self.error(str(err), self.config.points_field) from None
+        if isinstance(points, np.ndarray):  # a flat array holding points x dims
+            width = len(self.config.names or self.config.dim_kinds or [])
+            if not width:
+                raise self.error(
+                    "a flat chunk array needs command.names or command.dim_kinds to know its width",
+                    self.config.points_field,
+                )
+            if points.size % width:
+                raise self.error(
+                    f"{points.size} values do not split into rows of {width}",
+                    self.config.points_field,
+                )
+            matrix = points.astype(np.float64).reshape(-1, width)
+            offsets = None
+            if not self.values:
+                self.names = list(self.config.names or [f"a[{i}]" for i in range(width)])
+        else:
+            names = self.message_names(message)
+            rows = [self.reorder(names, self.read(p)) for p in points]
+            if not rows:
+                raise self.error("trajectory message has no points", self.config.points_field)
+            matrix = np.stack(rows)
+            offsets = None
+            if self.time_from_start is not None:
+                try:
+                    offsets = np.array(
+                        [duration_ns(self.time_from_start(p)) for p in points], dtype=np.int64
+                    )
+                except (FieldError, AttributeError):
+                    raise self.error(
+                        "points have no duration here", self.config.time_from_start_field
+                    ) from None
+            if not self.values:
+                self.names = self._names(points[0], matrix.shape[1])
+        if self.values and matrix.shape[1] != self.values[0].shape[1]:
+            raise self.error(
+                f"chunk width changes from {self.values[0].shape[1]} to {matrix.shape[1]}",
+                self.config.points_field,
+            )
+        self.offsets.append(offsets)
+        return matrix
+
+
+class _ScalarHandler(_VectorHandler):
+    def value(self, message):
+        vec = self.vector(message)
+        if len(vec) != 1:
+            raise self.error(f"expected one number, got {len(vec)}", ",".join(self.reader.paths))
+        return float(vec[0])
+
+
+class _TextHandler(_Handler):
+    def __init__(self, role, topic, stamp, log, field_path):
+        super().__init__(role, topic, stamp, log)
+        self.field_path = field_path
+
+    def value(self, message):
+        try:
+            return resolve(message, self.field_path)
+        except FieldError as err:
+            raise self.error(str(err), self.field_path) from None
+
+
+def _handlers(config: SourceConfig, log: RosLog) -> tuple[list[_Handler], list[str]]:
+    """The handlers for every configured role whose topic is in the log, and the missing
+    required topics."""
+    handlers: list[_Handler] = []
+    missing: list[str] = []
+
+    def want(role: str, stream: StreamConfig | None, build) -> None:
+        if stream is None:
+            return
+        if stream.topic not in log.topics:
+            if stream.required:
+                missing.append(f"{stream.topic} ({role})")
+            return
+        handlers.append(build(role, stream))
+
+    for cam in config.cameras:
+        want(f"camera:{cam.name}", cam, lambda role, s: _ImageHandler(role, s.topic, s.stamp, log))
+    want(
+        "state",
+        config.state,
+        lambda role, s: _VectorHandler(
+            role, s.topic, s.stamp, log, s.fields, s.names, s.names_field
+        ),
+    )
+    cmd = config.command
+    if cmd.message == "trajectory":
+        want("command", cmd, lambda role, s: _TrajectoryHandler(role, s.topic, s.stamp, log, s))
+    else:
+        want(
+            "command",
+            cmd,
+            lambda role, s: _VectorHandler(
+                role, s.topic, s.stamp, log, s.fields, s.names, s.names_field
+            ),
+        )
+    for role in ("gripper_command", "gripper_state"):
+        want(
+            role,
+            getattr(config.gripper, role.removeprefix("gripper_")),
+            lambda role, s: _ScalarHandler(role, s.topic, s.stamp, log, s.fields),
+        )
+
+    def optional(role: str, topic: str | None, field_path: str = "") -> None:
+        if topic is not None and topic in log.topics:
+            handlers.append(_TextHandler(role, topic, "receive", log, field_path))
+
+    optional("task", config.task.topic, config.task.field)
+    optional("outcome", config.outcome.topic, config.outcome.field)
+    optional("intervention", config.intervention_topic)
+    optional("boundary", config.episode.boundary_topic)
+    return handlers, missing
+
+
+def read_streams(log: RosLog, config: SourceConfig) -> dict[str, Stream]:
+    """Read every configured role from an open log in one pass."""
+    handlers, missing = _handlers(config, log)
+    if missing:
+        raise LogError(
+            log.path,
+            f"required topic(s) missing: {', '.join(missing)}; the log has {sorted(log.topics)}",
+            topic=missing[0].split(" ")[0],
+        )
+    topics = sorted({h.topic for h in handlers})
+    log.ensure_types(topics)
+    by_topic: dict[str, list[_Handler]] = {}
+    for handler in handlers:
+        by_topic.setdefault(handler.topic, []).append(handler)
+    for topic, log_ns, message in log.messages(topics):
+        for handler in by_topic[topic]:
+            handler.add(log_ns, message)
+    return {h.role: h.finish() for h in handlers}
+
+
+def log_name(path: Path) -> str:
+    """The log's name without its suffix (a ROS2 bag directory's or a TFRecord shard's own
+    name)."""
+    return path.name if path.is_dir() or ".tfrecord" in path.name else path.stem

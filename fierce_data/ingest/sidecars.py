@@ -1,0 +1,71 @@
+"""Outcome sidecars: what a JSON or YAML file beside a log says about its episodes.
+
+A sidecar may claim success, say whether that claim was independently verified, name the
+termination kind and the declared time limit T_max, and record the policy and collection round
+that produced the rollout; for a log of several episodes it lists one entry per episode. What
+the claims mean is decided in :mod:`fierce_data.restore.outcomes`; here they are only read and
+validated (a bad file is an :class:`OutcomeError` naming it and every offending key).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from ..source_config import Termination
+
+
+class OutcomeError(ValueError):
+    """A sidecar or outcome message that cannot be interpreted."""
+
+
+class SidecarEpisode(BaseModel):
+    """What a sidecar may say about one episode."""
+
+    model_config = ConfigDict(extra="forbid")
+    success: bool | None = None
+    verified: bool = False
+    termination: Termination | None = None
+    t_max_s: float | None = Field(None, gt=0)
+    t_max_steps: int | None = Field(None, gt=0)
+    policy_id: str | None = None
+    round: int | None = None
+    task: str | None = None
+
+
+class Sidecar(SidecarEpisode):
+    episodes: list[SidecarEpisode] | None = None
+
+    def for_episode(self, index: int, count: int) -> SidecarEpisode:
+        if self.episodes is None:
+            if count > 1:
+                raise OutcomeError(f"sidecar describes one episode, the log holds {count}")
+            return self
+        if len(self.episodes) != count:
+            raise OutcomeError(
+                f"sidecar lists {len(self.episodes)} episodes, the log holds {count}"
+            )
+        return self.episodes[index]
+
+
+def sidecar_path(log_path: Path, template: str) -> Path:
+    stem = log_path.name if log_path.is_dir() else log_path.stem
+    return log_path.parent / template.format(stem=stem, name=log_path.name)
+
+
+def read_sidecar(path: Path) -> Sidecar | None:
+    """The sidecar at ``path`` (JSON or YAML), or None if there is none."""
+    if not path.exists():
+        return None
+    try:
+        text = path.read_text()
+        data = json.loads(text) if path.suffix == ".json" else yaml.safe_load(text)
+        return Sidecar.model_validate(data)
+    except (OSError, json.JSONDecodeError, yaml.YAMLError) as err:
+        raise OutcomeError(f"{path}: unreadable sidecar: {err}") from None
+    except ValidationError as err:
+        keys = "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in err.errors())
+        raise OutcomeError(f"{path}: invalid sidecar: {keys}") from None

@@ -1,0 +1,673 @@
+"""The label stage: restored episodes (and matched action-free videos) -> sample shards.
+
+A *sample* is one observation window of one camera view of one trajectory, with the targets
+and the per-loss masks of :mod:`fierce_data.label.rules`. Kinds (``sample_kind``):
+
+* ``window`` - anchored at a decision step t: ``window`` frames ending at t, the chunk A_t
+  known at t with its realized length, b_t, the frame at t+H, the verified outcome as a
+  failure target with its episode-normalized weight, and the same-state branch pairs at t;
+* ``trajectory`` - ``preference_frames`` frames spread over the whole trajectory (first and
+  last included), the unit that preference pairs compare;
+* ``rewound`` / ``reversed`` / ``instruction_mismatch`` - derived from a successful
+  trajectory (frames forward then back, backwards, or another task's instruction): they
+  supervise preference only.
+
+Preference pairs (``preferences.parquet``) name a chosen and a rejected sample of the same
+split. Every sample of a parent has the parent's split (action-free videos take the split of
+their matched parent, or their own parent-level split when unmatched).
+
+Layout of a sample directory::
+
+    manifest.json                 written last: label config, dataset it was built from, counts
+    <split>/samples-NNNNN.parquet
+    preferences.parquet
+    matches.parquet               with a corpus: every match decision (fierce_data.match)
+"""
+
+from __future__ import annotations
+
+import json
+import random
+from collections import defaultdict
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+import polars as pl
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from .. import __version__
+from ..dataset.schema import SCHEMA_VERSION, SPLITS
+from ..dataset.shards import (
+    MANIFEST,
+    ShardInfo,
+    ShardWriter,
+    atomic_write_json,
+    episode_steps,
+    read_manifest,
+    table_info,
+    write_table_atomic,
+)
+from ..dataset.split import normalize_task
+from ..match.matcher import match_table
+from ..restore.canonical import CommandLayout
+from .ranking import ranking_pairs
+from .rules import (
+    ACTION_LOSSES,
+    LOSSES,
+    AuditMasks,
+    LabelConfig,
+    convention_of,
+    failure_reason,
+    progress_targets,
+    reference_policies,
+)
+from .trajectories import Trajectory, TrajectoryInfo, episode_trajectories
+
+Progress = Callable[[str, int, int], None]
+MATCHES = "matches.parquet"  # the parent-match record of a labelled corpus
+
+if TYPE_CHECKING:
+    from .corpus import MatchedCorpus
+
+SAMPLE_KINDS = ("window", "trajectory", "rewound", "reversed", "instruction_mismatch")
+DERIVED_KINDS = ("rewound", "reversed", "instruction_mismatch")
+PREFERENCE_FRAMES = 8
+
+_chunk = pa.list_(pa.list_(pa.float32()))
+SAMPLE_SCHEMA = pa.schema(
+    [
+        pa.field("sample_id", pa.string(), False),
+        pa.field("sample_kind", pa.string(), False),
+        pa.field("parent_id", pa.string(), False),
+        pa.field("trajectory_id", pa.string(), False),
+        pa.field("split", pa.string(), False),
+        pa.field("source", pa.string(), False),
+        pa.field("data_source", pa.string()),
+        pa.field("task", pa.string()),
+        pa.field("view", pa.string(), False),
+        pa.field("anchor_frame", pa.int32(), False),  # index into the trajectory's frames
+        pa.field("anchor_step", pa.int32()),  # parent step of the anchor (null: unmatched)
+        pa.field("timestamp_ns", pa.int64()),
+        pa.field("episode_start_ns", pa.int64()),  # the execution's first and last step
+        pa.field("episode_end_ns", pa.int64()),
+        pa.field("window_frames", pa.list_(pa.int32()), False),
+        pa.field("window_steps", pa.list_(pa.int32())),
+        pa.field("frames", pa.list_(pa.binary()), False),
+        pa.field("progress_targets", pa.list_(pa.float32())),  # per frame, null = unknown
+        pa.field("progress_target", pa.float32()),  # of the last frame
+        pa.field("chunk", _chunk),
+        pa.field("chunk_length", pa.int16()),
+        pa.field("chunk_end_ns", pa.int64()),  # when the realized chunk ends (t + l periods)
+        pa.field("horizon", pa.int16()),
+        pa.field("remaining_steps", pa.int32()),  # b_t
+        pa.field("t_max_steps", pa.int32()),
+        pa.field("future_step", pa.int32()),
+        pa.field("future_frame", pa.binary()),
+        pa.field("outcome", pa.int8()),
+        pa.field("termination", pa.string()),
+        pa.field("policy_id", pa.string()),
+        pa.field("collection_round", pa.int32()),
+        pa.field("failure_target", pa.float32()),  # 1 - y
+        pa.field("failure_weight", pa.float32()),  # 1 / (|T_tau| x views)
+        pa.field("ranking_chunks_plus", pa.list_(_chunk)),
+        pa.field("ranking_chunks_minus", pa.list_(_chunk)),
+        pa.field("ranking_success_plus", pa.list_(pa.float32())),
+        pa.field("ranking_success_minus", pa.list_(pa.float32())),
+        pa.field("match_confidence", pa.float32()),
+        *[pa.field(f"mask_{loss}", pa.int8(), False) for loss in LOSSES],
+        *[pa.field(f"reason_{loss}", pa.string()) for loss in LOSSES],
+    ],
+    metadata={"fierce.table": "sample", "fierce.schema_version": SCHEMA_VERSION},
+)
+PREFERENCE_SCHEMA = pa.schema(
+    [
+        pa.field("pair_id", pa.string(), False),
+        pa.field("split", pa.string(), False),
+        pa.field("pair_kind", pa.string(), False),
+        pa.field("chosen_sample_id", pa.string(), False),
+        pa.field("rejected_sample_id", pa.string(), False),
+        pa.field("chosen_parent_id", pa.string(), False),
+        pa.field("rejected_parent_id", pa.string(), False),
+        pa.field("task", pa.string()),
+        pa.field("margin", pa.float32()),
+    ],
+    metadata={"fierce.table": "preferences", "fierce.schema_version": SCHEMA_VERSION},
+)
+PAIR_KINDS = ("rewound", "reversed", "instruction_mismatch", "quality", "partial_success")
+
+
+def sample_id(trajectory_id: str, view: str, kind: str, anchor: int) -> str:
+    return f"{trajectory_id}|{view}|{kind}|{anchor}"
+
+
+@dataclass
+class PairPlan:
+    """Preference pairs decided from trajectory metadata, before any frame is read, so
+    each sample knows whether a pair uses it when it is written."""
+
+    pairs: list[dict] = field(default_factory=list)
+    members: set[str] = field(default_factory=set)
+    derived: dict[str, dict[str, str | None]] = field(default_factory=dict)  # traj -> kind -> task
+    skipped: dict[str, int] = field(default_factory=lambda: defaultdict(int))
+
+    def add(self, kind: str, split: str, task: str | None, chosen: tuple, rejected: tuple, margin):
+        chosen_id, rejected_id = sample_id(*chosen[:4]), sample_id(*rejected[:4])
+        self.pairs.append(
+            {
+                "pair_id": f"{kind}:{chosen_id}>{rejected_id}",
+                "split": split,
+                "pair_kind": kind,
+                "chosen_sample_id": chosen_id,
+                "rejected_sample_id": rejected_id,
+                "chosen_parent_id": chosen[4],
+                "rejected_parent_id": rejected[4],
+                "task": task,
+                "margin": margin,
+            }
+        )
+        self.members.update((chosen_id, rejected_id))
+
+
+def plan_pairs(infos: list[TrajectoryInfo], config: LabelConfig) -> PairPlan:
+    """Rewound / reversed / instruction-mismatched copies of successful trajectories against
+    their forward version; successful over suboptimal / failed trajectories of the same
+    source, task and view; higher over lower partial success with a clear margin. Pairs never
+    cross splits."""
+    plan = PairPlan()
+    rng = random.Random(config.seed)
+    tasks_by_split: dict[str, list[str]] = defaultdict(list)
+    for info in infos:
+        if info.task and info.task not in tasks_by_split[info.split]:
+            tasks_by_split[info.split].append(info.task)
+    groups: dict[tuple, list[TrajectoryInfo]] = defaultdict(list)
+    for info in infos:
+        for view in info.views:
+            groups[(info.split, info.source, normalize_task(info.task), view)].append(info)
+
+    def ref(info: TrajectoryInfo, view: str, kind: str = "trajectory") -> tuple:
+        return (info.trajectory_id, view, kind, 0, info.parent_id)
+
+    for (split, _source, _task, view), members in sorted(groups.items()):
+        members = sorted(members, key=lambda i: i.trajectory_id)
+        good = [i for i in members if i.quality == "successful" and _complete(i.partial_success)]
+        for info in good:
+            kinds = plan.derived.setdefault(info.trajectory_id, {})
+            others = [t for t in tasks_by_split[split] if normalize_task(t) != _task]
+            for kind in DERIVED_KINDS:
+                task = info.task
+                if kind == "instruction_mismatch":
+                    if not others:
+                        plan.skipped["instruction_mismatch: no other task in the split"] += 1
+                        continue
+                    task = rng.choice(others)
+                kinds[kind] = task
+                plan.add(kind, split, info.task, ref(info, view), ref(info, view, kind), None)
+        worse = [i for i in members if i.quality in ("suboptimal", "failure")]
+        for info in worse:
+            if not good:
+                plan.skipped["quality: no successful trajectory of the task in the split"] += 1
+                continue
+            best = rng.choice(good)
+            plan.add("quality", split, info.task, ref(best, view), ref(info, view), None)
+        partial = [i for i in members if i.partial_success is not None]
+        for a in partial:
+            for b in partial:
+                margin = a.partial_success - b.partial_success
+                if margin >= config.preference_margin:
+                    plan.add("partial_success", split, a.task, ref(a, view), ref(b, view), margin)
+    return plan
+
+
+def _complete(partial_success: float | None) -> bool:
+    """A successful trajectory without a partial-success value below 1."""
+    return partial_success is None or abs(partial_success - 1.0) <= 1e-6
+
+
+def _derived_order(n: int, kind: str, rng: random.Random) -> list[int]:
+    """Frame indices of a derived video of an n-frame trajectory: rewound goes forward to a
+    point in its second half and back to a point in its first half (Robometer's start <
+    end < middle); reversed runs backwards."""
+    if kind == "reversed":
+        return list(range(n - 1, -1, -1))
+    if kind == "rewound" and n >= 3:
+        middle = rng.randint(max(1, n // 2), n - 1)
+        end = rng.randint(0, middle - 1)
+        return list(range(0, middle + 1)) + list(range(middle - 1, end - 1, -1))
+    return list(range(n))
+
+
+def _spread(order: list[int], count: int) -> list[int]:
+    """``count`` entries of ``order`` evenly spaced, first, last and the latest frame (the
+    turning point of a rewound video) included."""
+    if len(order) <= count:
+        return list(order)
+    picks = set(np.rint(np.linspace(0, len(order) - 1, count)).astype(int).tolist())
+    turn = int(np.argmax(order))
+    if turn not in picks:
+        inner = sorted(picks - {0, len(order) - 1}, key=lambda i: (abs(i - turn), i))
+        picks = (picks - {inner[0]}) | {turn}
+    return [order[i] for i in sorted(picks)]
+
+
+def _frame_of_step(traj: Trajectory, step: int) -> bytes | None:
+    """The trajectory's first frame that shows parent step ``step`` (steps never decrease)."""
+    i = int(np.searchsorted(traj.steps, step))
+    return traj.frames[i] if i < len(traj.steps) and traj.steps[i] == step else None
+
+
+def _frame_at(frames: list[bytes | None], index: int) -> tuple[int, bytes | None]:
+    """The frame at ``index``, or the latest earlier one when that step has none."""
+    for i in range(index, -1, -1):
+        if frames[i] is not None:
+            return i, frames[i]
+    return index, None
+
+
+class SampleBuilder:
+    """Cuts the samples of one trajectory; state shared across trajectories (audit masks,
+    reference policies, ranking pairs, the pair plan) is given once."""
+
+    def __init__(
+        self,
+        config: LabelConfig,
+        audit: AuditMasks,
+        reference: dict[str, tuple[str, int]],
+        ranking: dict[tuple[str, int], list[dict]],
+        plan: PairPlan,
+    ):
+        self.config, self.audit, self.reference = config, audit, reference
+        self.ranking, self.plan = ranking, plan
+
+    def samples(self, traj: Trajectory) -> list[dict]:
+        rows = self._windows(traj) + self._trajectory_samples(traj)
+        for row in rows:
+            if row["mask_preference"] and row["sample_id"] not in self.plan.members:
+                row["mask_preference"], row["reason_preference"] = 0, "no_preference_pair"
+        return rows
+
+    # -- common parts ---------------------------------------------------------------
+    def _base(self, traj: Trajectory, kind: str, anchor: int, order: list[int]) -> dict:
+        used, frames = [], []
+        for i in order:
+            j, frame = _frame_at(traj.frames, i)
+            used.append(j)
+            frames.append(frame)
+        steps = [int(traj.steps[i]) if traj.steps[i] >= 0 else None for i in used]
+        ep = traj.episode or {}
+        return {
+            "sample_id": sample_id(traj.trajectory_id, traj.view, kind, anchor),
+            "sample_kind": kind,
+            "parent_id": traj.parent_id,
+            "trajectory_id": traj.trajectory_id,
+            "split": traj.split,
+            "source": traj.source,
+            "data_source": traj.data_source,
+            "task": traj.task,
+            "view": traj.view,
+            "anchor_frame": int(order[-1]) if kind == "window" else anchor,
+            "anchor_step": steps[-1] if kind == "window" else None,
+            "timestamp_ns": int(traj.timestamps_ns[order[-1]]),
+            "episode_start_ns": int(traj.timestamps_ns[0]),
+            "episode_end_ns": int(traj.timestamps_ns[-1]),
+            "window_frames": used,
+            "window_steps": steps,
+            "frames": frames,
+            "t_max_steps": ep.get("t_max_steps"),
+            "outcome": ep.get("outcome"),
+            "termination": ep.get("termination"),
+            "policy_id": ep.get("policy_id"),
+            "collection_round": ep.get("collection_round"),
+            "match_confidence": traj.match_confidence,
+            **{f"mask_{loss}": 1 for loss in LOSSES},
+            **{f"reason_{loss}": None for loss in LOSSES},
+        }
+
+    @staticmethod
+    def _mask(row: dict, loss: str, reason: str) -> None:
+        if row[f"mask_{loss}"]:
+            row[f"mask_{loss}"], row[f"reason_{loss}"] = 0, reason
+
+    def _progress(self, traj: Trajectory, row: dict, indices: list[int]) -> None:
+        if traj.quality != "successful" and traj.partial_success is None:
+            self._mask(row, "progress", "not_successful")
+            return
+        targets, known = progress_targets(
+            traj.num_frames,
+            np.asarray(indices),
+            self.config.success_cutoff.get(traj.source),
+            traj.partial_success,
+        )
+        row["progress_targets"] = [
+            float(t) if k else None for t, k in zip(targets, known, strict=True)
+        ]
+        row["progress_target"] = row["progress_targets"][-1]
+        if row["progress_target"] is None:
+            self._mask(row, "progress", "partial_success_not_final")
+
+    def _audit(self, traj: Trajectory, row: dict) -> None:
+        for loss, reason in sorted(
+            self.audit.masked(traj.source, traj.parent_id, traj.view).items()
+        ):
+            self._mask(row, loss, reason)
+
+    # -- decision windows -----------------------------------------------------------
+    def _anchors(self, traj: Trajectory) -> list[int]:
+        """Frames to anchor windows at: every anchor_stride-th decision (every frame of an
+        action-free video), plus every frame at a branch state."""
+        if traj.step_rows is None:
+            return list(range(0, traj.num_frames, self.config.anchor_stride))
+        decision = traj.step_rows["decision"].to_numpy()
+        valid = traj.step_rows["valid"].to_numpy()
+        frames = [i for i in range(traj.num_frames) if traj.steps[i] >= 0]
+        decisions = [i for i in frames if decision[traj.steps[i]] and valid[traj.steps[i]]]
+        chosen = set(decisions[:: self.config.anchor_stride])
+        chosen |= {i for i in frames if (traj.parent_id, int(traj.steps[i])) in self.ranking}
+        return sorted(chosen)
+
+    def _windows(self, traj: Trajectory) -> list[dict]:
+        config, rows = self.config, []
+        anchors = self._anchors(traj)
+        queries = []
+        for a in anchors:
+            order = [max(0, a - k * config.window_stride) for k in range(config.window - 1, -1, -1)]
+            row = self._base(traj, "window", a, order)
+            self._audit(traj, row)
+            step = traj.steps[a]
+            if traj.step_rows is not None and step >= 0 and not traj.step_rows["valid"][int(step)]:
+                for loss in LOSSES:
+                    self._mask(row, loss, "invalid_step")
+            self._progress(traj, row, order)
+            if traj.step_rows is None or step < 0:
+                for loss in ACTION_LOSSES:
+                    self._mask(row, loss, "parent_unmatched")
+            else:
+                self._action_labels(traj, row, int(step))
+            if row["mask_failure"]:
+                queries.append(row)
+            rows.append(row)
+        for row in queries:  # episode normalization of the failure loss (eq. failure_loss)
+            row["failure_weight"] = 1.0 / (len(queries) * traj.view_count)
+        return rows
+
+    def _action_labels(self, traj: Trajectory, row: dict, step: int) -> None:
+        steps, ep = traj.step_rows, traj.episode
+        assert steps is not None and ep is not None
+        at = steps.row(step, named=True)
+        horizon = int(ep["horizon"])
+        row["horizon"], row["remaining_steps"] = horizon, at["remaining_steps"]
+        if not at["decision"] or at["chunk_planned"] is None or not at["chunk_length"]:
+            for loss in ACTION_LOSSES:
+                self._mask(row, loss, "no_chunk_at_t")
+            return
+        row["chunk"], row["chunk_length"] = at["chunk"], at["chunk_length"]
+        period = ep.get("command_period_ns") or self._step_period(traj)
+        row["chunk_end_ns"] = int(at["timestamp_ns"] + at["chunk_length"] * period)
+        # dynamics: a fully executed prefix and the frame at t + H command periods
+        if at["chunk_length"] < horizon:
+            self._mask(row, "dynamics", "prefix_not_fully_executed")
+        else:
+            future = self._future_step(traj, step, horizon)
+            frame = None
+            if future is not None and steps["valid"][future]:
+                frame = _frame_of_step(traj, future)
+            if frame is None:
+                self._mask(row, "dynamics", "no_future_frame")
+            else:
+                row["future_step"], row["future_frame"] = future, frame
+        reason = failure_reason(ep, self.reference)
+        if traj.trajectory_id != traj.parent_id:
+            # a matched corpus video: the parent's own views carry its outcome and branches
+            for loss in ("failure", "ranking"):
+                self._mask(row, loss, "counted_on_parent")
+        elif reason:
+            self._mask(row, "failure", reason)
+        else:
+            row["failure_target"] = float(1 - ep["outcome"])
+        pairs = self.ranking.get((traj.parent_id, step))
+        if not pairs:
+            self._mask(row, "ranking", "no_same_state_branches")
+        elif row["mask_ranking"]:
+            layout = CommandLayout.from_convention(convention_of(ep))
+            canonical = lambda chunk: layout.to_canonical(np.asarray(chunk)).tolist()  # noqa: E731
+            row["ranking_chunks_plus"] = [canonical(p["chunk_plus"]) for p in pairs]
+            row["ranking_chunks_minus"] = [canonical(p["chunk_minus"]) for p in pairs]
+            row["ranking_success_plus"] = [p["success_rate_preferred"] for p in pairs]
+            row["ranking_success_minus"] = [p["success_rate_other"] for p in pairs]
+
+    @staticmethod
+    def _step_period(traj: Trajectory) -> int:
+        times = traj.step_rows["timestamp_ns"].to_numpy()
+        return int(np.median(np.diff(times))) if len(times) > 1 else 0
+
+    @staticmethod
+    def _future_step(traj: Trajectory, step: int, horizon: int) -> int | None:
+        """The step at t + H command periods (H steps when commands follow the steps)."""
+        times = traj.step_rows["timestamp_ns"].to_numpy()
+        period = traj.episode.get("command_period_ns")
+        if not period or len(times) < 2:
+            future = step + horizon
+            return future if future < len(times) else None
+        target = times[step] + horizon * period
+        future = int(np.searchsorted(times, target))
+        candidates = [i for i in (future - 1, future) if 0 <= i < len(times)]
+        if not candidates:
+            return None
+        best = min(candidates, key=lambda i: abs(times[i] - target))
+        half_step = float(np.median(np.diff(times))) / 2
+        return best if abs(times[best] - target) <= half_step and best > step else None
+
+    # -- whole-trajectory samples for preference --------------------------------------
+    def _trajectory_samples(self, traj: Trajectory) -> list[dict]:
+        forward = _spread(list(range(traj.num_frames)), PREFERENCE_FRAMES)
+        row = self._base(traj, "trajectory", 0, forward)
+        self._audit(traj, row)
+        self._progress(traj, row, forward)
+        for loss in ACTION_LOSSES:
+            self._mask(row, loss, "not_a_decision")
+        rows = [row]
+        rng = random.Random(f"{self.config.seed}:{traj.trajectory_id}:{traj.view}")
+        for kind, task in self.plan.derived.get(traj.trajectory_id, {}).items():
+            order = _spread(_derived_order(traj.num_frames, kind, rng), PREFERENCE_FRAMES)
+            derived = self._base(traj, kind, 0, order)
+            derived["task"] = task
+            self._audit(traj, derived)
+            for loss in LOSSES:
+                if loss != "preference":
+                    self._mask(derived, loss, "derived_preference_only")
+            rows.append(derived)
+        return rows
+
+
+def _ranking_index(dataset: Path, confidence: float) -> tuple[dict, list[dict]]:
+    """(parent_id, step) -> clearly ordered pairs with both chunks, from branches.parquet."""
+    path = dataset / "branches.parquet"
+    if not path.exists():
+        return {}, []
+    branches = pq.read_table(path)
+    pairs, skipped = ranking_pairs(branches, confidence)
+    chunks = {(r["branch_set"], r["candidate"]): r["chunk"] for r in branches.to_pylist()}
+    index: dict[tuple[str, int], list[dict]] = defaultdict(list)
+    for pair in pairs.to_pylist():
+        pair["chunk_plus"] = chunks[(pair["branch_set"], pair["preferred"])]
+        pair["chunk_minus"] = chunks[(pair["branch_set"], pair["other"])]
+        index[(pair["parent_id"], pair["step"])].append(pair)
+    return dict(index), skipped
+
+
+@dataclass
+class LabelReport:
+    out: str
+    samples: dict[str, int]  # per split
+    preference_pairs: int
+    pairs_by_kind: dict[str, int]
+    skipped_pairs: dict[str, int]
+    ranking_sets_skipped: list[dict]
+    reference_policy: dict[str, list]
+
+
+def read_episodes(dataset: Path) -> dict[str, dict]:
+    found = {}
+    for split in SPLITS:
+        path = dataset / split / "episodes.parquet"
+        if path.exists():
+            for row in pq.read_table(path).to_pylist():
+                found[row["parent_id"]] = row
+    return found
+
+
+def label_dataset(
+    dataset: Path,
+    out: Path,
+    config: LabelConfig | None = None,
+    corpus: MatchedCorpus | None = None,
+    progress: Progress | None = None,
+) -> LabelReport:
+    """Write the sample shards of a restored (and audited) dataset. ``corpus`` adds the
+    action-free videos of a matched corpus (:func:`fierce_data.label.corpus.match_for_labels`):
+    a matched video is labelled right after its parent, with the parent's steps."""
+    config = config or LabelConfig()
+    dataset_manifest = read_manifest(dataset)
+    episodes = read_episodes(dataset)
+    reference = reference_policies(list(episodes.values()), config.reference_policy)
+    ranking, ranking_skipped = _ranking_index(dataset, config.ranking_confidence)
+    infos = [
+        TrajectoryInfo(
+            ep["parent_id"],
+            ep["parent_id"],
+            ep["split"],
+            ep["source"],
+            ep["task"],
+            tuple(ep["camera_views"]),
+            {1: "successful", 0: "failure"}.get(ep["outcome"]),
+        )
+        for ep in episodes.values()
+    ]
+    videos = corpus.videos if corpus is not None else []
+    plan = plan_pairs(infos + [v.info for v in videos], config)
+    builder = SampleBuilder(config, AuditMasks.load(dataset), reference, ranking, plan)
+
+    written: list[ShardInfo] = []
+    counts: dict[str, int] = {}
+    total, done = len(infos) + len(videos), 0
+    attached: dict[str, list] = defaultdict(list)  # parent id -> its matched videos
+    unattached: dict[str, list] = defaultdict(list)  # split -> videos without a parent
+    for video in videos:
+        if video.matched_parent is not None:
+            attached[video.matched_parent].append(video)
+        else:
+            unattached[video.info.split].append(video)
+    for split in SPLITS:
+        writer = ShardWriter(out, split, SAMPLE_SCHEMA, stem="samples", table="sample")
+        count = 0
+
+        def trajectories(split=split):
+            for parent_id, steps in episode_steps(dataset, split):
+                steps = steps.sort("step")
+                yield from episode_trajectories(episodes[parent_id], split, steps)
+                for video in attached.get(parent_id, ()):
+                    yield video.load(episodes[parent_id], steps)
+            for video in unattached[split]:
+                yield video.load()
+
+        last = None
+        for traj in trajectories():
+            rows = builder.samples(traj)
+            if rows:
+                writer.write(pa.Table.from_pylist(rows, schema=SAMPLE_SCHEMA))
+                count += len(rows)
+            if traj.trajectory_id != last:
+                last, done = traj.trajectory_id, done + 1
+                if progress:
+                    progress("label", done, total)
+        shards = writer.close()
+        if count:
+            counts[split] = count
+            written += shards
+    if corpus is not None:
+        write_table_atomic(out / MATCHES, match_table(corpus.records))
+        written.append(table_info(out, out / MATCHES, "parent_matches", "all", len(corpus.records)))
+    pairs = pa.Table.from_pylist(
+        sorted(plan.pairs, key=lambda p: p["pair_id"]), schema=PREFERENCE_SCHEMA
+    )
+    write_table_atomic(out / "preferences.parquet", pairs)
+    written.append(
+        table_info(out, out / "preferences.parquet", "preferences", "all", pairs.num_rows)
+    )
+    by_kind: dict[str, int] = defaultdict(int)
+    for p in plan.pairs:
+        by_kind[p["pair_kind"]] += 1
+    report = LabelReport(
+        str(out),
+        counts,
+        pairs.num_rows,
+        dict(by_kind),
+        dict(plan.skipped),
+        ranking_skipped,
+        {k: list(v) for k, v in sorted(reference.items())},
+    )
+    atomic_write_json(
+        out / MANIFEST,
+        {
+            "fierce_version": __version__,
+            "schema_version": SCHEMA_VERSION,
+            "table": "samples",
+            "dataset": str(dataset),
+            "dataset_run_key": dataset_manifest.get("run_key"),
+            "config": config.to_json(),
+            "reference_policy": report.reference_policy,
+            "counts": {"samples": counts, "preference_pairs": pairs.num_rows, **by_kind},
+            "corpus": corpus.summary() if corpus is not None else None,
+            "files": [s.__dict__ for s in written],
+        },
+    )
+    return report
+
+
+def mask_table(samples: Path) -> pl.DataFrame:
+    """Per source, split and sample kind: samples, the rate of each mask, and the reasons
+    counted (``fierce masks``)."""
+    frame = pl.scan_parquet(samples / "*" / "samples-*.parquet").select(
+        "source",
+        "split",
+        "sample_kind",
+        *[f"mask_{loss}" for loss in LOSSES],
+        *[f"reason_{loss}" for loss in LOSSES],
+    )
+    rates = (
+        frame.group_by("source", "split", "sample_kind")
+        .agg(
+            pl.len().alias("samples"),
+            *[pl.col(f"mask_{loss}").cast(pl.Float64).mean().alias(loss) for loss in LOSSES],
+        )
+        .sort("source", "split", "sample_kind")
+        .collect()
+    )
+    return rates
+
+
+def reason_counts(samples: Path) -> pl.DataFrame:
+    """(source, split, loss, reason, samples) for every masked loss."""
+    frame = pl.scan_parquet(samples / "*" / "samples-*.parquet")
+    parts = [
+        frame.filter(pl.col(f"mask_{loss}") == 0)
+        .group_by("source", "split", pl.col(f"reason_{loss}").alias("reason"))
+        .agg(pl.len().alias("samples"))
+        .with_columns(pl.lit(loss).alias("loss"))
+        .select("source", "split", "loss", "reason", "samples")
+        for loss in LOSSES
+    ]
+    return pl.concat(parts).sort("source", "split", "loss", "reason").collect()
+
+
+def read_sample_manifest(samples: Path) -> dict:
+    path = samples / MANIFEST
+    if not path.exists():
+        raise FileNotFoundError(f"{samples}: no {MANIFEST}; not a sample directory")
+    data = json.loads(path.read_text())
+    if data.get("table") != "samples":
+        raise ValueError(f"{samples}: {MANIFEST} is not a sample manifest")
+    return data

@@ -1,0 +1,82 @@
+"""The unit the label stage cuts samples from: one camera view of one trajectory.
+
+A trajectory is a restored parent episode seen through one camera (:func:`episode_trajectories`)
+or an action-free corpus video (:mod:`fierce_data.label.corpus`), matched to a parent or not.
+:class:`TrajectoryInfo` is what pair planning needs before any frame is decoded. Both the
+sample builder and the corpus side use these types, so they live here, imported by both.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import polars as pl
+
+from ..dataset.schema import camera_column
+
+
+@dataclass
+class Trajectory:
+    """One camera view of one trajectory, as the windows are cut from it. ``steps`` maps each
+    frame to its parent step (-1: unknown); ``episode`` / ``step_rows`` are the parent's
+    (None for an action-free video without an accepted match)."""
+
+    trajectory_id: str
+    parent_id: str
+    split: str
+    source: str
+    task: str | None
+    view: str
+    frames: list[bytes | None]
+    steps: np.ndarray
+    timestamps_ns: np.ndarray
+    quality: str | None  # successful | suboptimal | failure | None
+    partial_success: float | None = None
+    data_source: str | None = None
+    episode: dict | None = None
+    step_rows: pl.DataFrame | None = None
+    match_confidence: float | None = None
+    view_count: int = 1  # views of the trajectory: its failure weight is shared among them
+
+    @property
+    def num_frames(self) -> int:
+        return len(self.frames)
+
+
+@dataclass(frozen=True)
+class TrajectoryInfo:
+    """What pair planning needs to know of a trajectory before its frames are read."""
+
+    trajectory_id: str
+    parent_id: str
+    split: str
+    source: str
+    task: str | None
+    views: tuple[str, ...]
+    quality: str | None
+    partial_success: float | None = None
+
+
+def episode_trajectories(episode: dict, split: str, steps: pl.DataFrame) -> list[Trajectory]:
+    """One :class:`Trajectory` per camera view of a restored episode (steps sorted)."""
+    quality = {1: "successful", 0: "failure"}.get(episode["outcome"])
+    index = np.arange(len(steps))
+    return [
+        Trajectory(
+            trajectory_id=episode["parent_id"],
+            parent_id=episode["parent_id"],
+            split=split,
+            source=episode["source"],
+            task=episode["task"],
+            view=view,
+            frames=steps[camera_column(view)].to_list(),
+            steps=index,
+            timestamps_ns=steps["timestamp_ns"].to_numpy(),
+            quality=quality,
+            episode=episode,
+            step_rows=steps,
+            view_count=len(episode["camera_views"]),
+        )
+        for view in episode["camera_views"]
+    ]

@@ -1,0 +1,130 @@
+"""Monotonic alignment of a trajectory's frames to a parent's steps, and match settings.
+
+**Alignment.** A dynamic program maps every frame i to a parent step j(i), non-decreasing
+(several frames may show one step, steps may be skipped), minimizing the distances (in
+noise scales) plus two priors from the expected time ratio r (parent seconds per trajectory
+second; by default the ratio of the two durations, since an RBM-1M trajectory is a whole
+episode, possibly subsampled): ``pace_weight * |jump - expected jump| / (1 + expected
+jump)`` per frame and ``drift_weight * |t_parent(j) - t_expected(i)| / period``. Between
+nearby steps the hashes often differ by less than their noise (slow motion, 64 px views), so
+the priors place those frames. With ``coverage="partial"`` the drift prior is off and the
+trajectory may start and end anywhere in the parent.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .fingerprint import DEFAULT_NOISE_BITS, HASH_BITS
+
+
+@dataclass(frozen=True)
+class MatchSettings:
+    """Thresholds and weights of matching (distances are in bits of 64)."""
+
+    min_confidence: float = 0.7
+    min_margin: float = 0.1
+    pace_weight: float = 2.0  # noise scales per step of jump away from the expected jump
+    drift_weight: float = 0.5  # noise scales per step away from the expected parent time
+    coverage: str = "full"  # "full": the trajectory is a whole episode; "partial": a clip
+    time_ratio: float | None = None  # parent s per trajectory s; None: from the durations
+    shortlist: int = 8  # (parent, view) pairs searched finely and aligned per trajectory
+    min_task_overlap: float = 0.5  # Jaccard of task tokens for the fallback
+    min_task_similarity: float = 0.8  # cosine of sentence embeddings (when enabled)
+    require_task: bool = True  # False: no task match still searches the source's parents
+    clean_noise: float = 0.5  # frame confidence 1 at or below this many noise scales
+    foreign_noise: float = 2.0  # frame confidence 0 at or above
+
+    def __post_init__(self) -> None:
+        if self.coverage not in ("full", "partial"):
+            raise ValueError(f"coverage must be 'full' or 'partial', got {self.coverage!r}")
+        if not 0 <= self.min_confidence <= 1 or not 0 <= self.min_margin <= 1:
+            raise ValueError("min_confidence and min_margin must be in [0, 1]")
+
+
+@dataclass(frozen=True)
+class Alignment:
+    positions: np.ndarray  # (N,) int32: index into the parent entry's hashed steps
+    distances: np.ndarray  # (N,) float32 distance per frame, bits (64 for a frame w/o hash)
+    frame_confidence: np.ndarray  # (N,) float32 in [0, 1]
+    cost: float
+    time_ratio: float
+
+    @property
+    def confidence(self) -> float:
+        return float(self.frame_confidence.mean()) if len(self.frame_confidence) else 0.0
+
+
+def frame_confidence(
+    distances: np.ndarray, noise_bits: float, settings: MatchSettings = MatchSettings()
+) -> np.ndarray:
+    """1 at or below ``clean_noise`` noise scales, 0 at or above ``foreign_noise``, linear
+    between."""
+    scaled = distances.astype(np.float64) / noise_bits
+    span = settings.foreign_noise - settings.clean_noise
+    return np.clip(1.0 - (scaled - settings.clean_noise) / span, 0.0, 1.0).astype(np.float32)
+
+
+def align(
+    distances: np.ndarray,
+    frame_times_s: np.ndarray,
+    parent_times_s: np.ndarray,
+    settings: MatchSettings = MatchSettings(),
+    informative: np.ndarray | None = None,
+    noise_bits: float = DEFAULT_NOISE_BITS,
+) -> Alignment:
+    """Monotonic alignment of N trajectory frames to M parent steps from their (N, M)
+    distances (bits, :func:`frame_distances`); frames without a hash (``informative`` False)
+    cost the same at every step, so the time priors place them."""
+    n, m = distances.shape
+    if n == 0 or m == 0:
+        raise ValueError("alignment needs at least one frame and one parent step")
+    frame_times_s = np.asarray(frame_times_s, np.float64)
+    parent_times_s = np.asarray(parent_times_s, np.float64)
+    period = float(np.median(np.diff(parent_times_s))) if m > 1 else 1.0
+    period = period if period > 0 else 1.0
+    if settings.time_ratio is not None:
+        ratio = settings.time_ratio
+    else:
+        span = frame_times_s[-1] - frame_times_s[0]
+        parent_span = parent_times_s[-1] - parent_times_s[0]
+        ratio = parent_span / span if span > 0 and parent_span > 0 else 1.0
+    cost = distances.astype(np.float64) / noise_bits  # in noise scales, like the priors
+    if informative is not None:
+        cost[~informative] = settings.foreign_noise  # no evidence: the priors decide
+    if settings.coverage == "full" and settings.drift_weight > 0:
+        expected = parent_times_s[0] + (frame_times_s - frame_times_s[0]) * ratio
+        drift = np.abs(parent_times_s[None, :] - expected[:, None]) / period
+        cost = cost + settings.drift_weight * drift
+    total = cost[0].copy()
+    back = np.zeros((n, m), np.int32)
+    steps_per_frame = np.diff(frame_times_s, prepend=frame_times_s[0]) * ratio / period
+    for i in range(1, n):
+        delta = max(0.0, float(steps_per_frame[i]))
+        widest = min(m - 1, int(math.ceil(3 * delta + 3)))
+        best = np.full(m, np.inf)
+        jump = np.zeros(m, np.int32)
+        for d in range(widest + 1):
+            penalty = settings.pace_weight * abs(d - delta) / (1.0 + delta)
+            candidate = np.full(m, np.inf)
+            candidate[d:] = total[: m - d] + penalty
+            better = candidate < best
+            best[better] = candidate[better]
+            jump[better] = d
+        total = best + cost[i]
+        back[i] = jump
+    j = int(np.argmin(total))
+    final = float(total[j])
+    positions = np.zeros(n, np.int32)
+    positions[-1] = j
+    for i in range(n - 1, 0, -1):
+        j -= int(back[i, j])
+        positions[i - 1] = j
+    chosen = distances[np.arange(n), positions].astype(np.float32)
+    if informative is not None:
+        chosen = np.where(informative, chosen, np.float32(HASH_BITS))
+    confidence = frame_confidence(chosen, noise_bits, settings)
+    return Alignment(positions, chosen, confidence, final, ratio)

@@ -1,0 +1,498 @@
+"""Matching a trajectory (or a whole corpus, in worker processes) and the match table.
+
+**Confidence and acceptance.** A frame's confidence is 1 at a distance of at most
+``clean_noise`` (0.5) noise scales, 0 at ``foreign_noise`` (2) or more, linear between; the
+trajectory's confidence is the mean over its frames. A match is accepted when the best
+parent's confidence is at least ``min_confidence`` (0.7) and at least ``min_margin`` (0.1)
+above the best *other* parent's; otherwise the record says why (:data:`REASONS`). Measured
+on H.264 copies of the bundled MetaWorld sample and the Bridge fixture, re-timed (15, 30 fps)
+or subsampled (8 - 32 frames), cropped to 88 - 95 % and resized (benchmarks/parent_matching.py,
+tests/test_matching.py): every video found its parent, true parents scored 0.82 - 1.0, the
+best other parent at most 0.41, and every video was rejected with its parent left out.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+
+from .alignment import Alignment, MatchSettings, align
+from .candidates import TaskEmbedder, candidates
+from .fingerprint import (
+    DEFAULT_NOISE_BITS,
+    FINGERPRINT,
+    MIN_NOISE_BITS,
+    REGIONS,
+    blurred_stacks,
+    frame_distances,
+    hash_stacks,
+    query_windows,
+)
+from .index import ParentEntry, ParentIndex
+
+REASONS = (
+    "accepted",
+    "no_candidate_parent",  # no parent of the mapped source(s) in the index
+    "task_mismatch",  # parents of the source exist, none with a matching task
+    "below_threshold",  # best confidence < min_confidence
+    "ambiguous_runner_up",  # best - runner-up < min_margin
+    "no_frames",  # the trajectory has no frame with a hash
+    "unreadable_video",  # the corpus video did not decode (match_corpus)
+)
+
+
+@dataclass(frozen=True)
+class MatchRecord:
+    trajectory_id: str
+    data_source: str | None
+    task: str | None
+    source: str | None  # the parent's source (accepted or best candidate), else the mapping
+    source_mapping: str
+    task_match: str
+    candidates: int  # parents compared
+    num_frames: int
+    parent_id: str | None  # best candidate (also when not accepted)
+    parent_split: str | None
+    view: str | None
+    crop: float | None  # parent crop x window scale of the best pair: a rough crop estimate
+    # (hash distances are nearly flat over a few % of crop: 0.85 was found for a 0.90 crop)
+    confidence: float | None
+    runner_up_parent_id: str | None
+    runner_up_confidence: float | None
+    time_ratio: float | None
+    accepted: bool
+    reason: str
+    frame_steps: np.ndarray | None = None  # (N,) int32 parent step per frame (accepted only)
+    frame_confidence: np.ndarray | None = None  # (N,) float32 (accepted only)
+    notes: tuple[str, ...] = field(default=())
+
+
+PROBE_FRAMES = 24  # frames of a trajectory hashed at every window to choose one
+
+
+@dataclass(frozen=True)
+class QueryFingerprint:
+    """A trajectory's frame hashes: every frame at window (1, 0, 0) (``base``, (regions, N));
+    up to PROBE_FRAMES informative frames, evenly spread, at every search window
+    (``probe_hashes``, (windows, regions, P)) to choose the window; every frame at the chosen
+    window on demand (:meth:`hashes_at`, cached). The crop of a corpus is one per video, so a
+    probe of the frames finds it; hashing every frame at every window cost ~85 % of a match."""
+
+    base: np.ndarray
+    informative: np.ndarray  # (N,) bool
+    timestamps_s: np.ndarray  # (N,)
+    windows: tuple[tuple[float, float, float], ...]
+    probe: np.ndarray  # (P,) frame indices
+    probe_hashes: np.ndarray
+    noise_bits: float  # distance of window (1, 0, 0) to its half-pixel shifts: the noise scale
+    _blurred: list = field(default_factory=list, repr=False, compare=False)
+    _cache: dict = field(default_factory=dict, repr=False, compare=False)
+
+    @classmethod
+    def of(
+        cls,
+        frames: Sequence[np.ndarray] | np.ndarray,
+        timestamps_s: np.ndarray,
+        windows: Sequence[tuple[float, float, float]] | None = None,
+    ) -> QueryFingerprint:
+        if windows is None:
+            windows = query_windows(frames[0].shape[:2] if len(frames) else None)
+        windows = tuple(windows)
+        blurred, informative = blurred_stacks(frames, REGIONS)
+        base = hash_stacks(blurred, informative, windows[:1], REGIONS)[0]
+        rows = np.flatnonzero(informative)
+        if len(rows) > PROBE_FRAMES:
+            rows = rows[np.round(np.linspace(0, len(rows) - 1, PROBE_FRAMES)).astype(int)]
+        probe_stacks = [np.ascontiguousarray(stack[:, :, rows]) for stack in blurred]
+        probe_hashes = hash_stacks(probe_stacks, np.ones(len(rows), bool), windows, REGIONS)
+        times = np.asarray(timestamps_s, np.float64)
+        noise = _noise_bits(probe_hashes, windows)
+        return cls(base, informative, times, windows, rows, probe_hashes, noise, blurred)
+
+    def hashes_at(self, window: int) -> np.ndarray:
+        """(regions, N) hashes of every frame at one of the windows."""
+        if window == 0:
+            return self.base
+        if window not in self._cache:
+            self._cache[window] = hash_stacks(
+                self._blurred, self.informative, self.windows[window : window + 1], REGIONS
+            )[0]
+        return self._cache[window]
+
+    def __len__(self) -> int:
+        return self.base.shape[-1]
+
+
+def _noise_bits(hashes: np.ndarray, windows: Sequence[tuple[float, float, float]]) -> float:
+    """How many bits a half-pixel shift of the frames flips (mean over the probe frames,
+    regions and the shifted windows at scale 1): the trajectory's own hash noise, which grows
+    as its resolution falls (about 2 bits at 128 px, 4 at 64 px)."""
+    shifted = [i for i, (k, dx, dy) in enumerate(windows) if k == 1.0 and (dx, dy) != (0, 0)]
+    if not shifted or hashes.shape[-1] == 0:
+        return DEFAULT_NOISE_BITS
+    flips = [np.bitwise_count(hashes[0] ^ hashes[i]).mean() for i in shifted]
+    return max(MIN_NOISE_BITS, float(np.mean(flips)))
+
+
+@dataclass(frozen=True)
+class _Scored:
+    entry: ParentEntry
+    crop: float
+    alignment: Alignment
+
+
+def _nearest_score(query: np.ndarray, parent: np.ndarray) -> float:
+    """Mean over frames of the distance to the nearest parent step (a cheap pre-score)."""
+    return float(frame_distances(query, parent).min(axis=1).mean())
+
+
+def _fine_search(
+    query: QueryFingerprint, parent: np.ndarray, crop_order: list[int], keep: int = 3
+) -> tuple[int, int]:
+    """The (window, parent crop) pair with the best pre-score: every window and the given
+    parent crops scored on the probe frames (vectorized over windows, in chunks that bound
+    the memory), then the ``keep`` best rescored on every frame."""
+    hashes = query.probe_hashes  # (W, R, P)
+    chunk = max(1, int(4e7 // max(1, hashes.shape[-1] * parent.shape[-1])))
+    found: list[tuple[float, int, int]] = []
+    for c in crop_order:
+        for start in range(0, len(hashes), chunk):
+            block = hashes[start : start + chunk]
+            total = np.zeros((len(block), block.shape[-1], parent.shape[-1]), np.float32)
+            for r in range(block.shape[1]):
+                total += np.bitwise_count(block[:, r, :, None] ^ parent[c, r][None, None, :])
+            scores = total.min(axis=2).mean(axis=1) / block.shape[1]
+            found += [(float(v), start + w, c) for w, v in enumerate(scores)]
+    found.sort()
+    rows = query.informative
+    rescored = [
+        (_nearest_score(query.hashes_at(w)[:, rows], parent[c]), w, c) for _, w, c in found[:keep]
+    ]
+    _, window, crop = min(rescored)
+    return window, crop
+
+
+def match_fingerprint(
+    trajectory_id: str,
+    query: QueryFingerprint,
+    index: ParentIndex,
+    *,
+    data_source: str | None = None,
+    task: str | None = None,
+    source_map: dict[str, str | Sequence[str]] | None = None,
+    settings: MatchSettings = MatchSettings(),
+    embedder: TaskEmbedder | None = None,
+) -> MatchRecord:
+    """Match one trajectory: candidates by source and task, a coarse pre-score of every
+    candidate (trajectory window 1.0 against every parent crop), a fine search of the
+    shortlisted ones (every trajectory window against the three nearest parent crops), the
+    alignment of each at its best window and crop, then the acceptance rule."""
+    found = candidates(index, data_source, task, source_map or {}, settings, embedder)
+    notes = []
+    if found.source_mapping == "unmapped_all_sources":
+        notes.append(f"data_source {data_source!r} is not mapped: searched every source")
+    record = {
+        "trajectory_id": trajectory_id,
+        "data_source": data_source,
+        "task": task,
+        "source": ",".join(found.sources) if found.sources else None,
+        "source_mapping": found.source_mapping,
+        "task_match": found.task_match,
+        "candidates": len({e.parent_id for e in found.entries}),
+        "num_frames": len(query),
+        "parent_id": None,
+        "parent_split": None,
+        "view": None,
+        "crop": None,
+        "confidence": None,
+        "runner_up_parent_id": None,
+        "runner_up_confidence": None,
+        "time_ratio": None,
+        "accepted": False,
+    }
+    if found.reason is not None:
+        return MatchRecord(**record, reason=found.reason, notes=tuple(notes))
+    rows = query.informative
+    if not rows.any():
+        return MatchRecord(**record, reason="no_frames", notes=tuple(notes))
+    coarse = []
+    for entry in found.entries:
+        if entry.length == 0:
+            continue
+        parent, _, _ = index.entry_arrays(entry)
+        scores = [_nearest_score(query.base[:, rows], parent[c]) for c in range(len(parent))]
+        crop = int(np.argmin(scores))
+        coarse.append((scores[crop], entry.parent_id, entry.view, entry, crop))
+    if not coarse:
+        return MatchRecord(**record, reason="no_candidate_parent", notes=tuple(notes))
+    coarse.sort(key=lambda p: (p[0], p[1], p[2]))
+    scored: list[_Scored] = []
+    for _, _, _, entry, crop in _shortlist(coarse, settings.shortlist):
+        parent, _, times_ns = index.entry_arrays(entry)
+        near = sorted(range(len(parent)), key=lambda c: abs(c - crop))[:3]
+        window, chosen = _fine_search(query, parent, near)
+        distances = frame_distances(query.hashes_at(window), parent[chosen])
+        alignment = align(
+            distances, query.timestamps_s, times_ns / 1e9, settings, rows, query.noise_bits
+        )
+        scored.append(_Scored(entry, index.crops[chosen] * query.windows[window][0], alignment))
+    scored.sort(key=lambda s: (-s.alignment.confidence, s.alignment.cost, s.entry.parent_id))
+    best = scored[0]
+    runner = next((s for s in scored if s.entry.parent_id != best.entry.parent_id), None)
+    confidence = best.alignment.confidence
+    runner_confidence = runner.alignment.confidence if runner else None
+    if confidence < settings.min_confidence:
+        reason = "below_threshold"
+    elif runner_confidence is not None and confidence - runner_confidence < settings.min_margin:
+        reason = "ambiguous_runner_up"
+    else:
+        reason = "accepted"
+    if runner is None:
+        notes.append("a single candidate parent: no runner-up to compare with")
+    accepted = reason == "accepted"
+    _, step_numbers, _ = index.entry_arrays(best.entry)
+    record.update(
+        source=best.entry.source,
+        parent_id=best.entry.parent_id,
+        parent_split=best.entry.split,
+        view=best.entry.view,
+        crop=round(best.crop, 4),
+        confidence=confidence,
+        runner_up_parent_id=runner.entry.parent_id if runner else None,
+        runner_up_confidence=runner_confidence,
+        time_ratio=best.alignment.time_ratio,
+        accepted=accepted,
+    )
+    return MatchRecord(
+        **record,
+        reason=reason,
+        frame_steps=step_numbers[best.alignment.positions] if accepted else None,
+        frame_confidence=best.alignment.frame_confidence if accepted else None,
+        notes=tuple(notes),
+    )
+
+
+def _shortlist(coarse: list, size: int) -> list:
+    """The best ``size`` (parent, view) pairs, widened so that two parents are in."""
+    chosen = coarse[: max(1, size)]
+    if len({p[1] for p in chosen}) < 2:
+        other = next((p for p in coarse if p[1] != chosen[0][1]), None)
+        if other is not None:
+            chosen = [*chosen, other]
+    return chosen
+
+
+def match_frames(
+    trajectory_id: str,
+    frames: Sequence[np.ndarray] | np.ndarray,
+    timestamps_s: np.ndarray,
+    index: ParentIndex,
+    **kwargs,
+) -> MatchRecord:
+    """Match one trajectory from its decoded frames (RGB or grey) and their times (s)."""
+    return match_fingerprint(
+        trajectory_id, QueryFingerprint.of(frames, timestamps_s), index, **kwargs
+    )
+
+
+def match_corpus(
+    corpus,
+    index: ParentIndex,
+    source_map: dict[str, str | Sequence[str]],
+    settings: MatchSettings = MatchSettings(),
+    *,
+    embedder: TaskEmbedder | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    workers: int = 1,
+    batch: int = 16,
+) -> tuple[list[MatchRecord], list[dict]]:
+    """Match every trajectory of a :class:`~fierce_data.ingest.robometer.RobometerCorpus`,
+    in corpus order. A video that does not decode gives an ``unreadable_video`` record and
+    an error record. With ``workers`` > 1, batches of ``batch`` trajectories are matched in
+    worker processes, each loading the index once (saved to a temporary Parquet file) and,
+    when ``embedder`` is given, its own sentence-embedding model."""
+    import tempfile
+
+    from ..engine.local import LocalEngine
+
+    trajectories = list(corpus.trajectories)
+    total, done = len(trajectories), 0
+    found: dict[int, tuple[MatchRecord, dict | None]] = {}
+    with tempfile.TemporaryDirectory(prefix="fierce-index-") as tmp:
+        if workers > 1:
+            path = str(index.save(Path(tmp) / "index.parquet"))
+            embeddings = embedder is not None  # each worker loads its own model
+            jobs = [
+                (path, start, trajectories[start : start + batch], source_map, settings, embeddings)
+                for start in range(0, total, batch)
+            ]
+            results = LocalEngine(workers).map_unordered(_match_batch, jobs)
+        else:
+            results = (
+                [(n, *_match_one(t, index, source_map, settings, embedder))]
+                for n, t in enumerate(trajectories)
+            )
+        for part in results:
+            for number, record, error in part:
+                found[number] = (record, error)
+            done += len(part)
+            if progress is not None:
+                progress(done, total)
+    ordered = [found[n] for n in range(total)]
+    return [r for r, _ in ordered], [e for _, e in ordered if e is not None]
+
+
+_WORKER: dict[str, object] = {}  # a worker's index (by path) and embedder, loaded once
+
+
+def _match_batch(job) -> list[tuple[int, MatchRecord, dict | None]]:
+    path, start, trajectories, source_map, settings, embeddings = job
+    if _WORKER.get("path") != path:
+        _WORKER.update(path=path, index=ParentIndex.load(Path(path)))
+    embedder = None
+    if embeddings:
+        if "embedder" not in _WORKER:
+            _WORKER["embedder"] = TaskEmbedder()
+        embedder = _WORKER["embedder"]
+    return [
+        (start + k, *_match_one(t, _WORKER["index"], source_map, settings, embedder))
+        for k, t in enumerate(trajectories)
+    ]
+
+
+def _match_one(
+    trajectory,
+    index: ParentIndex,
+    source_map: dict[str, str | Sequence[str]],
+    settings: MatchSettings,
+    embedder: TaskEmbedder | None,
+) -> tuple[MatchRecord, dict | None]:
+    from ..ingest.robometer import STAGE_DECODE, RobometerError
+
+    try:
+        frames, times = trajectory.decode()
+    except RobometerError as err:
+        record = MatchRecord(
+            trajectory.id,
+            trajectory.data_source,
+            trajectory.task,
+            source=None,
+            source_mapping="not_matched",
+            task_match="not_matched",
+            candidates=0,
+            num_frames=0,
+            parent_id=None,
+            parent_split=None,
+            view=None,
+            crop=None,
+            confidence=None,
+            runner_up_parent_id=None,
+            runner_up_confidence=None,
+            time_ratio=None,
+            accepted=False,
+            reason="unreadable_video",
+            notes=(str(err),),
+        )
+        return record, err.record(STAGE_DECODE)
+    record = match_frames(
+        trajectory.id,
+        frames,
+        times,
+        index,
+        data_source=trajectory.data_source,
+        task=trajectory.task,
+        source_map=source_map,
+        settings=settings,
+        embedder=embedder,
+    )
+    return record, None
+
+
+MATCH_SCHEMA = pa.schema(
+    [
+        ("trajectory_id", pa.string(), False),
+        ("data_source", pa.string()),
+        ("task", pa.string()),
+        ("source", pa.string()),  # the parent's source; else the source(s) searched
+        ("source_mapping", pa.string(), False),  # mapped | unmapped_all_sources
+        ("task_match", pa.string(), False),  # exact | token_overlap | embedding | no_task | none
+        ("candidates", pa.int32(), False),  # candidate parents after the source/task filter
+        ("num_frames", pa.int32(), False),
+        ("parent_id", pa.string()),  # best candidate, also when not accepted
+        ("parent_split", pa.string()),
+        ("view", pa.string()),
+        ("crop", pa.float32()),  # parent crop x window scale that matched best (rough)
+        ("confidence", pa.float32()),
+        ("runner_up_parent_id", pa.string()),
+        ("runner_up_confidence", pa.float32()),
+        ("time_ratio", pa.float32()),  # parent seconds per trajectory second
+        ("accepted", pa.bool_(), False),
+        ("reason", pa.string(), False),  # one of REASONS
+        ("frame_steps", pa.list_(pa.int32())),  # parent step of each frame; accepted only
+        ("frame_confidence", pa.list_(pa.float32())),  # accepted only
+        ("notes", pa.list_(pa.string()), False),
+    ],
+    metadata={"fierce.table": "parent_matches", "fierce.fingerprint": FINGERPRINT},
+)
+
+
+def match_table(records: Sequence[MatchRecord]) -> pa.Table:
+    columns: dict[str, list] = {name: [] for name in MATCH_SCHEMA.names}
+    for record in records:
+        for name in MATCH_SCHEMA.names:
+            value = getattr(record, name)
+            if isinstance(value, np.ndarray):
+                value = value.tolist()
+            elif isinstance(value, tuple):
+                value = list(value)
+            columns[name].append(value)
+    return pa.table(columns, schema=MATCH_SCHEMA)
+
+
+def match_summary(table: pa.Table | Sequence[MatchRecord]) -> dict:
+    """Counts for a report: trajectories, accepted, match rate, confidence quantiles (of the
+    accepted and of all best candidates), reasons, task-match kinds, unmapped data sources."""
+    if not isinstance(table, pa.Table):
+        table = match_table(table)
+    rows = table.select(
+        ["data_source", "source_mapping", "task_match", "confidence", "accepted", "reason"]
+    ).to_pylist()
+    total = len(rows)
+    accepted = [r for r in rows if r["accepted"]]
+
+    def quantiles(values: list[float]) -> dict | None:
+        if not values:
+            return None
+        q = np.quantile(np.asarray(values, np.float64), [0.0, 0.1, 0.5, 0.9, 1.0])
+        return {
+            k: round(float(v), 4)
+            for k, v in zip(("min", "p10", "p50", "p90", "max"), q, strict=True)
+        }
+
+    by_source: dict[str, list[int]] = {}
+    for r in rows:
+        counts = by_source.setdefault(r["data_source"] or "", [0, 0])
+        counts[0] += 1
+        counts[1] += int(r["accepted"])
+    return {
+        "trajectories": total,
+        "accepted": len(accepted),
+        "match_rate": len(accepted) / total if total else 0.0,
+        "confidence_accepted": quantiles([r["confidence"] for r in accepted]),
+        "confidence_best_candidate": quantiles(
+            [r["confidence"] for r in rows if r["confidence"] is not None]
+        ),
+        "reasons": dict(Counter(r["reason"] for r in rows).most_common()),
+        "task_match": dict(Counter(r["task_match"] for r in rows).most_common()),
+        "unmapped_data_sources": sorted(
+            {r["data_source"] or "" for r in rows if r["source_mapping"] == "unmapped_all_sources"}
+        ),
+        "by_data_source": {
+            k: {"trajectories": v[0], "accepted": v[1]} for k, v in sorted(by_source.items())
+        },
+    }

@@ -1,0 +1,138 @@
+"""Alignment onto a reference clock, and command chunks known at t.
+
+* **As-of**: a stream's value at step time t is its latest message stamped at or before t, if
+  that message is at most ``max_age`` old. Later messages are never used (not even 1 ns later),
+  missing or stale values are reported, never filled.
+* **Chunks** (docs/design.md): A_t is what was selected at or before t for the next replan interval.
+  A trajectory message is one chunk planned at its stamp. Separate single commands form a chunk
+  only when the source declares its controller open-loop over blocks of H commands; otherwise
+  the chunk known at t is the latest single command alone.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class AsOf:
+    """Per step: index of the message used (-1 if none) and why it is unusable."""
+
+    index: np.ndarray  # int64, -1 where no usable message
+    age_ns: np.ndarray  # int64, age of the latest message at or before t (-1 if none)
+    missing: np.ndarray  # bool: no message at or before t
+    stale: np.ndarray  # bool: latest message older than max_age
+
+    @property
+    def usable(self) -> np.ndarray:
+        return self.index >= 0
+
+
+def as_of(stamps: np.ndarray, times: np.ndarray, max_age_ns: int) -> AsOf:
+    if not len(stamps):  # a stream with no message in this episode
+        none = np.full(len(times), -1, dtype=np.int64)
+        return AsOf(none, none, np.ones(len(times), bool), np.zeros(len(times), bool))
+    latest = np.searchsorted(stamps, times, side="right") - 1
+    missing = latest < 0
+    age = np.where(missing, -1, times - stamps[np.maximum(latest, 0)])
+    stale = ~missing & (age > max_age_ns)
+    return AsOf(np.where(missing | stale, -1, latest), age, missing, stale)
+
+
+def reference_times(start_ns: int, end_ns: int, fps: float) -> np.ndarray:
+    """A fixed-rate grid from the episode start to its last message, inclusive."""
+    period = 1e9 / fps
+    count = int(np.floor((end_ns - start_ns) / period)) + 1
+    return start_ns + np.round(np.arange(count) * period).astype(np.int64)
+
+
+@dataclass(frozen=True)
+class Chunks:
+    """Chunks of an episode in plan order: plan stamps, rows (planned points, at most H), the
+    scheduled execution time of every row, and how many rows were realized before the next
+    plan or the episode end."""
+
+    stamps: np.ndarray  # int64 (K,)
+    rows: list[np.ndarray]  # K arrays (points, D)
+    schedules: list[np.ndarray]  # K int64 arrays (points,)
+    realized: np.ndarray  # int64 (K,)
+
+    def executed(self) -> tuple[np.ndarray, np.ndarray]:
+        """The realized commands as one stream: (scheduled stamps, rows)."""
+        if not self.rows:
+            return np.zeros(0, dtype=np.int64), np.zeros((0, 0))
+        n = self.realized
+        stamps = np.concatenate([s[:k] for s, k in zip(self.schedules, n, strict=True)])
+        rows = np.concatenate([r[:k] for r, k in zip(self.rows, n, strict=True)])
+        return stamps, rows
+
+
+def trajectory_chunks(
+    stamps: np.ndarray,
+    matrices: list[np.ndarray],
+    offsets: list,
+    horizon: int,
+    period_ns: int | None,
+    end_ns: int,
+) -> Chunks:
+    """One chunk per trajectory message. A point counts as realized when its scheduled time
+    (plan stamp + time_from_start, or + i * period) falls before the next plan and before
+    ``end_ns``, the episode's last step (what runs after the last observation is not part of
+    the episode)."""
+    rows = [m[:horizon] for m in matrices]
+    schedules, realized = [], np.zeros(len(stamps), dtype=np.int64)
+    for k, matrix in enumerate(rows):
+        if offsets[k] is not None:
+            schedule = stamps[k] + offsets[k][: len(matrix)]
+        else:
+            assert period_ns is not None, "config validation requires period_ms"
+            schedule = stamps[k] + np.arange(len(matrix), dtype=np.int64) * period_ns
+        until = min(stamps[k + 1], end_ns) if k + 1 < len(stamps) else end_ns
+        realized[k] = int(np.count_nonzero(schedule < until))
+        schedules.append(schedule)
+    return Chunks(stamps, rows, schedules, realized)
+
+
+def open_loop_chunks(
+    stamps: np.ndarray, vectors: np.ndarray, horizon: int, period_ns: int
+) -> Chunks:
+    """Blocks of up to H consecutive single commands, declared executed open-loop. A block
+    starts at the episode's first command, after H commands, or after a gap of more than
+    1.5 periods (a dropped or re-planned command breaks the block). The last block may be
+    shorter: the episode ended inside it."""
+    starts: list[int] = []
+    gap = np.diff(stamps) > 1.5 * period_ns
+    count = 0
+    for i in range(len(stamps)):
+        if i == 0 or count == horizon or gap[i - 1]:
+            starts.append(i)
+            count = 0
+        count += 1
+    bounds = list(zip(starts, starts[1:] + [len(stamps)], strict=True))
+    return Chunks(
+        stamps[starts],
+        [vectors[a:b] for a, b in bounds],
+        [stamps[a:b] for a, b in bounds],
+        np.array([b - a for a, b in bounds], dtype=np.int64),
+    )
+
+
+def single_command_chunks(stamps: np.ndarray, vectors: np.ndarray) -> Chunks:
+    """No chunk structure declared: each command is known alone, realized once."""
+    return Chunks(
+        stamps,
+        [v[None, :] for v in vectors],
+        [s[None] for s in stamps],
+        np.ones(len(stamps), dtype=np.int64),
+    )
+
+
+def decision_steps(chunk_index: np.ndarray) -> np.ndarray:
+    """True at the first step that sees a chunk (the step where A_t is selected)."""
+    first = np.zeros(len(chunk_index), dtype=bool)
+    if len(chunk_index):
+        first[0] = chunk_index[0] >= 0
+        first[1:] = (chunk_index[1:] != chunk_index[:-1]) & (chunk_index[1:] >= 0)
+    return first

@@ -1,0 +1,158 @@
+"""``fierce restore``: logs in, a parent-split Parquet dataset out.
+
+Two phases:
+
+1. **restore** (parallel, resumable): the engine runs :func:`restore_input` on every log. It
+   hashes the log, restores its episodes (:func:`restore_log`) and writes
+   them to ``.work/`` with a ``record.json`` written last; a log whose record exists is skipped.
+2. **write** (:func:`fierce_data.dataset.writer.write_dataset`): deduplicates, assigns splits and
+   packs the work files into shards, quarantine and manifest.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from ..dataset.branches import read_branches
+from ..dataset.shards import atomic_write_json, write_ipc_atomic
+from ..dataset.split import SplitSpec
+from ..dataset.writer import DatasetReport, InputRecord, write_dataset
+from ..engine import Engine, LocalEngine
+from ..ingest.lerobot import LeRobotDatasetDir, LeRobotError, is_lerobot_directory
+from ..ingest.rlds import RldsDataset, is_tfds_directory, missing_shard_error
+from ..ingest.ros_log import LogError, discover_logs, hash_log
+from ..ingest.ros_streams import log_name
+from ..source_config import SourceConfig
+from .episodes import LogRestoration, quarantine_record, restore_ros_log
+from .synchronous import restore_lerobot_file, restore_rlds_shard
+
+Progress = Callable[[str, int, int], None]
+
+
+RESTORERS = {"rosbag": restore_ros_log, "rlds": restore_rlds_shard, "lerobot": restore_lerobot_file}
+
+
+def restore_log(path: Path, config: SourceConfig, sha256: str) -> LogRestoration:
+    """The restore stage of the config's format for one input."""
+    return RESTORERS[config.format](path, config, sha256)
+
+
+@dataclass(frozen=True)
+class RestoreTask:
+    path: str
+    config: SourceConfig
+    work_root: str
+
+
+def restore_input(task: RestoreTask) -> InputRecord:
+    """The restore stage for one log (pure apart from its own work directory)."""
+    path = Path(task.path)
+    if task.config.format == "rlds" and not path.exists():
+        error = missing_shard_error(path, RldsDataset(path.parent).split_of(path))
+        return InputRecord(str(path), "", [], [], [quarantine_record(path, "*", "ingest", error)])
+    try:
+        members = None
+        if task.config.format == "lerobot":  # a data file and the videos of its episodes
+            members = LeRobotDatasetDir(path.parents[2]).files_of(path)
+        sha256, files = hash_log(path, members)
+    except (OSError, LeRobotError) as err:
+        error = LogError(path, f"cannot read: {err.strerror or err}")
+        return InputRecord(str(path), "", [], [], [quarantine_record(path, "*", "ingest", error)])
+    work = Path(task.work_root) / f"{log_name(path)}-{sha256[:16]}"
+    record_path = work / "record.json"
+    if record_path.exists():
+        return InputRecord.from_json(json.loads(record_path.read_text()), skipped=True)
+    try:
+        result = restore_log(path, task.config, sha256)
+    except Exception as err:  # noqa: BLE001 - one bad log must not end a run over millions
+        result = LogRestoration(
+            quarantine=[
+                quarantine_record(
+                    path, "*", "internal", RuntimeError(f"unexpected {type(err).__name__}: {err}")
+                )
+            ]
+        )
+    episodes = []
+    for index, episode in enumerate(result.episodes):
+        steps_file = work / f"episode-{index}.arrow"
+        write_ipc_atomic(steps_file, episode.steps)
+        episodes.append(
+            {"row": episode.row, "steps_file": str(steps_file), "layout": episode.layout.to_dict()}
+        )
+    record = InputRecord(str(path), sha256, [asdict(f) for f in files], episodes, result.quarantine)
+    atomic_write_json(record_path, record.to_json())
+    return record
+
+
+def _dataset_roots(inputs: list[Path], is_root) -> list[Path]:
+    """Inputs that are dataset roots, or the roots found below them."""
+    roots = []
+    for path in inputs:
+        if is_root(path):
+            roots.append(path)
+        elif path.is_dir():
+            roots += sorted(d for d in path.rglob("*") if d.is_dir() and is_root(d))
+    return roots
+
+
+def discover_inputs(inputs: list[Path], fmt: str) -> list[Path]:
+    """The work items of a source format: logs for rosbag sources; every declared shard
+    (present or missing) of the TFDS datasets under ``inputs`` for rlds; every data file of
+    the LeRobot datasets under ``inputs`` for lerobot."""
+    if fmt == "rosbag":
+        found = discover_logs(inputs)
+        kinds = ".bag, ROS2 bag directories, .mcap"
+    elif fmt == "rlds":
+        roots = _dataset_roots(inputs, is_tfds_directory)
+        found = sorted({s for root in roots for s in RldsDataset(root).shard_paths()})
+        kinds = "TFDS directories with dataset_info.json and features.json"
+    else:
+        roots = _dataset_roots(inputs, is_lerobot_directory)
+        found = sorted({f for root in roots for f in LeRobotDatasetDir(root).data_files()})
+        kinds = "LeRobot v3.0 dataset roots with meta/info.json"
+    if not found:
+        raise FileNotFoundError(f"no inputs ({kinds}) found in {[str(p) for p in inputs]}")
+    return found
+
+
+@dataclass
+class RestoreReport(DatasetReport):
+    skipped_inputs: int = 0
+
+
+def restore(
+    inputs: list[Path],
+    config: SourceConfig,
+    out: Path,
+    *,
+    workers: int = 1,
+    split_spec: SplitSpec | None = None,
+    engine: Engine | None = None,
+    progress: Progress | None = None,
+    branches: list[Path] = (),
+) -> RestoreReport:
+    """Restore every log found under ``inputs`` into the dataset directory ``out``, linking
+    the same-state branch tables in ``branches`` to their parent steps."""
+    read_branches(list(branches))  # a bad branch file fails before any work is done
+    logs = discover_inputs(inputs, config.format)
+    engine = engine or LocalEngine(workers)
+    work_root = out / ".work" / config.digest()[:16]
+    tasks = [RestoreTask(str(p), config, str(work_root)) for p in logs]
+    records: list[InputRecord] = []
+    for record in engine.map_unordered(restore_input, tasks):
+        records.append(record)
+        if progress:
+            progress("restore", len(records), len(tasks))
+    records.sort(key=lambda r: r.path)
+    report = write_dataset(
+        out,
+        records,
+        config,
+        split_spec or SplitSpec(),
+        progress=(lambda d, t: progress("write", d, t)) if progress else None,
+        branch_paths=list(branches),
+    )
+    return RestoreReport(**asdict(report), skipped_inputs=sum(r.skipped for r in records))
