@@ -11,6 +11,7 @@ import polars as pl
 import typer
 from rich.table import Table
 
+from fierce_data.dataset.output import OutputError
 from fierce_data.dataset.schema import SPLITS
 from fierce_data.dataset.shards import read_manifest
 
@@ -139,7 +140,11 @@ def label_command(
             corpus = _match_corpus(
                 robometer, dataset, mapping, bars, task_embeddings, workers, parent_index
             )
-        report = label_dataset(dataset, out, config, corpus=corpus, progress=bars)
+        try:
+            report = label_dataset(dataset, out, config, corpus=corpus, progress=bars)
+        except OutputError as err:
+            err_console.print(f"[red]error:[/red] {err}")
+            raise typer.Exit(EXIT_USAGE) from None
     if corpus is not None:
         _print_matches(corpus)
     print_label_report(report)

@@ -14,6 +14,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from fierce_data.dataset.branches import BranchError
+from fierce_data.dataset.output import OutputError
 from fierce_data.dataset.shards import read_manifest
 from fierce_data.dataset.split import SplitSpec, find_leaks, parse_ratios
 from fierce_data.restore.run import RestoreReport, restore
@@ -151,7 +152,7 @@ def restore_command(
                 progress=Bars(progress),
                 branches=branches or [],
             )
-        except (FileNotFoundError, BranchError) as err:
+        except (FileNotFoundError, BranchError, OutputError) as err:
             err_console.print(f"[red]error:[/red] {err}")
             raise typer.Exit(EXIT_USAGE) from None
     print_report(report)

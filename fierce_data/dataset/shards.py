@@ -20,7 +20,7 @@ from __future__ import annotations
 import functools
 import json
 import os
-from collections.abc import Iterator
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -28,7 +28,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from ..hashing import sha256_file
-from .schema import SPLITS, image_columns
+from .schema import image_columns
 
 MANIFEST = "manifest.json"
 ROW_GROUP_BYTES = 32 << 20
@@ -114,10 +114,17 @@ class ShardWriter:
     on the rows written and their order."""
 
     def __init__(
-        self, root: Path, split: str, schema: pa.Schema, stem: str = "steps", table: str = "step"
+        self,
+        root: Path,
+        split: str,
+        schema: pa.Schema,
+        stem: str = "steps",
+        table: str = "step",
+        on_create: Callable[[Path], object] | None = None,
     ):
         self.root, self.split, self.schema = root, split, schema
         self.stem, self.table = stem, table
+        self.on_create = on_create  # called with each shard's path before it is written
         self.rows_per_group: int | None = None
         self.buffer: list[pa.Table] = []
         self.buffered = 0
@@ -146,6 +153,8 @@ class ShardWriter:
         group, rest = merged.slice(0, rows), merged.slice(rows)
         self.buffer, self.buffered = ([rest] if rest.num_rows else []), rest.num_rows
         if self.writer is None:
+            if self.on_create is not None:
+                self.on_create(self._path(len(self.shards)))
             self._tmp = _temporary(self._path(len(self.shards)))
             self._tmp.parent.mkdir(parents=True, exist_ok=True)
             self.writer = pq.ParquetWriter(self._tmp, self.schema, **_writer_options(self.schema))
@@ -184,15 +193,6 @@ def table_info(root: Path, path: Path, table: str, split: str, rows: int) -> Sha
     return ShardInfo(
         str(path.relative_to(root)), table, split, rows, path.stat().st_size, sha256_file(path)
     )
-
-
-def dataset_files(root: Path) -> Iterator[Path]:
-    """The files this module writes in a dataset directory (for removing stale ones)."""
-    for split in SPLITS:
-        yield from (root / split).glob("*.parquet")
-    for name in ("splits.parquet", "quarantine.parquet", "branches.parquet", MANIFEST):
-        if (root / name).exists():
-            yield root / name
 
 
 def read_manifest(root: Path) -> dict:

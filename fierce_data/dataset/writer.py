@@ -16,6 +16,7 @@ from .. import __version__
 from ..hashing import sha256_file
 from ..source_config import SourceConfig
 from .branches import link_branches, read_branches
+from .output import OutputFiles, manifest_files
 from .schema import (
     EPISODE_SCHEMA,
     QUARANTINE_SCHEMA,
@@ -29,7 +30,6 @@ from .shards import (
     ShardInfo,
     ShardWriter,
     atomic_write_json,
-    dataset_files,
     read_ipc,
     table_info,
     write_table_atomic,
@@ -165,6 +165,9 @@ def write_dataset(
             return DatasetReport(str(out), **manifest["counts"], up_to_date=True)
         except TypeError:  # a manifest written by another tool version: rewrite
             pass
+    files_out = OutputFiles(out, manifest_files(out))
+    for split in SPLITS:
+        files_out.inside(out / split)  # a symlinked split directory is refused up front
     (out / MANIFEST).unlink(missing_ok=True)  # never a manifest beside half-written shards
 
     episodes, quarantine = _deduplicate(records)
@@ -200,13 +203,13 @@ def write_dataset(
             continue
         by_split[split] = len(members)
         rows = [e["row"] for e in members]
-        path = out / split / "episodes.parquet"
+        path = files_out.create(out / split / "episodes.parquet")
         write_table_atomic(path, pa.Table.from_pylist(rows, schema=EPISODE_SCHEMA))
         files.append(table_info(out, path, "episode", split, len(rows)))
         writer = None
         for episode in members:
             steps = read_ipc(Path(episode["steps_file"]))
-            writer = writer or ShardWriter(out, split, steps.schema)
+            writer = writer or ShardWriter(out, split, steps.schema, on_create=files_out.create)
             writer.write(steps)
             written += 1
             if progress:
@@ -223,25 +226,24 @@ def write_dataset(
         for e in kept
     ]
     write_table_atomic(
-        out / "splits.parquet", pa.Table.from_pylist(split_rows, schema=SPLIT_SCHEMA)
+        files_out.create(out / "splits.parquet"),
+        pa.Table.from_pylist(split_rows, schema=SPLIT_SCHEMA),
     )
     files.append(table_info(out, out / "splits.parquet", "splits", "", len(split_rows)))
     quarantine.sort(key=lambda q: (q["input_path"], q["episode_key"], q["stage"]))
     write_table_atomic(
-        out / "quarantine.parquet", pa.Table.from_pylist(quarantine, schema=QUARANTINE_SCHEMA)
+        files_out.create(out / "quarantine.parquet"),
+        pa.Table.from_pylist(quarantine, schema=QUARANTINE_SCHEMA),
     )
     files.append(table_info(out, out / "quarantine.parquet", "quarantine", "", len(quarantine)))
     branch_rows = linked = 0
     if branch_files:
         branches = link_branches(read_branches(list(branch_paths)), kept)
         branch_rows, linked = branches.num_rows, branches.column("link_error").null_count
-        write_table_atomic(out / "branches.parquet", branches)
+        write_table_atomic(files_out.create(out / "branches.parquet"), branches)
         files.append(table_info(out, out / "branches.parquet", "branches", "", branches.num_rows))
 
-    listed = {out / f.path for f in files}
-    for stale in list(dataset_files(out)):
-        if stale not in listed and stale.name != MANIFEST:
-            stale.unlink()
+    files_out.remove_stale()
 
     steps = sum(e["row"]["num_steps"] for e in kept)
     report = DatasetReport(
@@ -291,4 +293,5 @@ def write_dataset(
             "files": [f.__dict__ for f in files],
         },
     )
+    files_out.finish()
     return report

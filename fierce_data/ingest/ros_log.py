@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import functools
 import hashlib
+from collections import Counter
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -121,6 +122,18 @@ class RosLog:
     def messages(self, topics: list[str]) -> Iterator[tuple[str, int, object]]:
         raise NotImplementedError
 
+    def _check_counts(self, declared: dict[str, int], read: dict[str, int]) -> None:
+        """A log that yields fewer (or more) messages of a topic than its index or metadata
+        declares is damaged: what was read must not pass for the whole recording."""
+        for topic in sorted(declared):
+            if read.get(topic, 0) != declared[topic]:
+                raise LogError(
+                    self.path,
+                    f"the log declares {declared[topic]} messages, {read.get(topic, 0)} could "
+                    "be read: damaged or truncated",
+                    topic=topic,
+                )
+
 
 def _closure(msgtype: str, store: Typestore) -> dict:
     """A type and every type it uses, as fielddefs from ``store`` (KeyError if absent)."""
@@ -158,22 +171,28 @@ class _AnyReaderLog(RosLog):
         wanted = set(topics)
         connections = [c for c in self._reader.connections if c.topic in wanted]
         deserialize = self._reader.deserialize
+        declared: Counter[str] = Counter()
+        for connection in connections:  # ROS1 index records, ROS2 metadata.yaml
+            declared[connection.topic] += connection.msgcount
+        read: Counter[str] = Counter()
         topic = ""
         try:
             for connection, timestamp, raw in self._reader.messages(connections=connections):
                 topic = connection.topic
+                read[topic] += 1
                 yield topic, timestamp, deserialize(raw, connection.msgtype)
         except LogError:
             raise
         except Exception as err:  # noqa: BLE001 - any decode/IO failure names the file
             raise LogError(self.path, f"unreadable after some messages: {err}", topic) from None
+        self._check_counts(declared, read)
 
 
 class _McapLog(RosLog):
     def __init__(self, path: Path, handle, fallback: Typestore):
         from mcap.reader import make_reader
 
-        self._reader = make_reader(handle)
+        self._reader = make_reader(handle, validate_crcs=True)  # chunk CRCs, where written
         summary = self._reader.get_summary()
         if summary is None:
             raise LogError(path, "MCAP file has no summary section (not finalized?)")
@@ -199,18 +218,26 @@ class _McapLog(RosLog):
                         path, f"bad embedded definition of {msgtype}: {err}", topic=channel.topic
                     ) from None
         super().__init__(path, topics, store, fallback)
+        self._declared: Counter[str] = Counter()  # the summary's statistics, when written
+        counts = summary.statistics.channel_message_counts if summary.statistics else {}
+        for channel_id, count in counts.items():
+            if channel_id in summary.channels:
+                self._declared[summary.channels[channel_id].topic] += count
 
     def messages(self, topics: list[str]) -> Iterator[tuple[str, int, object]]:
+        read: Counter[str] = Counter()
         topic = ""
         try:
             for _schema, channel, message in self._reader.iter_messages(topics=topics):
                 topic = channel.topic
+                read[topic] += 1
                 msgtype = self.topics[topic]
                 yield topic, message.log_time, self._store.deserialize_cdr(message.data, msgtype)
         except LogError:
             raise
         except Exception as err:  # noqa: BLE001
             raise LogError(self.path, f"unreadable after some messages: {err}", topic) from None
+        self._check_counts({t: n for t, n in self._declared.items() if t in set(topics)}, read)
 
 
 @contextmanager

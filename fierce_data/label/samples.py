@@ -40,6 +40,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from .. import __version__
+from ..dataset.output import OutputFiles, exclusive, manifest_files
 from ..dataset.schema import SCHEMA_VERSION, SPLITS
 from ..dataset.shards import (
     MANIFEST,
@@ -528,8 +529,19 @@ def label_dataset(
 ) -> LabelReport:
     """Write the sample shards of a restored (and audited) dataset. ``corpus`` adds the
     action-free videos of a matched corpus (:func:`fierce_data.label.corpus.match_for_labels`):
-    a matched video is labelled right after its parent, with the parent's steps."""
-    config = config or LabelConfig()
+    a matched video is labelled right after its parent, with the parent's steps. One run at
+    a time writes into ``out`` (:func:`fierce_data.dataset.output.exclusive`)."""
+    with exclusive(out):
+        return _write_samples(dataset, out, config or LabelConfig(), corpus, progress)
+
+
+def _write_samples(
+    dataset: Path,
+    out: Path,
+    config: LabelConfig,
+    corpus: MatchedCorpus | None,
+    progress: Progress | None,
+) -> LabelReport:
     dataset_manifest = read_manifest(dataset)
     episodes = read_episodes(dataset)
     reference = reference_policies(list(episodes.values()), config.reference_policy)
@@ -550,6 +562,10 @@ def label_dataset(
     plan = plan_pairs(infos + [v.info for v in videos], config)
     builder = SampleBuilder(config, AuditMasks.load(dataset), reference, ranking, plan)
 
+    files_out = OutputFiles(out, manifest_files(out))
+    for split in SPLITS:
+        files_out.inside(out / split)
+    (out / MANIFEST).unlink(missing_ok=True)  # never a manifest beside half-written shards
     written: list[ShardInfo] = []
     counts: dict[str, int] = {}
     total, done = len(infos) + len(videos), 0
@@ -561,7 +577,9 @@ def label_dataset(
         else:
             unattached[video.info.split].append(video)
     for split in SPLITS:
-        writer = ShardWriter(out, split, SAMPLE_SCHEMA, stem="samples", table="sample")
+        writer = ShardWriter(
+            out, split, SAMPLE_SCHEMA, stem="samples", table="sample", on_create=files_out.create
+        )
         count = 0
 
         def trajectories(split=split):
@@ -588,15 +606,16 @@ def label_dataset(
             counts[split] = count
             written += shards
     if corpus is not None:
-        write_table_atomic(out / MATCHES, match_table(corpus.records))
+        write_table_atomic(files_out.create(out / MATCHES), match_table(corpus.records))
         written.append(table_info(out, out / MATCHES, "parent_matches", "all", len(corpus.records)))
     pairs = pa.Table.from_pylist(
         sorted(plan.pairs, key=lambda p: p["pair_id"]), schema=PREFERENCE_SCHEMA
     )
-    write_table_atomic(out / "preferences.parquet", pairs)
+    write_table_atomic(files_out.create(out / "preferences.parquet"), pairs)
     written.append(
         table_info(out, out / "preferences.parquet", "preferences", "all", pairs.num_rows)
     )
+    files_out.remove_stale()
     by_kind: dict[str, int] = defaultdict(int)
     for p in plan.pairs:
         by_kind[p["pair_kind"]] += 1
@@ -624,6 +643,7 @@ def label_dataset(
             "files": [s.__dict__ for s in written],
         },
     )
+    files_out.finish()
     return report
 
 

@@ -17,6 +17,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from ..dataset.branches import read_branches
+from ..dataset.output import exclusive
 from ..dataset.shards import atomic_write_json, write_ipc_atomic
 from ..dataset.split import SplitSpec
 from ..dataset.writer import DatasetReport, InputRecord, write_dataset
@@ -135,8 +136,14 @@ def restore(
     branches: list[Path] = (),
 ) -> RestoreReport:
     """Restore every log found under ``inputs`` into the dataset directory ``out``, linking
-    the same-state branch tables in ``branches`` to their parent steps."""
+    the same-state branch tables in ``branches`` to their parent steps. One run at a time
+    writes into ``out`` (:func:`fierce_data.dataset.output.exclusive`)."""
     read_branches(list(branches))  # a bad branch file fails before any work is done
+    with exclusive(out):
+        return _restore(inputs, config, out, workers, split_spec, engine, progress, branches)
+
+
+def _restore(inputs, config, out, workers, split_spec, engine, progress, branches):
     logs = discover_inputs(inputs, config.format)
     engine = engine or LocalEngine(workers)
     work_root = out / ".work" / config.digest()[:16]

@@ -1,0 +1,121 @@
+"""Output directories that fierce writes (a dataset, a sample directory): one writer at a time,
+and nothing removed that fierce did not write.
+
+* **Lock.** :func:`exclusive` holds an ``flock`` on ``OUT/.work/lock`` for the whole run; a
+  second run into the same directory fails at once naming the holder. The kernel releases it
+  when the holder dies, even by ``kill -9``, so no stale lock is left to remove by hand.
+* **Journal.** :class:`OutputFiles` names every file in ``OUT/.work/written.txt`` before the
+  file is created, so the files of a killed run are known to the next one.
+* **Cleanup.** Only files named by the previous manifest or by the journal, and not written
+  again, are removed (with the temporary files of killed writers beside them); never a path
+  that leads out of ``OUT`` (a symlinked split directory is refused before anything is written).
+"""
+
+from __future__ import annotations
+
+import fcntl
+import json
+import os
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+LOCK = Path(".work") / "lock"
+JOURNAL = Path(".work") / "written.txt"
+
+
+class OutputError(RuntimeError):
+    """An output directory that cannot be written safely (locked, or leading elsewhere)."""
+
+
+@contextmanager
+def exclusive(root: Path) -> Iterator[None]:
+    """Hold ``root``'s lock for the duration; raise OutputError if another run holds it."""
+    path = root / LOCK
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handle = path.open("a+")
+    try:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            handle.seek(0)
+            holder = handle.read().strip() or "another process"
+            raise OutputError(
+                f"{root}: another fierce run ({holder}) is writing into this directory; "
+                "wait for it or choose another --out"
+            ) from None
+        handle.seek(0)
+        handle.truncate()
+        handle.write(f"pid {os.getpid()}\n")
+        handle.flush()
+        yield
+    finally:
+        handle.close()  # releases the lock
+
+
+class OutputFiles:
+    """The files one run writes into ``root``: a journal of their names, and the cleanup of
+    what an earlier run wrote and this one did not. ``previous`` are the relative paths the
+    directory's last manifest lists."""
+
+    def __init__(self, root: Path, previous: Iterable[str] = ()):
+        self.root = root
+        self._resolved_root = root.resolve()
+        self.journal = root / JOURNAL
+        known = set(previous)
+        if self.journal.exists():  # a killed run's files
+            known |= {line for line in self.journal.read_text().splitlines() if line}
+        self.earlier = known
+        self.written: set[str] = set()
+        self.journal.parent.mkdir(parents=True, exist_ok=True)
+        self.journal.write_text("".join(f"{name}\n" for name in sorted(known)))
+
+    def inside(self, path: Path) -> Path:
+        """``path`` if it stays inside the output directory once symlinks are resolved."""
+        if not path.resolve().is_relative_to(self._resolved_root):
+            raise OutputError(
+                f"{path} leads outside {self.root} (to {path.resolve()}); refusing to write there"
+            )
+        return path
+
+    def create(self, path: Path) -> Path:
+        """Record ``path`` before it is written; return it."""
+        self.inside(path.parent)
+        name = str(path.relative_to(self.root))
+        if name not in self.written:
+            self.written.add(name)
+            with self.journal.open("a") as journal:
+                journal.write(f"{name}\n")
+        return path
+
+    def remove_stale(self) -> list[str]:
+        """Remove what an earlier run wrote and this one did not, and temporary files of
+        killed writers beside any file of either; return the removed names."""
+        removed = []
+        for name in sorted(self.earlier - self.written):
+            path = self.root / name
+            if path.is_symlink() or path.is_file():
+                self.inside(path.parent)
+                path.unlink()
+                removed.append(name)
+        for name in sorted(self.earlier | self.written):
+            path = self.root / name
+            if path.parent.is_dir():
+                self.inside(path.parent)
+                for tmp in path.parent.glob(f".{path.name}.*.tmp"):
+                    tmp.unlink()
+                    removed.append(str(tmp.relative_to(self.root)))
+        return removed
+
+    def finish(self) -> None:
+        """The manifest is written: it is the record now."""
+        self.journal.unlink(missing_ok=True)
+
+
+def manifest_files(root: Path, manifest_name: str = "manifest.json") -> list[str]:
+    """The relative paths a directory's manifest lists (none if it has no readable one)."""
+    try:
+        manifest = json.loads((root / manifest_name).read_text())
+        return [entry["path"] for entry in manifest.get("files", [])]
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        return []

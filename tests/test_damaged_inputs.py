@@ -1,0 +1,190 @@
+"""Damaged inputs and reused outputs: nothing lost, nothing silently wrong (one test per
+defect of issue 12 fixed so far). Every log is written by the real rosbags or mcap writers,
+then damaged the way disks and copies damage files."""
+
+from __future__ import annotations
+
+import shutil
+import signal
+import subprocess
+import sys
+
+import pytest
+from mcap.reader import make_reader
+from mcap.writer import CompressionType, Writer
+
+from fierce_data.dataset import shards, writer
+from fierce_data.dataset.output import OutputError, exclusive
+from fierce_data.dataset.shards import read_manifest
+from fierce_data.dataset.split import SplitSpec
+from fierce_data.restore.run import restore
+from fierce_data.sim.reaching import ReachingEpisode, write_reaching_log
+
+from .conftest import config_with, episodes_of, quarantine_of
+
+
+@pytest.fixture(scope="module")
+def reaching_bag(tmp_path_factory):
+    """A ROS2 MCAP bag of a 3 s reaching episode (rosbags' writer)."""
+    return write_reaching_log(
+        tmp_path_factory.mktemp("bag"), "reach", "ros2_mcap", ReachingEpisode(seed=1, duration_s=3)
+    )
+
+
+def _zero(path, fraction: float, count: int = 300) -> None:
+    data = bytearray(path.read_bytes())
+    start = int(len(data) * fraction)
+    data[start : start + count] = bytes(count)
+    path.write_bytes(bytes(data))
+
+
+@pytest.mark.parametrize("bare", [False, True], ids=["ros2-bag", "bare-mcap"])
+def test_a_log_that_ends_short_of_its_declared_counts_is_quarantined(tmp_path, reaching_bag, bare):
+    """Zeroed bytes end the reader early: the shorter episode must not pass for the whole
+    recording with its verified outcome (ROS2 metadata.yaml and the MCAP statistics both
+    declare how many messages each topic holds)."""
+    damaged = tmp_path / "damaged"
+    shutil.copytree(reaching_bag, damaged)
+    storage = next(damaged.glob("*.mcap"))
+    _zero(storage, 0.3)
+    log = damaged
+    if bare:
+        log = tmp_path / "damaged.mcap"
+        shutil.move(storage, log)
+    report = restore([log], config_with(), tmp_path / "out")
+    assert report.episodes == 0 and report.quarantined == 1
+    (row,) = quarantine_of(tmp_path / "out").to_dicts()
+    assert row["input_path"] == str(log) and row["topic"]
+    assert "declares" in row["reason"] and "could be read" in row["reason"]
+
+
+def _rewrite_with_mcap_writer(source, target) -> None:
+    """The same messages written by the mcap package's own writer, which stores chunk CRCs
+    (rosbags' writer leaves them 0, which means "not computed"); chunks uncompressed so that
+    a message's bytes can be found in the file."""
+    with source.open("rb") as inp, target.open("wb") as out:
+        reader = make_reader(inp)
+        summary = reader.get_summary()
+        writer = Writer(out, compression=CompressionType.NONE)
+        writer.start(profile="ros2", library="test")
+        schema_ids = {
+            s.id: writer.register_schema(s.name, s.encoding, s.data)
+            for s in summary.schemas.values()
+        }
+        channel_ids = {
+            c.id: writer.register_channel(c.topic, c.message_encoding, schema_ids[c.schema_id])
+            for c in summary.channels.values()
+        }
+        for _schema, channel, message in reader.iter_messages():
+            writer.add_message(
+                channel_ids[channel.id], message.log_time, message.data, message.publish_time
+            )
+        writer.finish()
+
+
+def test_a_flipped_bit_in_a_bare_mcap_fails_its_chunk_crc(tmp_path, reaching_bag):
+    clean = tmp_path / "clean.mcap"
+    _rewrite_with_mcap_writer(next(reaching_bag.glob("*.mcap")), clean)
+    assert restore([clean], config_with(), tmp_path / "clean-out").episodes == 1
+    with clean.open("rb") as handle:
+        pose = next(
+            m.data for _, c, m in make_reader(handle).iter_messages() if c.topic == "/joint_states"
+        )
+    data = bytearray(clean.read_bytes())
+    at = data.find(pose) + len(pose) - 3  # inside the last position value
+    data[at] ^= 0x10
+    flipped = tmp_path / "flipped.mcap"
+    flipped.write_bytes(bytes(data))
+    report = restore([flipped], config_with(), tmp_path / "out")
+    assert report.episodes == 0 and report.quarantined == 1
+    assert "crc" in quarantine_of(tmp_path / "out")["reason"][0].lower()
+    assert not (tmp_path / "out" / "train").exists() or episodes_of(tmp_path / "out").is_empty()
+
+
+@pytest.fixture(scope="module")
+def reaching_logs(tmp_path_factory):
+    logs = tmp_path_factory.mktemp("logs")
+    for seed in range(3):
+        write_reaching_log(
+            logs, f"reach-{seed}", "ros1", ReachingEpisode(seed=seed, duration_s=1.5)
+        )
+    return logs
+
+
+ALL_TRAIN = SplitSpec(ratios={"train": 1.0})
+ALL_VAL = SplitSpec(ratios={"val": 1.0})
+
+
+def test_restore_removes_only_files_it_wrote(tmp_path, reaching_logs):
+    out = tmp_path / "out"
+    restore([reaching_logs], config_with(), out, split_spec=ALL_TRAIN)
+    mine = out / "train" / "my-notes.parquet"
+    mine.write_bytes(b"a user's file")
+    (out / "val").mkdir()
+    (out / "val" / "steps-00007.parquet").write_bytes(b"a user's file with a shard-like name")
+    restore([reaching_logs], config_with(), out, split_spec=ALL_VAL)  # rewrites every file
+    assert mine.read_bytes() == b"a user's file"
+    assert (out / "val" / "steps-00007.parquet").exists()
+    assert not (out / "train" / "episodes.parquet").exists()  # the earlier run's, now stale
+    assert episodes_of(out)["split"].unique().to_list() == ["val"]
+
+
+def test_the_files_of_a_killed_run_are_removed_by_the_next(tmp_path, reaching_logs, monkeypatch):
+    out = tmp_path / "out"
+    real = shards.write_table_atomic
+
+    def killed(path, table):
+        if path.name == "quarantine.parquet":  # shards and episode tables are written by now
+            (path.parent / f".{path.name}.4242.tmp").write_bytes(b"half a file")
+            raise KeyboardInterrupt
+        real(path, table)
+
+    monkeypatch.setattr(writer, "write_table_atomic", killed)
+    with pytest.raises(KeyboardInterrupt):
+        restore([reaching_logs], config_with(), out, split_spec=ALL_TRAIN)
+    assert (out / "train" / "episodes.parquet").exists() and not (out / "manifest.json").exists()
+    monkeypatch.setattr(writer, "write_table_atomic", real)
+    restore([reaching_logs], config_with(), out, split_spec=ALL_VAL)
+    assert not (out / "train" / "episodes.parquet").exists()
+    assert not list(out.glob("train/steps-*.parquet")) and not list(out.glob(".*.tmp"))
+    listed = {f["path"] for f in read_manifest(out)["files"]}
+    written = {str(p.relative_to(out)) for p in out.rglob("*.parquet") if ".work" not in p.parts}
+    assert written == listed
+
+
+def test_a_symlinked_split_directory_out_of_the_output_is_refused(tmp_path, reaching_logs):
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    (elsewhere / "episodes.parquet").write_bytes(b"someone else's table")
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "train").symlink_to(elsewhere, target_is_directory=True)
+    with pytest.raises(OutputError, match="leads outside"):
+        restore([reaching_logs], config_with(), out, split_spec=ALL_TRAIN)
+    assert (elsewhere / "episodes.parquet").read_bytes() == b"someone else's table"
+    assert sorted(p.name for p in elsewhere.iterdir()) == ["episodes.parquet"]
+
+
+def test_two_runs_into_one_output_do_not_write_at_once(tmp_path, reaching_logs):
+    out = tmp_path / "out"
+    with exclusive(out), pytest.raises(OutputError, match="another fierce run"):
+        restore([reaching_logs], config_with(), out)
+    assert not (out / "manifest.json").exists()
+    assert restore([reaching_logs], config_with(), out).episodes == 3  # free again
+
+
+def test_the_lock_of_a_killed_run_is_released(tmp_path):
+    out = tmp_path / "out"
+    code = (
+        "import sys, time; from pathlib import Path; from fierce_data.dataset.output import "
+        "exclusive\nwith exclusive(Path(sys.argv[1])):\n    print('locked', flush=True)\n"
+        "    time.sleep(60)"
+    )
+    holder = subprocess.Popen([sys.executable, "-c", code, str(out)], stdout=subprocess.PIPE)
+    assert holder.stdout.readline().strip() == b"locked"
+    with pytest.raises(OutputError, match="pid"), exclusive(out):
+        pass
+    holder.send_signal(signal.SIGKILL)
+    holder.wait(timeout=10)
+    with exclusive(out):  # the kernel released it with the process
+        pass
