@@ -13,7 +13,14 @@ from pathlib import Path
 from typing import Annotated, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 CommandSpace = Literal[
     "joint_position",
@@ -207,6 +214,13 @@ class OutcomeConfig(_Model):
     topic: str | None = Field(None, description="A topic whose last message is the outcome.")
     field: str = "data"
     verified: bool = Field(False, description="Whether topic outcomes are independently verified.")
+
+    @field_validator("sidecar")
+    @classmethod
+    def _beside_the_log(cls, value: str | None) -> str | None:
+        if value is not None and (Path(value).is_absolute() or ".." in Path(value).parts):
+            raise ValueError("must name a file beside the log: no absolute path, no '..'")
+        return value
 
 
 class EpisodeConfig(_Model):

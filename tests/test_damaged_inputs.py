@@ -6,10 +6,13 @@ from __future__ import annotations
 
 import shutil
 import signal
+import struct
 import subprocess
 import sys
 
+import polars as pl
 import pytest
+import yaml
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
@@ -17,10 +20,13 @@ from fierce_data.dataset import shards, writer
 from fierce_data.dataset.output import OutputError, exclusive
 from fierce_data.dataset.shards import read_manifest
 from fierce_data.dataset.split import SplitSpec
+from fierce_data.ingest.rlds import RldsDataset
+from fierce_data.ingest.tfrecord import Record, masked_crc, read_records
 from fierce_data.restore.run import restore
 from fierce_data.sim.reaching import ReachingEpisode, write_reaching_log
+from fierce_data.source_config import ConfigError, load_config
 
-from .conftest import config_with, episodes_of, quarantine_of
+from .conftest import BRIDGE, ROOT, config_with, episodes_of, quarantine_of
 
 
 @pytest.fixture(scope="module")
@@ -188,3 +194,114 @@ def test_the_lock_of_a_killed_run_is_released(tmp_path):
     holder.wait(timeout=10)
     with exclusive(out):  # the kernel released it with the process
         pass
+
+
+def test_a_changed_sidecar_is_restored_again_not_taken_from_the_cache(tmp_path, reaching_logs):
+    logs = tmp_path / "logs"
+    shutil.copytree(reaching_logs, logs)
+    out = tmp_path / "out"
+    restore([logs], config_with(), out)
+    first = episodes_of(out)
+    sidecar = logs / "reach-0.outcome.yaml"
+    claim = yaml.safe_load(sidecar.read_text())
+    sidecar.write_text(yaml.safe_dump({**claim, "verified": False}))
+    report = restore([logs], config_with(), out)
+    assert not report.up_to_date and report.skipped_inputs == 2
+    second = episodes_of(out)
+    changed = second.filter(pl.col("source_path").str.ends_with("reach-0.bag"))
+    assert changed["outcome"].to_list() == [None] and not changed["outcome_verified"][0]
+    assert first.filter(pl.col("source_path").str.ends_with("reach-0.bag"))["outcome_verified"][0]
+    sources = {s["log"]: s for s in read_manifest(out)["sources"]}
+    assert sources[str(logs / "reach-0.bag")]["sidecars"][0]["path"] == str(sidecar)
+
+
+def test_a_bad_sidecar_does_not_poison_the_cache(tmp_path, reaching_logs):
+    logs = tmp_path / "logs"
+    shutil.copytree(reaching_logs, logs)
+    sidecar = logs / "reach-1.outcome.yaml"
+    good = sidecar.read_text()
+    sidecar.write_text(good.replace("round: 0", "round: -1"))
+    out = tmp_path / "out"
+    assert restore([logs], config_with(), out).quarantined == 1
+    (row,) = quarantine_of(out).to_dicts()
+    assert row["stage"] == "outcome" and "round" in row["reason"]
+    sidecar.write_text(good)
+    report = restore([logs], config_with(), out)
+    assert report.quarantined == 0 and report.episodes == 3
+
+
+def test_a_copy_from_another_path_is_recorded_under_its_own_path(tmp_path, reaching_logs):
+    out = tmp_path / "out"
+    restore([reaching_logs / "reach-2.bag"], config_with(), out)
+    moved = tmp_path / "moved"
+    moved.mkdir()
+    for name in ("reach-2.bag", "reach-2.outcome.yaml"):
+        shutil.copy(reaching_logs / name, moved / name)
+    restore([moved / "reach-2.bag"], config_with(), out)
+    assert episodes_of(out)["source_path"].to_list() == [str(moved / "reach-2.bag")]
+
+
+@pytest.mark.parametrize(
+    "value, key",
+    [("t_max_s: .inf", "t_max_s"), ("round: 2147483648", "round"), ("round: -1", "round")],
+)
+def test_out_of_range_sidecar_values_are_outcome_errors(tmp_path, reaching_logs, value, key):
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    for name in ("reach-0.bag", "reach-0.outcome.yaml"):
+        shutil.copy(reaching_logs / name, logs / name)
+    sidecar = logs / "reach-0.outcome.yaml"
+    sidecar.write_text("\n".join(_override(sidecar.read_text(), value)) + "\n")
+    restore([logs], config_with(), tmp_path / "out")
+    (row,) = quarantine_of(tmp_path / "out").to_dicts()
+    assert row["stage"] == "outcome" and key in row["reason"], row
+
+
+def _override(text: str, line: str) -> list[str]:
+    """The YAML lines with ``line``'s key set to its value (the last occurrence wins)."""
+    key = line.split(":")[0]
+    return [entry for entry in text.splitlines() if not entry.startswith(f"{key}:")] + [line]
+
+
+def test_a_sidecar_template_may_not_leave_the_log_directory():
+    for template in ("../{stem}.yaml", "/etc/{stem}.yaml"):
+        with pytest.raises(ConfigError, match="outcome.sidecar"):
+            config_with({"outcome.sidecar": template})
+
+
+def test_a_yaml_error_names_the_place_not_the_content(tmp_path, reaching_logs):
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    shutil.copy(reaching_logs / "reach-0.bag", logs / "reach-0.bag")
+    (logs / "reach-0.outcome.yaml").write_text("success: true\nprivate note: [api-key-123\n")
+    restore([logs], config_with(), tmp_path / "out")
+    (row,) = quarantine_of(tmp_path / "out").to_dicts()
+    assert "not valid YAML at line" in row["reason"]
+    assert "api-key-123" not in row["reason"]
+
+
+def _frame(data: bytes) -> bytes:
+    length = struct.pack("<Q", len(data))
+    return (
+        length + struct.pack("<I", masked_crc(length)) + data + struct.pack("<I", masked_crc(data))
+    )
+
+
+def test_one_odd_rlds_record_costs_its_episode_not_the_shard(tmp_path):
+    """A record with valid CRCs whose instruction is not UTF-8: that episode is quarantined,
+    the other 24 are restored."""
+    dataset = tmp_path / "bridge"
+    shutil.copytree(BRIDGE, dataset)
+    (shard,) = dataset.glob("*.tfrecord-*")
+    records = [r for r in read_records(shard) if isinstance(r, Record)]
+    instruction = next(RldsDataset(BRIDGE).episodes("train")).steps["language_instruction"][0]
+    first = bytearray(records[0].data)
+    at = first.find(instruction.encode())
+    assert at > 0
+    first[at] = 0xFF  # same length: the protobuf stays well formed
+    shard.write_bytes(_frame(bytes(first)) + b"".join(_frame(bytes(r.data)) for r in records[1:]))
+    config = load_config(ROOT / "manifests" / "sources" / "oxe" / "bridge.yaml")
+    report = restore([dataset], config, tmp_path / "out")
+    assert report.episodes == 24
+    rows = quarantine_of(tmp_path / "out").filter(pl.col("episode_key").str.starts_with("record"))
+    assert rows.height == 1 and "utf-8" in rows["reason"][0].lower()

@@ -46,6 +46,7 @@ class InputRecord:
     files: list[dict]
     episodes: list[dict]  # {"row": episode row, "steps_file": path, "layout": StepLayout dict}
     quarantine: list[dict]
+    sidecars: list[dict] = field(default_factory=list)  # the outcome sidecar, if any
     skipped: bool = False
 
     @property
@@ -59,6 +60,7 @@ class InputRecord:
             "files": self.files,
             "episodes": self.episodes,
             "quarantine": self.quarantine,
+            "sidecars": self.sidecars,
         }
 
     @classmethod
@@ -69,6 +71,7 @@ class InputRecord:
             data["files"],
             data["episodes"],
             data["quarantine"],
+            data.get("sidecars", []),
             skipped,
         )
 
@@ -97,7 +100,7 @@ def _run_key(
             "schema": SCHEMA_VERSION,
             "config": config.digest(),
             "split": spec.describe(),
-            "inputs": [(r.path, r.sha256) for r in records],
+            "inputs": [(r.path, r.sha256, [s["sha256"] for s in r.sidecars]) for r in records],
             "branches": [(b["path"], b["sha256"]) for b in branch_files],
         },
         sort_keys=True,
@@ -277,7 +280,10 @@ def write_dataset(
             },
             "split": spec.describe(),
             "layout": layout.to_dict() if layout else None,
-            "sources": [{"log": r.path, "sha256": r.sha256, "files": r.files} for r in records],
+            "sources": [
+                {"log": r.path, "sha256": r.sha256, "files": r.files, "sidecars": r.sidecars}
+                for r in records
+            ],
             "counts": {
                 "inputs": report.inputs,
                 "candidates": candidates,

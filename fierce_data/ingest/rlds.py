@@ -176,10 +176,14 @@ class RldsDataset:
                 yield RldsError(shard, record.detail, offset=record.offset)
                 continue
             try:
-                yield self._episode(split, shard, record)
+                episode = self._episode(split, shard, record)
             except (ExampleError, RldsError) as err:
                 message = err.detail if isinstance(err, RldsError) else str(err)
                 yield RldsError(shard, message, offset=record.offset, key=getattr(err, "key", ""))
+            except Exception as err:  # noqa: BLE001 - one odd record costs that episode only
+                yield RldsError(shard, f"{type(err).__name__}: {err}", offset=record.offset)
+            else:
+                yield episode
 
     def _episode(self, split: str, shard: Path, record: Record) -> RldsEpisode:
         raw = parse_example(record.data)

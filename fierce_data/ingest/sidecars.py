@@ -17,6 +17,9 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from ..source_config import Termination
 
+INT32_MAX = 2**31 - 1  # the episode table stores rounds and T_max steps as int32
+MAX_SECONDS = 1e9  # T_max in integer nanoseconds must fit int64 (about 292 years)
+
 
 class OutcomeError(ValueError):
     """A sidecar or outcome message that cannot be interpreted."""
@@ -29,10 +32,10 @@ class SidecarEpisode(BaseModel):
     success: bool | None = None
     verified: bool = False
     termination: Termination | None = None
-    t_max_s: float | None = Field(None, gt=0)
-    t_max_steps: int | None = Field(None, gt=0)
+    t_max_s: float | None = Field(None, gt=0, le=MAX_SECONDS, allow_inf_nan=False)
+    t_max_steps: int | None = Field(None, gt=0, le=INT32_MAX)
     policy_id: str | None = None
-    round: int | None = None
+    round: int | None = Field(None, ge=0, le=INT32_MAX)
     task: str | None = None
 
 
@@ -64,8 +67,17 @@ def read_sidecar(path: Path) -> Sidecar | None:
         text = path.read_text()
         data = json.loads(text) if path.suffix == ".json" else yaml.safe_load(text)
         return Sidecar.model_validate(data)
-    except (OSError, json.JSONDecodeError, yaml.YAMLError) as err:
+    except (OSError, UnicodeDecodeError) as err:
         raise OutcomeError(f"{path}: unreadable sidecar: {err}") from None
+    except json.JSONDecodeError as err:  # the location, never the file's content
+        raise OutcomeError(
+            f"{path}: not valid JSON at line {err.lineno}, column {err.colno}: {err.msg}"
+        ) from None
+    except yaml.YAMLError as err:
+        mark = getattr(err, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        problem = getattr(err, "problem", None) or "syntax error"
+        raise OutcomeError(f"{path}: not valid YAML{where}: {problem}") from None
     except ValidationError as err:
         keys = "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in err.errors())
         raise OutcomeError(f"{path}: invalid sidecar: {keys}") from None

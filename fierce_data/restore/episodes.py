@@ -102,10 +102,16 @@ def restore_ros_log(path: Path, config: SourceConfig, sha256: str) -> LogRestora
     return result
 
 
-def _sidecar(path: Path, config: SourceConfig) -> Sidecar | None:
-    if config.outcome.sidecar is None:
+def sidecar_of(path: Path, config: SourceConfig) -> Path | None:
+    """Where the outcome sidecar of a robot log is looked for (None: the config has none)."""
+    if config.format != "rosbag" or config.outcome.sidecar is None:
         return None
-    return read_sidecar(outcome_sidecar_path(path, config.outcome.sidecar))
+    return outcome_sidecar_path(path, config.outcome.sidecar)
+
+
+def _sidecar(path: Path, config: SourceConfig) -> Sidecar | None:
+    where = sidecar_of(path, config)
+    return None if where is None else read_sidecar(where)
 
 
 def _segments(streams: dict[str, Stream]) -> tuple[list[tuple[int, int]], int]:

@@ -11,13 +11,16 @@ Two phases:
 
 from __future__ import annotations
 
+import hashlib
 import json
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from .. import __version__
 from ..dataset.branches import read_branches
 from ..dataset.output import exclusive
+from ..dataset.schema import SCHEMA_VERSION
 from ..dataset.shards import atomic_write_json, write_ipc_atomic
 from ..dataset.split import SplitSpec
 from ..dataset.writer import DatasetReport, InputRecord, write_dataset
@@ -27,7 +30,7 @@ from ..ingest.rlds import RldsDataset, is_tfds_directory, missing_shard_error
 from ..ingest.ros_log import LogError, discover_logs, hash_log
 from ..ingest.ros_streams import log_name
 from ..source_config import SourceConfig
-from .episodes import LogRestoration, quarantine_record, restore_ros_log
+from .episodes import LogRestoration, quarantine_record, restore_ros_log, sidecar_of
 from .synchronous import restore_lerobot_file, restore_rlds_shard
 
 Progress = Callable[[str, int, int], None]
@@ -62,7 +65,9 @@ def restore_input(task: RestoreTask) -> InputRecord:
     except (OSError, LeRobotError) as err:
         error = LogError(path, f"cannot read: {err.strerror or err}")
         return InputRecord(str(path), "", [], [], [quarantine_record(path, "*", "ingest", error)])
-    work = Path(task.work_root) / f"{log_name(path)}-{sha256[:16]}"
+    sidecar = sidecar_of(path, task.config)
+    sidecars = [asdict(f) for f in hash_log(sidecar)[1]] if sidecar and sidecar.is_file() else []
+    work = Path(task.work_root) / f"{log_name(path)}-{_work_key(path, sha256, sidecars)[:16]}"
     record_path = work / "record.json"
     if record_path.exists():
         return InputRecord.from_json(json.loads(record_path.read_text()), skipped=True)
@@ -83,9 +88,28 @@ def restore_input(task: RestoreTask) -> InputRecord:
         episodes.append(
             {"row": episode.row, "steps_file": str(steps_file), "layout": episode.layout.to_dict()}
         )
-    record = InputRecord(str(path), sha256, [asdict(f) for f in files], episodes, result.quarantine)
+    record = InputRecord(
+        str(path), sha256, [asdict(f) for f in files], episodes, result.quarantine, sidecars
+    )
     atomic_write_json(record_path, record.to_json())
     return record
+
+
+def _work_key(path: Path, sha256: str, sidecars: list[dict]) -> str:
+    """Everything besides the config (the work root's name) that determines what restoring
+    an input gives: where it is (episode rows name it), its bytes, its outcome sidecar's
+    bytes, and the schema and tool versions."""
+    text = json.dumps(
+        {
+            "path": str(path),
+            "sha256": sha256,
+            "sidecars": [(s["path"], s["sha256"]) for s in sidecars],
+            "schema": SCHEMA_VERSION,
+            "tool": __version__,
+        },
+        sort_keys=True,
+    )
+    return hashlib.sha256(text.encode()).hexdigest()
 
 
 def _dataset_roots(inputs: list[Path], is_root) -> list[Path]:

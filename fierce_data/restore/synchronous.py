@@ -130,5 +130,9 @@ def _add_synchronous_episode(
     except (RldsError, LeRobotError, EpisodeError, ImageError, ValueError) as err:
         result.quarantine.append(quarantine_record(path, str(index), "align", err))
         return
+    except Exception as err:  # noqa: BLE001 - one odd episode must not cost the whole file
+        error = RuntimeError(f"unexpected {type(err).__name__}: {err}")
+        result.quarantine.append(quarantine_record(path, str(index), "internal", error))
+        return
     episode.row["source_split"] = source_split
     result.episodes.append(episode)
