@@ -26,6 +26,7 @@ PHASES = {
     "label": "labelling trajectories",
     "train": "training",
     "match": "matching videos to parents",
+    "verify": "verifying files",
 }
 
 

@@ -17,6 +17,7 @@ from fierce_data.dataset.branches import BranchError
 from fierce_data.dataset.output import OutputError
 from fierce_data.dataset.shards import read_manifest
 from fierce_data.dataset.split import SplitSpec, find_leaks, parse_ratios
+from fierce_data.dataset.verify import VerifyError, verify
 from fierce_data.restore.run import RestoreReport, restore
 from fierce_data.source_config import ConfigError, load_config
 
@@ -217,3 +218,26 @@ def split_check(
     for parent, places in leaks.items():
         err_console.print(f"  {parent}: {', '.join(places)}")
     raise typer.Exit(EXIT_PROBLEMS)
+
+
+def verify_command(
+    directory: Annotated[
+        Path,
+        typer.Argument(help="Dataset or sample directory.", exists=True, file_okay=False),
+    ],
+) -> None:
+    """Check every file the manifest lists against its size and sha256. Exit 1 naming each
+    file that is missing or differs; exit 2 if DIR has no readable fierce manifest."""
+    try:
+        with progress_bars() as progress:
+            bars = Bars(progress)
+            problems = verify(directory, progress=lambda done, total: bars("verify", done, total))
+    except VerifyError as err:
+        err_console.print(f"[red]error:[/red] {escape(str(err))}")
+        raise typer.Exit(EXIT_USAGE) from None
+    if problems:
+        for problem in problems:
+            err_console.print(f"[red]corrupt:[/red] {escape(str(problem))}", soft_wrap=True)
+        raise typer.Exit(EXIT_PROBLEMS)
+    listed = len(read_manifest(directory)["files"])
+    out_console.print(f"{directory}: all {listed} files match the manifest")

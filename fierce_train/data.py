@@ -87,6 +87,7 @@ import torch
 from torch.utils.data import IterableDataset, get_worker_info
 
 from fierce_data.dataset.schema import SPLITS
+from fierce_data.dataset.verify import ensure_verified
 from fierce_data.label.rules import LOSSES
 from fierce_data.label.samples import PREFERENCE_SCHEMA, SAMPLE_KINDS, read_sample_manifest
 
@@ -157,9 +158,12 @@ def _as_tuple(value: str | Sequence[str] | None) -> tuple[str, ...] | None:
 
 def sample_files(samples: Path, splits: str | Sequence[str]) -> list[Path]:
     """The sample shards of ``splits`` listed in the directory's manifest, in split then path
-    order. An unknown split, a split without samples or a listed file that is gone raises."""
+    order. An unknown split, a split without samples or a listed file that is gone raises, and
+    so does a directory whose files differ from its manifest (checked once:
+    :func:`fierce_data.dataset.verify.ensure_verified`)."""
     samples = Path(samples)
     manifest = read_sample_manifest(samples)
+    ensure_verified(samples)
     wanted = _as_tuple(splits) or ()
     if not wanted:
         raise ValueError("no split given")

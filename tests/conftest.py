@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import copy
+import json
 from pathlib import Path
 
 import polars as pl
 import pytest
 import yaml
 
+from fierce_data.hashing import sha256_file
 from fierce_data.source_config import SourceConfig, parse_config
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -38,6 +40,18 @@ def config_with(changes: dict | None = None, drop: tuple[str, ...] = ()) -> Sour
             node = node[key]
         node.pop(last)
     return parse_config(data, "test config")
+
+
+def restamp(directory: Path) -> Path:
+    """Record the current size and sha256 of every file the manifest of ``directory`` lists:
+    a copy whose files a test rewrote on purpose, signed as if fierce had written them."""
+    manifest_path = directory / "manifest.json"
+    manifest = json.loads(manifest_path.read_text())
+    for entry in manifest["files"]:
+        path = directory / entry["path"]
+        entry["bytes"], entry["sha256"] = path.stat().st_size, sha256_file(path)
+    manifest_path.write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
+    return directory
 
 
 def steps_of(dataset: Path) -> pl.DataFrame:

@@ -15,11 +15,14 @@ import pytest
 import yaml
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
+from typer.testing import CliRunner
 
+from cli.main import app
 from fierce_data.dataset import shards, writer
 from fierce_data.dataset.output import OutputError, exclusive
 from fierce_data.dataset.shards import read_manifest
 from fierce_data.dataset.split import SplitSpec
+from fierce_data.dataset.verify import verify
 from fierce_data.ingest.rlds import RldsDataset
 from fierce_data.ingest.tfrecord import Record, masked_crc, read_records
 from fierce_data.restore.run import restore
@@ -305,3 +308,21 @@ def test_one_odd_rlds_record_costs_its_episode_not_the_shard(tmp_path):
     assert report.episodes == 24
     rows = quarantine_of(tmp_path / "out").filter(pl.col("episode_key").str.starts_with("record"))
     assert rows.height == 1 and "utf-8" in rows["reason"][0].lower()
+
+
+def test_verify_names_a_shard_whose_bytes_changed(tmp_path, reaching_logs):
+    out = tmp_path / "out"
+    restore([reaching_logs], config_with(), out)
+    runner = CliRunner()
+    clean = runner.invoke(app, ["verify", str(out)])
+    assert clean.exit_code == 0, clean.output
+    assert "match the manifest" in clean.output
+    (shard,) = out.glob("*/steps-*.parquet")
+    data = bytearray(shard.read_bytes())
+    data[len(data) // 2] ^= 0x01  # same size: only the hash can tell
+    shard.write_bytes(bytes(data))
+    assert [p.path for p in verify(out)] == [shard]
+    flipped = runner.invoke(app, ["verify", str(out)])
+    assert flipped.exit_code == 1
+    assert shard.name in flipped.output and "sha256" in flipped.output
+    assert runner.invoke(app, ["verify", str(tmp_path)]).exit_code == 2  # no manifest

@@ -10,6 +10,7 @@ import polars as pl
 import pytest
 
 from fierce_data.demo import SAMPLE, SAMPLE_CONFIG
+from fierce_data.export import lerobot as lerobot_export
 from fierce_data.export.lerobot import ExportError, export_lerobot, grid_rows
 from fierce_data.restore.run import restore
 from fierce_data.source_config import load_config
@@ -261,3 +262,25 @@ def test_labels_travel_as_extra_features(exported, tmp_path):
         else:
             assert not mask
     assert seen > 20
+
+
+def test_an_interrupted_export_leaves_nothing_and_a_killed_ones_files_are_removed(
+    exported, tmp_path, monkeypatch
+):
+    dataset = exported[0]
+    out = tmp_path / "lerobot"
+    killed = tmp_path / f".{out.name}.partial-999999999"  # a pid no process has
+    (killed / "meta").mkdir(parents=True)
+    (killed / "meta" / "info.json").write_text("{}")
+
+    def interrupted(self, episode, task):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(lerobot_export._DirectWriter, "add", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        export_lerobot(dataset, out)
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
+    monkeypatch.undo()
+    report = export_lerobot(dataset, out)
+    assert report.episodes > 0 and (out / "meta" / "info.json").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["lerobot"]

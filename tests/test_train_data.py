@@ -16,6 +16,7 @@ import torch.distributed as dist
 import torch.multiprocessing as mp
 from torch.utils.data import DataLoader
 
+from fierce_data.dataset.verify import VerifyError
 from fierce_data.demo import run_demo
 from fierce_data.label.rules import LOSSES
 from fierce_train.data import (
@@ -25,6 +26,8 @@ from fierce_train.data import (
     collate,
     sample_chunk_shape,
 )
+
+from .conftest import restamp
 
 pytestmark = [
     pytest.mark.filterwarnings("ignore:This DataLoader will create:UserWarning"),
@@ -47,7 +50,7 @@ def _copy(samples: Path, out: Path, rewrite) -> Path:
     for shard in sorted(out.glob("*/samples-*.parquet")):
         table, group_rows = rewrite(shard, pq.read_table(shard))
         pq.write_table(table, shard, row_group_size=group_rows)
-    return out
+    return restamp(out)
 
 
 @pytest.fixture(scope="module")
@@ -387,6 +390,7 @@ def test_bad_rows_raise_errors_naming_file_and_field(samples, tmp_path):
     shutil.copytree(samples, tmp_path / "nocolumn")
     shard = tmp_path / "nocolumn" / "val" / "samples-00000.parquet"
     pq.write_table(pq.read_table(shard).drop_columns(["mask_ranking"]), shard)
+    restamp(tmp_path / "nocolumn")
     with pytest.raises(SampleDataError, match=r"val/samples-00000\.parquet.*'mask_ranking'"):
         SampleStream(tmp_path / "nocolumn", "val", chunk_shape=(8, 4))
 
@@ -412,3 +416,17 @@ def test_ranks_of_an_initialized_process_group_share_the_samples(samples, tmp_pa
     expected = [r["sample_id"] for r in _rows(samples, ["val"])]
     assert [len(ids) for _, ids in gathered] == [n for n, _ in gathered] == [16, 17]
     assert Counter(gathered[0][1] + gathered[1][1]) == Counter(expected)
+
+
+def test_the_loader_refuses_shards_that_differ_from_the_manifest(samples, tmp_path):
+    copy = tmp_path / "copy"
+    shutil.copytree(samples, copy)
+    shard = copy / "val" / "samples-00000.parquet"
+    data = bytearray(shard.read_bytes())
+    data[len(data) // 2] ^= 0x01
+    shard.write_bytes(bytes(data))
+    with pytest.raises(VerifyError, match=r"val/samples-00000\.parquet: sha256 differs"):
+        SampleStream(copy, "val", frame_size=8)
+    shard.write_bytes(bytes(data[: len(data) // 2]))
+    with pytest.raises(VerifyError, match="bytes, the manifest says"):
+        SampleStream(copy, "val", frame_size=8)

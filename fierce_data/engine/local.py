@@ -1,14 +1,42 @@
-"""The local engine: the calling process for one worker, a process pool for more."""
+"""The local engine: the calling process for one worker, a process pool for more.
+
+Workers never outlive the run: each watches the process that started the pool and exits the
+moment it is gone (``kill -9`` included), so no orphan keeps working on a dead run's files.
+"""
 
 from __future__ import annotations
 
 import multiprocessing
+import os
+import select
+import threading
+import time
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from typing import TypeVar
 
 Item = TypeVar("Item")
 Result = TypeVar("Result")
+
+
+def _exit_with(pid: int) -> None:
+    """Block until process ``pid`` ends, then end this one at once."""
+    try:
+        pidfd = os.pidfd_open(pid)  # readable when the process exits; no pid-reuse race
+    except (AttributeError, OSError):
+        while True:  # no pidfd (old kernel or not Linux): poll
+            try:
+                os.kill(pid, 0)
+            except ProcessLookupError:
+                break
+            time.sleep(0.5)
+    else:
+        select.select([pidfd], [], [])
+    os._exit(1)
+
+
+def _watch_parent(pid: int) -> None:
+    threading.Thread(target=_exit_with, args=(pid,), daemon=True, name="fierce-parent").start()
 
 
 class LocalEngine:
@@ -28,7 +56,9 @@ class LocalEngine:
         # memory stays bounded by what one work item needs.
         context = multiprocessing.get_context("forkserver")
         pending_items = iter(items)
-        with ProcessPoolExecutor(self.workers, mp_context=context) as pool:
+        with ProcessPoolExecutor(
+            self.workers, mp_context=context, initializer=_watch_parent, initargs=(os.getpid(),)
+        ) as pool:
             running = set()
             for item in pending_items:
                 running.add(pool.submit(stage, item))

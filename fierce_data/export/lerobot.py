@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
@@ -558,20 +559,74 @@ def export_lerobot(
     with_remaining = all(r["t_max_steps"] is not None for r in episodes)
     encoder = RGBEncoderConfig(vcodec=video_codec) if video_codec else None
     report = ExportReport(str(out), fps, writer)
+    plan = _Plan(
+        dataset, episodes, views, fps, with_remaining, writer, encoder, file_size_in_mb, labels
+    )
+    staging = _staging(out)
+    try:
+        _write_export(plan, staging, report, progress)
+        os.rename(staging, out)  # all or nothing: a killed export leaves no half dataset
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+    return report
+
+
+def _staging(out: Path) -> Path:
+    """A fresh directory beside ``out`` to write into, after removing those of exports
+    that were killed (their process is gone)."""
+    for old in out.parent.glob(f".{out.name}.partial-*"):
+        pid = old.name.rsplit("-", 1)[1]
+        if pid.isdigit() and not _running(int(pid)):
+            shutil.rmtree(old, ignore_errors=True)
+    return out.parent / f".{out.name}.partial-{os.getpid()}"
+
+
+def _running(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+@dataclass(frozen=True)
+class _Plan:
+    """What to export, as decided (and checked) before anything is written."""
+
+    dataset: Path
+    episodes: list[dict]
+    views: list[str]
+    fps: float
+    with_remaining: bool
+    writer: str
+    encoder: object | None
+    file_sizes: tuple[float, float] | None  # (data, video) MB
+    labels: Path | None
+
+
+def _write_export(
+    plan: _Plan, out: Path, report: ExportReport, progress: Callable[[int, int], None] | None
+) -> None:
+    dataset, episodes, views, fps = plan.dataset, plan.episodes, plan.views, plan.fps
+    labels = plan.labels
+    first = episodes[0]
     sink, provenance = None, []
     window_labels = _window_labels(labels) if labels is not None else None
-    grid = _on_grid(dataset, episodes, views, fps, with_remaining, report, window_labels)
+    grid = _on_grid(dataset, episodes, views, fps, plan.with_remaining, report, window_labels)
     for n, episode in enumerate(grid):
         if sink is None:
             image_shape = episode.images[views[0]][0].shape if views else (0, 0, 3)
             features = _features(
-                first, tuple(image_shape), views, with_remaining, labels is not None
+                first, tuple(image_shape), views, plan.with_remaining, labels is not None
             )
-            args = (out, f"fierce/{first['source']}", int(fps), features, first["robot"], encoder)
+            args = (out, f"fierce/{first['source']}", int(fps), features, first["robot"])
             sink = (
-                _DirectWriter(*args, *(file_size_in_mb or (None, None)))
-                if writer == "direct"
-                else _LerobotWriter(*args, streaming=writer == "lerobot")
+                _DirectWriter(*args, plan.encoder, *(plan.file_sizes or (None, None)))
+                if plan.writer == "direct"
+                else _LerobotWriter(*args, plan.encoder, streaming=plan.writer == "lerobot")
             )
         sink.add(episode, episode.row["task"] or "")
         provenance.append(
@@ -604,4 +659,3 @@ def export_lerobot(
             indent=2,
         )
     )
-    return report

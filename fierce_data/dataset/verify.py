@@ -1,0 +1,100 @@
+"""Verifying a dataset or sample directory against its manifest: every file it lists, by size
+and sha256, so a flipped byte on disk or in a copy is found before anything trains on it.
+
+:func:`verify` hashes every listed file. :func:`ensure_verified` does so once: when every file
+matches, it records the manifest's digest and each file's size and modification time in
+``.work/verified.json``, and later calls only compare those (a read-only directory is simply
+verified again next time).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from ..hashing import sha256_file
+from .shards import MANIFEST, atomic_write_json
+
+VERIFIED = Path(".work") / "verified.json"
+
+
+class VerifyError(ValueError):
+    """A directory whose files do not match its manifest, or that has no usable manifest."""
+
+
+@dataclass(frozen=True)
+class FileProblem:
+    path: Path
+    problem: str
+
+    def __str__(self) -> str:
+        return f"{self.path}: {self.problem}"
+
+
+def _listed(root: Path) -> tuple[bytes, list[dict]]:
+    path = root / MANIFEST
+    try:
+        raw = path.read_bytes()
+        files = json.loads(raw)["files"]
+        if not isinstance(files, list) or not all(
+            isinstance(f, dict) and {"path", "bytes", "sha256"} <= set(f) for f in files
+        ):
+            raise TypeError("every entry of 'files' needs path, bytes and sha256")
+    except FileNotFoundError:
+        raise VerifyError(
+            f"{root}: no {MANIFEST}; not a fierce dataset or sample directory"
+        ) from None
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise VerifyError(f"{path}: not a readable fierce manifest: {err}") from None
+    return raw, files
+
+
+def verify(root: Path, progress: Callable[[int, int], None] | None = None) -> list[FileProblem]:
+    """Every file the manifest of ``root`` lists that is missing, or differs in size or
+    sha256 (an empty list: all match). Raises VerifyError without a usable manifest."""
+    raw, files = _listed(root)
+    problems = []
+    for done, entry in enumerate(files, 1):
+        path = root / entry["path"]
+        if not path.is_file():
+            problems.append(FileProblem(path, "listed in the manifest but missing"))
+        elif (size := path.stat().st_size) != entry["bytes"]:
+            problems.append(FileProblem(path, f"{size} bytes, the manifest says {entry['bytes']}"))
+        elif sha256_file(path) != entry["sha256"]:
+            problems.append(FileProblem(path, "sha256 differs from the manifest's: corrupted"))
+        if progress is not None:
+            progress(done, len(files))
+    if not problems:
+        with contextlib.suppress(OSError):  # read-only: verified again next time
+            atomic_write_json(root / VERIFIED, _stamp(root, raw, files))
+    return problems
+
+
+def _stamp(root: Path, raw: bytes, files: list[dict]) -> dict:
+    stats = {}
+    for entry in files:
+        stat = (root / entry["path"]).stat()
+        stats[entry["path"]] = [stat.st_size, stat.st_mtime_ns]
+    return {"manifest_sha256": hashlib.sha256(raw).hexdigest(), "files": stats}
+
+
+def ensure_verified(root: Path) -> None:
+    """Verify ``root`` unless it is unchanged since its last clean verification; raise
+    VerifyError naming every file that does not match."""
+    raw, files = _listed(root)
+    try:
+        recorded = json.loads((root / VERIFIED).read_text())
+        if recorded == _stamp(root, raw, files):
+            return
+    except (OSError, ValueError):
+        pass
+    problems = verify(root)
+    if problems:
+        raise VerifyError(
+            f"{root}: {len(problems)} file(s) do not match the manifest: "
+            + "; ".join(map(str, problems))
+        )
