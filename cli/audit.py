@@ -10,7 +10,7 @@ import typer
 
 from fierce_data.dataset.shards import read_manifest
 
-from .console import EXIT_OK, EXIT_PROBLEMS, EXIT_USAGE, Bars, err_console, progress_bars
+from .console import EXIT_OK, EXIT_PROBLEMS, EXIT_USAGE, Bars, err_console, fail, progress_bars
 
 
 def audit_command(
@@ -27,13 +27,8 @@ def audit_command(
     from fierce_data.audit.report import write_report
 
     if output_format not in ("md", "json"):
-        err_console.print(f"[red]error:[/red] --format {output_format!r}: use md or json")
-        raise typer.Exit(EXIT_USAGE)
-    try:
-        read_manifest(dataset)
-    except FileNotFoundError as err:
-        err_console.print(f"[red]error:[/red] {err}")
-        raise typer.Exit(EXIT_USAGE) from None
+        fail(f"--format {output_format!r}: use md or json", EXIT_USAGE)
+    read_manifest(dataset)  # not a dataset: one line, exit 2 (console.reported)
     with progress_bars() as progress:
         bars = Bars(progress)
         findings = audit_dataset(dataset, progress=lambda d, t: bars("audit", d, t))

@@ -1,15 +1,28 @@
 """What every command shares: the consoles, exit codes, progress bars and option parsing.
 
-Exit codes: 0 done; 1 a check found problems (split leaks, severe findings) or the run
-failed; 2 bad usage or an invalid config; 3 finished, but some inputs or episodes were
-quarantined (see ``quarantine.parquet``).
+Exit codes: 0 done; 1 a check found problems (split leaks, severe findings, corrupt files) or
+the run failed (the disk: full, read-only, missing); 2 bad usage, an invalid config or an
+input that is not what the command reads; 3 finished, but some inputs or episodes were
+quarantined (see ``quarantine.parquet``). Every error is one line on stderr, ``error: ...``.
 """
 
 from __future__ import annotations
 
+import functools
+import sys
+from collections.abc import Callable
+
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+from fierce_data.errors import FierceError
+
+try:  # typer 0.2x carries its own copy of click; its exceptions are those it raises
+    from typer._click import exceptions as click_errors
+except ImportError:  # pragma: no cover - older typer on the real click
+    from click import exceptions as click_errors
 
 EXIT_OK, EXIT_PROBLEMS, EXIT_USAGE, EXIT_QUARANTINED = 0, 1, 2, 3
 out_console = Console()
@@ -60,7 +73,53 @@ def parse_pairs(values: list[str], option: str) -> dict[str, str]:
     for value in values:
         key, sep, rest = value.partition("=")
         if not sep or not key or not rest:
-            err_console.print(f"[red]error:[/red] {option} {value!r}: expected KEY=VALUE")
-            raise typer.Exit(EXIT_USAGE)
+            fail(f"{option} {value!r}: expected KEY=VALUE", EXIT_USAGE)
         parsed[key] = rest
     return parsed
+
+
+def fail(message: object, code: int) -> None:
+    """Print ``error: message`` as one line and exit with ``code``."""
+    err_console.print(f"[red]error:[/red] {escape(str(message))}", soft_wrap=True)
+    raise typer.Exit(code)
+
+
+def reported(command: Callable) -> Callable:
+    """``command`` with what fierce raises about its inputs (exit 2) and what the disk
+    raises (exit 1) printed as one line instead of a traceback."""
+
+    @functools.wraps(command)
+    def run(*args, **kwargs):
+        try:
+            return command(*args, **kwargs)
+        except FierceError as err:
+            fail(err, EXIT_USAGE)
+        except OSError as err:
+            named = err.filename is not None and err.strerror
+            fail(f"{err.filename}: {err.strerror}" if named else err, EXIT_PROBLEMS)
+
+    return run
+
+
+class OneLineErrors(typer.core.TyperGroup):
+    """The root command: a usage error (a bad option value, a missing argument) is one line
+    naming the command's help, like every other error."""
+
+    def main(self, *args, standalone_mode: bool = True, **kwargs):
+        if not standalone_mode:
+            return super().main(*args, standalone_mode=False, **kwargs)
+        try:
+            code = super().main(*args, standalone_mode=False, **kwargs)
+        except click_errors.NoArgsIsHelpError as err:
+            err.show()  # the help text, as click prints it
+            sys.exit(err.exit_code)
+        except click_errors.ClickException as err:
+            hint = f" (see {err.ctx.command_path} --help)" if getattr(err, "ctx", None) else ""
+            err_console.print(
+                f"[red]error:[/red] {escape(err.format_message())}{hint}", soft_wrap=True
+            )
+            sys.exit(err.exit_code)
+        except typer.Abort:
+            err_console.print("[red]error:[/red] aborted", soft_wrap=True)
+            sys.exit(EXIT_PROBLEMS)
+        sys.exit(code if isinstance(code, int) else EXIT_OK)

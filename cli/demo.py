@@ -10,7 +10,7 @@ import typer
 
 from fierce_data.dataset.split import find_leaks
 
-from .console import EXIT_PROBLEMS, EXIT_USAGE, Bars, err_console, out_console, progress_bars
+from .console import EXIT_PROBLEMS, EXIT_USAGE, Bars, err_console, fail, out_console, progress_bars
 from .label import print_label_report, print_masks
 from .restore import print_quarantine, print_report
 
@@ -29,8 +29,7 @@ def demo_command(
         try:
             demo = run_demo(out, workers=workers, progress=Bars(progress))
         except FileNotFoundError as err:
-            err_console.print(f"[red]error:[/red] {err}")
-            raise typer.Exit(EXIT_USAGE) from None
+            fail(f"{err}", EXIT_USAGE)
     report = demo.restore
     out_console.print(f"sample: {demo.sample}\nconfig: {demo.config}")
     print_report(report)

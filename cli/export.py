@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from .console import EXIT_USAGE, Bars, err_console, out_console, progress_bars
+from .console import EXIT_USAGE, Bars, fail, out_console, progress_bars
 
 export_app = typer.Typer(
     help="Export datasets to other tools (needs the \\[lerobot] extra).", no_args_is_help=True
@@ -61,8 +61,7 @@ def export_lerobot_command(
                 labels=labels,
             )
         except ExportError as err:
-            err_console.print(f"[red]error:[/red] {err}")
-            raise typer.Exit(EXIT_USAGE) from None
+            fail(f"{err}", EXIT_USAGE)
     out_console.print(
         f"{out}: {report.episodes} episodes, {report.frames} frames at "
         f"{report.fps:g} fps; {report.trimmed_steps} invalid edge steps trimmed"

@@ -15,7 +15,7 @@ from fierce_data.dataset.output import OutputError
 from fierce_data.dataset.schema import SPLITS
 from fierce_data.dataset.shards import read_manifest
 
-from .console import EXIT_USAGE, Bars, err_console, out_console, parse_pairs, progress_bars
+from .console import EXIT_USAGE, Bars, err_console, fail, out_console, parse_pairs, progress_bars
 
 
 def print_masks(samples: Path) -> None:
@@ -116,8 +116,7 @@ def label_command(
     for source, text in parse_pairs(reference_policy, "--reference-policy").items():
         policy, sep, round_ = text.rpartition("@")
         if not sep or not round_.isdigit():
-            err_console.print(f"[red]error:[/red] --reference-policy {text!r}: use POLICY@ROUND")
-            raise typer.Exit(EXIT_USAGE)
+            fail(f"--reference-policy {text!r}: use POLICY@ROUND", EXIT_USAGE)
         policies[source] = (policy, int(round_))
     config = LabelConfig(
         window=window,
@@ -127,11 +126,7 @@ def label_command(
         reference_policy=policies,
         seed=seed,
     )
-    try:
-        read_manifest(dataset)
-    except FileNotFoundError as err:
-        err_console.print(f"[red]error:[/red] {err}")
-        raise typer.Exit(EXIT_USAGE) from None
+    read_manifest(dataset)  # not a dataset: one line, exit 2 (console.reported)
     mapping = parse_pairs(source_map, "--source-map")
     with progress_bars() as progress:
         bars = Bars(progress)
@@ -143,8 +138,7 @@ def label_command(
         try:
             report = label_dataset(dataset, out, config, corpus=corpus, progress=bars)
         except OutputError as err:
-            err_console.print(f"[red]error:[/red] {err}")
-            raise typer.Exit(EXIT_USAGE) from None
+            fail(f"{err}", EXIT_USAGE)
     if corpus is not None:
         _print_matches(corpus)
     print_label_report(report)
@@ -170,8 +164,7 @@ def _match_corpus(
         try:
             index = ParentIndex.kept_at(index_path, [dataset])
         except ValueError as err:
-            err_console.print(f"[red]error:[/red] --parent-index {err}")
-            raise typer.Exit(EXIT_USAGE) from None
+            fail(f"--parent-index {err}", EXIT_USAGE)
 
     embedder = None
     if embeddings:
@@ -193,8 +186,7 @@ def _match_corpus(
             workers=workers,
         )
     except RobometerError as err:
-        err_console.print(f"[red]error:[/red] {err}")
-        raise typer.Exit(EXIT_USAGE) from None
+        fail(f"{err}", EXIT_USAGE)
 
 
 def _print_matches(corpus) -> None:
@@ -251,6 +243,5 @@ def masks_command(
     try:
         read_sample_manifest(samples)
     except (FileNotFoundError, ValueError) as err:
-        err_console.print(f"[red]error:[/red] {err}")
-        raise typer.Exit(EXIT_USAGE) from None
+        fail(f"{err}", EXIT_USAGE)
     print_masks(samples)

@@ -14,9 +14,10 @@ import typer
 from fierce_data import __version__
 
 from . import audit, demo, export, label, restore, sim, train
-from .console import out_console
+from .console import OneLineErrors, out_console, reported
 
 app = typer.Typer(
+    cls=OneLineErrors,
     help="Restore robot logs into honest, parent-split training data.",
     no_args_is_help=True,
     add_completion=False,
@@ -34,6 +35,16 @@ app.command("label")(label.label_command)
 app.command("masks")(label.masks_command)
 app.command("calibrate")(train.calibrate_command)
 app.command("evaluate")(train.evaluate_command)
+GROUPS = (
+    app,
+    restore.manifest_app,
+    restore.split_app,
+    export.export_app,
+    sim.sim_app,
+    train.train_app,
+)
+for command in (command for group in GROUPS for command in group.registered_commands):
+    command.callback = reported(command.callback)  # every error one line (cli/console.py)
 
 
 def _version(value: bool) -> None:

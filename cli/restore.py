@@ -17,7 +17,7 @@ from fierce_data.dataset.branches import BranchError
 from fierce_data.dataset.output import OutputError
 from fierce_data.dataset.shards import read_manifest
 from fierce_data.dataset.split import SplitSpec, find_leaks, parse_ratios
-from fierce_data.dataset.verify import VerifyError, verify
+from fierce_data.dataset.verify import verify
 from fierce_data.restore.run import RestoreReport, restore
 from fierce_data.source_config import ConfigError, load_config
 
@@ -28,6 +28,7 @@ from .console import (
     EXIT_USAGE,
     Bars,
     err_console,
+    fail,
     out_console,
     progress_bars,
 )
@@ -140,8 +141,7 @@ def restore_command(
             tuple(holdout_task or ()),
         )
     except (ConfigError, ValueError) as err:
-        err_console.print(f"[red]error:[/red] {err}")
-        raise typer.Exit(EXIT_USAGE) from None
+        fail(f"{err}", EXIT_USAGE)
     with progress_bars() as progress:
         try:
             report = restore(
@@ -154,8 +154,7 @@ def restore_command(
                 branches=branches or [],
             )
         except (FileNotFoundError, BranchError, OutputError) as err:
-            err_console.print(f"[red]error:[/red] {err}")
-            raise typer.Exit(EXIT_USAGE) from None
+            fail(f"{err}", EXIT_USAGE)
     print_report(report)
     print_quarantine(out)
     raise typer.Exit(EXIT_QUARANTINED if report.quarantined else EXIT_OK)
@@ -169,11 +168,7 @@ def manifest_show(
     as_json: Annotated[bool, typer.Option("--json", help="Print the manifest as JSON.")] = False,
 ) -> None:
     """Show what a dataset holds: versions, config, counts, shards, and how to read it."""
-    try:
-        manifest = read_manifest(dataset)
-    except FileNotFoundError as err:
-        err_console.print(f"[red]error:[/red] {err}")
-        raise typer.Exit(EXIT_PROBLEMS) from None
+    manifest = read_manifest(dataset)  # not a dataset: one line, exit 2 (console.reported)
     if as_json:
         print(json.dumps(manifest, indent=2, sort_keys=True))
         return
@@ -210,6 +205,7 @@ def split_check(
     ],
 ) -> None:
     """Exit 1 and name the parents that appear in more than one split."""
+    read_manifest(dataset)  # not a dataset: one line, exit 2 (console.reported)
     leaks = find_leaks(dataset)
     if not leaks:
         out_console.print(f"{dataset}: every parent is in exactly one split")
@@ -228,16 +224,11 @@ def verify_command(
 ) -> None:
     """Check every file the manifest lists against its size and sha256. Exit 1 naming each
     file that is missing or differs; exit 2 if DIR has no readable fierce manifest."""
-    try:
-        with progress_bars() as progress:
-            bars = Bars(progress)
-            problems = verify(directory, progress=lambda done, total: bars("verify", done, total))
-    except VerifyError as err:
-        err_console.print(f"[red]error:[/red] {escape(str(err))}")
-        raise typer.Exit(EXIT_USAGE) from None
-    if problems:
-        for problem in problems:
-            err_console.print(f"[red]corrupt:[/red] {escape(str(problem))}", soft_wrap=True)
+    with progress_bars() as progress:
+        bars = Bars(progress)
+        report = verify(directory, progress=lambda done, total: bars("verify", done, total))
+    for problem in report.problems:
+        err_console.print(f"[red]corrupt:[/red] {escape(str(problem))}", soft_wrap=True)
+    if report.problems:
         raise typer.Exit(EXIT_PROBLEMS)
-    listed = len(read_manifest(directory)["files"])
-    out_console.print(f"{directory}: all {listed} files match the manifest")
+    out_console.print(f"{directory}: all {report.files} files match the manifest")

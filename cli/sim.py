@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from .console import EXIT_USAGE, Bars, err_console, out_console, progress_bars
+from .console import EXIT_USAGE, Bars, fail, out_console, progress_bars
 
 sim_app = typer.Typer(help="Simulator corpora (needs the \\[sim] extra).", no_args_is_help=True)
 
@@ -23,19 +23,16 @@ def sim_generate(
     try:
         from fierce_data.sim.peg_insert import CorpusSpec, generate_corpus
     except RuntimeError as err:
-        err_console.print(f"[red]error:[/red] {err}")
-        raise typer.Exit(EXIT_USAGE) from None
+        fail(f"{err}", EXIT_USAGE)
     if out.exists():
-        err_console.print(f"[red]error:[/red] {out} exists; choose a new directory")
-        raise typer.Exit(EXIT_USAGE)
+        fail(f"{out} exists; choose a new directory", EXIT_USAGE)
     with progress_bars() as progress:
         try:
             summary = generate_corpus(
                 out, CorpusSpec(seed=seed, rollouts=rollouts), progress=Bars(progress)
             )
         except RuntimeError as err:
-            err_console.print(f"[red]error:[/red] {err}")
-            raise typer.Exit(EXIT_USAGE) from None
+            fail(f"{err}", EXIT_USAGE)
     out_console.print(
         f"{out}: outcomes {summary['outcomes']}, {summary['branch_sets']} branch "
         f"sets ({summary['branch_rows']} candidate rows)"

@@ -12,7 +12,7 @@ from rich.table import Table
 
 from fierce_train.calibration import DEFAULT_MIN_PER_CLASS, DEFAULT_MIN_SAMPLES
 
-from .console import EXIT_USAGE, Bars, err_console, out_console, parse_pairs, progress_bars
+from .console import EXIT_USAGE, Bars, err_console, fail, out_console, parse_pairs, progress_bars
 
 train_app = typer.Typer(
     help="Train the progress-failure evaluator (needs the \\[train] extra).", no_args_is_help=True
@@ -96,8 +96,7 @@ def train_general_command(
             raise typer.Exit(EXIT_USAGE) from None
         unknown = set(changes) - set(config.weights)
         if unknown:
-            err_console.print(f"[red]error:[/red] --weight: unknown losses {sorted(unknown)}")
-            raise typer.Exit(EXIT_USAGE)
+            fail(f"--weight: unknown losses {sorted(unknown)}", EXIT_USAGE)
         config = type(config)(**{**config.to_dict(), "weights": {**config.weights, **changes}})
     sizes = {"image_size": image_size} if image_size else {}
     model_config = model_config_for(
@@ -188,8 +187,7 @@ def calibrate_command(
             min_per_class=min_per_outcome,
         )
     except ValueError as err:
-        err_console.print(f"[red]error:[/red] {err}")
-        raise typer.Exit(EXIT_USAGE) from None
+        fail(f"{err}", EXIT_USAGE)
     _print_snapshot(result)
 
 

@@ -22,6 +22,8 @@ from pydantic import (
     model_validator,
 )
 
+from .errors import FierceError
+
 CommandSpace = Literal[
     "joint_position",
     "joint_velocity",
@@ -47,7 +49,7 @@ LENGTH_UNITS = {"m": 1.0, "cm": 1e-2, "mm": 1e-3}
 ANGLE_UNITS = {"rad": 1.0, "deg": 0.017453292519943295}
 
 
-class ConfigError(ValueError):
+class ConfigError(FierceError, ValueError):
     """A source config that cannot be used; the message names the file and the key."""
 
 

@@ -21,8 +21,10 @@ import torch
 from torch import nn
 from torch.nn import functional
 
+from fierce_data.errors import FierceError
 
-class BackboneError(ValueError):
+
+class BackboneError(FierceError, ValueError):
     """A backbone spec that cannot be loaded."""
 
 

@@ -88,6 +88,7 @@ from torch.utils.data import IterableDataset, get_worker_info
 
 from fierce_data.dataset.schema import SPLITS
 from fierce_data.dataset.verify import ensure_verified
+from fierce_data.errors import FierceError
 from fierce_data.label.rules import LOSSES
 from fierce_data.label.samples import PREFERENCE_SCHEMA, SAMPLE_KINDS, read_sample_manifest
 
@@ -143,7 +144,7 @@ REQUIRED_BY_MASK = {
 WINDOW_KEYS = frozenset({"frames", "frames_valid", "progress_targets", "progress_known"})
 
 
-class SampleDataError(ValueError):
+class SampleDataError(FierceError, ValueError):
     """A sample shard or preference table that cannot be read as the label stage writes it."""
 
 

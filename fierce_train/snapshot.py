@@ -18,6 +18,7 @@ from pathlib import Path
 import torch
 from safetensors.torch import load_file, save_file
 
+from fierce_data.errors import FierceError
 from fierce_data.hashing import sha256_file
 
 from .calibration import Calibrator
@@ -57,9 +58,13 @@ def save_snapshot(path: Path, model: Evaluator, calibrator: Calibrator, card: di
     return Snapshot(path, model, calibrator, card)
 
 
+class NotASnapshotError(FierceError, FileNotFoundError):
+    """A path that holds no evaluator snapshot."""
+
+
 def load_snapshot(path: Path) -> Snapshot:
     if not (path / CARD).exists() or not (path / WEIGHTS).exists():
-        raise FileNotFoundError(f"{path}: not a snapshot (needs {WEIGHTS} and {CARD})")
+        raise NotASnapshotError(f"{path}: not a snapshot (needs {WEIGHTS} and {CARD})")
     card = json.loads((path / CARD).read_text())
     if (
         sha256_file(path / WEIGHTS) != card["weights_sha256"]

@@ -321,8 +321,22 @@ def test_verify_names_a_shard_whose_bytes_changed(tmp_path, reaching_logs):
     data = bytearray(shard.read_bytes())
     data[len(data) // 2] ^= 0x01  # same size: only the hash can tell
     shard.write_bytes(bytes(data))
-    assert [p.path for p in verify(out)] == [shard]
+    assert [p.path for p in verify(out).problems] == [shard]
     flipped = runner.invoke(app, ["verify", str(out)])
     assert flipped.exit_code == 1
     assert shard.name in flipped.output and "sha256" in flipped.output
     assert runner.invoke(app, ["verify", str(tmp_path)]).exit_code == 2  # no manifest
+
+
+def test_a_rerun_rewrites_a_shard_whose_bytes_changed(tmp_path, reaching_logs):
+    out = tmp_path / "out"
+    restore([reaching_logs], config_with(), out)
+    (shard,) = out.glob("*/steps-*.parquet")
+    clean = shard.read_bytes()
+    data = bytearray(clean)
+    data[len(data) // 2] ^= 0x01  # same size: the old skip check compared sizes only
+    shard.write_bytes(bytes(data))
+    report = restore([reaching_logs], config_with(), out)
+    assert not report.up_to_date
+    assert shard.read_bytes() == clean
+    assert restore([reaching_logs], config_with(), out).up_to_date

@@ -14,12 +14,13 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from ..errors import FierceError
 from ..ingest.ros_streams import log_name
 from .schema import BRANCH_SCHEMA, LINKED_BRANCH_SCHEMA
 from .shards import read_ipc
 
 
-class BranchError(ValueError):
+class BranchError(FierceError, ValueError):
     """A branch file that does not hold a branch table."""
 
 

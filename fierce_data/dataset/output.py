@@ -20,11 +20,13 @@ from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
+from ..errors import FierceError
+
 LOCK = Path(".work") / "lock"
 JOURNAL = Path(".work") / "written.txt"
 
 
-class OutputError(RuntimeError):
+class OutputError(FierceError, RuntimeError):
     """An output directory that cannot be written safely (locked, or leading elsewhere)."""
 
 

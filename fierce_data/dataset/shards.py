@@ -27,6 +27,7 @@ from pathlib import Path
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from ..errors import FierceError
 from ..hashing import sha256_file
 from .schema import image_columns
 
@@ -195,13 +196,29 @@ def table_info(root: Path, path: Path, table: str, split: str, rows: int) -> Sha
     )
 
 
+class NotADatasetError(FierceError, FileNotFoundError):
+    """A directory that holds no finished fierce dataset."""
+
+
 def read_manifest(root: Path) -> dict:
+    """The manifest of the dataset directory ``root``; NotADatasetError if there is none, it
+    is unreadable, or it is another kind of manifest (a sample directory's, say)."""
     path = root / MANIFEST
-    if not path.exists():
-        raise FileNotFoundError(
+    if not path.is_file():
+        raise NotADatasetError(
             f"{root}: no {MANIFEST}; not a fierce dataset, or its restore did not finish"
         )
-    return json.loads(path.read_text())
+    try:
+        manifest = json.loads(path.read_text())
+    except (OSError, ValueError) as err:
+        raise NotADatasetError(f"{path}: unreadable: {err}") from None
+    if not isinstance(manifest, dict) or manifest.get("format") != "fierce-dataset":
+        kind = manifest.get("table") if isinstance(manifest, dict) else None
+        raise NotADatasetError(
+            f"{root}: not a fierce dataset ({MANIFEST} is "
+            f"{'a ' + str(kind) + ' manifest' if kind else 'of another kind'})"
+        )
+    return manifest
 
 
 def episode_steps(dataset: Path, split: str):

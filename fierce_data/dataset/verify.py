@@ -16,13 +16,14 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from ..errors import FierceError
 from ..hashing import sha256_file
 from .shards import MANIFEST, atomic_write_json
 
 VERIFIED = Path(".work") / "verified.json"
 
 
-class VerifyError(ValueError):
+class VerifyError(FierceError, ValueError):
     """A directory whose files do not match its manifest, or that has no usable manifest."""
 
 
@@ -53,9 +54,15 @@ def _listed(root: Path) -> tuple[bytes, list[dict]]:
     return raw, files
 
 
-def verify(root: Path, progress: Callable[[int, int], None] | None = None) -> list[FileProblem]:
+@dataclass(frozen=True)
+class VerifyReport:
+    files: int  # listed in the manifest
+    problems: list[FileProblem]  # empty: every file matches
+
+
+def verify(root: Path, progress: Callable[[int, int], None] | None = None) -> VerifyReport:
     """Every file the manifest of ``root`` lists that is missing, or differs in size or
-    sha256 (an empty list: all match). Raises VerifyError without a usable manifest."""
+    sha256. Raises VerifyError without a usable manifest."""
     raw, files = _listed(root)
     problems = []
     for done, entry in enumerate(files, 1):
@@ -69,9 +76,19 @@ def verify(root: Path, progress: Callable[[int, int], None] | None = None) -> li
         if progress is not None:
             progress(done, len(files))
     if not problems:
-        with contextlib.suppress(OSError):  # read-only: verified again next time
-            atomic_write_json(root / VERIFIED, _stamp(root, raw, files))
-    return problems
+        _record(root, raw, files)
+    return VerifyReport(len(files), problems)
+
+
+def mark_verified(root: Path) -> None:
+    """Record that ``root``'s files are what its manifest lists (for its writer, which has
+    just hashed every file it wrote)."""
+    _record(root, *_listed(root))
+
+
+def _record(root: Path, raw: bytes, files: list[dict]) -> None:
+    with contextlib.suppress(OSError):  # read-only: verified again next time
+        atomic_write_json(root / VERIFIED, _stamp(root, raw, files))
 
 
 def _stamp(root: Path, raw: bytes, files: list[dict]) -> dict:
@@ -92,7 +109,7 @@ def ensure_verified(root: Path) -> None:
             return
     except (OSError, ValueError):
         pass
-    problems = verify(root)
+    problems = verify(root).problems
     if problems:
         raise VerifyError(
             f"{root}: {len(problems)} file(s) do not match the manifest: "

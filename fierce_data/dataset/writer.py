@@ -35,6 +35,7 @@ from .shards import (
     write_table_atomic,
 )
 from .split import SplitSpec
+from .verify import VerifyError, ensure_verified, mark_verified
 
 
 @dataclass
@@ -115,10 +116,10 @@ def _is_current(out: Path, run_key: str) -> dict | None:
     manifest = json.loads(path.read_text())
     if manifest.get("run_key") != run_key:
         return None
-    for shard in manifest["files"]:
-        file = out / shard["path"]
-        if not file.exists() or file.stat().st_size != shard["bytes"]:
-            return None
+    try:
+        ensure_verified(out)  # sizes and mtimes against the last check; hashes if changed
+    except VerifyError:
+        return None
     return manifest
 
 
@@ -300,4 +301,5 @@ def write_dataset(
         },
     )
     files_out.finish()
+    mark_verified(out)
     return report

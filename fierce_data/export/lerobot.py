@@ -29,6 +29,7 @@ Tests load all three with ``LeRobotDataset`` and compare them.
 from __future__ import annotations
 
 import json
+import math
 import os
 import shutil
 from collections.abc import Callable, Iterator
@@ -42,13 +43,15 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from ..dataset.schema import SPLITS
-from ..dataset.shards import episode_steps
+from ..dataset.shards import episode_steps, read_manifest
+from ..errors import FierceError
 from ..label.rules import LOSSES
+from ..label.samples import read_sample_manifest
 
 WRITERS = ("direct", "lerobot", "lerobot-png")
 
 
-class ExportError(ValueError):
+class ExportError(FierceError, ValueError):
     """A dataset that cannot be exported as asked (the message says why)."""
 
 
@@ -113,8 +116,10 @@ def _window_labels(samples: Path) -> dict[str, dict[int, dict]]:
     """parent_id -> anchor step -> the labels of its decision window (first view)."""
     import polars as pl
 
+    manifest = read_sample_manifest(samples)
+    shards = [str(samples / f["path"]) for f in manifest["files"] if f["table"] == "sample"]
     frame = (
-        pl.scan_parquet(samples / "*" / "samples-*.parquet")
+        pl.scan_parquet(shards)
         .filter(pl.col("sample_kind") == "window")
         .select(
             "parent_id",
@@ -529,6 +534,16 @@ def export_lerobot(
         raise ExportError(f"unknown writer {writer!r}; use one of {list(WRITERS)}")
     if split is not None and split not in SPLITS:
         raise ExportError(f"unknown split {split!r}; use one of {list(SPLITS)}")
+    dataset_manifest = read_manifest(dataset)  # NotADatasetError for anything else
+    if labels is not None:
+        cut_from = read_sample_manifest(labels).get("dataset_run_key")
+        if cut_from != dataset_manifest.get("run_key"):
+            raise ExportError(
+                f"{labels}: these labels were cut from another version of a dataset than "
+                f"{dataset}; label it again (fierce label {dataset} --out ...)"
+            )
+    if fps is not None and not (math.isfinite(fps) and fps > 0):
+        raise ExportError(f"--fps must be a positive frame rate, got {fps}")
     if out.exists():
         raise ExportError(f"{out} exists; LeRobot datasets are written to a new directory")
     episodes = _episode_rows(dataset, split)

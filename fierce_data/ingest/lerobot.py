@@ -19,8 +19,10 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
+from ..errors import FierceError
 
-class LeRobotError(ValueError):
+
+class LeRobotError(FierceError, ValueError):
     def __init__(self, path: Path | str, message: str, key: str = ""):
         where = f" key {key}:" if key else ""
         super().__init__(f"{path}:{where} {message}")

@@ -15,10 +15,12 @@ from collections.abc import Callable
 
 import numpy as np
 
+from ..errors import FierceError
+
 _STEP = re.compile(r"([A-Za-z_][A-Za-z0-9_]*)((?:\[\d+\])*)")
 
 
-class FieldError(ValueError):
+class FieldError(FierceError, ValueError):
     """A field path that does not resolve in a message; names the path and the type."""
 
 

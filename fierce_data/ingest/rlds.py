@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..errors import FierceError
 from .tf_example import ExampleError, parse_example
 from .tfrecord import Record, RecordError, read_records
 
@@ -37,7 +38,7 @@ _DTYPES = {
 }
 
 
-class RldsError(ValueError):
+class RldsError(FierceError, ValueError):
     """A dataset, split, record or episode that cannot be read as declared."""
 
     def __init__(self, path: Path | str, message: str, offset: int | None = None, key: str = ""):
@@ -114,14 +115,24 @@ class RldsDataset:
 
     def __init__(self, directory: Path):
         self.directory = directory
+        for name in ("dataset_info.json", "features.json"):
+            try:
+                document = json.loads((directory / name).read_text())
+            except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+                raise RldsError(directory / name, f"not a readable TFDS file: {err}") from None
+            if name == "dataset_info.json":
+                self.info = document
+            else:
+                features = document
         try:
-            self.info = json.loads((directory / "dataset_info.json").read_text())
-            features = json.loads((directory / "features.json").read_text())
-        except (OSError, json.JSONDecodeError) as err:
-            raise RldsError(directory, f"not a TFDS dataset directory: {err}") from None
-        self.name = self.info["name"]
-        self.leaves = _leaves(features, "")
-        self.splits = {s["name"]: self._split(s) for s in self.info.get("splits", [])}
+            self.name = self.info["name"]
+            self.leaves = _leaves(features, "")
+            self.splits = {s["name"]: self._split(s) for s in self.info.get("splits", [])}
+        except (KeyError, TypeError, ValueError, AttributeError, IndexError) as err:
+            raise RldsError(
+                directory,
+                f"dataset_info.json / features.json malformed: {type(err).__name__} {err}",
+            ) from None
 
     def _split(self, info: dict) -> Split:
         lengths = [int(n) for n in info.get("shardLengths", [])]

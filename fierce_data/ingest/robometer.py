@@ -55,6 +55,8 @@ import pyarrow.compute as pc
 import pyarrow.feather as feather
 import pyarrow.parquet as pq
 
+from ..errors import FierceError
+
 QUALITY_LABELS = ("successful", "suboptimal", "failure")
 METADATA_NAMES = ("metadata.parquet", "metadata.arrow", "metadata.feather", "metadata.ipc")
 VIDEO_COLUMNS = ("file_name", "frames", "video", "video_path", "path", "mp4", "video_file")
@@ -95,7 +97,7 @@ _TRUE = {"true", "1", "1.0", "yes", "y", "t"}
 _FALSE = {"false", "0", "0.0", "no", "n", "f"}
 
 
-class RobometerError(ValueError):
+class RobometerError(FierceError, ValueError):
     """A trajectory or corpus that cannot be read; names the file, trajectory and field."""
 
     def __init__(self, path: Path | str, message: str, trajectory: str = "", field: str = ""):

@@ -20,12 +20,13 @@ from rosbags.highlevel import AnyReader, AnyReaderError
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
+from ..errors import FierceError
 from ..hashing import sha256_file
 
 LOG_SUFFIXES = (".bag", ".mcap")
 
 
-class LogError(RuntimeError):
+class LogError(FierceError, RuntimeError):
     """A log that cannot be read; carries the file, topic and field it concerns."""
 
     def __init__(self, path: Path | str, message: str, topic: str = "", field: str = ""):

@@ -15,13 +15,14 @@ from pathlib import Path
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from ..errors import FierceError
 from ..source_config import Termination
 
 INT32_MAX = 2**31 - 1  # the episode table stores rounds and T_max steps as int32
 MAX_SECONDS = 1e9  # T_max in integer nanoseconds must fit int64 (about 292 years)
 
 
-class OutcomeError(ValueError):
+class OutcomeError(FierceError, ValueError):
     """A sidecar or outcome message that cannot be interpreted."""
 
 

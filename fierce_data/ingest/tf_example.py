@@ -18,10 +18,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..errors import FierceError
+
 FeatureValue = list[bytes] | np.ndarray
 
 
-class ExampleError(ValueError):
+class ExampleError(FierceError, ValueError):
     """Bytes that are not a well-formed tf.train.Example."""
 
 

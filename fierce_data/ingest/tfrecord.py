@@ -17,6 +17,8 @@ from pathlib import Path
 
 import crc32c
 
+from ..errors import FierceError
+
 _HEADER = struct.Struct("<QI")
 _FOOTER = struct.Struct("<I")
 _MASK_DELTA = 0xA282EAD8
@@ -27,7 +29,7 @@ def masked_crc(data: bytes | memoryview) -> int:
     return (((crc >> 15) | (crc << 17)) + _MASK_DELTA) & 0xFFFFFFFF
 
 
-class RecordError(ValueError):
+class RecordError(FierceError, ValueError):
     """A record that failed its checks; names the file and the record's byte offset."""
 
     def __init__(self, path: Path, offset: int, index: int, message: str, fatal: bool):

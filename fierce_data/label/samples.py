@@ -53,6 +53,8 @@ from ..dataset.shards import (
     write_table_atomic,
 )
 from ..dataset.split import normalize_task
+from ..dataset.verify import mark_verified
+from ..errors import FierceError
 from ..match.matcher import match_table
 from ..restore.canonical import CommandLayout
 from .ranking import ranking_pairs
@@ -644,6 +646,7 @@ def _write_samples(
         },
     )
     files_out.finish()
+    mark_verified(out)
     return report
 
 
@@ -683,11 +686,19 @@ def reason_counts(samples: Path) -> pl.DataFrame:
     return pl.concat(parts).sort("source", "split", "loss", "reason").collect()
 
 
+class NotASampleDirectoryError(FierceError, FileNotFoundError):
+    """A directory that holds no finished sample directory of the label stage."""
+
+
 def read_sample_manifest(samples: Path) -> dict:
     path = samples / MANIFEST
-    if not path.exists():
-        raise FileNotFoundError(f"{samples}: no {MANIFEST}; not a sample directory")
-    data = json.loads(path.read_text())
-    if data.get("table") != "samples":
-        raise ValueError(f"{samples}: {MANIFEST} is not a sample manifest")
+    if not path.is_file():
+        raise NotASampleDirectoryError(f"{samples}: no {MANIFEST}; not a sample directory")
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError) as err:
+        raise NotASampleDirectoryError(f"{path}: unreadable: {err}") from None
+    if not isinstance(data, dict) or data.get("table") != "samples":
+        what = "a dataset's" if isinstance(data, dict) and data.get("format") else "not a sample"
+        raise NotASampleDirectoryError(f"{samples}: {MANIFEST} is {what} manifest")
     return data

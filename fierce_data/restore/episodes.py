@@ -17,6 +17,7 @@ import numpy as np
 import pyarrow as pa
 
 from ..dataset.schema import StepLayout, camera_column, step_schema
+from ..errors import FierceError
 from ..ingest.ros_log import LogError, open_log
 from ..ingest.ros_streams import Stream, log_name, read_streams
 from ..ingest.sidecars import OutcomeError, Sidecar, SidecarEpisode, read_sidecar
@@ -30,7 +31,7 @@ from .outcomes import decide, parse_reported
 MS = 1_000_000
 
 
-class EpisodeError(ValueError):
+class EpisodeError(FierceError, ValueError):
     """An episode that cannot be built; ``field`` names the config key or stream concerned."""
 
     def __init__(self, message: str, topic: str = "", field_name: str = ""):

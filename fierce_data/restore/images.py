@@ -9,6 +9,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from ..errors import FierceError
 from ..ingest.ros_streams import CompressedFrame, RawImage
 
 # encoding -> (dtype, channels, conversion to OpenCV's BGR order or None)
@@ -26,7 +27,7 @@ _RAW_ENCODINGS = {
 JPEG_QUALITY = 95
 
 
-class ImageError(ValueError):
+class ImageError(FierceError, ValueError):
     """A frame that cannot be stored as asked."""
 
 

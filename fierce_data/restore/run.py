@@ -25,8 +25,9 @@ from ..dataset.shards import atomic_write_json, write_ipc_atomic
 from ..dataset.split import SplitSpec
 from ..dataset.writer import DatasetReport, InputRecord, write_dataset
 from ..engine import Engine, LocalEngine
+from ..errors import FierceError
 from ..ingest.lerobot import LeRobotDatasetDir, LeRobotError, is_lerobot_directory
-from ..ingest.rlds import RldsDataset, is_tfds_directory, missing_shard_error
+from ..ingest.rlds import RldsDataset, RldsError, is_tfds_directory, missing_shard_error
 from ..ingest.ros_log import LogError, discover_logs, hash_log
 from ..ingest.ros_streams import log_name
 from ..source_config import SourceConfig
@@ -123,24 +124,38 @@ def _dataset_roots(inputs: list[Path], is_root) -> list[Path]:
     return roots
 
 
-def discover_inputs(inputs: list[Path], fmt: str) -> list[Path]:
+class NoInputsError(FierceError, FileNotFoundError):
+    """Nothing to restore where the inputs point."""
+
+
+def discover_inputs(inputs: list[Path], fmt: str) -> tuple[list[Path], list[InputRecord]]:
     """The work items of a source format: logs for rosbag sources; every declared shard
     (present or missing) of the TFDS datasets under ``inputs`` for rlds; every data file of
-    the LeRobot datasets under ``inputs`` for lerobot."""
+    the LeRobot datasets under ``inputs`` for lerobot. A dataset root that cannot be opened
+    is no work item but a record of its own, quarantined with the reason, and the others go
+    on."""
+    unreadable: list[InputRecord] = []
     if fmt == "rosbag":
         found = discover_logs(inputs)
         kinds = ".bag, ROS2 bag directories, .mcap"
-    elif fmt == "rlds":
-        roots = _dataset_roots(inputs, is_tfds_directory)
-        found = sorted({s for root in roots for s in RldsDataset(root).shard_paths()})
-        kinds = "TFDS directories with dataset_info.json and features.json"
     else:
-        roots = _dataset_roots(inputs, is_lerobot_directory)
-        found = sorted({f for root in roots for f in LeRobotDatasetDir(root).data_files()})
-        kinds = "LeRobot v3.0 dataset roots with meta/info.json"
-    if not found:
-        raise FileNotFoundError(f"no inputs ({kinds}) found in {[str(p) for p in inputs]}")
-    return found
+        if fmt == "rlds":
+            is_root, items = is_tfds_directory, lambda root: RldsDataset(root).shard_paths()
+            kinds = "TFDS directories with dataset_info.json and features.json"
+        else:
+            is_root, items = is_lerobot_directory, lambda r: LeRobotDatasetDir(r).data_files()
+            kinds = "LeRobot v3.0 dataset roots with meta/info.json"
+        paths: set[Path] = set()
+        for root in _dataset_roots(inputs, is_root):
+            try:
+                paths.update(items(root))
+            except (RldsError, LeRobotError) as err:
+                quarantine = [quarantine_record(root, "*", "ingest", err)]
+                unreadable.append(InputRecord(str(root), "", [], [], quarantine))
+        found = sorted(paths)
+    if not found and not unreadable:
+        raise NoInputsError(f"no inputs ({kinds}) found in {[str(p) for p in inputs]}")
+    return found, unreadable
 
 
 @dataclass
@@ -168,15 +183,14 @@ def restore(
 
 
 def _restore(inputs, config, out, workers, split_spec, engine, progress, branches):
-    logs = discover_inputs(inputs, config.format)
+    logs, records = discover_inputs(inputs, config.format)
     engine = engine or LocalEngine(workers)
     work_root = out / ".work" / config.digest()[:16]
     tasks = [RestoreTask(str(p), config, str(work_root)) for p in logs]
-    records: list[InputRecord] = []
-    for record in engine.map_unordered(restore_input, tasks):
+    for done, record in enumerate(engine.map_unordered(restore_input, tasks), 1):
         records.append(record)
         if progress:
-            progress("restore", len(records), len(tasks))
+            progress("restore", done, len(tasks))
     records.sort(key=lambda r: r.path)
     report = write_dataset(
         out,

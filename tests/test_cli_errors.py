@@ -1,0 +1,177 @@
+"""Every command, given bad arguments or inputs it does not read, fails with one line
+``error: ...`` naming what is wrong, the documented exit code (1: the run failed, e.g. the disk;
+2: bad usage or an input that is not what the command reads), and no traceback. Bad inputs
+*inside* a restore are quarantined instead (exit 3) while the run goes on."""
+
+from __future__ import annotations
+
+import errno
+import json
+import shutil
+
+import pytest
+from typer.testing import CliRunner
+
+from cli.main import app
+from fierce_data.dataset import writer
+from fierce_data.label.samples import label_dataset
+from fierce_data.restore.run import restore
+from fierce_data.sim.reaching import ReachingEpisode, write_reaching_log
+
+from .conftest import BRIDGE, EXAMPLE_CONFIG, ROOT, config_with
+
+BRIDGE_CONFIG = ROOT / "manifests" / "sources" / "oxe" / "bridge.yaml"
+LEROBOT_CONFIG = """
+format: lerobot
+source: pushing
+robot: test arm
+clock: {fps: 10}
+horizon: 1
+cameras: [{name: front, topic: observation.images.front}]
+state: {topic: observation.state, names: [x, y, z]}
+command: {topic: action, names: [dx, dy, dz, grip], space: eef_pose_delta, frame: base,
+          dim_kinds: [position, position, position, gripper],
+          gripper_convention: {open: 0.0, closed: 1.0}}
+task: {topic: task}
+outcome: {sidecar: null}
+"""
+
+
+@pytest.fixture(scope="module")
+def place(tmp_path_factory):
+    """A restored dataset, its samples, and inputs that are not what commands read."""
+    root = tmp_path_factory.mktemp("cli-errors")
+    logs = root / "logs"
+    logs.mkdir()
+    for seed in range(2):
+        write_reaching_log(logs, f"r{seed}", "ros1", ReachingEpisode(seed=seed, duration_s=1.5))
+    restore([logs], config_with(), root / "dataset")
+    label_dataset(root / "dataset", root / "samples")
+    bad_info = root / "bad-info"
+    shutil.copytree(BRIDGE, bad_info)
+    (bad_info / "dataset_info.json").write_text("{not json")
+    bad_features = root / "bad-features"
+    shutil.copytree(BRIDGE, bad_features)
+    (bad_features / "features.json").write_text('{"featuresDict": 3}')
+    old = root / "lerobot-v21" / "meta"
+    old.mkdir(parents=True)
+    (old / "info.json").write_text(json.dumps({"codebase_version": "v2.1", "fps": 10}))
+    (root / "lerobot.yaml").write_text(LEROBOT_CONFIG)
+    (root / "a-file").write_text("not a directory")
+    (root / "empty").mkdir()
+    return root
+
+
+def _cases(p):
+    d, s, empty, config = p / "dataset", p / "samples", p / "empty", str(EXAMPLE_CONFIG)
+    return {  # name: (arguments, exit code, fragment of the message)
+        "restore: unreadable dataset_info.json": (
+            ["restore", p / "bad-info", "-c", BRIDGE_CONFIG, "-o", p / "o1"],
+            3,
+            "not a readable",
+        ),
+        "restore: malformed features.json": (
+            ["restore", p / "bad-features", "-c", BRIDGE_CONFIG, "-o", p / "o2"],
+            3,
+            "malformed",
+        ),
+        "restore: a LeRobot v2.1 dataset": (
+            ["restore", p / "lerobot-v21", "-c", p / "lerobot.yaml", "-o", p / "o3"],
+            3,
+            "v3.0",
+        ),
+        "restore: output under a file": (
+            ["restore", p / "logs", "-c", config, "-o", p / "a-file" / "out"],
+            1,
+            "Not a directory",
+        ),
+        "restore: nothing to restore": (
+            ["restore", empty, "-c", config, "-o", p / "o4"],
+            2,
+            "no inputs",
+        ),
+        "restore: missing config": (
+            ["restore", p / "logs", "-c", p / "nope.yaml", "-o", p / "o5"],
+            2,
+            "nope.yaml",
+        ),
+        "restore: missing --out": (["restore", p / "logs", "-c", config], 2, "--out"),
+        "export: negative fps": (
+            ["export", "lerobot", d, "--out", p / "e1", "--fps", "-3"],
+            2,
+            "positive",
+        ),
+        "export: --labels is a dataset": (
+            ["export", "lerobot", d, "--out", p / "e2", "--labels", d],
+            2,
+            "dataset's manifest",
+        ),
+        "export: a sample directory as the dataset": (
+            ["export", "lerobot", s, "--out", p / "e3"],
+            2,
+            "not a fierce dataset",
+        ),
+        "label: a sample directory": (["label", s, "--out", p / "l1"], 2, "not a fierce dataset"),
+        "label: a malformed cutoff": (
+            ["label", d, "--out", p / "l2", "--success-cutoff", "x"],
+            2,
+            "KEY=VALUE",
+        ),
+        "audit: a sample directory": (["audit", s], 2, "not a fierce dataset"),
+        "masks: a dataset": (["masks", d], 2, "dataset's manifest"),
+        "train: a dataset instead of samples": (
+            ["train", "general", d, "--out", p / "t1"],
+            2,
+            "dataset's manifest",
+        ),
+        "evaluate: a wrong snapshot path": (
+            ["evaluate", s, "--snapshot", f"x={p / 'nope'}", "--out", p / "v1"],
+            2,
+            "not a snapshot",
+        ),
+        "calibrate: a wrong snapshot path": (
+            ["calibrate", p / "nope", s, "--out", p / "c1"],
+            2,
+            "does not exist",
+        ),
+        "verify: a file": (["verify", p / "a-file"], 2, "is a file"),
+        "verify: an empty directory": (["verify", empty], 2, "no manifest.json"),
+        "split check: an empty directory": (["split", "check", empty], 2, "not a fierce dataset"),
+        "manifest show: an empty directory": (
+            ["manifest", "show", empty],
+            2,
+            "not a fierce dataset",
+        ),
+        "an unknown command": (["restor"], 2, "No such command"),
+    }
+
+
+CASE_NAMES = list(_cases(ROOT))
+
+
+@pytest.mark.parametrize("case", CASE_NAMES)
+def test_bad_arguments_and_inputs_give_one_line_and_the_exit_code(place, case):
+    arguments, code, fragment = _cases(place)[case]
+    result = CliRunner().invoke(app, [str(a) for a in arguments])
+    assert result.exception is None or isinstance(result.exception, SystemExit), result.output
+    assert "Traceback" not in result.output
+    assert result.exit_code == code, result.output
+    errors = [line for line in result.output.splitlines() if line.startswith("error:")]
+    if code == 3:  # quarantined: the run finished and lists what it could not restore
+        assert errors == [] and fragment in result.output
+    else:
+        assert len(errors) == 1 and fragment in errors[0], result.output
+
+
+def test_a_full_disk_is_one_line_naming_the_file(place, monkeypatch):
+    def full(path, table):
+        raise OSError(errno.ENOSPC, "No space left on device", str(path))
+
+    monkeypatch.setattr(writer, "write_table_atomic", full)
+    out = place / "full"
+    result = CliRunner().invoke(
+        app, ["restore", str(place / "logs"), "-c", str(EXAMPLE_CONFIG), "-o", str(out)]
+    )
+    assert result.exit_code == 1 and "Traceback" not in result.output
+    (line,) = [line for line in result.output.splitlines() if line.startswith("error:")]
+    assert "No space left on device" in line and str(out) in line
