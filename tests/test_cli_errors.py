@@ -19,22 +19,9 @@ from fierce_data.restore.run import restore
 from fierce_data.sim.reaching import ReachingEpisode, write_reaching_log
 
 from .conftest import BRIDGE, EXAMPLE_CONFIG, ROOT, config_with
+from .lerobot_dataset import LEROBOT_CONFIG
 
 BRIDGE_CONFIG = ROOT / "manifests" / "sources" / "oxe" / "bridge.yaml"
-LEROBOT_CONFIG = """
-format: lerobot
-source: pushing
-robot: test arm
-clock: {fps: 10}
-horizon: 1
-cameras: [{name: front, topic: observation.images.front}]
-state: {topic: observation.state, names: [x, y, z]}
-command: {topic: action, names: [dx, dy, dz, grip], space: eef_pose_delta, frame: base,
-          dim_kinds: [position, position, position, gripper],
-          gripper_convention: {open: 0.0, closed: 1.0}}
-task: {topic: task}
-outcome: {sidecar: null}
-"""
 
 
 @pytest.fixture(scope="module")

@@ -340,3 +340,18 @@ def test_a_rerun_rewrites_a_shard_whose_bytes_changed(tmp_path, reaching_logs):
     assert not report.up_to_date
     assert shard.read_bytes() == clean
     assert restore([reaching_logs], config_with(), out).up_to_date
+
+
+def test_an_rlds_shard_short_of_its_declared_episodes_says_so(tmp_path):
+    """Cut at a record boundary, the framing and every CRC are intact: only the count in
+    dataset_info.json shows that five episodes are gone."""
+    dataset = tmp_path / "bridge"
+    shutil.copytree(BRIDGE, dataset)
+    (shard,) = dataset.glob("*.tfrecord-*")
+    records = [r for r in read_records(shard) if isinstance(r, Record)]
+    shard.write_bytes(b"".join(_frame(bytes(r.data)) for r in records[:20]))
+    config = load_config(ROOT / "manifests" / "sources" / "oxe" / "bridge.yaml")
+    report = restore([dataset], config, tmp_path / "out")
+    assert report.episodes == 20
+    reasons = quarantine_of(tmp_path / "out")["reason"].to_list()
+    assert any("declares 25 episodes, 20 records read" in r for r in reasons), reasons

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import os
-
 import cv2
 import numpy as np
 import polars as pl
@@ -14,82 +12,21 @@ from fierce_data.restore.run import restore
 from fierce_data.source_config import parse_config
 
 from .conftest import episodes_of, quarantine_of, steps_of
-
-FPS = 10
-LENGTHS = (12, 20, 16)
-TASKS = ("push the block left", "push the block right", "push the block left")
-
-
-def _image(episode: int, frame: int) -> np.ndarray:
-    """A smooth moving gradient (video codecs keep these close to the source)."""
-    y, x = np.mgrid[0:48, 0:64]
-    phase = frame / 5 + episode
-    red = 127 + 100 * np.sin(x / 9 + phase)
-    green = 127 + 100 * np.cos(y / 7 - phase)
-    blue = np.full_like(red, 60 + 40 * episode)
-    return np.stack([red, green, blue], axis=2).astype(np.uint8)
-
-
-def _state(episode: int, frame: int) -> np.ndarray:
-    return np.array([episode, frame / 10, -frame / 20], np.float32)
-
-
-def _action(episode: int, frame: int) -> np.ndarray:
-    return np.array([0.01 * frame, -0.02, 0.005 * episode, frame % 2], np.float32)
+from .lerobot_dataset import (
+    CONFIG,
+    FPS,
+    LENGTHS,
+    TASKS,
+    frame_action,
+    frame_image,
+    frame_state,
+    write_lerobot_dataset,
+)
 
 
 @pytest.fixture(scope="module")
 def written(tmp_path_factory):
-    os.environ.setdefault("HF_HUB_OFFLINE", "1")
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
-
-    root = tmp_path_factory.mktemp("lerobot") / "pushing"
-    features = {
-        "observation.images.front": {
-            "dtype": "video",
-            "shape": (48, 64, 3),
-            "names": ["height", "width", "channels"],
-        },
-        "observation.state": {"dtype": "float32", "shape": (3,), "names": ["x", "y", "z"]},
-        "action": {"dtype": "float32", "shape": (4,), "names": ["dx", "dy", "dz", "grip"]},
-    }
-    dataset = LeRobotDataset.create(
-        "local/pushing", fps=FPS, features=features, root=root, use_videos=True
-    )
-    for episode, (length, task) in enumerate(zip(LENGTHS, TASKS, strict=True)):
-        for frame in range(length):
-            dataset.add_frame(
-                {
-                    "observation.images.front": _image(episode, frame),
-                    "observation.state": _state(episode, frame),
-                    "action": _action(episode, frame),
-                    "task": task,
-                }
-            )
-        dataset.save_episode()
-    dataset.finalize()
-    return root
-
-
-CONFIG = {
-    "format": "lerobot",
-    "source": "pushing",
-    "robot": "test arm",
-    "clock": {"fps": FPS},
-    "horizon": 1,
-    "cameras": [{"name": "front", "topic": "observation.images.front"}],
-    "state": {"topic": "observation.state", "names": ["x", "y", "z"]},
-    "command": {
-        "topic": "action",
-        "names": ["dx", "dy", "dz", "grip"],
-        "space": "eef_pose_delta",
-        "frame": "base",
-        "dim_kinds": ["position", "position", "position", "gripper"],
-        "gripper_convention": {"open": 0.0, "closed": 1.0},
-    },
-    "task": {"topic": "task"},
-    "outcome": {"sidecar": None},
-}
+    return write_lerobot_dataset(tmp_path_factory.mktemp("lerobot") / "pushing")
 
 
 def test_reader_gives_every_episode_row_and_frame(written):
@@ -105,11 +42,11 @@ def test_reader_gives_every_episode_row_and_frame(written):
         frames = episode.frames["observation.images.front"]
         assert len(frames) == episode.num_steps
         for i, frame in enumerate(frames):
-            error = np.abs(frame.astype(int) - _image(episode.index, i).astype(int)).mean()
+            error = np.abs(frame.astype(int) - frame_image(episode.index, i).astype(int)).mean()
             assert error < 8, (episode.index, i, error)  # AV1 at lerobot's CRF 30
         assert np.array_equal(
             episode.columns["action"],
-            np.stack([_action(episode.index, i) for i in range(len(frames))]),
+            np.stack([frame_action(episode.index, i) for i in range(len(frames))]),
         )
 
 
@@ -124,12 +61,12 @@ def test_lerobot_restores_through_the_common_pipeline(written, tmp_path):
         assert row["task"] == TASKS[index]
         assert np.allclose(
             np.stack(mine["state"].to_numpy()),
-            np.stack([_state(index, i) for i in range(len(mine))]),
+            np.stack([frame_state(index, i) for i in range(len(mine))]),
         )
         assert (mine["timestamp_ns"] == pl.Series(np.arange(len(mine)) * 100_000_000)).all()
         decoded = cv2.imdecode(np.frombuffer(mine["camera_front"][3], np.uint8), cv2.IMREAD_COLOR)
         error = np.abs(
-            cv2.cvtColor(decoded, cv2.COLOR_BGR2RGB).astype(int) - _image(index, 3).astype(int)
+            cv2.cvtColor(decoded, cv2.COLOR_BGR2RGB).astype(int) - frame_image(index, 3).astype(int)
         ).mean()
         assert error < 8
 

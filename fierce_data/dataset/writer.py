@@ -113,8 +113,11 @@ def _is_current(out: Path, run_key: str) -> dict | None:
     path = out / MANIFEST
     if not path.exists():
         return None
-    manifest = json.loads(path.read_text())
-    if manifest.get("run_key") != run_key:
+    try:
+        manifest = json.loads(path.read_text())
+    except (OSError, ValueError):  # a damaged manifest: the dataset is written again
+        return None
+    if not isinstance(manifest, dict) or manifest.get("run_key") != run_key:
         return None
     try:
         ensure_verified(out)  # sizes and mtimes against the last check; hashes if changed

@@ -54,25 +54,40 @@ class LeRobotDatasetDir:
         self.root = root
         try:
             self.info = json.loads((root / "meta" / "info.json").read_text())
-        except (OSError, json.JSONDecodeError) as err:
+        except (OSError, ValueError) as err:  # unreadable, not UTF-8, not JSON
             raise LeRobotError(root, f"not a LeRobot dataset: {err}") from None
+        if not isinstance(self.info, dict):
+            raise LeRobotError(root / "meta" / "info.json", "not a JSON object")
         version = self.info.get("codebase_version")
         if version != "v3.0":
             raise LeRobotError(
                 root / "meta" / "info.json", f"codebase_version {version!r}: only v3.0 is read"
             )
-        self.fps = float(self.info["fps"])
-        self.features = self.info["features"]
-        self.video_keys = [k for k, v in self.features.items() if v["dtype"] == "video"]
+        try:
+            self.fps = float(self.info["fps"])
+            self.features = self.info["features"]
+            self.video_keys = [k for k, v in self.features.items() if v["dtype"] == "video"]
+        except (KeyError, TypeError, ValueError, AttributeError) as err:
+            raise LeRobotError(
+                root / "meta" / "info.json", f"malformed: {type(err).__name__} {err}"
+            ) from None
         files = sorted((root / "meta" / "episodes").glob("chunk-*/file-*.parquet"))
         if not files:
             raise LeRobotError(root / "meta" / "episodes", "no episode metadata files")
-        keep = [c for c in pq.read_schema(files[0]).names if not c.startswith("stats/")]
-        table = pa.concat_tables([pq.read_table(f, columns=keep) for f in files])
-        self.episodes = sorted(table.to_pylist(), key=lambda r: r["episode_index"])
+        try:
+            keep = [c for c in pq.read_schema(files[0]).names if not c.startswith("stats/")]
+            table = pa.concat_tables([pq.read_table(f, columns=keep) for f in files])
+        except (OSError, pa.ArrowException) as err:
+            raise LeRobotError(root / "meta" / "episodes", f"unreadable metadata: {err}") from None
+        self.episodes = sorted(table.to_pylist(), key=lambda r: r.get("episode_index", -1))
         self._by_file: dict[Path, list[dict]] = {}
         for row in self.episodes:
-            path = self.data_path(row["data/chunk_index"], row["data/file_index"])
+            try:
+                path = self.data_path(row["data/chunk_index"], row["data/file_index"])
+            except (KeyError, TypeError, ValueError) as err:
+                raise LeRobotError(
+                    root / "meta" / "episodes", f"episode {row.get('episode_index')}: {err}"
+                ) from None
             self._by_file.setdefault(path, []).append(row)
 
     def data_path(self, chunk: int, file: int) -> Path:

@@ -94,6 +94,7 @@ class Split:
     shards: tuple[Path, ...]  # present shard files, in order
     missing: tuple[Path, ...]  # declared but absent
     declared_episodes: int
+    lengths: dict[Path, int] = field(default_factory=dict)  # episodes each shard declares
 
 
 @dataclass
@@ -136,6 +137,11 @@ class RldsDataset:
 
     def _split(self, info: dict) -> Split:
         lengths = [int(n) for n in info.get("shardLengths", [])]
+        if not lengths:
+            raise RldsError(
+                self.directory / "dataset_info.json",
+                f"split {info['name']!r} declares no shards (shardLengths)",
+            )
         template = info.get("filepathTemplate", "{DATASET}-{SPLIT}.{FILEFORMAT}-{SHARD_X_OF_Y}")
         paths = [
             self.directory
@@ -154,6 +160,7 @@ class RldsDataset:
             tuple(p for p in paths if p.exists()),
             tuple(p for p in paths if not p.exists()),
             sum(lengths),
+            dict(zip(paths, lengths, strict=True)),
         )
 
     def episodes(self, split: str) -> Iterator[RldsEpisode | RldsError]:
@@ -181,9 +188,13 @@ class RldsDataset:
         return {leaf.key: leaf.encoding for leaf in self.leaves if leaf.kind == "image"}
 
     def shard_episodes(self, split: str, shard: Path) -> Iterator[RldsEpisode | RldsError]:
-        """The episodes of one shard file (an engine's unit of work)."""
+        """The episodes of one shard file (an engine's unit of work); a shard that holds
+        fewer or more records than ``dataset_info.json`` declares gives an error too."""
+        records, ended = 0, False
         for record in read_records(shard):
+            records += 1
             if isinstance(record, RecordError):
+                ended = record.fatal  # the shard's end is reported with its reason
                 yield RldsError(shard, record.detail, offset=record.offset)
                 continue
             try:
@@ -195,6 +206,11 @@ class RldsDataset:
                 yield RldsError(shard, f"{type(err).__name__}: {err}", offset=record.offset)
             else:
                 yield episode
+        declared = self.splits[split].lengths.get(shard) if split in self.splits else None
+        if declared is not None and records != declared and not ended:
+            yield RldsError(
+                shard, f"dataset_info.json declares {declared} episodes, {records} records read"
+            )
 
     def _episode(self, split: str, shard: Path, record: Record) -> RldsEpisode:
         raw = parse_example(record.data)

@@ -71,7 +71,10 @@ def restore_input(task: RestoreTask) -> InputRecord:
     work = Path(task.work_root) / f"{log_name(path)}-{_work_key(path, sha256, sidecars)[:16]}"
     record_path = work / "record.json"
     if record_path.exists():
-        return InputRecord.from_json(json.loads(record_path.read_text()), skipped=True)
+        try:
+            return InputRecord.from_json(json.loads(record_path.read_text()), skipped=True)
+        except (OSError, ValueError, KeyError, TypeError):
+            pass  # a damaged work record: restore the input again
     try:
         result = restore_log(path, task.config, sha256)
     except Exception as err:  # noqa: BLE001 - one bad log must not end a run over millions

@@ -35,7 +35,9 @@ def restore_rlds_shard(path: Path, config: SourceConfig, sha256: str) -> LogRest
     for item in dataset.shard_episodes(split, path):
         if isinstance(item, RldsError):
             result.quarantine.append(
-                quarantine_record(path, f"record@{item.offset}", "ingest", item)
+                quarantine_record(
+                    path, "*" if item.offset is None else f"record@{item.offset}", "ingest", item
+                )
             )
             continue
 
