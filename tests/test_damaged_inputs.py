@@ -153,7 +153,10 @@ def test_the_files_of_a_killed_run_are_removed_by_the_next(tmp_path, reaching_lo
         restore([reaching_logs], config_with(), out, split_spec=ALL_TRAIN)
     assert (out / "train" / "episodes.parquet").exists() and not (out / "manifest.json").exists()
     monkeypatch.setattr(writer, "write_table_atomic", real)
+    work = next((out / ".work").rglob("record.json")).parent
+    (work / ".episode-0.arrow.4242.tmp").write_bytes(b"half a work file")
     restore([reaching_logs], config_with(), out, split_spec=ALL_VAL)
+    assert not list((out / ".work").rglob("*.tmp"))
     assert not (out / "train" / "episodes.parquet").exists()
     assert not list(out.glob("train/steps-*.parquet")) and not list(out.glob(".*.tmp"))
     listed = {f["path"] for f in read_manifest(out)["files"]}

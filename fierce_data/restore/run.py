@@ -186,6 +186,8 @@ def restore(
 
 
 def _restore(inputs, config, out, workers, split_spec, engine, progress, branches):
+    for partial in (out / ".work").rglob(".*.tmp"):  # the lock is ours: a killed run's
+        partial.unlink()
     logs, records = discover_inputs(inputs, config.format)
     engine = engine or LocalEngine(workers)
     work_root = out / ".work" / config.digest()[:16]
