@@ -9,9 +9,10 @@ import pytest
 
 from fierce_data.restore.run import restore
 from fierce_data.sim.log_writer import LogWriter
+from fierce_data.sim.reaching import ReachingEpisode, write_reaching_log
 from fierce_data.source_config import parse_config
 
-from .conftest import quarantine_of, steps_of
+from .conftest import config_with, quarantine_of, steps_of
 
 MS = 1_000_000
 T0 = 1_000_000_000_000
@@ -339,3 +340,23 @@ def test_an_optional_camera_absent_from_the_log_gives_null_frames(tmp_path):
     assert (report.episodes, report.quarantined) == (1, 0)
     steps = steps_of(tmp_path / "out")
     assert steps["camera_cam"].is_null().all() and steps["valid"].all()
+
+
+def test_a_trajectory_point_is_in_force_until_the_next_one(tmp_path):
+    """Points 250 ms apart (max_age 100 ms): inside a plan the command at t is its active
+    point, never stale; after a plan's last point it goes stale like any command."""
+    episode = ReachingEpisode(seed=2, duration_s=4.0, replan_hz=0.5, point_period_s=0.25)
+    log = write_reaching_log(tmp_path, "sparse", "ros1", episode)
+    restore([log], config_with(), tmp_path / "out")
+    steps = steps_of(tmp_path / "out")
+    plans = steps.filter(pl.col("decision"))["chunk_stamp_ns"].to_numpy()
+    times = steps["timestamp_ns"].to_numpy()
+    since_plan = times - plans[np.searchsorted(plans, times, side="right") - 1]
+    commanded = steps.filter(pl.col("command_stamp_ns").is_not_null())
+    last_point = commanded["command_stamp_ns"].max()  # the episode ends inside the 2nd plan
+    inside = (since_plan <= 7 * 250_000_000 + 100_000_000) & (times <= last_point + 100_000_000)
+    stale = np.array(["command" in r for r in steps["invalid_reason"].fill_null("")])
+    assert stale.any() and not (stale & inside).any()
+    ages = (commanded["timestamp_ns"] - commanded["command_stamp_ns"]).to_numpy()
+    assert np.all(ages >= 0) and np.all(ages < 250_000_000)  # the active point, never a later one
+    assert np.count_nonzero(ages > 100_000_000) >= 10  # max_age alone made these stale

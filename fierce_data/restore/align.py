@@ -3,10 +3,14 @@
 * **As-of**: a stream's value at step time t is its latest message stamped at or before t, if
   that message is at most ``max_age`` old. Later messages are never used (not even 1 ns later),
   missing or stale values are reported, never filled.
-* **Chunks** (docs/design.md): A_t is what was selected at or before t for the next replan interval.
-  A trajectory message is one chunk planned at its stamp. Separate single commands form a chunk
-  only when the source declares its controller open-loop over blocks of H commands; otherwise
-  the chunk known at t is the latest single command alone.
+* **Chunks** (docs/design.md): A_t is what was selected at or before t for the next replan
+  interval. A trajectory message is one chunk planned at its stamp. Separate single commands
+  form a chunk only when the source declares its controller open-loop over blocks of H
+  commands; otherwise the chunk known at t is the latest single command alone.
+* **The command in force** at t is the latest realized row scheduled at or before t. A single
+  command is in force for ``max_age`` after it; a trajectory's point until its next point (it
+  is the active point of a motion the controller is executing), its last point for
+  ``max_age`` more, however far apart the points are.
 """
 
 from __future__ import annotations
@@ -30,14 +34,21 @@ class AsOf:
         return self.index >= 0
 
 
-def as_of(stamps: np.ndarray, times: np.ndarray, max_age_ns: int) -> AsOf:
+def as_of(
+    stamps: np.ndarray, times: np.ndarray, max_age_ns: int, until: np.ndarray | None = None
+) -> AsOf:
+    """The latest message at or before each time; stale when older than ``max_age_ns``, or,
+    given ``until`` (per message, the last time it is in force), when past that."""
     if not len(stamps):  # a stream with no message in this episode
         none = np.full(len(times), -1, dtype=np.int64)
         return AsOf(none, none, np.ones(len(times), bool), np.zeros(len(times), bool))
     latest = np.searchsorted(stamps, times, side="right") - 1
     missing = latest < 0
     age = np.where(missing, -1, times - stamps[np.maximum(latest, 0)])
-    stale = ~missing & (age > max_age_ns)
+    if until is None:
+        stale = ~missing & (age > max_age_ns)
+    else:
+        stale = ~missing & (times > until[np.maximum(latest, 0)])
     return AsOf(np.where(missing | stale, -1, latest), age, missing, stale)
 
 
@@ -58,15 +69,24 @@ class Chunks:
     rows: list[np.ndarray]  # K arrays (points, D)
     schedules: list[np.ndarray]  # K int64 arrays (points,)
     realized: np.ndarray  # int64 (K,)
+    holds: bool = False  # a row stays in force until the next row of its chunk (trajectories)
 
-    def executed(self) -> tuple[np.ndarray, np.ndarray]:
-        """The realized commands as one stream: (scheduled stamps, rows)."""
+    def executed(self, max_age_ns: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The realized commands as one stream: (scheduled stamps, rows, the last time each
+        is in force). A row is in force for ``max_age_ns``; with ``holds``, until the next
+        realized row of its chunk, the chunk's last one for ``max_age_ns`` more."""
         if not self.rows:
-            return np.zeros(0, dtype=np.int64), np.zeros((0, 0))
+            empty = np.zeros(0, dtype=np.int64)
+            return empty, np.zeros((0, 0)), empty
         n = self.realized
-        stamps = np.concatenate([s[:k] for s, k in zip(self.schedules, n, strict=True)])
+        parts = [s[:k] for s, k in zip(self.schedules, n, strict=True)]
+        stamps = np.concatenate(parts)
         rows = np.concatenate([r[:k] for r, k in zip(self.rows, n, strict=True)])
-        return stamps, rows
+        until = stamps + max_age_ns
+        if self.holds:
+            held = [np.append(s[1:] - 1, s[-1] + max_age_ns) if len(s) else s for s in parts]
+            until = np.maximum(until, np.concatenate(held))
+        return stamps, rows, until
 
 
 def trajectory_chunks(
@@ -92,7 +112,7 @@ def trajectory_chunks(
         until = min(stamps[k + 1], end_ns) if k + 1 < len(stamps) else end_ns
         realized[k] = int(np.count_nonzero(schedule < until))
         schedules.append(schedule)
-    return Chunks(stamps, rows, schedules, realized)
+    return Chunks(stamps, rows, schedules, realized, holds=True)
 
 
 def open_loop_chunks(

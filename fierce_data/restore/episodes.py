@@ -255,9 +255,9 @@ def build_episode(
         raise EpisodeError(str(err), config.command.topic, "command.dim_kinds") from None
     chunks = _chunks(config, command, layout, int(times[-1]))
     norms = layout.rotation_norms(np.concatenate([np.atleast_2d(v) for v in command.values]))
-    executed_stamps, executed_rows = chunks.executed()
     cmd_age = int(config.command.max_age_ms * MS)
-    cmd_asof = align.as_of(executed_stamps, times, cmd_age)
+    executed_stamps, executed_rows, in_force_until = chunks.executed(cmd_age)
+    cmd_asof = align.as_of(executed_stamps, times, cmd_age, until=in_force_until)
     if config.command.required:
         reasons.append(_reasons("command", cmd_asof, cmd_age))
     dim = executed_rows.shape[1]
