@@ -9,6 +9,8 @@ from pathlib import Path
 import polars as pl
 import pytest
 import yaml
+from mcap.reader import make_reader
+from mcap.writer import CompressionType, Writer
 
 from fierce_data.hashing import sha256_file
 from fierce_data.source_config import SourceConfig, parse_config
@@ -52,6 +54,30 @@ def restamp(directory: Path) -> Path:
         entry["bytes"], entry["sha256"] = path.stat().st_size, sha256_file(path)
     manifest_path.write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
     return directory
+
+
+def rewrite_with_mcap_writer(source, target) -> None:
+    """The same messages written by the mcap package's own writer, which stores chunk CRCs
+    (rosbags' writer leaves them 0, which means "not computed"); chunks uncompressed so that
+    a message's bytes can be found in the file."""
+    with source.open("rb") as inp, target.open("wb") as out:
+        reader = make_reader(inp)
+        summary = reader.get_summary()
+        writer = Writer(out, compression=CompressionType.NONE)
+        writer.start(profile="ros2", library="test")
+        schema_ids = {
+            s.id: writer.register_schema(s.name, s.encoding, s.data)
+            for s in summary.schemas.values()
+        }
+        channel_ids = {
+            c.id: writer.register_channel(c.topic, c.message_encoding, schema_ids[c.schema_id])
+            for c in summary.channels.values()
+        }
+        for _schema, channel, message in reader.iter_messages():
+            writer.add_message(
+                channel_ids[channel.id], message.log_time, message.data, message.publish_time
+            )
+        writer.finish()
 
 
 def steps_of(dataset: Path) -> pl.DataFrame:

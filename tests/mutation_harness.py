@@ -1,5 +1,5 @@
-"""A mutation harness: damaged copies of real inputs through ``restore``, each in its own
-process with a time limit, classified against the clean run.
+"""A mutation harness: damaged copies of real inputs through ``restore`` in worker processes,
+each with a time limit, classified against the clean run.
 
 Inputs (all written by the real writers, or recorded elsewhere): a ROS1 bag, ROS2 sqlite3 and
 MCAP bags, a bare MCAP written by the ``mcap`` package (chunk CRCs), the Bridge RLDS shard
@@ -70,7 +70,7 @@ class Base:
 def build_bases(root: Path, lerobot: bool = False) -> list[Base]:
     from fierce_data.sim.reaching import ReachingEpisode, write_reaching_log
 
-    from .test_damaged_inputs import _rewrite_with_mcap_writer
+    from .conftest import rewrite_with_mcap_writer
 
     reaching = ROOT / "manifests" / "sources" / "example_reaching.yaml"
     bases = []
@@ -83,7 +83,7 @@ def build_bases(root: Path, lerobot: bool = False) -> list[Base]:
     directory = root / "mcap_crc"
     directory.mkdir()
     bare = directory / "log.mcap"
-    _rewrite_with_mcap_writer(next(bases[2].path.glob("*.mcap")), bare)
+    rewrite_with_mcap_writer(next(bases[2].path.glob("*.mcap")), bare)
     shutil.copy(bases[2].path.parent / "log.outcome.yaml", directory / "log.outcome.yaml")
     bases.append(Base("mcap_crc", bare, reaching, (bare,), True, True))
     sidecar = bases[0].path.parent / "log.outcome.yaml"
@@ -122,13 +122,10 @@ def mutate(data: bytes, rng: random.Random) -> tuple[bytes, str]:
     if kind == "truncate":
         return data[:at], f"truncated to {at} bytes"
     size = rng.choice((1, 16, 64, 300, 4096))
+    end = min(at + size, len(data))
     if kind == "zero":
-        return data[:at] + bytes(min(size, len(data) - at)) + data[
-            at + size :
-        ], f"zeroed {size} at {at}"
-    return data[: at + size] + data[at : at + size] + data[
-        at + size :
-    ], f"duplicated {size} at {at}"
+        return data[:at] + bytes(end - at) + data[end:], f"zeroed {size} at {at}"
+    return data[:end] + data[at:end] + data[end:], f"duplicated {size} at {at}"
 
 
 def content_digest(dataset: Path) -> str:

@@ -14,7 +14,6 @@ import polars as pl
 import pytest
 import yaml
 from mcap.reader import make_reader
-from mcap.writer import CompressionType, Writer
 from typer.testing import CliRunner
 
 from cli.main import app
@@ -29,7 +28,14 @@ from fierce_data.restore.run import restore
 from fierce_data.sim.reaching import ReachingEpisode, write_reaching_log
 from fierce_data.source_config import ConfigError, load_config
 
-from .conftest import BRIDGE, ROOT, config_with, episodes_of, quarantine_of
+from .conftest import (
+    BRIDGE,
+    ROOT,
+    config_with,
+    episodes_of,
+    quarantine_of,
+    rewrite_with_mcap_writer,
+)
 
 
 @pytest.fixture(scope="module")
@@ -67,33 +73,9 @@ def test_a_log_that_ends_short_of_its_declared_counts_is_quarantined(tmp_path, r
     assert "declares" in row["reason"] and "could be read" in row["reason"]
 
 
-def _rewrite_with_mcap_writer(source, target) -> None:
-    """The same messages written by the mcap package's own writer, which stores chunk CRCs
-    (rosbags' writer leaves them 0, which means "not computed"); chunks uncompressed so that
-    a message's bytes can be found in the file."""
-    with source.open("rb") as inp, target.open("wb") as out:
-        reader = make_reader(inp)
-        summary = reader.get_summary()
-        writer = Writer(out, compression=CompressionType.NONE)
-        writer.start(profile="ros2", library="test")
-        schema_ids = {
-            s.id: writer.register_schema(s.name, s.encoding, s.data)
-            for s in summary.schemas.values()
-        }
-        channel_ids = {
-            c.id: writer.register_channel(c.topic, c.message_encoding, schema_ids[c.schema_id])
-            for c in summary.channels.values()
-        }
-        for _schema, channel, message in reader.iter_messages():
-            writer.add_message(
-                channel_ids[channel.id], message.log_time, message.data, message.publish_time
-            )
-        writer.finish()
-
-
 def test_a_flipped_bit_in_a_bare_mcap_fails_its_chunk_crc(tmp_path, reaching_bag):
     clean = tmp_path / "clean.mcap"
-    _rewrite_with_mcap_writer(next(reaching_bag.glob("*.mcap")), clean)
+    rewrite_with_mcap_writer(next(reaching_bag.glob("*.mcap")), clean)
     assert restore([clean], config_with(), tmp_path / "clean-out").episodes == 1
     with clean.open("rb") as handle:
         pose = next(
