@@ -80,6 +80,12 @@ def rewrite_with_mcap_writer(source, target) -> None:
         writer.finish()
 
 
+def has_reason(reasons: pl.Series, code: str) -> pl.Series:
+    """Per sample: whether ``code`` is among the reasons of a ``reason_<loss>`` column (which
+    holds every reason that masked the loss, ``code;code``)."""
+    return reasons.str.split(";").list.contains(code).fill_null(False)
+
+
 def steps_of(dataset: Path) -> pl.DataFrame:
     return pl.read_parquet(dataset / "*" / "steps-*.parquet").sort("parent_id", "step")
 

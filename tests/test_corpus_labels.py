@@ -155,7 +155,8 @@ def test_matched_windows_carry_the_parents_chunk_and_their_own_future_frame(labe
                 assert row["chunk"] == chunks[(parent_id, row["anchor_step"])]
                 checked += 1
             for loss in ("failure", "ranking"):
-                assert (row[f"mask_{loss}"], row[f"reason_{loss}"]) == (0, "counted_on_parent")
+                assert row[f"mask_{loss}"] == 0
+                assert "counted_on_parent" in row[f"reason_{loss}"].split(";")
             if row["mask_dynamics"]:
                 # the future frame is the corpus frame that shows step t+H, not a parent view
                 frame = np.flatnonzero(shown == row["future_step"])[0]

@@ -17,7 +17,7 @@ from fierce_data.audit.checks import FINDING_SCHEMA
 from fierce_data.label.rules import LOSSES, REASONS, LabelConfig, progress_targets
 from fierce_data.label.samples import label_dataset
 
-from .conftest import steps_of
+from .conftest import has_reason, steps_of
 
 SOURCE = "metaworld_peg_insert_side"
 
@@ -68,7 +68,8 @@ def test_every_mask_has_a_reason_and_every_reason_is_documented(labelled):
     for loss in LOSSES:
         mask, reason = samples[f"mask_{loss}"], samples[f"reason_{loss}"]
         assert ((mask == 0) == reason.is_not_null()).all(), loss
-        assert set(reason.drop_nulls()) <= set(REASONS), loss
+        codes = reason.drop_nulls().str.split(";").explode()
+        assert set(codes) <= set(REASONS), loss
     assert set(samples["sample_kind"]) == {"window", "trajectory", "rewound", "reversed"}
 
 
@@ -318,11 +319,11 @@ def test_severe_audit_findings_mask_what_they_affect(dataset, tmp_path):
     samples = windows(samples_of(tmp_path / "samples"))
     command = samples.filter(pl.col("parent_id") == command_parent)
     for loss in ("dynamics", "failure", "ranking"):
-        assert (command[f"reason_{loss}"] == "action_semantics_unknown").all()
+        assert has_reason(command[f"reason_{loss}"], "action_semantics_unknown").all()
     assert (command["mask_progress"] == 1).all()  # progress survives unknown action semantics
     camera = samples.filter(pl.col("parent_id") == camera_parent)
     for loss in LOSSES:
-        assert (camera[f"reason_{loss}"] == "observation_corrupt").all()
+        assert has_reason(camera[f"reason_{loss}"], "observation_corrupt").all()
     clean = samples.filter(pl.col("parent_id") == clean_parent)
     assert (clean["mask_progress"] == 1).all() and (clean["mask_dynamics"] == 1).any()
 
@@ -332,7 +333,7 @@ def test_a_source_level_finding_masks_every_parent_of_the_source(dataset, tmp_pa
     write_findings(copy, [finding(None, "gripper_command", "gripper_agreement")])
     label_dataset(copy, tmp_path / "samples")
     samples = windows(samples_of(tmp_path / "samples"))
-    assert (samples["reason_dynamics"] == "action_semantics_unknown").all()
+    assert has_reason(samples["reason_dynamics"], "action_semantics_unknown").all()
     assert (samples.filter(pl.col("outcome") == 1)["mask_progress"] == 1).all()
 
 
@@ -341,3 +342,24 @@ def test_labelling_is_deterministic(dataset, labelled, tmp_path):
     for path in sorted(labelled.rglob("*.parquet")):
         other = tmp_path / "again" / path.relative_to(labelled)
         assert other.read_bytes() == path.read_bytes(), path.name
+
+
+def test_an_audit_finding_does_not_hide_why_an_outcome_is_no_failure_label(dataset, tmp_path):
+    """Every reason is kept: a severe command finding on an intervened episode masks its
+    failure loss for both reasons, and the failure loss of an unverified one names both."""
+    copy = copy_dataset(dataset, tmp_path)
+    rows = episodes(copy)
+    intervened = rows.filter(pl.col("termination") == "intervention")["parent_id"][0]
+    unverified = rows.filter(
+        ~pl.col("outcome_verified") & (pl.col("termination") != "intervention")
+    )["parent_id"][0]
+    write_findings(
+        copy,
+        [finding(p, "command", "measured_displacement") for p in (intervened, unverified)],
+    )
+    label_dataset(copy, tmp_path / "samples")
+    samples = windows(samples_of(tmp_path / "samples"))
+    for parent, why in ((intervened, "intervention"), (unverified, "outcome_unverified")):
+        reasons = samples.filter(pl.col("parent_id") == parent)["reason_failure"]
+        assert len(reasons) and has_reason(reasons, "action_semantics_unknown").all()
+        assert has_reason(reasons, why).all(), reasons.to_list()

@@ -2,7 +2,8 @@
 
 The evaluator has five losses (paper, eq. general_loss): progress, preference, dynamics,
 failure, ranking. Every sample carries ``mask_<loss>`` (1 = may supervise) and, when 0,
-``reason_<loss>``: one code of ``REASONS``. The rules are those of docs/design.md:
+``reason_<loss>``: every code of ``REASONS`` that masked it, ``code;code``. The rules are
+those of docs/design.md:
 
 * unknown action semantics (a severe audit finding on the command, e.g. measured
   displacement) or an unmatched parent mask dynamics, failure and ranking; a matched corpus
@@ -155,19 +156,23 @@ class AuditMasks:
             found[(row["source"], row["parent_id"])].append((row["field"], row["check"]))
         return cls(dict(found))
 
-    def masked(self, source: str, parent_id: str | None, view: str | None) -> dict[str, str]:
-        """loss -> reason for the losses a parent's (or its source's) severe findings mask."""
-        out: dict[str, str] = {}
+    def masked(self, source: str, parent_id: str | None, view: str | None) -> dict[str, list]:
+        """loss -> reasons, for the losses a parent's (or its source's) severe findings mask."""
+        out: dict[str, list[str]] = defaultdict(list)
         for key in ((source, None), (source, parent_id)):
             for field_name, _check in self.by_parent.get(key, []):
                 if field_name in ("state", "gripper_state") or (
                     field_name.startswith("camera_") and field_name == f"camera_{view}"
                 ):
-                    out.update({loss: "observation_corrupt" for loss in LOSSES})
+                    losses, reason = LOSSES, "observation_corrupt"
                 elif field_name in ("command", "gripper_command"):
-                    for loss in ACTION_LOSSES:
-                        out.setdefault(loss, "action_semantics_unknown")
-        return out
+                    losses, reason = ACTION_LOSSES, "action_semantics_unknown"
+                else:
+                    continue
+                for loss in losses:
+                    if reason not in out[loss]:
+                        out[loss].append(reason)
+        return dict(out)
 
 
 def convention_of(episode: dict) -> dict:

@@ -72,6 +72,7 @@ from .trajectories import Trajectory, TrajectoryInfo, episode_trajectories
 
 Progress = Callable[[str, int, int], None]
 MATCHES = "matches.parquet"  # the parent-match record of a labelled corpus
+REASON_SEPARATOR = ";"  # reason_<loss> holds every reason that masked it: "code;code"
 
 if TYPE_CHECKING:
     from .corpus import MatchedCorpus
@@ -289,7 +290,7 @@ class SampleBuilder:
         rows = self._windows(traj) + self._trajectory_samples(traj)
         for row in rows:
             if row["mask_preference"] and row["sample_id"] not in self.plan.members:
-                row["mask_preference"], row["reason_preference"] = 0, "no_preference_pair"
+                self._mask(row, "preference", "no_preference_pair")
         return rows
 
     # -- common parts ---------------------------------------------------------------
@@ -331,8 +332,14 @@ class SampleBuilder:
 
     @staticmethod
     def _mask(row: dict, loss: str, reason: str) -> None:
-        if row[f"mask_{loss}"]:
-            row[f"mask_{loss}"], row[f"reason_{loss}"] = 0, reason
+        """Mask ``loss`` and add ``reason`` to its reasons (``code;code``, in the order the
+        rules found them): one reason never hides another."""
+        row[f"mask_{loss}"] = 0
+        reasons = row[f"reason_{loss}"]
+        if reasons is None:
+            row[f"reason_{loss}"] = reason
+        elif reason not in reasons.split(REASON_SEPARATOR):
+            row[f"reason_{loss}"] = f"{reasons}{REASON_SEPARATOR}{reason}"
 
     def _progress(self, traj: Trajectory, row: dict, indices: list[int]) -> None:
         if traj.quality != "successful" and traj.partial_success is None:
@@ -352,10 +359,11 @@ class SampleBuilder:
             self._mask(row, "progress", "partial_success_not_final")
 
     def _audit(self, traj: Trajectory, row: dict) -> None:
-        for loss, reason in sorted(
+        for loss, reasons in sorted(
             self.audit.masked(traj.source, traj.parent_id, traj.view).items()
         ):
-            self._mask(row, loss, reason)
+            for reason in reasons:
+                self._mask(row, loss, reason)
 
     # -- decision windows -----------------------------------------------------------
     def _anchors(self, traj: Trajectory) -> list[int]:
@@ -405,6 +413,8 @@ class SampleBuilder:
         if not at["decision"] or at["chunk_planned"] is None or not at["chunk_length"]:
             for loss in ACTION_LOSSES:
                 self._mask(row, loss, "no_chunk_at_t")
+            if reason := failure_reason(ep, self.reference):
+                self._mask(row, "failure", reason)  # the outcome's reason is kept too
             return
         row["chunk"], row["chunk_length"] = at["chunk"], at["chunk_length"]
         period = ep.get("command_period_ns") or self._step_period(traj)
@@ -673,10 +683,13 @@ def mask_table(samples: Path) -> pl.DataFrame:
 
 
 def reason_counts(samples: Path) -> pl.DataFrame:
-    """(source, split, loss, reason, samples) for every masked loss."""
+    """(source, split, loss, reason, samples) for every masked loss; a sample masked for
+    several reasons counts once under each."""
     frame = pl.scan_parquet(samples / "*" / "samples-*.parquet")
     parts = [
         frame.filter(pl.col(f"mask_{loss}") == 0)
+        .select("source", "split", pl.col(f"reason_{loss}").str.split(REASON_SEPARATOR))
+        .explode(f"reason_{loss}")
         .group_by("source", "split", pl.col(f"reason_{loss}").alias("reason"))
         .agg(pl.len().alias("samples"))
         .with_columns(pl.lit(loss).alias("loss"))
