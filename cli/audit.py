@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Literal
 
 import typer
 
 from fierce_data.dataset.shards import read_manifest
 
-from .console import EXIT_OK, EXIT_PROBLEMS, EXIT_USAGE, Bars, err_console, fail, progress_bars
+from .console import EXIT_OK, EXIT_PROBLEMS, Bars, err_console, progress_bars
 
 
 def audit_command(
@@ -18,7 +18,8 @@ def audit_command(
         Path, typer.Argument(help="Dataset directory.", exists=True, file_okay=False)
     ],
     output_format: Annotated[
-        str, typer.Option("--format", help="What to print: md (the readable report) or json.")
+        Literal["md", "json"],
+        typer.Option("--format", help="What to print: md (the readable report) or json."),
     ] = "md",
 ) -> None:
     """Compare each source's declared conventions with its data; write audit/findings.parquet,
@@ -26,8 +27,6 @@ def audit_command(
     from fierce_data.audit.checks import audit_dataset
     from fierce_data.audit.report import write_report
 
-    if output_format not in ("md", "json"):
-        fail(f"--format {output_format!r}: use md or json", EXIT_USAGE)
     read_manifest(dataset)  # not a dataset: one line, exit 2 (console.reported)
     with progress_bars() as progress:
         bars = Bars(progress)

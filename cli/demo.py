@@ -8,7 +8,7 @@ from typing import Annotated
 import polars as pl
 import typer
 
-from fierce_data.dataset.split import find_leaks
+from fierce_data.dataset.split import check_splits
 
 from .console import EXIT_PROBLEMS, EXIT_USAGE, Bars, err_console, fail, out_console, progress_bars
 from .label import print_label_report, print_masks
@@ -55,7 +55,7 @@ def demo_command(
     print_label_report(demo.labels)
     print_masks(demo.samples)
     out_console.print(f"samples: {demo.samples}  (fierce masks {demo.samples})")
-    leaks = find_leaks(demo.dataset)
+    leaks = check_splits(demo.dataset).leaks
     if leaks:
         err_console.print(f"[red]split leak: {sorted(leaks)}[/red]")
         raise typer.Exit(EXIT_PROBLEMS)

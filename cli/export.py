@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Literal
 
 import typer
 
@@ -29,7 +29,7 @@ def export_lerobot_command(
         str | None, typer.Option(help="FFmpeg video encoder (default: lerobot's, libsvtav1).")
     ] = None,
     writer: Annotated[
-        str,
+        Literal["direct", "lerobot", "lerobot-png"],
         typer.Option(
             help="direct (fast: pyarrow + one PyAV encoder per video, lerobot's metadata code), "
             "lerobot (its add_frame with the streaming encoder) or lerobot-png (its default)."

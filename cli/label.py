@@ -62,13 +62,14 @@ def label_command(
     anchor_stride: Annotated[int, typer.Option(min=1, help="Decisions between windows.")] = 1,
     success_cutoff: Annotated[
         list[str],
-        typer.Option(help="SOURCE=C: the task is done after the first C of the frames."),
+        typer.Option(metavar="SOURCE=C", help="The task is done after the first C of the frames."),
     ] = [],  # noqa: B006
     reference_policy: Annotated[
         list[str],
         typer.Option(
-            help="SOURCE=POLICY@ROUND: the policy whose failures label this source "
-            "(default: its latest recorded round)."
+            metavar="SOURCE=POLICY@ROUND",
+            help="The policy whose failures label this source "
+            "(default: its latest recorded round).",
         ),
     ] = [],  # noqa: B006
     seed: Annotated[int, typer.Option(help="Seed of the pair and rewind choices.")] = 0,
@@ -82,7 +83,10 @@ def label_command(
     ] = None,
     source_map: Annotated[
         list[str],
-        typer.Option(help="DATA_SOURCE=SOURCE: the corpus data_source whose parents are SOURCE."),
+        typer.Option(
+            metavar="DATA_SOURCE=SOURCE",
+            help="The corpus data_source whose parents are SOURCE.",
+        ),
     ] = [],  # noqa: B006
     task_embeddings: Annotated[
         bool,

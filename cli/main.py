@@ -21,6 +21,8 @@ app = typer.Typer(
     help="Restore robot logs into honest, parent-split training data.",
     no_args_is_help=True,
     add_completion=False,
+    context_settings={"help_option_names": ["-h", "--help"]},
+    rich_markup_mode="markdown",
 )
 app.add_typer(restore.manifest_app, name="manifest")
 app.add_typer(restore.split_app, name="split")

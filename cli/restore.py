@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Literal
 
 import polars as pl
 import typer
@@ -16,7 +16,7 @@ from rich.table import Table
 from fierce_data.dataset.branches import BranchError
 from fierce_data.dataset.output import OutputError
 from fierce_data.dataset.shards import read_manifest
-from fierce_data.dataset.split import SplitSpec, find_leaks, parse_ratios
+from fierce_data.dataset.split import SplitSpec, check_splits, parse_ratios
 from fierce_data.dataset.verify import verify
 from fierce_data.restore.run import RestoreReport, restore
 from fierce_data.source_config import ConfigError, load_config
@@ -77,6 +77,7 @@ def restore_command(
     inputs: Annotated[
         list[Path],
         typer.Argument(
+            metavar="INPUT",
             help="Logs: ROS1 .bag files, ROS2 bag directories (sqlite3 or MCAP), bare .mcap "
             "files, or directories searched for them; for rlds sources, TFDS dataset "
             "directories (with dataset_info.json and features.json); for lerobot sources, "
@@ -96,28 +97,30 @@ def restore_command(
     ] = "train=0.8,val=0.1,test=0.05,calib=0.05",
     holdout_source: Annotated[
         list[str] | None,
-        typer.Option(help="Source whose parents all go to the held-out 'ood' split (repeatable)."),
+        typer.Option(
+            metavar="SOURCE", help="Source whose parents all go to the held-out 'ood' split."
+        ),
     ] = None,
     holdout_task: Annotated[
         list[str] | None,
         typer.Option(
-            help="Task text whose parents go to 'ood' (case and spacing ignored; repeatable)."
+            metavar="TEXT", help="Task text whose parents go to 'ood' (case, spacing ignored)."
         ),
     ] = None,
     branches: Annotated[
         list[Path] | None,
         typer.Option(
-            help="Same-state branch table (Parquet) to link to its parent steps (repeatable).",
+            metavar="FILE",
+            help="Same-state branch table (Parquet) to link to its parent steps.",
             exists=True,
             dir_okay=False,
         ),
     ] = None,
     input_format: Annotated[
-        str,
+        Literal["auto", "rosbag", "rlds", "lerobot"],
         typer.Option(
             "--format",
-            help="auto (the config's `format`), rosbag, rlds or lerobot; a value other than "
-            "auto must match the config.",
+            help="auto: the config's `format`; any other value must match the config.",
         ),
     ] = "auto",
 ) -> None:
@@ -204,14 +207,22 @@ def split_check(
         Path, typer.Argument(help="Dataset directory.", exists=True, file_okay=False)
     ],
 ) -> None:
-    """Exit 1 and name the parents that appear in more than one split."""
+    """Exit 1 and name the parents that appear in more than one split; exit 2 if DIR is not
+    a fierce dataset."""
     read_manifest(dataset)  # not a dataset: one line, exit 2 (console.reported)
-    leaks = find_leaks(dataset)
-    if not leaks:
-        out_console.print(f"{dataset}: every parent is in exactly one split")
+    check = check_splits(dataset)
+    checked = (
+        f"{check.parents} parents in {check.files} files of {len(check.splits)} splits "
+        f"({', '.join(check.splits) or 'none'})"
+    )
+    if not check.leaks:
+        out_console.print(f"{dataset}: every parent is in exactly one split; checked {checked}")
         return
-    err_console.print(f"[red]{len(leaks)} parent(s) appear in more than one split:[/red]")
-    for parent, places in leaks.items():
+    err_console.print(
+        f"[red]{len(check.leaks)} parent(s) appear in more than one split[/red] (checked "
+        f"{checked}):"
+    )
+    for parent, places in check.leaks.items():
         err_console.print(f"  {parent}: {', '.join(places)}")
     raise typer.Exit(EXIT_PROBLEMS)
 

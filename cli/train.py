@@ -60,7 +60,8 @@ Device = Annotated[
 Weights = Annotated[
     list[str],
     typer.Option(
-        help="LOSS=LAMBDA weights of L_G (progress, preference, dynamics, failure, ranking)."
+        metavar="LOSS=LAMBDA",
+        help="Weights of L_G (progress, preference, dynamics, failure, ranking).",
     ),
 ]
 
@@ -194,7 +195,8 @@ def calibrate_command(
 def evaluate_command(
     samples: Annotated[Path, typer.Argument(help="Sample directory.", exists=True)],
     snapshot: Annotated[
-        list[str], typer.Option(help="NAME=SNAPSHOT_DIR, one per evaluator (repeatable).")
+        list[str],
+        typer.Option(metavar="NAME=SNAPSHOT_DIR", help="One per evaluator (repeatable)."),
     ],
     out: Annotated[
         Path, typer.Option("--out", "-o", help="Where metrics.json and signals.png go.")

@@ -129,6 +129,12 @@ def _cases(p):
             2,
             "not a fierce dataset",
         ),
+        "audit: an unknown --format": (["audit", d, "--format", "xml"], 2, "is not one of"),
+        "export: an unknown --writer": (
+            ["export", "lerobot", d, "--out", p / "e4", "--writer", "x"],
+            2,
+            "is not one of",
+        ),
         "an unknown command": (["restor"], 2, "No such command"),
     }
 
@@ -162,3 +168,9 @@ def test_a_full_disk_is_one_line_naming_the_file(place, monkeypatch):
     assert result.exit_code == 1 and "Traceback" not in result.output
     (line,) = [line for line in result.output.splitlines() if line.startswith("error:")]
     assert "No space left on device" in line and str(out) in line
+
+
+@pytest.mark.parametrize("command", [[], ["restore"], ["export", "lerobot"], ["train", "general"]])
+def test_short_help_works_everywhere(command):
+    result = CliRunner().invoke(app, [*command, "-h"])
+    assert result.exit_code == 0 and "Usage" in result.output

@@ -18,7 +18,7 @@ import pytest
 from typer.testing import CliRunner
 
 from cli.main import app
-from fierce_data.dataset.split import SplitSpec, find_leaks
+from fierce_data.dataset.split import SplitSpec, check_splits
 from fierce_data.restore.run import restore
 from fierce_data.sim.reaching import ReachingEpisode, write_reaching_log
 
@@ -191,7 +191,10 @@ def test_split_check_catches_a_planted_leak(tmp_path, logs, example_config):
     runner = CliRunner()
     clean = runner.invoke(app, ["split", "check", str(out)])
     assert clean.exit_code == 0, clean.output
-    assert find_leaks(out) == {}
+    check = check_splits(out)
+    parents = pl.read_parquet(out / "splits.parquet").height
+    assert check.leaks == {} and check.splits == ("train", "val") and check.parents == parents
+    assert f"checked {check.parents} parents in {check.files} files of 2 splits" in clean.output
     train = pl.read_parquet(out / "train" / "steps-*.parquet")
     leaked = train["parent_id"][0]
     (out / "val").mkdir(exist_ok=True)
@@ -199,4 +202,4 @@ def test_split_check_catches_a_planted_leak(tmp_path, logs, example_config):
     result = runner.invoke(app, ["split", "check", str(out)])
     assert result.exit_code == 1
     assert leaked in result.output
-    assert find_leaks(out) == {leaked: ["train", "val"]}
+    assert check_splits(out).leaks == {leaked: ["train", "val"]}

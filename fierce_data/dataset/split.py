@@ -1,6 +1,6 @@
 """Parent-level splits: deterministic, by a salted hash of parent_id, plus held-out (OOD)
 parents chosen by documented source / task exclusion. All steps, views and windows of one
-parent share its split; :func:`find_leaks` checks that on written shards."""
+parent share its split; :func:`check_splits` checks that on written shards."""
 
 from __future__ import annotations
 
@@ -8,8 +8,10 @@ import hashlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import pyarrow as pa
 import pyarrow.parquet as pq
 
+from ..errors import FierceError
 from .schema import SPLITS
 
 DEFAULT_RATIOS = {"train": 0.8, "val": 0.1, "test": 0.05, "calib": 0.05}
@@ -82,20 +84,43 @@ def parse_ratios(text: str) -> dict[str, float]:
     return out
 
 
-def find_leaks(dataset: Path) -> dict[str, list[str]]:
+@dataclass(frozen=True)
+class SplitCheck:
+    """What :func:`check_splits` read and found."""
+
+    parents: int
+    files: int
+    splits: tuple[str, ...]
+    leaks: dict[str, list[str]]  # parent_id -> every place it was seen (two or more)
+
+
+def check_splits(dataset: Path) -> SplitCheck:
     """Parents that appear under more than one split in a dataset's step and episode files
-    (or whose files disagree with the split manifest): parent_id -> the places it was seen."""
+    (or whose files disagree with the split manifest), with how many parents, files and
+    splits were checked. Every Parquet file of a split directory is read, listed in the
+    manifest or not: a reader that globs the directory would read it too."""
     seen: dict[str, set[str]] = {}
-    for split_dir in sorted(p for p in dataset.iterdir() if p.is_dir() and p.name in SPLITS):
+    files = 0
+    splits = [p for p in sorted(dataset.iterdir()) if p.is_dir() and p.name in SPLITS]
+    for split_dir in splits:
         for file in sorted(split_dir.glob("*.parquet")):
-            parents = pq.read_table(file, columns=["parent_id"]).column("parent_id")
+            try:
+                parents = pq.read_table(file, columns=["parent_id"]).column("parent_id")
+            except (OSError, KeyError, pa.ArrowException) as err:
+                raise SplitCheckError(f"{file}: cannot read its parent_id column: {err}") from None
+            files += 1
             for parent in parents.unique().to_pylist():
                 seen.setdefault(parent, set()).add(split_dir.name)
     manifest = dataset / "splits.parquet"
     if manifest.exists():
-        table = pq.read_table(manifest).to_pylist()
-        for row in table:
+        files += 1
+        for row in pq.read_table(manifest).to_pylist():
             places = seen.setdefault(row["parent_id"], set())
             if places and row["split"] not in places:
                 places.add(f"splits.parquet:{row['split']}")
-    return {p: sorted(s) for p, s in sorted(seen.items()) if len(s) > 1}
+    leaks = {p: sorted(s) for p, s in sorted(seen.items()) if len(s) > 1}
+    return SplitCheck(len(seen), files, tuple(s.name for s in splits), leaks)
+
+
+class SplitCheckError(FierceError, ValueError):
+    """A split directory holding a file that is not a fierce table."""
