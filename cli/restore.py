@@ -116,6 +116,9 @@ def restore_command(
             dir_okay=False,
         ),
     ] = None,
+    overwrite: Annotated[
+        bool, typer.Option(help="Replace a dataset of another source that --out holds.")
+    ] = False,
     input_format: Annotated[
         Literal["auto", "rosbag", "rlds", "lerobot"],
         typer.Option(
@@ -155,6 +158,7 @@ def restore_command(
                 split_spec=spec,
                 progress=Bars(progress),
                 branches=branches or [],
+                overwrite=overwrite,
             )
         except (FileNotFoundError, BranchError, OutputError) as err:
             fail(f"{err}", EXIT_USAGE)

@@ -24,6 +24,7 @@ from fierce_data.dataset.split import SplitSpec
 from fierce_data.dataset.verify import verify
 from fierce_data.ingest.rlds import RldsDataset
 from fierce_data.ingest.tfrecord import Record, masked_crc, read_records
+from fierce_data.label.samples import label_dataset
 from fierce_data.restore.run import restore
 from fierce_data.sim.reaching import ReachingEpisode, write_reaching_log
 from fierce_data.source_config import ConfigError, load_config
@@ -151,7 +152,7 @@ def test_a_symlinked_split_directory_out_of_the_output_is_refused(tmp_path, reac
     elsewhere.mkdir()
     (elsewhere / "episodes.parquet").write_bytes(b"someone else's table")
     out = tmp_path / "out"
-    out.mkdir()
+    restore([reaching_logs], config_with(), out, split_spec=ALL_VAL)
     (out / "train").symlink_to(elsewhere, target_is_directory=True)
     with pytest.raises(OutputError, match="leads outside"):
         restore([reaching_logs], config_with(), out, split_spec=ALL_TRAIN)
@@ -340,3 +341,28 @@ def test_an_rlds_shard_short_of_its_declared_episodes_says_so(tmp_path):
     assert report.episodes == 20
     reasons = quarantine_of(tmp_path / "out")["reason"].to_list()
     assert any("declares 25 episodes, 20 records read" in r for r in reasons), reasons
+
+
+def test_restore_and_label_refuse_directories_that_hold_something_else(tmp_path, reaching_logs):
+    lerobot = tmp_path / "lerobot"
+    (lerobot / "meta").mkdir(parents=True)
+    (lerobot / "meta" / "info.json").write_text("{}")
+    with pytest.raises(OutputError, match="LeRobot dataset"):
+        restore([reaching_logs], config_with(), lerobot)
+    someones = tmp_path / "someones"
+    someones.mkdir()
+    (someones / "thesis.tex").write_text("months of work")
+    with pytest.raises(OutputError, match="holds no fierce dataset"):
+        restore([reaching_logs], config_with(), someones)
+    dataset = tmp_path / "dataset"
+    restore([reaching_logs], config_with(), dataset)
+    manifest = (dataset / "manifest.json").read_bytes()
+    with pytest.raises(OutputError, match="holds fierce dataset, not samples"):
+        label_dataset(dataset, dataset)  # the samples would have replaced its manifest
+    assert (dataset / "manifest.json").read_bytes() == manifest
+    other = config_with({"source": "another_arm"})
+    with pytest.raises(OutputError, match="--overwrite"):
+        restore([reaching_logs], other, dataset)
+    assert restore([reaching_logs], other, dataset, overwrite=True).episodes == 3
+    assert read_manifest(dataset)["config"]["source"] == "another_arm"
+    assert (someones / "thesis.tex").read_text() == "months of work"

@@ -9,6 +9,9 @@ and nothing removed that fierce did not write.
 * **Cleanup.** Only files named by the previous manifest or by the journal, and not written
   again, are removed (with the temporary files of killed writers beside them); never a path
   that leads out of ``OUT`` (a symlinked split directory is refused before anything is written).
+* **Foreign directories.** :func:`check_target` refuses a directory that holds something else:
+  someone's files, a LeRobot dataset, the other kind of fierce directory, or (unless told to
+  overwrite) a dataset of another source.
 """
 
 from __future__ import annotations
@@ -121,3 +124,41 @@ def manifest_files(root: Path, manifest_name: str = "manifest.json") -> list[str
         return [entry["path"] for entry in manifest.get("files", [])]
     except (OSError, ValueError, KeyError, TypeError, AttributeError):
         return []
+
+
+def check_target(root: Path, kind: str, source: str | None = None, overwrite: bool = False) -> None:
+    """Refuse to write a fierce ``kind`` ("dataset" or "samples") into ``root`` when it holds
+    something else: a non-empty directory that fierce did not write (no manifest, no
+    ``.work/``), a LeRobot dataset, a fierce directory of the other kind, or, unless
+    ``overwrite``, a dataset restored from another source."""
+    if not root.exists() or not any(root.iterdir()):
+        return
+    if (root / "meta" / "info.json").exists():
+        raise OutputError(f"{root} is a LeRobot dataset; write into a new directory")
+    manifest_path = root / "manifest.json"
+    if not manifest_path.exists():
+        if (root / ".work").is_dir():
+            return  # a run of ours that did not finish
+        raise OutputError(
+            f"{root} is not empty and holds no fierce {kind}; use a new or empty directory"
+        )
+    try:
+        manifest = json.loads(manifest_path.read_text())
+    except (OSError, ValueError):
+        return  # a damaged manifest of ours: it is rewritten
+    if not isinstance(manifest, dict):
+        manifest = {}
+    if manifest.get("table") == "samples":
+        found = "samples"
+    elif manifest.get("format") == "fierce-dataset":
+        found = "dataset"
+    else:
+        raise OutputError(f"{root} holds a manifest.json that is not fierce's; use another one")
+    if found != kind:
+        raise OutputError(f"{root} holds fierce {found}, not {kind}; use another directory")
+    theirs = (manifest.get("config") or {}).get("source")
+    if kind == "dataset" and source is not None and theirs != source and not overwrite:
+        raise OutputError(
+            f"{root} holds the dataset of source {theirs!r}, this config restores {source!r}; "
+            "choose another --out, or pass --overwrite to replace it"
+        )

@@ -40,7 +40,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from .. import __version__
-from ..dataset.output import OutputFiles, exclusive, manifest_files
+from ..dataset.output import OutputFiles, check_target, exclusive, manifest_files
 from ..dataset.schema import SCHEMA_VERSION, SPLITS
 from ..dataset.shards import (
     MANIFEST,
@@ -542,7 +542,9 @@ def label_dataset(
     """Write the sample shards of a restored (and audited) dataset. ``corpus`` adds the
     action-free videos of a matched corpus (:func:`fierce_data.label.corpus.match_for_labels`):
     a matched video is labelled right after its parent, with the parent's steps. One run at
-    a time writes into ``out`` (:func:`fierce_data.dataset.output.exclusive`)."""
+    a time writes into ``out`` (:func:`fierce_data.dataset.output.exclusive`), and never
+    into a directory that holds something else (a dataset, someone's files)."""
+    check_target(out, "samples")
     with exclusive(out):
         return _write_samples(dataset, out, config or LabelConfig(), corpus, progress)
 

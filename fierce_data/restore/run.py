@@ -19,7 +19,7 @@ from pathlib import Path
 
 from .. import __version__
 from ..dataset.branches import read_branches
-from ..dataset.output import exclusive
+from ..dataset.output import check_target, exclusive
 from ..dataset.schema import SCHEMA_VERSION
 from ..dataset.shards import atomic_write_json, write_ipc_atomic
 from ..dataset.split import SplitSpec
@@ -176,11 +176,15 @@ def restore(
     engine: Engine | None = None,
     progress: Progress | None = None,
     branches: list[Path] = (),
+    overwrite: bool = False,
 ) -> RestoreReport:
     """Restore every log found under ``inputs`` into the dataset directory ``out``, linking
     the same-state branch tables in ``branches`` to their parent steps. One run at a time
-    writes into ``out`` (:func:`fierce_data.dataset.output.exclusive`)."""
+    writes into ``out`` (:func:`fierce_data.dataset.output.exclusive`), and never into a
+    directory that holds something else (``overwrite``: a dataset of another source may be
+    replaced)."""
     read_branches(list(branches))  # a bad branch file fails before any work is done
+    check_target(out, "dataset", config.source, overwrite)
     with exclusive(out):
         return _restore(inputs, config, out, workers, split_spec, engine, progress, branches)
 
