@@ -284,3 +284,14 @@ def test_an_interrupted_export_leaves_nothing_and_a_killed_ones_files_are_remove
     report = export_lerobot(dataset, out)
     assert report.episodes > 0 and (out / "meta" / "info.json").exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["lerobot"]
+
+
+def test_two_exports_of_one_dataset_are_byte_identical(exported, tmp_path):
+    dataset = exported[0]
+    first, second = tmp_path / "a" / "lerobot", tmp_path / "b" / "elsewhere"
+    export_lerobot(dataset, first)
+    export_lerobot(dataset, second)
+    files = sorted(p.relative_to(first) for p in first.rglob("*") if p.is_file())
+    assert files == sorted(p.relative_to(second) for p in second.rglob("*") if p.is_file())
+    assert [f for f in files if (first / f).read_bytes() != (second / f).read_bytes()] == []
+    assert "meta/fierce_export.json" in map(str, files)

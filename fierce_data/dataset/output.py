@@ -117,10 +117,10 @@ class OutputFiles:
         self.journal.unlink(missing_ok=True)
 
 
-def manifest_files(root: Path, manifest_name: str = "manifest.json") -> list[str]:
+def manifest_files(root: Path) -> list[str]:
     """The relative paths a directory's manifest lists (none if it has no readable one)."""
     try:
-        manifest = json.loads((root / manifest_name).read_text())
+        manifest = json.loads((root / "manifest.json").read_text())
         return [entry["path"] for entry in manifest.get("files", [])]
     except (OSError, ValueError, KeyError, TypeError, AttributeError):
         return []

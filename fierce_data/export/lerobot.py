@@ -575,7 +575,16 @@ def export_lerobot(
     encoder = RGBEncoderConfig(vcodec=video_codec) if video_codec else None
     report = ExportReport(str(out), fps, writer)
     plan = _Plan(
-        dataset, episodes, views, fps, with_remaining, writer, encoder, file_size_in_mb, labels
+        dataset,
+        episodes,
+        views,
+        fps,
+        with_remaining,
+        writer,
+        encoder,
+        file_size_in_mb,
+        labels,
+        dataset_manifest.get("run_key"),
     )
     staging = _staging(out)
     try:
@@ -620,6 +629,7 @@ class _Plan:
     encoder: object | None
     file_sizes: tuple[float, float] | None  # (data, video) MB
     labels: Path | None
+    source_run_key: str | None  # of the dataset's manifest
 
 
 def _write_export(
@@ -666,11 +676,12 @@ def _write_export(
     pq.write_table(pa.Table.from_pylist(provenance), out / "meta" / "fierce_episodes.parquet")
     (out / "meta" / "fierce_export.json").write_text(
         json.dumps(
-            {
-                **asdict(report),
-                "source_dataset": str(dataset),
+            {  # nothing that depends on where the files are: two exports are byte-identical
+                **{k: v for k, v in asdict(report).items() if k != "out"},
+                "source_dataset_run_key": plan.source_run_key,
                 "resampling": "zero-order hold onto t0 + k / fps",
             },
             indent=2,
+            sort_keys=True,
         )
     )
