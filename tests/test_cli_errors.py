@@ -77,6 +77,11 @@ def _cases(p):
             2,
             "no inputs",
         ),
+        "restore: a TFDS dataset given to a rosbag config": (
+            ["restore", BRIDGE, "-c", config, "-o", p / "o6"],
+            2,
+            "format: rlds",
+        ),
         "restore: missing config": (
             ["restore", p / "logs", "-c", p / "nope.yaml", "-o", p / "o5"],
             2,

@@ -157,8 +157,22 @@ def discover_inputs(inputs: list[Path], fmt: str) -> tuple[list[Path], list[Inpu
                 unreadable.append(InputRecord(str(root), "", [], [], quarantine))
         found = sorted(paths)
     if not found and not unreadable:
-        raise NoInputsError(f"no inputs ({kinds}) found in {[str(p) for p in inputs]}")
+        hint = "".join(
+            f"; {path} is {what}, and this config's format is {fmt} (use a config with "
+            f"format: {other})"
+            for path in inputs
+            for other, what, is_root in _FORMATS
+            if other != fmt and is_root(path)
+        )
+        raise NoInputsError(f"no inputs ({kinds}) found in {[str(p) for p in inputs]}{hint}")
     return found, unreadable
+
+
+_FORMATS = (  # what a directory given to the wrong config may be instead
+    ("lerobot", "a LeRobot dataset", is_lerobot_directory),
+    ("rlds", "a TFDS / RLDS dataset", is_tfds_directory),
+    ("rosbag", "a ROS2 bag", lambda path: (path / "metadata.yaml").exists()),
+)
 
 
 @dataclass
@@ -185,14 +199,14 @@ def restore(
     replaced)."""
     read_branches(list(branches))  # a bad branch file fails before any work is done
     check_target(out, "dataset", config.source, overwrite)
+    logs, records = discover_inputs(inputs, config.format)  # nothing to do: nothing written
     with exclusive(out):
-        return _restore(inputs, config, out, workers, split_spec, engine, progress, branches)
+        return _restore(logs, records, config, out, workers, split_spec, engine, progress, branches)
 
 
-def _restore(inputs, config, out, workers, split_spec, engine, progress, branches):
+def _restore(logs, records, config, out, workers, split_spec, engine, progress, branches):
     for partial in (out / ".work").rglob(".*.tmp"):  # the lock is ours: a killed run's
         partial.unlink()
-    logs, records = discover_inputs(inputs, config.format)
     engine = engine or LocalEngine(workers)
     work_root = out / ".work" / config.digest()[:16]
     tasks = [RestoreTask(str(p), config, str(work_root)) for p in logs]
