@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import polars as pl
 import pytest
@@ -24,9 +26,14 @@ def test_load_dataset_parquet_reads_steps_and_episodes(dataset, tmp_path, monkey
     monkeypatch.setenv("HF_DATASETS_OFFLINE", "1")
     import datasets
 
-    splits = sorted(p.name for p in dataset.iterdir() if (p / "episodes.parquet").exists())
-    files = {s: sorted(str(p) for p in (dataset / s).glob("steps-*.parquet")) for s in splits}
+    manifest = json.loads((dataset / "manifest.json").read_text())  # as the README does it
+    files: dict[str, list[str]] = {}
+    for f in manifest["files"]:
+        if f["table"] == "step":
+            files.setdefault(f["split"], []).append(str(dataset / f["path"]))
     loaded = datasets.load_dataset("parquet", data_files=files, cache_dir=str(tmp_path / "c"))
+    splits = sorted(files)
+    assert set(splits) == set(manifest["counts"]["by_split"])
     shards = pl.read_parquet(dataset / "*" / "steps-*.parquet")
     assert sum(len(loaded[s]) for s in splits) == len(shards)
     train = loaded[splits[0]]
@@ -57,3 +64,22 @@ def test_load_dataset_parquet_reads_steps_and_episodes(dataset, tmp_path, monkey
         cache_dir=str(tmp_path / "c"),
     )
     assert set(EPISODE_SCHEMA.names) <= set(episodes.column_names)
+
+
+def test_valid_steps_become_torch_tensors(dataset, tmp_path, monkeypatch):
+    """Invalid steps hold nulls (nothing is zero-filled); filtered on ``valid``, the rows
+    convert to tensors as the README says."""
+    monkeypatch.setenv("HF_DATASETS_OFFLINE", "1")
+    import datasets
+    import torch
+
+    files = [str(p) for p in sorted(dataset.glob("*/steps-*.parquet"))]
+    steps = datasets.load_dataset(
+        "parquet", data_files=files, split="train", cache_dir=str(tmp_path / "c")
+    )
+    invalid = steps.filter(lambda row: not row["valid"])
+    columns = ("state", "command", "camera_corner")  # the sample's required streams
+    assert len(invalid) and all(any(row[c] is None for c in columns) for row in invalid)
+    train = steps.filter(lambda row: row["valid"]).with_format("torch")
+    row = train[0]
+    assert isinstance(row["state"], torch.Tensor) and row["state"].dtype == torch.float32
