@@ -24,6 +24,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from ..errors import FierceError
+from .schema import SPLITS
 
 LOCK = Path(".work") / "lock"
 JOURNAL = Path(".work") / "written.txt"
@@ -62,6 +63,17 @@ class OutputFiles:
     """The files one run writes into ``root``: a journal of their names, and the cleanup of
     what an earlier run wrote and this one did not. ``previous`` are the relative paths the
     directory's last manifest lists."""
+
+    @classmethod
+    def start(cls, root: Path) -> OutputFiles:
+        """Begin a run into ``root``: the files its manifest lists are remembered for the
+        cleanup, a split directory leading out of it is refused before anything is written,
+        and the manifest goes (never a manifest beside half-written files)."""
+        files = cls(root, manifest_files(root))
+        for split in SPLITS:
+            files.inside(root / split)
+        (root / "manifest.json").unlink(missing_ok=True)
+        return files
 
     def __init__(self, root: Path, previous: Iterable[str] = ()):
         self.root = root

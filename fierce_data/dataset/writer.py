@@ -16,7 +16,7 @@ from .. import __version__
 from ..hashing import sha256_file
 from ..source_config import SourceConfig
 from .branches import link_branches, read_branches
-from .output import OutputFiles, manifest_files
+from .output import OutputFiles
 from .schema import (
     EPISODE_SCHEMA,
     QUARANTINE_SCHEMA,
@@ -172,10 +172,7 @@ def write_dataset(
             return DatasetReport(str(out), **manifest["counts"], up_to_date=True)
         except TypeError:  # a manifest written by another tool version: rewrite
             pass
-    files_out = OutputFiles(out, manifest_files(out))
-    for split in SPLITS:
-        files_out.inside(out / split)  # a symlinked split directory is refused up front
-    (out / MANIFEST).unlink(missing_ok=True)  # never a manifest beside half-written shards
+    files_out = OutputFiles.start(out)
 
     episodes, quarantine = _deduplicate(records)
     episodes.sort(key=lambda e: e["row"]["parent_id"])

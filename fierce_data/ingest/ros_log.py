@@ -11,7 +11,7 @@ from __future__ import annotations
 import functools
 import hashlib
 from collections import Counter
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -123,9 +123,25 @@ class RosLog:
     def messages(self, topics: list[str]) -> Iterator[tuple[str, int, object]]:
         raise NotImplementedError
 
-    def _check_counts(self, declared: dict[str, int], read: dict[str, int]) -> None:
-        """A log that yields fewer (or more) messages of a topic than its index or metadata
-        declares is damaged: what was read must not pass for the whole recording."""
+    def _read(
+        self,
+        raw: Iterator[tuple[str, int, object]],
+        decode: Callable[[str, object], object],
+        declared: dict[str, int],
+    ) -> Iterator[tuple[str, int, object]]:
+        """``(topic, log time, payload)`` of a reader, decoded. Any failure names the file and
+        topic; a log that yields fewer (or more) messages of a topic than its index or
+        metadata declares is damaged: what was read must not pass for the whole recording."""
+        read: Counter[str] = Counter()
+        topic = ""
+        try:
+            for topic, stamp, payload in raw:
+                read[topic] += 1
+                yield topic, stamp, decode(topic, payload)
+        except LogError:
+            raise
+        except Exception as err:  # noqa: BLE001 - any decode/IO failure names the file
+            raise LogError(self.path, f"unreadable after some messages: {err}", topic) from None
         for topic in sorted(declared):
             if read.get(topic, 0) != declared[topic]:
                 raise LogError(
@@ -171,22 +187,15 @@ class _AnyReaderLog(RosLog):
     def messages(self, topics: list[str]) -> Iterator[tuple[str, int, object]]:
         wanted = set(topics)
         connections = [c for c in self._reader.connections if c.topic in wanted]
-        deserialize = self._reader.deserialize
         declared: Counter[str] = Counter()
         for connection in connections:  # ROS1 index records, ROS2 metadata.yaml
             declared[connection.topic] += connection.msgcount
-        read: Counter[str] = Counter()
-        topic = ""
-        try:
-            for connection, timestamp, raw in self._reader.messages(connections=connections):
-                topic = connection.topic
-                read[topic] += 1
-                yield topic, timestamp, deserialize(raw, connection.msgtype)
-        except LogError:
-            raise
-        except Exception as err:  # noqa: BLE001 - any decode/IO failure names the file
-            raise LogError(self.path, f"unreadable after some messages: {err}", topic) from None
-        self._check_counts(declared, read)
+        raw = (
+            (c.topic, stamp, (data, c.msgtype))
+            for c, stamp, data in self._reader.messages(connections=connections)
+        )
+        deserialize = self._reader.deserialize
+        return self._read(raw, lambda _topic, payload: deserialize(*payload), declared)
 
 
 class _McapLog(RosLog):
@@ -226,19 +235,16 @@ class _McapLog(RosLog):
                 self._declared[summary.channels[channel_id].topic] += count
 
     def messages(self, topics: list[str]) -> Iterator[tuple[str, int, object]]:
-        read: Counter[str] = Counter()
-        topic = ""
-        try:
-            for _schema, channel, message in self._reader.iter_messages(topics=topics):
-                topic = channel.topic
-                read[topic] += 1
-                msgtype = self.topics[topic]
-                yield topic, message.log_time, self._store.deserialize_cdr(message.data, msgtype)
-        except LogError:
-            raise
-        except Exception as err:  # noqa: BLE001
-            raise LogError(self.path, f"unreadable after some messages: {err}", topic) from None
-        self._check_counts({t: n for t, n in self._declared.items() if t in set(topics)}, read)
+        raw = (
+            (channel.topic, message.log_time, message.data)
+            for _schema, channel, message in self._reader.iter_messages(topics=topics)
+        )
+        wanted = set(topics)
+        return self._read(
+            raw,
+            lambda topic, data: self._store.deserialize_cdr(data, self.topics[topic]),
+            {t: n for t, n in self._declared.items() if t in wanted},
+        )
 
 
 @contextmanager

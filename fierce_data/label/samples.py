@@ -40,7 +40,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from .. import __version__
-from ..dataset.output import OutputFiles, check_target, exclusive, manifest_files
+from ..dataset.output import OutputFiles, check_target, exclusive
 from ..dataset.schema import SCHEMA_VERSION, SPLITS
 from ..dataset.shards import (
     MANIFEST,
@@ -576,10 +576,7 @@ def _write_samples(
     plan = plan_pairs(infos + [v.info for v in videos], config)
     builder = SampleBuilder(config, AuditMasks.load(dataset), reference, ranking, plan)
 
-    files_out = OutputFiles(out, manifest_files(out))
-    for split in SPLITS:
-        files_out.inside(out / split)
-    (out / MANIFEST).unlink(missing_ok=True)  # never a manifest beside half-written shards
+    files_out = OutputFiles.start(out)
     written: list[ShardInfo] = []
     counts: dict[str, int] = {}
     total, done = len(infos) + len(videos), 0

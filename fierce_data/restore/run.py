@@ -70,6 +70,8 @@ def restore_input(task: RestoreTask) -> InputRecord:
     sidecars = [asdict(f) for f in hash_log(sidecar)[1]] if sidecar and sidecar.is_file() else []
     work = Path(task.work_root) / f"{log_name(path)}-{_work_key(path, sha256, sidecars)[:16]}"
     record_path = work / "record.json"
+    for partial in work.glob(".*.tmp"):  # a killed run's (the run holds the output's lock)
+        partial.unlink()
     if record_path.exists():
         try:
             return InputRecord.from_json(json.loads(record_path.read_text()), skipped=True)
@@ -205,8 +207,6 @@ def restore(
 
 
 def _restore(logs, records, config, out, workers, split_spec, engine, progress, branches):
-    for partial in (out / ".work").rglob(".*.tmp"):  # the lock is ours: a killed run's
-        partial.unlink()
     engine = engine or LocalEngine(workers)
     work_root = out / ".work" / config.digest()[:16]
     tasks = [RestoreTask(str(p), config, str(work_root)) for p in logs]
