@@ -99,7 +99,7 @@ def main() -> None:
         episodes = decoded_episodes(work / "dataset")
         times: dict[str, list[float]] = {"lerobot": [], "streaming": [], "fierce": [], "floor": []}
         frames = {}
-        export_lerobot(work / "dataset", work / "warm-up")  # imports lerobot, torch, codecs
+        export_lerobot(work / "dataset", work / "warm-up", splits=None)  # imports lerobot, codecs
         for repeat in range(args.repeats):
             for name, writer in (
                 ("lerobot", "lerobot-png"),
@@ -108,7 +108,9 @@ def main() -> None:
             ):
                 out = work / f"{name}-{repeat}"
                 start = time.perf_counter()
-                frames[name] = export_lerobot(work / "dataset", out, writer=writer).frames
+                frames[name] = export_lerobot(
+                    work / "dataset", out, writer=writer, splits=None
+                ).frames
                 times[name].append(time.perf_counter() - start)
                 shutil.rmtree(out)
             floor_dir = work / f"floor-{repeat}"

@@ -105,7 +105,7 @@ def lerobot_loader(dataset: Path, out: Path, workers: int, batch_size: int, hori
     os.environ["HF_HUB_OFFLINE"] = "1"
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    export_lerobot(dataset, out, split="train")
+    export_lerobot(dataset, out)  # the train split
     fps = LeRobotDataset("fierce/metaworld_peg_insert_side", root=out).fps
     camera = "observation.images.corner"
     data = LeRobotDataset(

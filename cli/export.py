@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+from enum import StrEnum
 from pathlib import Path
 from typing import Annotated, Literal
 
 import typer
+
+from fierce_data.dataset.schema import SPLITS
 
 from .console import EXIT_USAGE, Bars, fail, out_console, progress_bars
 
@@ -14,13 +17,29 @@ export_app = typer.Typer(
 )
 
 
+SplitChoice = StrEnum("SplitChoice", [*SPLITS, "all"])
+
+
+def _splits(chosen: list[SplitChoice]) -> list[str] | None:
+    """The splits to export (None: every split)."""
+    return None if SplitChoice.all in chosen else [str(s) for s in chosen]
+
+
 @export_app.command("lerobot")
 def export_lerobot_command(
     dataset: Annotated[
         Path, typer.Argument(help="Restored dataset directory.", exists=True, file_okay=False)
     ],
     out: Annotated[Path, typer.Option("--out", "-o", help="LeRobot dataset root to create.")],
-    split: Annotated[str | None, typer.Option(help="Export only this split.")] = None,
+    split: Annotated[
+        list[SplitChoice] | None,
+        typer.Option(
+            metavar="|".join(SplitChoice),
+            help="A split to export (repeatable; all: every split). Default: "
+            "train only, so lerobot-train never sees held-out parents; info.json's splits give "
+            "each exported split's episodes.",
+        ),
+    ] = None,
     fps: Annotated[
         float | None,
         typer.Option(help="Frame rate of the LeRobot grid (default: the reference clock's rate)."),
@@ -53,7 +72,7 @@ def export_lerobot_command(
             report = export_lerobot(
                 dataset,
                 out,
-                split=split,
+                splits=_splits(split or [SplitChoice.train]),
                 fps=fps,
                 video_codec=video_codec,
                 writer=writer,
@@ -65,6 +84,9 @@ def export_lerobot_command(
     out_console.print(
         f"{out}: {report.episodes} episodes, {report.frames} frames at "
         f"{report.fps:g} fps; {report.trimmed_steps} invalid edge steps trimmed"
+    )
+    out_console.print(
+        "  splits: " + ", ".join(f"{name} episodes {span}" for name, span in report.splits.items())
     )
     for skipped in report.skipped:
         out_console.print(f"  not exported: {skipped['parent_id']}: {skipped['reason']}")

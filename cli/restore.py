@@ -81,7 +81,7 @@ def restore_command(
             help="Logs: ROS1 .bag files, ROS2 bag directories (sqlite3 or MCAP), bare .mcap "
             "files, or directories searched for them; for rlds sources, TFDS dataset "
             "directories (with dataset_info.json and features.json); for lerobot sources, "
-            "LeRobot v3.0 dataset roots (with meta/info.json).",
+            "LeRobot v2.0, v2.1 or v3.0 dataset roots (with meta/info.json).",
             exists=True,
         ),
     ],

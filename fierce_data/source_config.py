@@ -240,8 +240,8 @@ class SourceConfig(_Model):
         "rosbag",
         description="rosbag: topics of ROS1 / ROS2 / MCAP logs; rlds: feature keys of a TFDS "
         "dataset's steps (topic 'observation/state', fields as sub-keys of a dict feature); "
-        "lerobot: feature keys of a LeRobot v3.0 dataset ('observation.state', 'action', "
-        "cameras 'observation.images.<name>', task 'task').",
+        "lerobot: feature keys of a LeRobot v2.0 / v2.1 / v3.0 dataset ('observation.state', "
+        "'action', cameras 'observation.images.<name>', task 'task').",
     )
     source: Annotated[str, Field(pattern=r"^[A-Za-z0-9_.-]+$")]
     dataset: str | None = Field(None, description="Dataset name (e.g. the TFDS / OXE name).")

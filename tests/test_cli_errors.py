@@ -40,9 +40,9 @@ def place(tmp_path_factory):
     bad_features = root / "bad-features"
     shutil.copytree(BRIDGE, bad_features)
     (bad_features / "features.json").write_text('{"featuresDict": 3}')
-    old = root / "lerobot-v21" / "meta"
+    old = root / "lerobot-v16" / "meta"
     old.mkdir(parents=True)
-    (old / "info.json").write_text(json.dumps({"codebase_version": "v2.1", "fps": 10}))
+    (old / "info.json").write_text(json.dumps({"codebase_version": "v1.6", "fps": 10}))
     (root / "lerobot.yaml").write_text(LEROBOT_CONFIG)
     (root / "a-file").write_text("not a directory")
     (root / "empty").mkdir()
@@ -62,10 +62,10 @@ def _cases(p):
             3,
             "malformed",
         ),
-        "restore: a LeRobot v2.1 dataset": (
-            ["restore", p / "lerobot-v21", "-c", p / "lerobot.yaml", "-o", p / "o3"],
+        "restore: a LeRobot v1.6 dataset": (
+            ["restore", p / "lerobot-v16", "-c", p / "lerobot.yaml", "-o", p / "o3"],
             3,
-            "v3.0",
+            "v1.6': fierce reads v2.0, v2.1, v3.0",
         ),
         "restore: output under a file": (
             ["restore", p / "logs", "-c", config, "-o", p / "a-file" / "out"],

@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import json
+import math
 import os
+import re
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -23,7 +27,7 @@ def exported(tmp_path_factory):
     root = tmp_path_factory.mktemp("export")
     logs = sorted(p for p in SAMPLE.iterdir() if p.is_dir())[:5]
     restore(logs, load_config(SAMPLE_CONFIG), root / "dataset")
-    report = export_lerobot(root / "dataset", root / "lerobot")
+    report = export_lerobot(root / "dataset", root / "lerobot", splits=None)
     return root / "dataset", root / "lerobot", report
 
 
@@ -100,8 +104,10 @@ def test_grid_resampling_holds_the_latest_step():
 
 def test_an_empty_split_and_mixed_cameras_are_clear_errors(exported, tmp_path):
     dataset, _, _ = exported
-    with pytest.raises(ExportError, match="no episodes in split 'ood'"):
-        export_lerobot(dataset, tmp_path / "x", split="ood")
+    with pytest.raises(ExportError, match="unknown split 'heldout'"):
+        export_lerobot(dataset, tmp_path / "x", splits=["heldout"])
+    with pytest.raises(ExportError, match="no episodes in split calib, ood"):
+        export_lerobot(dataset, tmp_path / "x", splits=["calib", "ood"])
     mixed = tmp_path / "mixed"
     import shutil
 
@@ -125,7 +131,7 @@ def test_the_direct_writer_loads_like_lerobots_own_writers(exported, tmp_path, w
     its streaming encoder): the same episodes, frames, values, tasks and statistics; video
     pixels agree to within the codec's noise (each path runs its own encoder sessions)."""
     dataset, direct_path, report = exported
-    reference_report = export_lerobot(dataset, tmp_path / writer, writer=writer)
+    reference_report = export_lerobot(dataset, tmp_path / writer, writer=writer, splits=None)
     direct, reference = _load(direct_path), _load(tmp_path / writer)
     assert (direct.num_episodes, direct.num_frames) == (
         reference.num_episodes,
@@ -195,7 +201,7 @@ def test_an_episode_without_frames_of_a_camera_is_listed_not_exported(tmp_path):
         }
     )
     restore([logs], config, tmp_path / "dataset")
-    report = export_lerobot(tmp_path / "dataset", tmp_path / "lerobot")
+    report = export_lerobot(tmp_path / "dataset", tmp_path / "lerobot", splits=None)
     assert report.episodes == 1
     [skipped] = report.skipped
     assert "blind" in skipped["parent_id"] and "frame" in skipped["reason"]
@@ -208,7 +214,7 @@ def test_files_roll_over_between_episodes_and_load_the_same(exported, tmp_path):
     """With tiny files the direct writer spreads the episodes over several data and video
     files (as lerobot does past 100 / 200 MB); lerobot loads the same content."""
     dataset, single_path, _ = exported
-    export_lerobot(dataset, tmp_path / "rolled", file_size_in_mb=(0.005, 0.05))
+    export_lerobot(dataset, tmp_path / "rolled", file_size_in_mb=(0.005, 0.05), splits=None)
     videos = sorted((tmp_path / "rolled" / "videos").rglob("*.mp4"))
     datas = sorted((tmp_path / "rolled" / "data").rglob("*.parquet"))
     assert len(videos) > 1 and len(datas) > 1
@@ -295,3 +301,152 @@ def test_two_exports_of_one_dataset_are_byte_identical(exported, tmp_path):
     assert files == sorted(p.relative_to(second) for p in second.rglob("*") if p.is_file())
     assert [f for f in files if (first / f).read_bytes() != (second / f).read_bytes()] == []
     assert "meta/fierce_export.json" in map(str, files)
+
+
+def _frames_by_episode(path) -> dict[int, set[tuple[str, str]]]:
+    """episode_index -> the (parent_id, split) its frames name."""
+    data = pl.read_parquet(path / "data" / "*" / "*.parquet")
+    found: dict[int, set] = {}
+    for row in data.select("episode_index", "fierce.parent_id", "fierce.split").iter_rows():
+        found.setdefault(row[0], set()).add((row[1], row[2]))
+    return found
+
+
+def test_the_default_export_is_train_only_and_info_gives_each_splits_episodes(exported, tmp_path):
+    from fierce_data.dataset.schema import SPLITS
+
+    dataset, everything, report = exported
+    rows = pl.read_parquet(dataset / "*" / "episodes.parquet")
+    split_of = dict(rows.select("parent_id", "split").iter_rows())
+    assert len(set(split_of.values())) > 1  # the fixture has held-out parents
+    # every split, in SPLITS order, each a contiguous range of whole episodes
+    info = json.loads((everything / "meta" / "info.json").read_text())
+    assert info["splits"] == report.splits
+    assert list(info["splits"]) == [s for s in SPLITS if s in set(split_of.values())]
+    named = _frames_by_episode(everything)
+    for split, span in info["splits"].items():
+        first, end = map(int, span.split(":"))
+        for episode in range(first, end):
+            [(parent, frame_split)] = named[episode]  # one parent per episode
+            assert frame_split == split == split_of[parent]
+    assert sorted(p for [(p, _)] in named.values()) == sorted(split_of)
+    # the default: train parents only
+    train = export_lerobot(dataset, tmp_path / "train")
+    loaded = _load(tmp_path / "train")
+    parents = {p for [(p, _)] in _frames_by_episode(tmp_path / "train").values()}
+    assert parents == {p for p, s in split_of.items() if s == "train"}
+    assert loaded.num_episodes == len(parents) == train.episodes
+    assert json.loads((tmp_path / "train" / "meta" / "info.json").read_text())["splits"] == {
+        "train": f"0:{len(parents)}"
+    }
+
+
+def _edit_dataset(*args: str) -> None:
+    """lerobot's own lerobot-edit-dataset, as a user runs it."""
+    import subprocess
+    import sys
+
+    command = [sys.executable, "-m", "lerobot.scripts.lerobot_edit_dataset", *args]
+    env = {**os.environ, "HF_HUB_OFFLINE": "1"}
+    done = subprocess.run(command, env=env, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+
+
+def test_every_episode_names_its_parent_after_lerobots_split_delete_and_merge(exported, tmp_path):
+    dataset, everything, _ = exported
+    repo = "fierce/metaworld_peg_insert_side"
+    before = _frames_by_episode(everything)
+    _edit_dataset(
+        f"--repo_id={repo}",
+        f"--root={everything}",
+        f"--new_root={tmp_path / 'parts'}",
+        "--operation.type=split",
+        '--operation.splits={"first": [0, 1, 2], "rest": [3, 4]}',
+    )
+    first, rest = tmp_path / "parts" / "first", tmp_path / "parts" / "rest"
+    assert list(_frames_by_episode(first).values()) == [before[i] for i in (0, 1, 2)]
+    assert list(_frames_by_episode(rest).values()) == [before[i] for i in (3, 4)]
+    _edit_dataset(
+        f"--repo_id={repo}",
+        f"--root={everything}",
+        f"--new_repo_id={repo}_pruned",
+        f"--new_root={tmp_path / 'pruned'}",
+        "--operation.type=delete_episodes",
+        "--operation.episode_indices=[1, 3]",
+    )
+    assert list(_frames_by_episode(tmp_path / "pruned").values()) == [before[i] for i in (0, 2, 4)]
+    _edit_dataset(
+        f"--new_repo_id={repo}_merged",
+        f"--new_root={tmp_path / 'merged'}",
+        "--operation.type=merge",
+        f"--operation.repo_ids=['{repo}_rest', '{repo}_first']",
+        f"--operation.roots=['{rest}', '{first}']",
+    )
+    merged = _load(tmp_path / "merged", repo=f"{repo}_merged")
+    assert merged.num_episodes == 5
+    assert list(_frames_by_episode(tmp_path / "merged").values()) == [
+        before[i] for i in (3, 4, 0, 1, 2)
+    ]
+
+
+def test_an_export_merges_with_a_dataset_lerobots_writer_wrote(exported, tmp_path):
+    """The direct writer's info.json (video info blocks included) is what lerobot's merge
+    needs to combine it with a dataset that lerobot's add_frame / save_episode wrote."""
+    from lerobot.datasets.aggregate import aggregate_datasets
+    from lerobot.datasets.feature_utils import features_equal_for_merge
+
+    dataset, _, _ = exported
+    export_lerobot(dataset, tmp_path / "direct")  # train
+    export_lerobot(dataset, tmp_path / "written", splits=["test"], writer="lerobot")
+    direct, written = _load(tmp_path / "direct"), _load(tmp_path / "written")
+    info = direct.meta.features["observation.images.corner"]["info"]
+    assert info["video.height"] == 128 and info["video.codec"] == "av1"
+    assert features_equal_for_merge(direct.meta.features, written.meta.features)
+    repo = "fierce/metaworld_peg_insert_side"
+    aggregate_datasets(
+        [repo, repo + "_test"],
+        repo + "_merged",
+        roots=[tmp_path / "direct", tmp_path / "written"],
+        aggr_root=tmp_path / "merged",
+    )
+    merged = _load(tmp_path / "merged", repo=repo + "_merged")
+    assert merged.num_episodes == direct.num_episodes + written.num_episodes
+    assert merged.num_frames == direct.num_frames + written.num_frames
+    expected = [*_frames_by_episode(tmp_path / "direct").values()]
+    expected += [*_frames_by_episode(tmp_path / "written").values()]
+    assert list(_frames_by_episode(tmp_path / "merged").values()) == expected
+    last = merged[len(merged) - 1]  # a frame of the lerobot-written part decodes
+    assert last["observation.images.corner"].shape == (3, 128, 128)
+
+
+def test_lerobot_train_trains_act_on_the_default_export(exported, tmp_path):
+    """lerobot's own training script (ACT, CPU, offline, a few steps) on what a user exports
+    by default: it reads every train episode and no held-out one."""
+    import subprocess
+    import sys
+
+    dataset = exported[0]
+    report = export_lerobot(dataset, tmp_path / "train")
+    command = [
+        str(Path(sys.executable).parent / "lerobot-train"),
+        "--dataset.repo_id=fierce/metaworld_peg_insert_side",
+        f"--dataset.root={tmp_path / 'train'}",
+        "--policy.type=act",
+        "--policy.device=cpu",
+        "--policy.push_to_hub=false",
+        "--policy.pretrained_backbone_weights=null",  # offline: no ImageNet download
+        "--steps=3",
+        "--batch_size=2",
+        "--num_workers=0",
+        "--log_freq=1",
+        "--save_checkpoint=false",
+        "--wandb.enable=false",
+        f"--output_dir={tmp_path / 'act'}",
+    ]
+    env = {**os.environ, "HF_HUB_OFFLINE": "1"}
+    done = subprocess.run(command, env=env, capture_output=True, text=True, timeout=600)
+    log = done.stdout + done.stderr
+    assert done.returncode == 0, log[-3000:]
+    assert f"dataset.num_episodes={report.episodes}" in log
+    losses = [float(m) for m in re.findall(r"step:\d+ .*? loss:([0-9.]+)", log)]
+    assert len(losses) == 3 and all(math.isfinite(v) for v in losses), log[-2000:]

@@ -6,13 +6,20 @@ within a tolerance of 1 % of a period; zero-order hold). LeRobot has no notion o
 value, and fierce never zero-fills one, so leading and trailing invalid steps are trimmed and an
 episode with an invalid step (or a step without a frame of an exported camera) inside is not
 exported; both are listed in
-``meta/fierce_export.json``, never dropped silently. Per-episode provenance (parent_id, split,
-outcome, termination) goes to ``meta/fierce_episodes.parquet``; per-frame FIERCE columns
-travel as extra features (``fierce.step``, ``fierce.decision``, ``fierce.chunk_length``,
-``fierce.outcome`` (-1 unknown), ``fierce.remaining_steps`` when T_max is known for all
-episodes). Given the sample directory of ``fierce label`` (``labels=``), each frame also gets
-its decision window's labels: ``fierce.progress_target`` (-1 unknown), ``fierce.mask_<loss>``
-for the five losses and ``fierce.failure_weight`` (frames without a window: masks false).
+``meta/fierce_export.json``, never dropped silently.
+
+Only the splits asked for are exported (default: ``train``, what a user trains on), episodes
+ordered by split, and ``info.json``'s ``splits`` gives each split's episode range, so no
+held-out parent reaches ``lerobot-train`` unasked. Every frame names its parent and split
+(``fierce.parent_id``, ``fierce.split``): per-frame features are what lerobot's
+``lerobot-edit-dataset`` split / delete / merge carry over (they rebuild the episode
+metadata and drop extra files). ``meta/fierce_episodes.parquet`` holds the same per episode
+with its outcome and termination, valid for the export as written. Other per-frame FIERCE
+columns: ``fierce.step``, ``fierce.decision``, ``fierce.chunk_length``, ``fierce.outcome``
+(-1 unknown), ``fierce.remaining_steps`` when T_max is known for all episodes. Given the
+sample directory of ``fierce label`` (``labels=``), each frame also gets its decision
+window's labels: ``fierce.progress_target`` (-1 unknown), ``fierce.mask_<loss>`` for the five
+losses and ``fierce.failure_weight`` (frames without a window: masks false).
 
 Writers (``writer=``):
 
@@ -32,7 +39,7 @@ import json
 import math
 import os
 import shutil
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -64,6 +71,7 @@ class ExportReport:
     frames: int = 0
     trimmed_steps: int = 0
     skipped: list[dict] = field(default_factory=list)  # parent_id, reason
+    splits: dict[str, str] = field(default_factory=dict)  # split -> "first:end" episodes
 
 
 @dataclass
@@ -93,11 +101,13 @@ def grid_rows(times: np.ndarray, fps: float) -> np.ndarray:
     return np.searchsorted(times, grid + int(0.01 * period), side="right") - 1
 
 
-def _episode_rows(dataset: Path, split: str | None) -> list[dict]:
+def _episode_rows(dataset: Path, splits: tuple[str, ...]) -> list[dict]:
+    """The episodes of ``splits``, in split order, then by parent id."""
     files = sorted(dataset.glob("*/episodes.parquet"))
     rows = [r for f in files for r in pq.read_table(f).to_pylist()]
     return sorted(
-        (r for r in rows if split is None or r["split"] == split), key=lambda r: r["parent_id"]
+        (r for r in rows if r["split"] in splits),
+        key=lambda r: (splits.index(r["split"]), r["parent_id"]),
     )
 
 
@@ -189,6 +199,8 @@ def _features(
         "shape": (len(first["command_names"]),),
         "names": list(first["command_names"]),
     }
+    features["fierce.parent_id"] = {"dtype": "string", "shape": (1,), "names": None}
+    features["fierce.split"] = {"dtype": "string", "shape": (1,), "names": None}
     features["fierce.step"] = {"dtype": "int64", "shape": (1,), "names": None}
     features["fierce.decision"] = {"dtype": "bool", "shape": (1,), "names": None}
     features["fierce.chunk_length"] = {"dtype": "int64", "shape": (1,), "names": None}
@@ -209,8 +221,8 @@ def _on_grid(
 ) -> Iterator[EpisodeFrames]:
     """Every exportable episode put on the grid; the others are recorded in the report."""
     wanted = {r["parent_id"]: r for r in episodes}
-    for split_name in sorted({r["split"] for r in episodes}):
-        for parent, steps in episode_steps(dataset, split_name):
+    for split_name in dict.fromkeys(r["split"] for r in episodes):  # in the rows' order
+        for parent, steps in episode_steps(dataset, split_name):  # by parent id, as the rows
             if parent not in wanted:
                 continue
             steps = steps.sort("step")
@@ -237,6 +249,8 @@ def _on_grid(
             steps = steps.slice(first, last - first + 1)
             index = grid_rows(steps["timestamp_ns"].to_numpy(), fps)
             values = {
+                "fierce.parent_id": np.full(len(index), parent),
+                "fierce.split": np.full(len(index), split_name),
                 "observation.state": np.stack(steps["state"].to_numpy())[index].astype(np.float32),
                 "action": np.stack(steps["command"].to_numpy())[index].astype(np.float32),
                 "fierce.step": steps["step"].to_numpy()[index].astype(np.int64),
@@ -301,7 +315,9 @@ class _LerobotWriter:
     def add(self, episode: EpisodeFrames, task: str) -> None:
         for i in range(episode.length):
             frame = {
-                key: (value[i] if value.ndim > 1 else value[i : i + 1])
+                key: (str(value[i]) if value.dtype.kind == "U" else value[i : i + 1])
+                if value.ndim == 1
+                else value[i]
                 for key, value in episode.values.items()
             }
             for view, images in episode.images.items():
@@ -508,14 +524,17 @@ class _DirectWriter:
             video.close()
         if self.tables:
             self._write_data_file()
-        self.meta.update_video_info(video_encoder=self.encoder)
+        from lerobot.datasets.io_utils import write_info
+
+        self.meta.update_video_info(video_encoder=self.encoder)  # info.json's video info blocks
+        write_info(self.meta.info, self.meta.root)
         self.meta.finalize()
 
 
 def export_lerobot(
     dataset: Path,
     out: Path,
-    split: str | None = None,
+    splits: Sequence[str] | None = ("train",),
     fps: float | None = None,
     video_codec: str | None = None,
     writer: str = "direct",
@@ -523,8 +542,9 @@ def export_lerobot(
     file_size_in_mb: tuple[float, float] | None = None,
     labels: Path | None = None,
 ) -> ExportReport:
-    """Write ``out`` (which must not exist) from the restored dataset ``dataset`` (and the
-    labels of its sample directory ``labels``, when given);
+    """Write ``out`` (which must not exist) from the ``splits`` (None: all, in
+    :data:`SPLITS` order) of the restored dataset ``dataset`` (and the labels of its sample
+    directory ``labels``, when given);
     ``video_codec`` is an FFmpeg encoder name (lerobot's default: libsvtav1);
     ``file_size_in_mb`` (data, video) overrides lerobot's file rollover sizes (100, 200 MB)."""
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
@@ -532,8 +552,11 @@ def export_lerobot(
 
     if writer not in WRITERS:
         raise ExportError(f"unknown writer {writer!r}; use one of {list(WRITERS)}")
-    if split is not None and split not in SPLITS:
-        raise ExportError(f"unknown split {split!r}; use one of {list(SPLITS)}")
+    splits = tuple(dict.fromkeys(SPLITS if splits is None else splits))
+    unknown = [s for s in splits if s not in SPLITS]
+    if unknown or not splits:
+        what = f"unknown split {unknown[0]!r}" if unknown else "no split given"
+        raise ExportError(f"{what}; use some of {list(SPLITS)}")
     dataset_manifest = read_manifest(dataset)  # NotADatasetError for anything else
     if labels is not None:
         cut_from = read_sample_manifest(labels).get("dataset_run_key")
@@ -546,11 +569,9 @@ def export_lerobot(
         raise ExportError(f"--fps must be a positive frame rate, got {fps}")
     if out.exists():
         raise ExportError(f"{out} exists; LeRobot datasets are written to a new directory")
-    episodes = _episode_rows(dataset, split)
+    episodes = _episode_rows(dataset, splits)
     if not episodes:
-        raise ExportError(
-            f"{dataset}: no episodes{f' in split {split!r}' if split else ''} to export"
-        )
+        raise ExportError(f"{dataset}: no episodes in split {', '.join(splits)} to export")
     first = episodes[0]
     views = list(first["camera_views"])
     for row in episodes:
@@ -594,6 +615,21 @@ def export_lerobot(
         shutil.rmtree(staging, ignore_errors=True)
         raise
     return report
+
+
+def _record_splits(out: Path, provenance: list[dict]) -> dict[str, str]:
+    """Write each exported split's episode range into info.json (lerobot's writers call every
+    episode train) and return them."""
+    from lerobot.datasets.io_utils import load_info, write_info
+
+    ranges: dict[str, tuple[int, int]] = {}
+    for row in provenance:  # episodes in split order
+        first = ranges.get(row["split"], (row["episode_index"], 0))[0]
+        ranges[row["split"]] = (first, row["episode_index"] + 1)
+    info = load_info(out)
+    info.splits = {name: f"{first}:{end}" for name, (first, end) in ranges.items()}
+    write_info(info, out)
+    return info.splits
 
 
 def _staging(out: Path) -> Path:
@@ -673,6 +709,7 @@ def _write_export(
     if sink is None:
         raise ExportError(f"{dataset}: every episode was skipped: {report.skipped[:3]}")
     sink.finish()
+    report.splits = _record_splits(out, provenance)
     pq.write_table(pa.Table.from_pylist(provenance), out / "meta" / "fierce_episodes.parquet")
     (out / "meta" / "fierce_export.json").write_text(
         json.dumps(

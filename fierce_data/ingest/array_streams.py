@@ -74,10 +74,19 @@ def array_streams(
     frames: Callable[[str], list | None],
     error: ErrorFactory,
     kind: str,
+    feature_names: dict[str, list[str] | None] | None = None,
 ) -> dict[str, Stream]:
     """The configured roles of one episode. ``steps`` maps feature keys to per-step arrays
     (or texts); ``frames(key)`` gives a camera's frames as CompressedFrame / RawImage values,
-    or None if the dataset lacks that camera."""
+    or None if the dataset lacks that camera. ``feature_names`` (LeRobot's per-feature
+    ``names``) name the state and command dimensions a config does not name, where the
+    whole feature is read."""
+
+    def names(stream) -> list[str] | None:
+        if stream.names is not None or stream.fields or not feature_names:
+            return stream.names
+        return feature_names.get(stream.topic)
+
     streams: dict[str, Stream] = {}
     for camera in config.cameras:
         values = frames(camera.topic)
@@ -88,10 +97,10 @@ def array_streams(
         role = f"camera:{camera.name}"
         streams[role] = Stream(role, camera.topic, kind, "receive", stamps, values)
     streams["state"] = _vector_stream(
-        "state", steps, config.state, stamps, config.state.names, error, kind
+        "state", steps, config.state, stamps, names(config.state), error, kind
     )
     streams["command"] = _vector_stream(
-        "command", steps, config.command, stamps, config.command.names, error, kind
+        "command", steps, config.command, stamps, names(config.command), error, kind
     )
     for role in ("gripper_command", "gripper_state"):
         gripper = getattr(config.gripper, role.removeprefix("gripper_"))

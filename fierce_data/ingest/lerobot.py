@@ -1,16 +1,26 @@
-"""LeRobot datasets (format v3.0) without lerobot: ``meta/info.json``, ``meta/episodes/``,
-``meta/tasks.parquet``, ``data/chunk-*/file-*.parquet`` and ``videos/{key}/chunk-*/file-*.mp4``.
+"""LeRobot datasets without lerobot, in the three layouts the Hub holds:
 
-Episodes are read from the data files (many episodes per file), and each camera's frames are
-decoded with PyAV from the episode's span ``[from_timestamp, to_timestamp)`` of its video
-file: frame i of an episode is the video frame presented at ``from_timestamp + i / fps``
-(within half a frame), so the frames and rows correspond by time, as LeRobot defines them.
+* **v3.0**: ``meta/info.json``, ``meta/episodes/chunk-*/file-*.parquet``, ``meta/tasks.parquet``,
+  many episodes per ``data/chunk-*/file-*.parquet`` and per
+  ``videos/{key}/chunk-*/file-*.mp4`` (an episode is the span ``[from_timestamp,
+  to_timestamp)`` of its video file).
+* **v2.1** and **v2.0**: ``meta/info.json``, ``meta/episodes.jsonl`` (``episode_index``,
+  ``tasks``, ``length`` per line), ``meta/tasks.jsonl``, one
+  ``data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet`` and one
+  ``videos/chunk-{episode_chunk:03d}/{key}/episode_{episode_index:06d}.mp4`` per episode, the
+  chunk being ``episode_index // chunks_size``. The two differ only in their statistics files
+  (``episodes_stats.jsonl`` or ``stats.json``), which fierce does not read.
+
+Both are read into one episode index (:class:`EpisodeEntry`): an engine's unit of work is a
+data file with the episodes it stores. Only the cameras a source config declares are decoded
+(or needed): frame i of an episode is the video frame presented at ``from_timestamp + i / fps``
+(within half a frame), so frames and rows correspond by time, as LeRobot defines them.
 """
 
 from __future__ import annotations
 
 import json
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -21,12 +31,25 @@ import pyarrow.parquet as pq
 
 from ..errors import FierceError
 
+VERSIONS = ("v2.0", "v2.1", "v3.0")
+
 
 class LeRobotError(FierceError, ValueError):
     def __init__(self, path: Path | str, message: str, key: str = ""):
         where = f" key {key}:" if key else ""
         super().__init__(f"{path}:{where} {message}")
         self.path, self.detail, self.key, self.field = str(path), message, key, key
+
+
+@dataclass(frozen=True)
+class EpisodeEntry:
+    """One episode as the dataset's metadata declares it."""
+
+    index: int
+    length: int
+    tasks: list[str]
+    data_file: Path
+    videos: dict[str, tuple[Path, float]]  # video key -> (file, from_timestamp in s)
 
 
 @dataclass
@@ -47,92 +70,184 @@ def is_lerobot_directory(path: Path) -> bool:
     return path.is_dir() and (path / "meta" / "info.json").exists()
 
 
+def dataset_root(data_file: Path) -> Path:
+    """The root of the dataset a data file belongs to (``data/chunk-*/`` in every layout)."""
+    return data_file.parents[2]
+
+
+def feature_names(spec: dict) -> list[str] | None:
+    """A feature's per-dimension names: LeRobot writes a list, or a mapping with one list
+    (``{"motors": [...]}``), or nothing."""
+    names = spec.get("names")
+    if isinstance(names, dict) and len(names) == 1:
+        names = next(iter(names.values()))
+    if isinstance(names, list) and names and all(isinstance(n, str) for n in names):
+        return names
+    return None
+
+
 class LeRobotDatasetDir:
-    """A LeRobot v3.0 dataset root."""
+    """A LeRobot dataset root (v2.0, v2.1 or v3.0)."""
 
     def __init__(self, root: Path):
         self.root = root
+        info_path = root / "meta" / "info.json"
         try:
-            self.info = json.loads((root / "meta" / "info.json").read_text())
+            self.info = json.loads(info_path.read_text())
         except (OSError, ValueError) as err:  # unreadable, not UTF-8, not JSON
             raise LeRobotError(root, f"not a LeRobot dataset: {err}") from None
         if not isinstance(self.info, dict):
-            raise LeRobotError(root / "meta" / "info.json", "not a JSON object")
-        version = self.info.get("codebase_version")
-        if version != "v3.0":
+            raise LeRobotError(info_path, "not a JSON object")
+        self.version = self.info.get("codebase_version")
+        if self.version not in VERSIONS:
             raise LeRobotError(
-                root / "meta" / "info.json", f"codebase_version {version!r}: only v3.0 is read"
+                info_path,
+                f"codebase_version {self.version!r}: fierce reads {', '.join(VERSIONS)}",
             )
         try:
             self.fps = float(self.info["fps"])
             self.features = self.info["features"]
             self.video_keys = [k for k, v in self.features.items() if v["dtype"] == "video"]
         except (KeyError, TypeError, ValueError, AttributeError) as err:
-            raise LeRobotError(
-                root / "meta" / "info.json", f"malformed: {type(err).__name__} {err}"
-            ) from None
-        files = sorted((root / "meta" / "episodes").glob("chunk-*/file-*.parquet"))
+            raise LeRobotError(info_path, f"malformed: {type(err).__name__} {err}") from None
+        self.episodes = sorted(
+            self._v3_entries() if self.version == "v3.0" else self._v2_entries(),
+            key=lambda e: e.index,
+        )
+        self._by_file: dict[Path, list[EpisodeEntry]] = {}
+        for entry in self.episodes:
+            self._by_file.setdefault(entry.data_file, []).append(entry)
+
+    def _v3_entries(self) -> list[EpisodeEntry]:
+        where = self.root / "meta" / "episodes"
+        files = sorted(where.glob("chunk-*/file-*.parquet"))
         if not files:
-            raise LeRobotError(root / "meta" / "episodes", "no episode metadata files")
+            raise LeRobotError(where, "no episode metadata files")
         try:
             keep = [c for c in pq.read_schema(files[0]).names if not c.startswith("stats/")]
-            table = pa.concat_tables([pq.read_table(f, columns=keep) for f in files])
+            rows = pa.concat_tables([pq.read_table(f, columns=keep) for f in files]).to_pylist()
         except (OSError, pa.ArrowException) as err:
-            raise LeRobotError(root / "meta" / "episodes", f"unreadable metadata: {err}") from None
-        self.episodes = sorted(table.to_pylist(), key=lambda r: r.get("episode_index", -1))
-        self._by_file: dict[Path, list[dict]] = {}
-        for row in self.episodes:
+            raise LeRobotError(where, f"unreadable metadata: {err}") from None
+        entries = []
+        for row in rows:
             try:
-                path = self.data_path(row["data/chunk_index"], row["data/file_index"])
+                entries.append(
+                    EpisodeEntry(
+                        int(row["episode_index"]),
+                        int(row["length"]),
+                        list(row["tasks"]),
+                        self._path("data_path", row["data/chunk_index"], row["data/file_index"]),
+                        {
+                            key: (
+                                self._path(
+                                    "video_path",
+                                    row[f"videos/{key}/chunk_index"],
+                                    row[f"videos/{key}/file_index"],
+                                    video_key=key,
+                                ),
+                                float(row[f"videos/{key}/from_timestamp"]),
+                            )
+                            for key in self.video_keys
+                        },
+                    )
+                )
             except (KeyError, TypeError, ValueError) as err:
                 raise LeRobotError(
-                    root / "meta" / "episodes", f"episode {row.get('episode_index')}: {err}"
+                    where, f"episode {row.get('episode_index')}: {type(err).__name__} {err}"
                 ) from None
-            self._by_file.setdefault(path, []).append(row)
+        return entries
 
-    def data_path(self, chunk: int, file: int) -> Path:
-        return self.root / self.info["data_path"].format(chunk_index=chunk, file_index=file)
+    def _v2_entries(self) -> list[EpisodeEntry]:
+        where = self.root / "meta" / "episodes.jsonl"
+        try:
+            lines = where.read_text().splitlines()
+            chunks_size = int(self.info["chunks_size"])
+        except OSError as err:
+            raise LeRobotError(where, f"cannot read: {err.strerror}") from None
+        except (KeyError, TypeError, ValueError) as err:
+            raise LeRobotError(self.root / "meta" / "info.json", f"chunks_size: {err}") from None
+        entries = []
+        for number, line in enumerate(lines, 1):
+            if not line.strip():
+                continue
+            try:
+                row = json.loads(line)
+                index = int(row["episode_index"])
+                chunk = index // chunks_size
+                entries.append(
+                    EpisodeEntry(
+                        index,
+                        int(row["length"]),
+                        list(row["tasks"]),
+                        self._path("data_path", episode_chunk=chunk, episode_index=index),
+                        {
+                            key: (
+                                self._path(
+                                    "video_path",
+                                    episode_chunk=chunk,
+                                    video_key=key,
+                                    episode_index=index,
+                                ),
+                                0.0,
+                            )
+                            for key in self.video_keys
+                        },
+                    )
+                )
+            except (KeyError, TypeError, ValueError) as err:
+                raise LeRobotError(where, f"line {number}: {type(err).__name__} {err}") from None
+        return entries
 
-    def video_path(self, key: str, chunk: int, file: int) -> Path:
-        return self.root / self.info["video_path"].format(
-            video_key=key, chunk_index=chunk, file_index=file
-        )
+    def _path(self, template: str, chunk=None, file=None, **names) -> Path:
+        """A file of the dataset from its info.json path template."""
+        try:
+            if chunk is not None:
+                names.update(chunk_index=int(chunk), file_index=int(file))
+            return self.root / self.info[template].format(**names)
+        except (KeyError, AttributeError, IndexError) as err:
+            raise KeyError(f"info.json {template}: {err}") from None
 
     def data_files(self) -> list[Path]:
         return sorted(self._by_file)
 
-    def files_of(self, data_file: Path) -> list[Path]:
-        """The data file and every video file its episodes use."""
+    def files_of(self, data_file: Path, cameras: Iterable[str] = ()) -> list[Path]:
+        """The data file and the video files of ``cameras`` that its episodes use and that
+        exist (a missing one is named when its episode is read)."""
         videos = {
-            self.video_path(key, row[f"videos/{key}/chunk_index"], row[f"videos/{key}/file_index"])
-            for row in self._by_file.get(data_file, [])
-            for key in self.video_keys
+            entry.videos[key][0]
+            for entry in self._by_file.get(data_file, [])
+            for key in cameras
+            if key in entry.videos
         }
-        return [data_file, *sorted(videos)]
+        return [data_file, *sorted(v for v in videos if v.exists())]
 
-    def file_episodes(self, data_file: Path) -> Iterator[LeRobotEpisode | LeRobotError]:
-        """The episodes stored in one data file (an engine's unit of work)."""
+    def file_episodes(
+        self, data_file: Path, cameras: Iterable[str] = ()
+    ) -> Iterator[LeRobotEpisode | LeRobotError]:
+        """The episodes stored in one data file (an engine's unit of work), with the frames
+        of those ``cameras`` that are video features."""
+        cameras = [key for key in cameras if key in self.video_keys]
         try:
             data = pq.read_table(data_file)
         except (OSError, pa.ArrowException) as err:
             yield LeRobotError(data_file, f"unreadable data file: {err}")
             return
-        for row in self._by_file.get(data_file, []):
+        for entry in self._by_file.get(data_file, []):
             try:
-                yield self._episode(row, data, data_file)
+                yield self._episode(entry, data, cameras)
             except (LeRobotError, OSError) as err:
                 message = str(err)  # names the video file when that is what failed
                 yield LeRobotError(
-                    data_file, f"episode {row['episode_index']}: {message}", getattr(err, "key", "")
+                    data_file, f"episode {entry.index}: {message}", getattr(err, "key", "")
                 )
 
-    def _episode(self, row: dict, data: pa.Table, data_file: Path) -> LeRobotEpisode:
-        mine = pc.equal(data.column("episode_index"), row["episode_index"])
+    def _episode(self, entry: EpisodeEntry, data: pa.Table, cameras: list[str]) -> LeRobotEpisode:
+        mine = pc.equal(data.column("episode_index"), entry.index)
         rows = data.filter(mine).sort_by("frame_index")
-        if len(rows) != row["length"]:
+        if len(rows) != entry.length:
             raise LeRobotError(
-                data_file,
-                f"{len(rows)} rows for a declared length of {row['length']}",
+                entry.data_file,
+                f"{len(rows)} rows for a declared length of {entry.length}",
                 "episode_index",
             )
         columns = {}
@@ -140,25 +255,21 @@ class LeRobotDatasetDir:
             if spec["dtype"] in ("video", "image") or key not in rows.column_names:
                 continue
             column = rows.column(key).combine_chunks()
-            if pa.types.is_fixed_size_list(column.type):
+            if pa.types.is_fixed_size_list(column.type) or pa.types.is_list(column.type):
                 values = column.flatten().to_numpy(zero_copy_only=False)
                 columns[key] = values.reshape(len(column), -1)
             else:
                 columns[key] = column.to_numpy(zero_copy_only=False)
         episode = LeRobotEpisode(
-            row["episode_index"],
-            data_file,
-            list(row["tasks"]),
+            entry.index,
+            entry.data_file,
+            entry.tasks,
             rows.column("timestamp").to_numpy().astype(np.float64),
             columns,
         )
-        for key in self.video_keys:
-            path = self.video_path(
-                key, row[f"videos/{key}/chunk_index"], row[f"videos/{key}/file_index"]
-            )
-            episode.frames[key] = self._frames(
-                path, key, row[f"videos/{key}/from_timestamp"], episode.timestamps
-            )
+        for key in cameras:
+            path, start = entry.videos[key]
+            episode.frames[key] = self._frames(path, key, start, episode.timestamps)
         return episode
 
     def _frames(

@@ -26,7 +26,7 @@ from ..dataset.split import SplitSpec
 from ..dataset.writer import DatasetReport, InputRecord, write_dataset
 from ..engine import Engine, LocalEngine
 from ..errors import FierceError
-from ..ingest.lerobot import LeRobotDatasetDir, LeRobotError, is_lerobot_directory
+from ..ingest.lerobot import LeRobotDatasetDir, LeRobotError, dataset_root, is_lerobot_directory
 from ..ingest.rlds import RldsDataset, RldsError, is_tfds_directory, missing_shard_error
 from ..ingest.ros_log import LogError, discover_logs, hash_log
 from ..ingest.ros_streams import log_name
@@ -60,8 +60,9 @@ def restore_input(task: RestoreTask) -> InputRecord:
         return InputRecord(str(path), "", [], [], [quarantine_record(path, "*", "ingest", error)])
     try:
         members = None
-        if task.config.format == "lerobot":  # a data file and the videos of its episodes
-            members = LeRobotDatasetDir(path.parents[2]).files_of(path)
+        if task.config.format == "lerobot":  # a data file and the declared cameras' videos
+            cameras = [camera.topic for camera in task.config.cameras]
+            members = LeRobotDatasetDir(dataset_root(path)).files_of(path, cameras)
         sha256, files = hash_log(path, members)
     except (OSError, LeRobotError) as err:
         error = LogError(path, f"cannot read: {err.strerror or err}")
@@ -149,7 +150,7 @@ def discover_inputs(inputs: list[Path], fmt: str) -> tuple[list[Path], list[Inpu
             kinds = "TFDS directories with dataset_info.json and features.json"
         else:
             is_root, items = is_lerobot_directory, lambda r: LeRobotDatasetDir(r).data_files()
-            kinds = "LeRobot v3.0 dataset roots with meta/info.json"
+            kinds = "LeRobot v2.0 / v2.1 / v3.0 dataset roots with meta/info.json"
         paths: set[Path] = set()
         for root in _dataset_roots(inputs, is_root):
             try:

@@ -1,5 +1,5 @@
 """The restore stage for step-synchronous datasets: one TFRecord shard of an RLDS dataset, or
-one data file of a LeRobot v3.0 dataset, in; its parent episodes out. Their rows are the
+one data file of a LeRobot dataset, in; its parent episodes out. Their rows are the
 reference steps (RLDS: i / fps; LeRobot: its timestamps snapped to frame_index / fps), and from
 there :func:`fierce_data.restore.episodes.build_episode` does what it does for robot logs.
 """
@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from ..ingest.array_streams import array_streams, rlds_outcome
-from ..ingest.lerobot import LeRobotDatasetDir, LeRobotError
+from ..ingest.lerobot import LeRobotDatasetDir, LeRobotError, dataset_root, feature_names
 from ..ingest.rlds import RldsDataset, RldsError
 from ..ingest.ros_streams import CompressedFrame, RawImage
 from ..ingest.sidecars import SidecarEpisode
@@ -68,11 +68,12 @@ def restore_lerobot_file(path: Path, config: SourceConfig, sha256: str) -> LogRe
     """Every episode stored in one LeRobot data file; stamps are its timestamp column."""
     result = LogRestoration()
     try:
-        dataset = LeRobotDatasetDir(path.parents[2])
+        dataset = LeRobotDatasetDir(dataset_root(path))
     except LeRobotError as err:
         result.quarantine.append(quarantine_record(path, "*", "ingest", err))
         return result
-    for item in dataset.file_episodes(path):
+    names = {key: feature_names(spec) for key, spec in dataset.features.items()}
+    for item in dataset.file_episodes(path, [camera.topic for camera in config.cameras]):
         if isinstance(item, LeRobotError):
             result.quarantine.append(quarantine_record(path, "*", "ingest", item))
             continue
@@ -97,7 +98,7 @@ def restore_lerobot_file(path: Path, config: SourceConfig, sha256: str) -> LogRe
             config,
             item.index,
             stamps,
-            partial(array_streams, steps, stamps, config, frames, error, "lerobot"),
+            partial(array_streams, steps, stamps, config, frames, error, "lerobot", names),
             None,
             None,
         )
