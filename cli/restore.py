@@ -162,6 +162,8 @@ def restore_command(
             )
         except (FileNotFoundError, BranchError, OutputError) as err:
             fail(f"{err}", EXIT_USAGE)
+        except ConfigError as err:  # a field path the logs' message types do not have
+            fail(f"{config}: {err}".replace(": source config:", ":"), EXIT_USAGE)
     print_report(report)
     print_quarantine(out)
     raise typer.Exit(EXIT_QUARANTINED if report.quarantined else EXIT_OK)

@@ -74,6 +74,12 @@ class StreamConfig(_Model):
         200.0, gt=0, description="A value older than this at a step is stale, not used."
     )
     required: bool = Field(True, description="A step without a fresh value is invalid.")
+    offset_ms: float = Field(
+        0.0,
+        description="Added to every stamp of this stream (ROS logs): corrects a clock that is "
+        "off, e.g. -200000 for header stamps 200 s ahead of the recorder's clock (the audit's "
+        "clock_skew finding measures header - receive per stream).",
+    )
 
 
 class GripperConvention(_Model):
@@ -109,6 +115,17 @@ class StateConfig(StreamConfig):
     names_field: str | None = Field(
         None, description="A field holding the dimension names (JointState.name)."
     )
+    select: list[str] | None = Field(
+        None,
+        description="Keep only these dimensions, by the names in names_field, in this order "
+        "(the arm joints of a JointState that also holds finger or base joints).",
+    )
+
+    @model_validator(mode="after")
+    def _select_by_name(self) -> StateConfig:
+        if self.select is not None and self.names_field is None:
+            raise ValueError("select picks dimensions by name: set names_field too")
+        return self
 
 
 class CommandUnits(_Model):
@@ -118,7 +135,11 @@ class CommandUnits(_Model):
 
 class CommandConfig(StreamConfig):
     space: CommandSpace
-    frame: str = Field(..., description="Frame the command is expressed in (base_link, ...).")
+    frame: str | None = Field(
+        None,
+        description="Frame the command is expressed in (base_link, ...); needed for "
+        "end-effector spaces, meaningless for joint spaces.",
+    )
     units: CommandUnits = CommandUnits()
     rotation: Rotation = Field(
         "none", description="Rotation representation of eef_pose_* commands."
@@ -131,6 +152,9 @@ class CommandConfig(StreamConfig):
     gripper_convention: GripperConvention | None = None
     names: list[str] | None = None
     names_field: str | None = None
+    select: list[str] | None = Field(
+        None, description="Keep only these dimensions, by the names in names_field, in order."
+    )
     message: Literal["single", "trajectory"] = Field(
         "single",
         description="single: each message is one command; trajectory: each message is a "
@@ -155,6 +179,10 @@ class CommandConfig(StreamConfig):
     @model_validator(mode="after")
     def _consistent(self) -> CommandConfig:
         kinds = self.dim_kinds or []
+        if self.space.startswith("eef") and not self.frame:
+            raise ValueError(f"space {self.space} needs `frame` (what the pose is relative to)")
+        if self.select is not None and self.names_field is None:
+            raise ValueError("select picks dimensions by name: set names_field too")
         if "gripper" in kinds and self.gripper_convention is None:
             raise ValueError("dim_kinds has a gripper dimension but gripper_convention is unset")
         if self.space.startswith("eef_pose") and self.rotation == "none" and not kinds:
@@ -195,14 +223,17 @@ class ClockConfig(_Model):
 
 
 class TaskConfig(_Model):
+    """The task instruction: a fixed ``text``, a ``topic`` (its ``field``), or neither (no
+    instruction recorded)."""
+
     text: str | None = None
     topic: str | None = None
     field: str = "data"
 
     @model_validator(mode="after")
     def _one(self) -> TaskConfig:
-        if (self.text is None) == (self.topic is None):
-            raise ValueError("set exactly one of text or topic")
+        if self.text is not None and self.topic is not None:
+            raise ValueError("set one of text or topic, not both")
         return self
 
 
@@ -259,7 +290,7 @@ class SourceConfig(_Model):
     state: StateConfig
     command: CommandConfig
     gripper: GripperConfig = GripperConfig()
-    task: TaskConfig
+    task: TaskConfig = TaskConfig()
     outcome: OutcomeConfig = OutcomeConfig()
     intervention_topic: str | None = Field(
         None, description="Any message here marks an external stop at its time."

@@ -4,6 +4,7 @@ with the right severity, and the clean version of the same data has no severe fi
 from __future__ import annotations
 
 import copy
+from dataclasses import replace
 
 import numpy as np
 import polars as pl
@@ -268,3 +269,100 @@ def test_audit_cli_exit_codes_and_report(tmp_path):
     result = runner.invoke(app, ["audit", str(tmp_path / "bad"), "--format", "json"])
     assert result.exit_code == 1
     assert '"frozen_stream/severe": 1' in result.output
+
+
+def test_a_state_clock_ahead_of_the_recorder_is_found_and_its_declared_offset_corrects_it(
+    tmp_path,
+):
+    """Joint-state headers from a clock 200 s ahead (the Franka recording): every step is
+    invalid, and the audit says why; declaring the stream's offset restores it."""
+    skewed = _reaching(tmp_path, "skewed", state_header_offset_s=200.0)
+    clean = _reaching(tmp_path, "clean")
+    findings, out = audit(tmp_path, [skewed, clean], config_with(), "plain")
+    [finding] = severe(findings)  # the twin with one clock has none
+    assert (finding.check, finding.field) == ("clock_skew", "state")
+    assert "skewed" in finding.parent_id and finding.value == pytest.approx(200.0, abs=0.01)
+    assert "ahead of" in finding.evidence and "offset_ms" in finding.evidence
+    valid = dict(
+        pl.read_parquet(out / "*" / "episodes.parquet")
+        .select(pl.col("source_path").str.contains("skewed"), "num_valid_steps")
+        .iter_rows()
+    )
+    assert valid[True] == 0 and valid[False] > 0
+    corrected, out = audit(tmp_path, [skewed], config_with({"state.offset_ms": -200_000}), "fix")
+    assert severe(corrected) == []
+    [row] = pl.read_parquet(out / "*" / "episodes.parquet").iter_rows(named=True)
+    assert row["num_valid_steps"] == valid[False]  # the same steps as the twin
+    [state] = [s for s in row["streams"] if s["role"] == "state"]
+    assert state["stamp_offset_ns"] == -200_000 * 1_000_000
+
+
+@pytest.mark.parametrize("delay_s", [0.3, 0.5])
+def test_commands_logged_after_the_motion_they_caused_are_flagged(tmp_path, delay_s):
+    (tmp_path / "logs").mkdir()
+    late, clean = (
+        write_reaching_log(
+            tmp_path / "logs",
+            name,
+            "ros2_mcap",
+            ReachingEpisode(seed=4, duration_s=4.0, hold_s=1.0, command_log_delay_s=delay),
+        )
+        for name, delay in (("late", delay_s), ("clean", 0.0))
+    )
+    findings, _ = audit(tmp_path, [late, clean], config_with())
+    [finding] = severe(findings)  # the twin, logged when sent, has none
+    assert (finding.check, finding.field) == ("command_lags_state", "command")
+    assert "late" in finding.parent_id
+    # ms, in 100 ms steps; the smooth motion of a 320 ms trajectory blurs long delays
+    assert 150 <= finding.value <= delay_s * 1000 + 100
+    [timing] = [f for f in findings if f.check == "command_timing"]
+    assert "clean" in timing.parent_id and timing.value >= 0
+
+
+def test_a_camera_frozen_for_a_while_masks_only_the_samples_in_that_time(tmp_path):
+    from fierce_data.label.samples import label_dataset
+
+    (tmp_path / "logs").mkdir()
+    moving = ReachingEpisode(seed=4, duration_s=3.0, command_noise=0.3, hold_s=5.0)  # keeps moving
+    frozen = write_reaching_log(
+        tmp_path / "logs",
+        "frozen",
+        "ros2_mcap",
+        replace(moving, freeze_camera_after_s=0.8, freeze_camera_until_s=1.6),
+    )
+    findings, out = audit(tmp_path, [frozen], config_with())
+    write_report(out, findings)
+    [finding] = severe(findings)
+    assert (finding.check, finding.field) == ("frozen_stream", "camera_front")
+    first, last = finding.first_ns, finding.last_ns
+    start = ReachingEpisode().start_ns
+    assert abs(first - start - 0.7e9) < 5e6 and abs(last - start - 1.5e9) < 5e6  # repeated frames
+    label_dataset(out, tmp_path / "samples")
+    windows = pl.read_parquet(tmp_path / "samples" / "*" / "samples-*.parquet").filter(
+        pl.col("sample_kind") == "window"
+    )
+    corrupt = windows["reason_progress"].fill_null("").str.contains("observation_corrupt")
+    masked, kept = windows.filter(corrupt)["timestamp_ns"], windows.filter(~corrupt)["timestamp_ns"]
+    # a window uses frames from 2 x 2 steps (400 ms) before its anchor to its chunk's end,
+    # 8 points of 40 ms after it: masked exactly when that span meets the frozen time
+    ahead, behind, slack = 320_000_000, 400_000_000, 100_000_000
+    assert len(masked) and ((masked >= first - ahead - slack) & (masked <= last + behind)).all()
+    assert ((kept < first - ahead + slack) | (kept > last + behind - slack)).all()
+    assert (kept < first).sum() >= 1 and (kept > last).sum() >= 5  # before and after
+
+
+def test_a_noise_free_camera_on_a_nearly_still_arm_is_not_frozen(tmp_path):
+    """A rendered camera (no sensor noise) repeats its frame while the arm trembles by a few
+    millimetres at the tip, sub-pixel: no severe finding, only the report that it is still."""
+    still = _reaching(
+        tmp_path,
+        "still",
+        hold_s=2.0,
+        camera_noise=0.0,
+        command_noise=0.0,
+        hold_tremor_rad=0.005,
+    )
+    findings, _ = audit(tmp_path, [still], config_with())
+    assert severe(findings) == []
+    [frozen] = [f for f in findings if f.check == "frozen_stream"]
+    assert frozen.severity == "info" and "at rest" in frozen.evidence and frozen.value >= 0.5

@@ -149,3 +149,59 @@ def test_config_file_errors_name_the_file(tmp_path):
     path.write_text("source: [unclosed\n")
     with pytest.raises(ConfigError, match="broken.yaml: not valid YAML"):
         load_config(path)
+
+
+def test_joints_are_picked_by_name_from_a_joint_state(tmp_path):
+    """A JointState holding arm and finger joints: ``select`` keeps the named ones, in the
+    declared order; a name the messages lack quarantines the log naming the names they have."""
+    import numpy as np
+    import polars as pl
+
+    from fierce_data.restore.run import restore
+    from fierce_data.sim.reaching import ReachingEpisode, write_reaching_log
+
+    from .conftest import config_with, episodes_of, quarantine_of, steps_of
+
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    write_reaching_log(logs, "fingers", "ros2_mcap", ReachingEpisode(seed=3, finger_joints=2))
+    whole = config_with()
+    picked = config_with({"state.select": ["elbow", "shoulder"]})
+    restore([logs], whole, tmp_path / "whole")
+    restore([logs], picked, tmp_path / "picked")
+    assert episodes_of(tmp_path / "whole")["state_names"][0].to_list() == [
+        "shoulder",
+        "elbow",
+        "finger0",
+        "finger1",
+    ]
+    assert episodes_of(tmp_path / "picked")["state_names"][0].to_list() == ["elbow", "shoulder"]
+    full = np.stack(steps_of(tmp_path / "whole")["state"].drop_nulls().to_numpy())
+    arm = np.stack(steps_of(tmp_path / "picked")["state"].drop_nulls().to_numpy())
+    assert np.array_equal(arm, full[:, [1, 0]])
+    restore([logs], config_with({"state.select": ["wrist"]}), tmp_path / "missing")
+    reason = quarantine_of(tmp_path / "missing")["reason"][0]
+    assert "['wrist']" in reason and "finger0" in reason
+    with pytest.raises(ConfigError, match="select picks dimensions by name"):
+        config_with({"state.select": ["elbow"], "state.names_field": None})
+    assert pl.read_parquet(tmp_path / "picked" / "quarantine.parquet").height == 0
+
+
+def test_frame_and_task_are_needed_only_where_they_mean_something(tmp_path):
+    from fierce_data.restore.run import restore
+    from fierce_data.sim.reaching import ReachingEpisode, write_reaching_log
+
+    from .conftest import config_with, episodes_of
+
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    write_reaching_log(logs, "plain", "ros2_mcap", ReachingEpisode(seed=1, duration_s=1.5))
+    config = config_with(drop=("command.frame", "task"))  # joint commands, no instruction
+    report = restore([logs], config, tmp_path / "out")
+    assert report.episodes == 1 and episodes_of(tmp_path / "out")["task"][0] is None
+    pose = {**example_config_dict()["command"], "space": "eef_pose_delta", "rotation": "euler_xyz"}
+    pose.pop("frame")
+    with pytest.raises(ConfigError, match="command: .*needs `frame`"):
+        parse_config({**example_config_dict(), "command": pose}, "pose.yaml")
+    with pytest.raises(ConfigError, match="task: .*not both"):
+        parse_config({**example_config_dict(), "task": {"text": "a", "topic": "/t"}}, "t.yaml")

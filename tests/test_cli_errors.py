@@ -10,6 +10,7 @@ import json
 import shutil
 
 import pytest
+import yaml
 from typer.testing import CliRunner
 
 from cli.main import app
@@ -44,6 +45,9 @@ def place(tmp_path_factory):
     old.mkdir(parents=True)
     (old / "info.json").write_text(json.dumps({"codebase_version": "v1.6", "fps": 10}))
     (root / "lerobot.yaml").write_text(LEROBOT_CONFIG)
+    wrong = yaml.safe_load(EXAMPLE_CONFIG.read_text())
+    wrong["state"]["fields"] = ["positon"]  # JointState has position, velocity, effort
+    (root / "wrong-field.yaml").write_text(yaml.safe_dump(wrong))
     (root / "a-file").write_text("not a directory")
     (root / "empty").mkdir()
     return root
@@ -66,6 +70,11 @@ def _cases(p):
             ["restore", p / "lerobot-v16", "-c", p / "lerobot.yaml", "-o", p / "o3"],
             3,
             "v1.6': fierce reads v2.0, v2.1, v3.0",
+        ),
+        "restore: a field path the message type does not have": (
+            ["restore", p / "logs", "-c", p / "wrong-field.yaml", "-o", p / "o9"],
+            2,
+            "state.fields[0]: field 'positon' does not resolve in sensor_msgs/msg/JointState",
         ),
         "restore: output under a file": (
             ["restore", p / "logs", "-c", config, "-o", p / "a-file" / "out"],
@@ -179,3 +188,15 @@ def test_a_full_disk_is_one_line_naming_the_file(place, monkeypatch):
 def test_short_help_works_everywhere(command):
     result = CliRunner().invoke(app, [*command, "-h"])
     assert result.exit_code == 0 and "Usage" in result.output
+
+
+def test_a_field_path_the_type_lacks_fails_the_config_listing_its_fields(place):
+    out = place / "wrong-field-out"
+    result = CliRunner().invoke(
+        app, ["restore", str(place / "logs"), "-c", str(place / "wrong-field.yaml"), "-o", str(out)]
+    )
+    assert result.exit_code == 2
+    (line,) = [line for line in result.output.splitlines() if line.startswith("error:")]
+    assert "wrong-field.yaml: state.fields[0]" in line and "/joint_states" in line
+    assert "['header', 'name', 'position', 'velocity', 'effort']" in line
+    assert not out.exists()  # nothing restored, nothing quarantined

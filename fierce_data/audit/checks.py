@@ -40,6 +40,8 @@ FINDING_SCHEMA = pa.schema(
         ("severity", pa.string(), False),
         ("value", pa.float64()),
         ("evidence", pa.string(), False),
+        ("first_ns", pa.int64()),  # the time range a finding covers (null: the whole episode)
+        ("last_ns", pa.int64()),
     ]
 )
 
@@ -57,6 +59,8 @@ class Finding:
     severity: str
     value: float | None
     evidence: str
+    first_ns: int | None = None  # the time range it covers; None: the whole episode
+    last_ns: int | None = None
 
 
 @dataclass
@@ -77,7 +81,13 @@ class EpisodeData:
         return self.row["parent_id"]
 
     def finding(
-        self, field: str, check: str, severity: str, value: float | None, evidence: str
+        self,
+        field: str,
+        check: str,
+        severity: str,
+        value: float | None,
+        evidence: str,
+        span: tuple[int, int] | None = None,
     ) -> Finding:
         return Finding(
             self.source,
@@ -87,6 +97,7 @@ class EpisodeData:
             severity,
             None if value is None else float(value),
             evidence,
+            *(span or (None, None)),
         )
 
     def matrix(self, column: str) -> np.ndarray:
@@ -415,6 +426,61 @@ def check_action_semantics(ep: EpisodeData) -> Iterator[Finding]:
         )
 
 
+def check_command_timing(ep: EpisodeData) -> Iterator[Finding]:
+    """When the state moves relative to the command that should cause it: the lag k (in steps,
+    up to 1 s either way) that best correlates the command's change at t (absolute commands;
+    the command itself for deltas and velocities) with the state's change from t + k to
+    t + k + 1. A controller's motion follows its command (k >= 0); a best k < 0 that clearly
+    beats every k >= 0 means the command was logged after the motion it caused."""
+    pairs, times = paired_dims(ep), ep.column("timestamp_ns")
+    if not pairs or len(times) < 12:
+        return
+    step = float(np.median(np.diff(times)))
+    command = ep.matrix("command")[:, [i for i, _, _ in pairs]]
+    state = ep.matrix("state")[:, [j for _, j, _ in pairs]]
+    absolute = ep.convention["space"] in ("joint_position", "eef_pose_absolute")
+    # lag 0: an absolute command's change over (t-1, t] against the motion over (t-1, t]; a
+    # delta or velocity command sent at t against the motion over (t, t+1]
+    cause = np.diff(command, axis=0, prepend=np.nan) if absolute else command
+    motion = np.diff(state, axis=0, prepend=np.nan)
+    if not absolute:
+        motion = np.roll(motion, -1, axis=0)
+        motion[-1] = np.nan
+    reach = int(min(10, max(1, round(1e9 / step)), len(times) // 4))
+
+    def corr(k: int) -> float:
+        a, b = (cause[: len(cause) - k], motion[k:]) if k >= 0 else (cause[-k:], motion[:k])
+        return float(np.nanmean([_corr(a[:, d], b[:, d]) for d in range(a.shape[1])]))
+
+    lags = {k: corr(k) for k in range(-reach, reach + 1)}
+    finite = {k: r for k, r in lags.items() if np.isfinite(r)}
+    if not finite:
+        return
+    best = max(finite, key=finite.get)
+    lead_ms = best * step / 1e6
+    at_zero = finite.get(0, float("nan"))
+    # two steps and 150 ms at least: stamping latency and one-step jitter are not a lag
+    if best <= -2 and lead_ms <= -150 and finite[best] >= 0.5 and not finite[best] < at_zero + 0.05:
+        yield ep.finding(
+            "command",
+            "command_lags_state",
+            "severe",
+            -lead_ms,
+            f"the state moves {-lead_ms:.0f} ms before the command that should cause it "
+            f"(r = {finite[best]:.2f} at {best} steps, {at_zero:.2f} at 0): the commands are "
+            "logged late, or record the motion, not what was sent",
+        )
+    else:
+        yield ep.finding(
+            "command",
+            "command_timing",
+            "info",
+            lead_ms,
+            f"the state's motion follows the command by {best} steps ({lead_ms:.0f} ms, r = "
+            f"{finite[best]:.2f})",
+        )
+
+
 def check_timestamps(ep: EpisodeData) -> Iterator[Finding]:
     """Gaps and jitter of every stream's own stamps (summarized at restore)."""
     for stream in ep.row["streams"]:
@@ -444,6 +510,43 @@ def check_timestamps(ep: EpisodeData) -> Iterator[Finding]:
             )
 
 
+HEADER_AHEAD_NS = 50_000_000  # a message is not stamped after it was received
+HEADER_BEHIND_NS = 1_000_000_000  # no transport latency is this large
+
+
+def check_clock_skew(ep: EpisodeData) -> Iterator[Finding]:
+    """Each stream's header stamps against the recorder's receive times (median header -
+    receive, plus the declared offset_ms): a header ahead of its own receipt, or more than
+    1 s behind it, comes from another clock. Severe where the stream is stamped by its header
+    (its steps are misaligned with the other streams); a warning where it is not."""
+    for stream in ep.row["streams"]:
+        measured = stream.get("header_offset_ns")
+        if measured is None:
+            continue
+        by_header = stream["stamp_source"] == "header"
+        declared = stream.get("stamp_offset_ns") or 0
+        offset = measured + (declared if by_header else 0)
+        if -HEADER_BEHIND_NS <= offset <= HEADER_AHEAD_NS:
+            continue
+        where = "ahead of" if offset > 0 else "behind"
+        yield ep.finding(
+            stream["role"].replace("camera:", "camera_"),
+            "clock_skew",
+            "severe" if by_header else "warning",
+            offset / 1e9,
+            f"header stamps of {stream['topic']} are {abs(offset) / 1e9:.3g} s {where} the "
+            f"recorder's receive times (median over {stream['messages']} messages"
+            + (f", after the declared offset of {declared / 1e6:g} ms" if declared else "")
+            + "): another clock; "
+            + (
+                "its steps are misaligned with the other streams (declare its offset_ms, or "
+                "stamp: receive)"
+                if by_header
+                else "the stream is stamped on receipt, so alignment is not affected"
+            ),
+        )
+
+
 def _identical_runs(frames: list, stamps: list) -> list[tuple[int, int]]:
     """(first, last) step of every run of new messages (new stamps) with the same bytes."""
     runs, start, previous = [], None, None
@@ -462,12 +565,20 @@ def _identical_runs(frames: list, stamps: list) -> list[tuple[int, int]]:
     return runs
 
 
+FROZEN_MOTION = 0.1  # of the episode's own state range
+
+
 def check_frozen(ep: EpisodeData) -> Iterator[Finding]:
-    """A camera repeating its last frame while the robot moves is frozen; identical frames of
-    a robot at rest (a static simulated scene) are only reported."""
+    """A camera repeating its last frame while the robot moves is frozen, over the time range
+    of the repeated frames; identical frames while the robot is (nearly) at rest are only
+    reported. Moving means covering at least 10 % of the episode's own range of some state
+    dimension, whatever its unit: a noise-free rendered camera on which the arm moves by
+    millimetres (sub-pixel) is not frozen."""
     times = ep.column("timestamp_ns")
     step = float(np.median(np.diff(times))) if len(times) > 1 else 0.0
     state = ep.matrix("state")
+    finite = state[np.isfinite(state).all(axis=1)]
+    scale = np.ptp(finite, axis=0) if len(finite) else np.zeros(state.shape[1])
     for column in ep.steps.columns:
         if not column.startswith("camera_") or column.endswith("_stamp_ns"):
             continue
@@ -477,20 +588,25 @@ def check_frozen(ep: EpisodeData) -> Iterator[Finding]:
             seconds = (last - first) * step / 1e9
             if last - first < 4 or seconds < 0.5:
                 continue
-            motion = np.nanmax(np.ptp(state[first : last + 1], axis=0))
-            moving = np.isfinite(motion) and motion > 1e-3
+            run = state[first : last + 1]
+            run = run[np.isfinite(run).all(axis=1)]
+            share = np.ptp(run, axis=0) / np.where(scale > 0, scale, np.inf) if len(run) else [0]
+            moved = float(np.max(share))
+            moving = moved >= FROZEN_MOTION
             yield ep.finding(
                 column,
                 "frozen_stream",
                 "severe" if moving else "info",
                 seconds,
                 f"{last - first + 1} consecutive new frames are byte-identical ({seconds:.1f} "
-                f"s) while the state moves by up to {motion:.3g}: the camera is frozen"
+                f"s) while the state covers {moved:.0%} of its episode range: the camera is "
+                "frozen"
                 if moving
                 else f"{last - first + 1} consecutive new frames are byte-identical "
-                f"({seconds:.1f} s) while the robot is at rest (a static scene, or frozen)",
+                f"({seconds:.1f} s) while the state covers {moved:.0%} of its episode range "
+                "(at rest: a static scene, or frozen)",
+                (int(times[first]), int(times[last])),
             )
-    finite = state[np.isfinite(state).all(axis=1)]
     if len(finite) > 10 and np.ptp(finite, axis=0).max() == 0:
         yield ep.finding(
             "state",
@@ -538,7 +654,9 @@ CHECKS: dict[str, Callable[[EpisodeData], Iterator[Finding]]] = {
     "angle_units": check_angle_units,
     "position_scale": check_position_scale,
     "action_semantics": check_action_semantics,
+    "command_timing": check_command_timing,
     "timestamps": check_timestamps,
+    "clock_skew": check_clock_skew,
     "frozen": check_frozen,
     "quaternion_norm": check_quaternion_norm,
     "invalid_steps": check_invalid_share,

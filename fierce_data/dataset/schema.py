@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import pyarrow as pa
 
-SCHEMA_VERSION = "1.1.0"  # 1.1.0: episode.source_split, command_period_ns, stream intervals
+SCHEMA_VERSION = "1.2.0"  # 1.2.0: stream header_offset_ns / stamp_offset_ns
 TERMINATIONS = ("success", "deadline", "failure", "truncation", "intervention", "unknown")
 SPLITS = ("train", "val", "test", "calib", "ood")
 
@@ -34,6 +34,8 @@ STREAM_TYPE = pa.struct(
         ("interval_mad_ns", pa.int64()),  # median absolute deviation of the intervals
         ("max_interval_ns", pa.int64()),
         ("gaps", pa.int32()),  # intervals longer than 2.5x the median
+        ("header_offset_ns", pa.int64()),  # median header.stamp - log time (null: no header)
+        ("stamp_offset_ns", pa.int64()),  # the config's offset_ms, added to the stamps
     ]
 )
 

@@ -21,7 +21,13 @@ _STEP = re.compile(r"([A-Za-z_][A-Za-z0-9_]*)((?:\[\d+\])*)")
 
 
 class FieldError(FierceError, ValueError):
-    """A field path that does not resolve in a message; names the path and the type."""
+    """A field path that does not resolve in a message; names the path and the type.
+    ``available`` lists the fields of the message where a named field is absent (its type
+    has no such field, whatever the data), None where the data decides (an index)."""
+
+    def __init__(self, message: str, available: list[str] | None = None):
+        super().__init__(message)
+        self.available = available
 
 
 @functools.lru_cache(maxsize=1024)
@@ -44,8 +50,12 @@ def resolve(message: object, path: str) -> object:
             value = value[step] if isinstance(step, int) else getattr(value, step)
         except (AttributeError, IndexError, TypeError):
             typename = getattr(message, "__msgtype__", type(message).__name__)
+            fields = getattr(value, "__dataclass_fields__", None)
+            available = None
+            if isinstance(step, str):
+                available = [f for f in fields or () if f != "__msgtype__"]
             raise FieldError(
-                f"field {path!r} does not resolve in {typename} (at {step!r})"
+                f"field {path!r} does not resolve in {typename} (at {step!r})", available
             ) from None
     return value
 

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..source_config import CommandConfig, SourceConfig, StampSource, StreamConfig
+from ..source_config import CommandConfig, ConfigError, SourceConfig, StampSource, StreamConfig
 from .message_fields import FieldError, VectorReader, duration_ns, field_getter, resolve, stamp_ns
 from .ros_log import LogError, RosLog
 
@@ -29,6 +29,8 @@ class Stream:
     values: list  # one per message (vector, matrix, frame or text)
     names: list[str] = field(default_factory=list)
     offsets: list = field(default_factory=list)  # trajectory: planned offsets per point (ns)
+    header_offset_ns: int | None = None  # median header.stamp - log time, where messages have one
+    stamp_offset_ns: int = 0  # the config's offset_ms, already added to ``stamps``
 
     def __len__(self) -> int:
         return len(self.stamps)
@@ -62,22 +64,25 @@ class _Handler:
         self.values: list = []
         self.names: list[str] = []
         self.offsets: list = []
+        self.header_minus_log: list[int] = []
+        self.offset_ns = 0  # the config's offset_ms
 
     def error(self, message: str, field_name: str = "") -> LogError:
         return LogError(self.path, message, topic=self.topic, field=field_name)
 
     def add(self, log_ns: int, message: object) -> None:
-        if self.stamp_source == "header":
-            try:
-                stamp = stamp_ns(message)
-            except AttributeError:
+        try:
+            header = stamp_ns(message)
+        except AttributeError:
+            if self.stamp_source == "header":
                 raise self.error(
                     f"{self.msgtype} has no header; declare stamp: receive", "header.stamp"
                 ) from None
-        else:
-            stamp = log_ns
+            header = 0
+        if header:  # both clocks seen: the audit compares them (clock_skew)
+            self.header_minus_log.append(header - log_ns)
         self.values.append(self.value(message))
-        self.stamps.append(stamp)
+        self.stamps.append(header if self.stamp_source == "header" else log_ns)
 
     def value(self, message: object) -> object:
         return None
@@ -97,15 +102,18 @@ class _Handler:
                 f"{stamps[i + 1]} ns follows {stamps[i]} ns ({back.size} backward steps)",
                 "header.stamp" if self.stamp_source == "header" else "",
             )
+        skews = self.header_minus_log
         return Stream(
             self.role,
             self.topic,
             self.msgtype,
             self.stamp_source,
-            stamps,
+            stamps + self.offset_ns,
             self.values,
             self.names,
             self.offsets,
+            int(np.median(skews)) if skews else None,
+            self.offset_ns,
         )
 
 
@@ -124,12 +132,14 @@ class _ImageHandler(_Handler):
 
 
 class _VectorHandler(_Handler):
-    def __init__(self, role, topic, stamp, log, fields, names=None, names_field=None):
+    def __init__(
+        self, role, topic, stamp, log, fields, names=None, names_field=None, select=None
+    ):
         super().__init__(role, topic, stamp, log)
         self.reader = VectorReader(fields)
         self.declared_names, self.names_field = names, names_field
-        self.order: np.ndarray | None = None
-        self.first_names: list[str] | None = None
+        self.select = select
+        self.first_names: list[str] | None = list(select) if select else None
 
     def read(self, message) -> np.ndarray:
         try:
@@ -149,13 +159,26 @@ class _VectorHandler(_Handler):
         return self.reorder(self.message_names(message), self.read(message))
 
     def reorder(self, names: list[str] | None, vec: np.ndarray) -> np.ndarray:
-        """Keep dimensions in the first message's name order (JointState order may change)."""
+        """Keep dimensions in the first message's name order (JointState order may change),
+        or the selected ones in the declared order."""
         if names is None:
             return vec
         if self.first_names is None:
             self.first_names = names
         if names == self.first_names:
             return vec
+        if self.select:
+            index = {n: i for i, n in enumerate(names)}
+            if missing := [n for n in self.select if n not in index]:
+                raise self.error(
+                    f"select names {missing} are not among the message's names {names}",
+                    self.names_field or "",
+                )
+            if len(names) != len(vec):
+                raise self.error(
+                    f"{len(names)} names for {len(vec)} values", self.names_field or ""
+                )
+            return vec[[index[n] for n in self.select]]
         if sorted(names) != sorted(self.first_names) or len(names) != len(vec):
             raise self.error(
                 f"dimension names changed from {self.first_names} to {names}",
@@ -194,7 +217,9 @@ class _TrajectoryHandler(_VectorHandler):
     """Each message is a chunk planned at its stamp: points x dims, with planned offsets."""
 
     def __init__(self, role, topic, stamp, log, config: CommandConfig):
-        super().__init__(role, topic, stamp, log, config.fields, config.names, config.names_field)
+        super().__init__(
+            role, topic, stamp, log, config.fields, config.names, config.names_field, config.select
+        )
         self.config = config
         self.time_from_start = (
             field_getter(config.time_from_start_field) if config.time_from_start_field else None
@@ -281,7 +306,9 @@ def _handlers(config: SourceConfig, log: RosLog) -> tuple[list[_Handler], list[s
             if stream.required:
                 missing.append(f"{stream.topic} ({role})")
             return
-        handlers.append(build(role, stream))
+        handler = build(role, stream)
+        handler.offset_ns = int(round(stream.offset_ms * 1e6))
+        handlers.append(handler)
 
     for cam in config.cameras:
         want(f"camera:{cam.name}", cam, lambda role, s: _ImageHandler(role, s.topic, s.stamp, log))
@@ -289,7 +316,7 @@ def _handlers(config: SourceConfig, log: RosLog) -> tuple[list[_Handler], list[s
         "state",
         config.state,
         lambda role, s: _VectorHandler(
-            role, s.topic, s.stamp, log, s.fields, s.names, s.names_field
+            role, s.topic, s.stamp, log, s.fields, s.names, s.names_field, s.select
         ),
     )
     cmd = config.command
@@ -300,7 +327,7 @@ def _handlers(config: SourceConfig, log: RosLog) -> tuple[list[_Handler], list[s
             "command",
             cmd,
             lambda role, s: _VectorHandler(
-                role, s.topic, s.stamp, log, s.fields, s.names, s.names_field
+                role, s.topic, s.stamp, log, s.fields, s.names, s.names_field, s.select
             ),
         )
     for role in ("gripper_command", "gripper_state"):
@@ -345,3 +372,67 @@ def log_name(path: Path) -> str:
     """The log's name without its suffix (a ROS2 bag directory's or a TFRecord shard's own
     name)."""
     return path.name if path.is_dir() or ".tfrecord" in path.name else path.stem
+
+
+def configured_paths(config: SourceConfig) -> list[tuple[str, str, str]]:
+    """(config key, topic, field path) of every field path a config reads from messages."""
+    paths: list[tuple[str, str, str]] = []
+
+    def add(key: str, stream: StreamConfig | None, inside: str = "") -> None:
+        if stream is None:
+            return
+        for i, path in enumerate(getattr(stream, "fields", []) or []):
+            paths.append((f"{key}.fields[{i}]", stream.topic, inside + path))
+        if getattr(stream, "names_field", None):
+            paths.append((f"{key}.names_field", stream.topic, stream.names_field))
+
+    add("state", config.state)
+    command = config.command
+    if command.message == "trajectory":
+        paths.append(("command.points_field", command.topic, command.points_field))
+        add("command", command, f"{command.points_field}[0].")
+        if command.time_from_start_field:
+            paths.append(
+                (
+                    "command.time_from_start_field",
+                    command.topic,
+                    f"{command.points_field}[0].{command.time_from_start_field}",
+                )
+            )
+    else:
+        add("command", command)
+    add("gripper.command", config.gripper.command)
+    add("gripper.state", config.gripper.state)
+    for key, part in (("task", config.task), ("outcome", config.outcome)):
+        if part.topic:
+            paths.append((f"{key}.field", part.topic, part.field))
+    return paths
+
+
+def check_field_paths(log: RosLog, config: SourceConfig, origin: str = "config") -> None:
+    """Resolve every configured field path in the first message of its topic: a field the
+    message type does not have is the config's error (ConfigError naming the key and the
+    fields the type has), not a fault of each log. Topics absent from the log, and paths the
+    data decides (an index into an empty list), are left to the restore."""
+    paths = [p for p in configured_paths(config) if p[1] in log.topics]
+    topics = sorted({topic for _, topic, _ in paths})
+    if not topics:
+        return
+    log.ensure_types(topics)
+    first: dict[str, object] = {}
+    for topic, _, message in log.messages(topics):
+        first.setdefault(topic, message)
+        if len(first) == len(topics):
+            break
+    for key, topic, path in paths:
+        if topic not in first:
+            continue
+        try:
+            resolve(first[topic], path)
+        except FieldError as err:
+            if err.available is None:
+                continue
+            raise ConfigError(
+                f"{origin}: {key}: {err} on {topic} (in {log.path}); the message has the "
+                f"fields {err.available}"
+            ) from None

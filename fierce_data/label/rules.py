@@ -141,9 +141,13 @@ def reference_policies(episodes: list[dict], declared: dict[str, tuple[str, int]
 
 @dataclass
 class AuditMasks:
-    """Severe audit findings by (source, parent): which losses they take away and why."""
+    """Severe audit findings by (source, parent): which losses they take away and why. A
+    finding with a time range (a camera frozen for a while) masks only the samples whose
+    time span overlaps it."""
 
-    by_parent: dict[tuple[str, str | None], list[tuple[str, str]]] = field(default_factory=dict)
+    by_parent: dict[tuple[str, str | None], list[tuple[str, int | None, int | None]]] = field(
+        default_factory=dict
+    )
 
     @classmethod
     def load(cls, dataset: Path) -> AuditMasks:
@@ -153,14 +157,26 @@ class AuditMasks:
         severe = pl.read_parquet(path).filter(pl.col("severity") == "severe")
         found: dict = defaultdict(list)
         for row in severe.iter_rows(named=True):
-            found[(row["source"], row["parent_id"])].append((row["field"], row["check"]))
+            span = (row.get("first_ns"), row.get("last_ns"))  # absent in older audits
+            found[(row["source"], row["parent_id"])].append((row["field"], *span))
         return cls(dict(found))
 
-    def masked(self, source: str, parent_id: str | None, view: str | None) -> dict[str, list]:
-        """loss -> reasons, for the losses a parent's (or its source's) severe findings mask."""
+    def masked(
+        self,
+        source: str,
+        parent_id: str | None,
+        view: str | None,
+        span: tuple[int, int] | None = None,
+    ) -> dict[str, list]:
+        """loss -> reasons, for the losses a parent's (or its source's) severe findings mask
+        in the time ``span`` a sample uses (None: the whole episode)."""
         out: dict[str, list[str]] = defaultdict(list)
         for key in ((source, None), (source, parent_id)):
-            for field_name, _check in self.by_parent.get(key, []):
+            for field_name, first, last in self.by_parent.get(key, []):
+                if first is not None and span is not None and not first <= span[1]:
+                    continue  # the finding's range starts after the sample ends
+                if last is not None and span is not None and not span[0] <= last:
+                    continue  # or ends before it starts
                 if field_name in ("state", "gripper_state") or (
                     field_name.startswith("camera_") and field_name == f"camera_{view}"
                 ):

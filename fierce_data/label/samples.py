@@ -359,8 +359,19 @@ class SampleBuilder:
             self._mask(row, "progress", "partial_success_not_final")
 
     def _audit(self, traj: Trajectory, row: dict) -> None:
+        """Mask what the severe audit findings in the sample's time span take away: its
+        window's frames up to the end of its chunk (t + H periods) for a decision window,
+        the whole trajectory otherwise."""
+        times = traj.timestamps_ns
+        if row["sample_kind"] == "window":
+            ep = traj.episode or {}
+            period = (ep.get("command_period_ns") or self._step_period(traj)) if ep else 0
+            start = int(times[min(row["window_frames"])])
+            span = (start, row["timestamp_ns"] + (ep.get("horizon") or 0) * period)
+        else:
+            span = (int(times[0]), int(times[-1]))
         for loss, reasons in sorted(
-            self.audit.masked(traj.source, traj.parent_id, traj.view).items()
+            self.audit.masked(traj.source, traj.parent_id, traj.view, span).items()
         ):
             for reason in reasons:
                 self._mask(row, loss, reason)

@@ -143,6 +143,8 @@ def _window(stream: Stream, start: int, end: int) -> Stream:
         stream.values[a:b],
         stream.names,
         stream.offsets[a:b] if stream.offsets else [],
+        stream.header_offset_ns,
+        stream.stamp_offset_ns,
     )
 
 
@@ -160,6 +162,8 @@ def _stream_summary(stream: Stream) -> dict:
         "interval_mad_ns": None,
         "max_interval_ns": None,
         "gaps": None,
+        "header_offset_ns": stream.header_offset_ns,
+        "stamp_offset_ns": stream.stamp_offset_ns,
     }
     if len(stamps) < 2 or stamps[-1] == stamps[0]:
         return summary

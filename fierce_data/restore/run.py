@@ -28,8 +28,8 @@ from ..engine import Engine, LocalEngine
 from ..errors import FierceError
 from ..ingest.lerobot import LeRobotDatasetDir, LeRobotError, dataset_root, is_lerobot_directory
 from ..ingest.rlds import RldsDataset, RldsError, is_tfds_directory, missing_shard_error
-from ..ingest.ros_log import LogError, discover_logs, hash_log
-from ..ingest.ros_streams import log_name
+from ..ingest.ros_log import LogError, discover_logs, hash_log, open_log
+from ..ingest.ros_streams import check_field_paths, log_name
 from ..source_config import SourceConfig
 from .episodes import LogRestoration, quarantine_record, restore_ros_log, sidecar_of
 from .synchronous import restore_lerobot_file, restore_rlds_shard
@@ -203,8 +203,22 @@ def restore(
     read_branches(list(branches))  # a bad branch file fails before any work is done
     check_target(out, "dataset", config.source, overwrite)
     logs, records = discover_inputs(inputs, config.format)  # nothing to do: nothing written
+    if config.format == "rosbag":
+        check_config_paths(logs, config)
     with exclusive(out):
         return _restore(logs, records, config, out, workers, split_spec, engine, progress, branches)
+
+
+def check_config_paths(logs: list[Path], config: SourceConfig) -> None:
+    """The config's field paths against the first of the logs that opens: a field its message
+    type lacks fails the run (ConfigError) before any log is restored or quarantined."""
+    for path in logs[:5]:
+        try:
+            with open_log(path, config.msg_definitions) as log:
+                check_field_paths(log, config, "source config")
+            return
+        except LogError:
+            continue  # a damaged log: the restore quarantines it; try the next
 
 
 def _restore(logs, records, config, out, workers, split_spec, engine, progress, branches):

@@ -45,10 +45,15 @@ class ReachingEpisode:
     start_ns: int = 1_700_000_000_000_000_000
     state_gap_s: tuple[float, float] | None = None  # no joint states in this window
     state_stamp_rewind_at: int | None = None  # header stamps jump back at this message
+    state_header_offset_s: float = 0.0  # joint state headers from a clock this far ahead
+    command_log_delay_s: float = 0.0  # trajectories stamped and logged this long after they run
     hold_s: float = 0.5  # recording goes on this long after the target is reached
     finger_joints: int = 0  # extra JointState entries (a different robot layout)
     command_scale: float = 1.0  # logged command = scale x planned (180 / pi: degrees)
     freeze_camera_after_s: float | None = None  # the camera repeats its last frame after this
+    freeze_camera_until_s: float | None = None  # ... and is live again from here
+    camera_noise: float = 2.0  # std of the sensor noise (0: a noise-free, rendered camera)
+    hold_tremor_rad: float = 0.0  # joint tremor (amplitude, 2 Hz) once the target is reached
     omit_topics: tuple[str, ...] = ()
     intervention_at_s: float | None = None
     verified: bool = True
@@ -62,9 +67,15 @@ LINKS = (0.30, 0.25)  # metres
 
 
 def _draw(
-    angles: np.ndarray, target: np.ndarray, size: int, grip: float, rng: np.random.Generator
+    angles: np.ndarray,
+    target: np.ndarray,
+    size: int,
+    grip: float,
+    rng: np.random.Generator,
+    noise: float = 2.0,
 ) -> bytes:
-    """The arm as a camera would see it, sensor noise included (no two frames are equal)."""
+    """The arm as a camera would see it, with sensor noise (no two frames are equal unless
+    ``noise`` is 0)."""
     image = np.full((size, size, 3), 235, np.uint8)
     scale, origin = size / 1.3, np.array([size / 2, size / 2])
     elbow = origin + scale * LINKS[0] * np.array([np.cos(angles[0]), np.sin(angles[0])])
@@ -73,7 +84,7 @@ def _draw(
     cv2.line(image, tuple(int(v) for v in origin), tuple(int(v) for v in elbow), (60, 60, 60), 2)
     cv2.line(image, tuple(int(v) for v in elbow), tuple(int(v) for v in tip), (200, 120, 40), 2)
     cv2.circle(image, tuple(int(v) for v in tip), 2 + int(2 * (1 - grip)), (20, 160, 20), -1)
-    noisy = np.clip(image + rng.normal(0, 2.0, image.shape), 0, 255).astype(np.uint8)
+    noisy = np.clip(image + rng.normal(0, noise, image.shape), 0, 255).astype(np.uint8)
     ok, buffer = cv2.imencode(".jpg", noisy, [cv2.IMWRITE_JPEG_QUALITY, 90])
     assert ok
     return buffer.tobytes()
@@ -134,8 +145,9 @@ def write_reaching_log(
                 )
                 points = angles + np.minimum(1.0, 0.5 + steps) * (noisy - angles) * steps
                 plan = (now, points, period)
+                late = now + int(round(episode.command_log_delay_s * 1e9))
                 msg = log.types("trajectory_msgs/msg/JointTrajectory")(
-                    header=log.header(now, "base_link"),
+                    header=log.header(late, "base_link"),
                     joint_names=list(JOINTS),
                     points=[
                         Point(
@@ -148,19 +160,25 @@ def write_reaching_log(
                         for i, p in enumerate(points)
                     ],
                 )
-                write("/arm/joint_trajectory", now + int(rng.integers(0, 300_000)), msg)
+                write("/arm/joint_trajectory", late + int(rng.integers(0, 300_000)), msg)
                 next_plan += 1.0 / episode.replan_hz
             if plan is not None:
                 index = min((now - plan[0]) // plan[2], len(plan[1]) - 1)
                 angles = angles + (plan[1][index] - angles) * min(1.0, dt / 0.05)
             if reached_at is None and np.linalg.norm(_tip(angles) - target) < 0.02:
                 reached_at = t
+            if reached_at is not None and episode.hold_tremor_rad:
+                wobble = np.cos(2 * np.pi * 2.0 * (t - reached_at)) - np.cos(
+                    2 * np.pi * 2.0 * (t - dt - reached_at)
+                )
+                angles = angles + episode.hold_tremor_rad * wobble
             closing = reached_at is not None
             gripper_width += ((0.0 if closing else 0.08) - gripper_width) * min(1.0, dt / 0.1)
             if t >= next_state:
                 skip = episode.state_gap_s and episode.state_gap_s[0] <= t < episode.state_gap_s[1]
                 if not skip:
                     stamp = now + int(rng.normal(0, 1.5e6))
+                    stamp += int(round(episode.state_header_offset_s * 1e9))
                     if episode.state_stamp_rewind_at == state_index:
                         stamp -= 500_000_000
                     state_index += 1
@@ -204,10 +222,19 @@ def write_reaching_log(
                 next_state += 1.0 / episode.state_hz
             if t >= next_camera:
                 frozen = episode.freeze_camera_after_s is not None and (
-                    t >= episode.freeze_camera_after_s
+                    episode.freeze_camera_after_s
+                    <= t
+                    < (episode.freeze_camera_until_s or float("inf"))
                 )
                 if not frozen:
-                    frame = _draw(angles, target, episode.image_size, gripper_width / 0.08, rng)
+                    frame = _draw(
+                        angles,
+                        target,
+                        episode.image_size,
+                        gripper_width / 0.08,
+                        rng,
+                        episode.camera_noise,
+                    )
                 write(
                     "/camera/front/compressed",
                     now + int(rng.integers(2_000_000, 6_000_000)),
