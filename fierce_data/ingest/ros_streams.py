@@ -132,9 +132,7 @@ class _ImageHandler(_Handler):
 
 
 class _VectorHandler(_Handler):
-    def __init__(
-        self, role, topic, stamp, log, fields, names=None, names_field=None, select=None
-    ):
+    def __init__(self, role, topic, stamp, log, fields, names=None, names_field=None, select=None):
         super().__init__(role, topic, stamp, log)
         self.reader = VectorReader(fields)
         self.declared_names, self.names_field = names, names_field
