@@ -110,6 +110,13 @@ class CameraConfig(StreamConfig):
     )
 
 
+class Units(_Model):
+    """The units of a stream's position and angle dimensions (converted to m and rad)."""
+
+    position: Literal["m", "cm", "mm"] = "m"
+    angle: Literal["rad", "deg"] = "rad"
+
+
 class StateConfig(StreamConfig):
     names: list[str] | None = None
     names_field: str | None = Field(
@@ -120,17 +127,21 @@ class StateConfig(StreamConfig):
         description="Keep only these dimensions, by the names in names_field, in this order "
         "(the arm joints of a JointState that also holds finger or base joints).",
     )
+    dim_kinds: list[DimKind] | None = Field(
+        None,
+        description="Kind of every state dimension (position, angle, gripper, other): with "
+        "`units`, positions become metres and angles radians. Undeclared, the audit infers "
+        "the kinds of the dimensions paired with the command's and checks their magnitudes.",
+    )
+    units: Units = Units()
 
     @model_validator(mode="after")
     def _select_by_name(self) -> StateConfig:
         if self.select is not None and self.names_field is None:
             raise ValueError("select picks dimensions by name: set names_field too")
+        if self.units != Units() and self.dim_kinds is None:
+            raise ValueError("state units convert positions and angles: declare dim_kinds too")
         return self
-
-
-class CommandUnits(_Model):
-    position: Literal["m", "cm", "mm"] = "m"
-    angle: Literal["rad", "deg"] = "rad"
 
 
 class CommandConfig(StreamConfig):
@@ -140,7 +151,7 @@ class CommandConfig(StreamConfig):
         description="Frame the command is expressed in (base_link, ...); needed for "
         "end-effector spaces, meaningless for joint spaces.",
     )
-    units: CommandUnits = CommandUnits()
+    units: Units = Units()
     rotation: Rotation = Field(
         "none", description="Rotation representation of eef_pose_* commands."
     )

@@ -124,7 +124,7 @@ def _frame_and_state(log, now: int, k: int, names: list[str], position: np.ndarr
     )
 
 
-def _pose_log(path, unit_scale: float, quaternion_scale: float = 1.0):
+def _pose_log(path, unit_scale: float, quaternion_scale: float = 1.0, state_scale: float = 1.0):
     """End-effector pose commands (absolute, position in metres x unit_scale, orientation a
     quaternion x quaternion_scale) at 10 Hz."""
     with LogWriter(path, "ros2_mcap") as log:
@@ -136,12 +136,11 @@ def _pose_log(path, unit_scale: float, quaternion_scale: float = 1.0):
         ]:
             log.topic(topic, msgtype)
         rng = np.random.default_rng(1)
-        position = np.array([0.4, 0.0, 0.3])
+        walk = np.array([0.4, 0.0, 0.3]) + np.cumsum(rng.normal(0, 0.01, (41, 3)), axis=0)
         for k in range(40):
             now = T0 + k * 100 * MS
-            position = position + rng.normal(0, 0.01, 3)
-            _frame_and_state(log, now, k, ["x", "y", "z"], position)
-            target = position * unit_scale
+            _frame_and_state(log, now, k, ["x", "y", "z"], walk[k] * state_scale)
+            target = walk[k + 1] * unit_scale  # where the arm goes next
             point = log.types("geometry_msgs/msg/Point")(x=target[0], y=target[1], z=target[2])
             log.write(
                 "/target",
@@ -366,3 +365,66 @@ def test_a_noise_free_camera_on_a_nearly_still_arm_is_not_frozen(tmp_path):
     assert severe(findings) == []
     [frozen] = [f for f in findings if f.check == "frozen_stream"]
     assert frozen.severity == "info" and "at rest" in frozen.evidence and frozen.value >= 0.5
+
+
+def test_joint_states_in_degrees_are_flagged_and_declared_units_convert_them(tmp_path):
+    degrees = _reaching(tmp_path, "degrees", state_scale=180 / np.pi)
+    clean = _reaching(tmp_path, "clean")
+    findings, _ = audit(tmp_path, [degrees, clean], config_with(), "undeclared")
+    [finding] = severe(findings)  # the twin in radians has none
+    assert (finding.check, finding.field) == ("state_units", "state")
+    assert "degrees" in finding.parent_id and "look like degrees" in finding.evidence
+    declared = config_with({"state.units": {"angle": "deg"}, "state.dim_kinds": ["angle"] * 2})
+    findings, out = audit(tmp_path, [degrees], declared, "declared")
+    assert severe(findings) == []
+    _, twin = audit(tmp_path, [clean], config_with(), "twin")
+    converted = np.stack(pl.read_parquet(out / "*" / "steps-*.parquet")["state"].drop_nulls())
+    radians = np.stack(pl.read_parquet(twin / "*" / "steps-*.parquet")["state"].drop_nulls())
+    assert np.allclose(converted, radians, atol=1e-5)
+    [row] = pl.read_parquet(out / "*" / "episodes.parquet").iter_rows(named=True)
+    assert '"angle_unit": "deg"' in row["state_convention"]
+
+
+def test_a_state_in_millimetres_is_flagged_against_metre_commands(tmp_path):
+    log = _pose_log(tmp_path / "mm-state", 1.0, state_scale=1000.0)
+    findings, _ = audit(tmp_path, [log], _pose_config("m"), "undeclared")
+    [finding] = severe(findings)
+    assert finding.check == "state_units" and "millimetres" in finding.evidence
+    clean = _pose_log(tmp_path / "m-state", 1.0)
+    findings, _ = audit(tmp_path, [clean], _pose_config("m"), "twin")
+    assert severe(findings) == []
+    declared = parse_config(
+        {
+            **_pose_config("m").model_dump(mode="json"),
+            "state": {
+                **_pose_config("m").state.model_dump(mode="json"),
+                "units": {"position": "mm"},
+                "dim_kinds": ["position"] * 3,
+            },
+        },
+        "declared",
+    )
+    findings, _ = audit(tmp_path, [log], declared, "declared")
+    assert severe(findings) == []
+
+
+def test_the_state_declared_as_the_arm_command_is_flagged(tmp_path):
+    """The only workaround for a log without a command is to declare the state as the
+    command; the audit says the command is the state, so action losses are masked."""
+    log = _reaching(tmp_path, "log")
+    as_command = config_with(
+        {
+            "command": {
+                "topic": "/joint_states",
+                "fields": ["position"],
+                "names_field": "name",
+                "space": "joint_position",
+                "stamp": "header",
+                "max_age_ms": 60,
+            }
+        }
+    )
+    findings, _ = audit(tmp_path, [log], as_command, "state-as-command")
+    assert [f.check for f in severe(findings)] == ["command_is_state"]
+    findings, _ = audit(tmp_path, [log], config_with(), "twin")
+    assert severe(findings) == [] and not [f for f in findings if f.check == "command_is_state"]

@@ -7,12 +7,14 @@ feeds); ``warning`` means something to look at; ``info`` records what a check co
 Nothing is fixed here: the data stays as restored, the findings travel beside it.
 
 Checks (``CHECKS``): finite values; gripper range and binarity; gripper command against the
-measured gripper (an inverted convention); a gripper "command" that equals the measured
-state; angle magnitudes against radians / degrees; position scale against metres /
-millimetres; absolute against delta commands; commands that are really measured
-displacement (command = state[t+1] - state[t]); timestamp jitter and gaps per stream; frozen
-streams; raw quaternion norms; the share of invalid steps; and, from the quarantine,
-non-monotonic timestamps.
+measured gripper (an inverted convention); a gripper or arm "command" that equals the
+measured state; angle magnitudes against radians / degrees; position scale against metres /
+millimetres; the state's units (magnitudes, and its scale against an absolute command);
+absolute against delta commands; commands that are really measured displacement (command =
+state[t+1] - state[t]); commands logged after the motion they caused; header clocks skewed
+against the recorder's; timestamp jitter and gaps per stream; frozen streams (over the time
+range of the repeated frames); raw quaternion norms; the share of invalid steps; and, from the
+quarantine, non-monotonic timestamps.
 """
 
 from __future__ import annotations
@@ -332,6 +334,69 @@ def check_position_scale(ep: EpisodeData) -> Iterator[Finding]:
         )
 
 
+def check_state_units(ep: EpisodeData) -> Iterator[Finding]:
+    """The state's units: angles beyond a turn and positions beyond the workspace after the
+    declared conversion (the kinds declared in state.dim_kinds, or else those of the command
+    dimensions each state dimension pairs with); and, against an absolute command on the
+    paired dimensions, a scale that differs by more than 20x (degrees against radians is
+    57x, millimetres against metres 1000x)."""
+    convention = json.loads(ep.row.get("state_convention") or "{}")
+    state = ep.matrix("state")
+    state = state[np.isfinite(state).all(axis=1)]
+    if not len(state):
+        return
+    kinds, declared = convention.get("dim_kinds"), True
+    pairs = paired_dims(ep)
+    if kinds is None:
+        declared, command_kinds = False, ep.kinds()
+        kinds = ["other"] * state.shape[1]
+        for i, j, _ in pairs:
+            kinds[j] = command_kinds[i]
+    units = (
+        f"the declared {convention.get('angle_unit', 'rad')} / "
+        f"{convention.get('position_unit', 'm')}"
+        if declared
+        else "no declared state units (kinds taken from the paired command dimensions)"
+    )
+    for kind, limit, unit, what in (
+        ("angle", 2 * np.pi + 0.5, "rad", "degrees: declare state.units.angle: deg"),
+        ("position", MAX_ABS_POSITION_M, "m", "millimetres: declare state.units.position"),
+    ):
+        dims = [j for j, k in enumerate(kinds) if k == kind]
+        if not dims:
+            continue
+        p99 = float(np.percentile(np.abs(state[:, dims]), 99))
+        if p99 > limit:
+            yield ep.finding(
+                "state",
+                "state_units",
+                "severe",
+                p99,
+                f"state {kind}s reach {p99:.3g} {unit} (99th percentile) with {units}: "
+                f"they look like {what} with state.dim_kinds",
+            )
+            return
+    if ep.convention["space"] not in ("joint_position", "eef_pose_absolute") or not pairs:
+        return
+    command = ep.matrix("command")
+    command = command[np.isfinite(command).all(axis=1)]
+    ratios = [
+        np.ptp(state[:, j]) / np.ptp(command[:, i])
+        for i, j, _ in pairs
+        if len(command) and np.ptp(command[:, i]) > 0 and np.ptp(state[:, j]) > 0
+    ]
+    if ratios and not 1 / 20 <= (ratio := float(np.median(ratios))) <= 20:
+        yield ep.finding(
+            "state",
+            "state_units",
+            "severe",
+            ratio,
+            f"the state moves {ratio:.3g}x as far as the absolute command on the paired "
+            f"dimensions ({', '.join(name for *_, name in pairs)}): state and command are in "
+            "different units (degrees / radians is 57x, millimetres / metres 1000x)",
+        )
+
+
 _AXIS = re.compile(r"(?:^|[._\[])(x|y|z)\]?$")
 
 
@@ -423,6 +488,34 @@ def check_action_semantics(ep: EpisodeData) -> Iterator[Finding]:
             f"declared {ep.convention['space']}, but commands follow the state's "
             f"change (r = {corr_delta:.2f}) rather than the state (r = "
             f"{corr_abs:.2f}): they look like deltas",
+        )
+
+
+def check_command_is_state(ep: EpisodeData) -> Iterator[Finding]:
+    """An absolute arm command that equals the measured state at the same step (within 0.5 %
+    of the motion) is the state logged as a command: a controller's command leads its state.
+    (The gripper's twin check is gripper_command_is_state.)"""
+    pairs = paired_dims(ep)
+    if ep.convention["space"] not in ("joint_position", "eef_pose_absolute") or not pairs:
+        return
+    command = ep.matrix("command")[:, [i for i, _, _ in pairs]]
+    state = ep.matrix("state")[:, [j for _, j, _ in pairs]]
+    keep = np.isfinite(command).all(axis=1) & np.isfinite(state).all(axis=1)
+    if keep.sum() < 5:
+        return
+    motion = np.ptp(state[keep], axis=0)
+    if not (motion > 0).all():
+        return
+    residual = float(np.max(np.median(np.abs(command[keep] - state[keep]), axis=0) / motion))
+    if residual < 0.005:
+        yield ep.finding(
+            "command",
+            "command_is_state",
+            "severe",
+            residual,
+            f"the command equals the measured state at the same step (median |difference| "
+            f"{residual:.2%} of the motion on {', '.join(n for *_, n in pairs)}): it is the "
+            "state logged as a command, action semantics unknown",
         )
 
 
@@ -653,7 +746,9 @@ CHECKS: dict[str, Callable[[EpisodeData], Iterator[Finding]]] = {
     "gripper_agreement": check_gripper_agreement,
     "angle_units": check_angle_units,
     "position_scale": check_position_scale,
+    "state_units": check_state_units,
     "action_semantics": check_action_semantics,
+    "command_is_state": check_command_is_state,
     "command_timing": check_command_timing,
     "timestamps": check_timestamps,
     "clock_skew": check_clock_skew,

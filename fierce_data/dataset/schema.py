@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import pyarrow as pa
 
-SCHEMA_VERSION = "1.2.0"  # 1.2.0: stream header_offset_ns / stamp_offset_ns
+SCHEMA_VERSION = "1.2.0"  # 1.2.0: stream header / stamp offsets, episode.state_convention
 TERMINATIONS = ("success", "deadline", "failure", "truncation", "intervention", "unknown")
 SPLITS = ("train", "val", "test", "calib", "ood")
 
@@ -69,6 +69,7 @@ EPISODE_SCHEMA = pa.schema(
         ("state_names", pa.list_(pa.string()), False),
         ("command_names", pa.list_(pa.string()), False),
         ("command_convention", pa.string(), False),
+        ("state_convention", pa.string()),  # state dim kinds and units (JSON)
         ("command_period_ns", pa.int64()),
         ("rotation_norm_min", pa.float64()),  # raw quaternion norms of the commands
         ("rotation_norm_max", pa.float64()),

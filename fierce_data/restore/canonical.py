@@ -13,7 +13,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..source_config import ANGLE_UNITS, LENGTH_UNITS, CommandConfig, GripperConvention
+from ..source_config import (
+    ANGLE_UNITS,
+    LENGTH_UNITS,
+    CommandConfig,
+    GripperConvention,
+    StateConfig,
+)
 from .rotations import ROTATION_DIMS, to_rotvec
 
 CANONICAL_ROTATION = "axis_angle"
@@ -28,6 +34,28 @@ def gripper_closedness(raw: np.ndarray, convention: GripperConvention) -> np.nda
         return np.full(raw.shape, np.nan)
     closedness = (raw - convention.open) / (convention.closed - convention.open)
     return closedness + 0.0  # no negative zeros
+
+
+def state_to_canonical(config: StateConfig, state: np.ndarray) -> tuple[np.ndarray, str]:
+    """State rows in metres and radians where ``dim_kinds`` declares positions and angles (other
+    dimensions as logged), and the convention as JSON, kept beside them."""
+    kinds = config.dim_kinds
+    if kinds is not None and len(kinds) != state.shape[1]:
+        raise ValueError(
+            f"state.dim_kinds declares {len(kinds)} dimensions, messages have {state.shape[1]}"
+        )
+    if kinds is not None:
+        scale = {
+            "position": LENGTH_UNITS[config.units.position],
+            "angle": ANGLE_UNITS[config.units.angle],
+        }
+        state = state * np.array([scale.get(k, 1.0) for k in kinds])
+    convention = {
+        "dim_kinds": list(kinds) if kinds is not None else None,
+        "position_unit": config.units.position,
+        "angle_unit": config.units.angle,
+    }
+    return state, json.dumps(convention, sort_keys=True)
 
 
 def _derived_kinds(config: CommandConfig, raw_dim: int) -> list[str]:

@@ -24,7 +24,7 @@ from ..ingest.sidecars import OutcomeError, Sidecar, SidecarEpisode, read_sideca
 from ..ingest.sidecars import sidecar_path as outcome_sidecar_path
 from ..source_config import SourceConfig, StreamConfig
 from . import align
-from .canonical import CommandLayout, gripper_closedness
+from .canonical import CommandLayout, gripper_closedness, state_to_canonical
 from .images import ImageError, compressed_format, encode
 from .outcomes import decide, parse_reported
 
@@ -246,7 +246,10 @@ def build_episode(
     state, state_asof = take("state", config.state)
     if state is None or not len(state):
         raise EpisodeError("no state messages in this episode", config.state.topic, "state")
-    state_matrix = np.stack(state.values)
+    try:
+        state_matrix, state_convention = state_to_canonical(config.state, np.stack(state.values))
+    except ValueError as err:
+        raise EpisodeError(str(err), config.state.topic, "state.dim_kinds") from None
     columns["state"] = _fixed_list(state_matrix[np.maximum(state_asof.index, 0)], state_asof.usable)
     columns["state_stamp_ns"] = _stamp_column(state.stamps, state_asof.index)
 
@@ -349,6 +352,7 @@ def build_episode(
         "state_names": state.names,
         "command_names": layout.canonical_names,
         "command_convention": layout.convention_json(),
+        "state_convention": state_convention,
         "rotation_norm_min": float(norms.min()) if norms is not None else None,
         "rotation_norm_max": float(norms.max()) if norms is not None else None,
         "command_period_ns": int(np.median(np.diff(executed_stamps)))

@@ -47,6 +47,7 @@ class ReachingEpisode:
     state_stamp_rewind_at: int | None = None  # header stamps jump back at this message
     state_header_offset_s: float = 0.0  # joint state headers from a clock this far ahead
     command_log_delay_s: float = 0.0  # trajectories stamped and logged this long after they run
+    state_scale: float = 1.0  # logged joint states = scale x angles (180 / pi: degrees)
     hold_s: float = 0.5  # recording goes on this long after the target is reached
     finger_joints: int = 0  # extra JointState entries (a different robot layout)
     command_scale: float = 1.0  # logged command = scale x planned (180 / pi: degrees)
@@ -190,7 +191,7 @@ def write_reaching_log(
                         log.types("sensor_msgs/msg/JointState")(
                             header=log.header(stamp),
                             name=[*JOINTS, *fingers],
-                            position=np.concatenate([angles, width]),
+                            position=np.concatenate([angles * episode.state_scale, width]),
                             velocity=np.zeros(2 + len(fingers)),
                             effort=np.zeros(2 + len(fingers)),
                         ),
