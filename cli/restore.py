@@ -221,15 +221,24 @@ def split_check(
         f"{check.parents} parents in {check.files} files of {len(check.splits)} splits "
         f"({', '.join(check.splits) or 'none'})"
     )
-    if not check.leaks:
-        out_console.print(f"{dataset}: every parent is in exactly one split; checked {checked}")
+    if not check.leaks and not check.copies:
+        out_console.print(f"{dataset}: every parent and its recorded content in one split")
+        out_console.print(f"checked {checked}")
         return
-    err_console.print(
-        f"[red]{len(check.leaks)} parent(s) appear in more than one split[/red] (checked "
-        f"{checked}):"
-    )
-    for parent, places in check.leaks.items():
-        err_console.print(f"  {parent}: {', '.join(places)}")
+    if check.leaks:
+        err_console.print(
+            f"[red]{len(check.leaks)} parent(s) appear in more than one split[/red] (checked "
+            f"{checked}):"
+        )
+        for parent, places in check.leaks.items():
+            err_console.print(f"  {parent}: {', '.join(places)}")
+    if check.copies:
+        err_console.print(
+            f"[red]{len(check.copies)} recorded episode(s) appear in more than one split under "
+            f"different parent ids[/red] (same state and command values; checked {checked}):"
+        )
+        for content, places in check.copies.items():
+            err_console.print(f"  {content[:16]}: {', '.join(places)}")
     raise typer.Exit(EXIT_PROBLEMS)
 
 

@@ -203,3 +203,24 @@ def test_split_check_catches_a_planted_leak(tmp_path, logs, example_config):
     assert result.exit_code == 1
     assert leaked in result.output
     assert check_splits(out).leaks == {leaked: ["train", "val"]}
+
+
+def test_a_bag_and_its_mcap_conversion_are_one_parent(tmp_path, example_config):
+    """The same recording as a ROS 1 bag and as ROS 2 MCAP: different bytes, the same
+    recorded values: one parent, the other quarantined as its duplicate."""
+    from fierce_data.sim.reaching import ReachingEpisode, write_reaching_log
+
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    episode = ReachingEpisode(seed=11, duration_s=1.5)
+    write_reaching_log(logs, "recorded", "ros1", episode)
+    write_reaching_log(logs, "converted", "ros2_mcap", episode)
+    write_reaching_log(logs, "another", "ros2_mcap", ReachingEpisode(seed=12, duration_s=1.5))
+    report = restore([logs], example_config, tmp_path / "out")
+    assert (report.episodes, report.quarantined) == (2, 1)
+    [row] = quarantine_of(tmp_path / "out").iter_rows(named=True)
+    kept = episodes_of(tmp_path / "out")
+    [original] = kept.filter(pl.col("source_path").str.contains("converted"))["parent_id"]
+    assert row["stage"] == "dedupe" and "recorded.bag" in row["input_path"]
+    assert row["reason"].startswith(f"duplicate_of {original}:")
+    assert kept["content_sha256"].n_unique() == 2

@@ -174,3 +174,45 @@ def test_bridge_restores_through_the_common_pipeline(tmp_path, episodes):
         assert np.allclose(command[:, 3:6], euler_to_rotvec(raw[:, 3:6], "xyz"), atol=1e-6)
         assert np.allclose(command[:, 6], 1.0 - raw[:, 6], atol=1e-6)  # 1 = open -> closedness
         assert ((mine["timestamp_ns"]) == pl.Series(np.arange(10) * 200_000_000)).all()  # 5 Hz
+
+
+BRIDGE_VAL = BRIDGE.parents[1] / "bridge_val" / "bridge_dataset-val.tfrecord-00000-of-00001"
+
+
+def test_the_bridge_debug_shards_restored_together_give_25_parents(tmp_path):
+    """Octo's debug Bridge set: its 25 val episodes are reordered copies of the 25 train
+    episodes. Restored together, each execution is one parent and every copy is quarantined
+    as its duplicate; split check passes, and catches a copy planted under a new parent id."""
+    from typer.testing import CliRunner
+
+    from cli.main import app
+    from fierce_data.dataset.split import check_splits
+
+    both = tmp_path / "bridge_dataset" / "1.0.0"
+    shutil.copytree(BRIDGE, both)
+    shutil.copy(BRIDGE_VAL, both)
+    out = tmp_path / "out"
+    config = load_config(ROOT / "manifests" / "sources" / "oxe" / "bridge.yaml")
+    report = restore([both.parent], config, out)
+    assert (report.episodes, report.quarantined) == (25, 25)
+    duplicates = quarantine_of(out)
+    assert (duplicates["stage"] == "dedupe").all()
+    assert duplicates["input_path"].str.contains("-val.tfrecord").all()
+    kept = set(episodes_of(out)["parent_id"])
+    named = {r.removeprefix("duplicate_of ").split(": ")[0] for r in duplicates["reason"]}
+    assert named == kept  # every copy names the parent it duplicates, each once
+    assert CliRunner().invoke(app, ["split", "check", str(out)]).exit_code == 0
+    # a copy of a train parent, planted under another parent id in another split
+    steps = pl.read_parquet(out / "train" / "steps-*.parquet")
+    victim = steps["parent_id"][0]
+    planted = steps.filter(pl.col("parent_id") == victim).with_columns(
+        pl.lit("bridge:planted-copy:0").alias("parent_id")
+    )
+    (out / "test").mkdir(exist_ok=True)
+    planted.write_parquet(out / "test" / "steps-00099.parquet")
+    check = check_splits(out)
+    assert check.leaks == {}  # no parent id is in two splits ...
+    [places] = check.copies.values()  # ... but one recorded episode is
+    assert places == ["test:bridge:planted-copy:0", f"train:{victim}"]
+    result = CliRunner().invoke(app, ["split", "check", str(out)])
+    assert result.exit_code == 1 and "bridge:planted-copy:0" in result.output

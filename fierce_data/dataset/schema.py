@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import pyarrow as pa
 
-SCHEMA_VERSION = "1.2.0"  # 1.2.0: stream header / stamp offsets, episode.state_convention
+SCHEMA_VERSION = "1.2.0"  # 1.2.0: stream offsets, episode.state_convention, content_sha256
 TERMINATIONS = ("success", "deadline", "failure", "truncation", "intervention", "unknown")
 SPLITS = ("train", "val", "test", "calib", "ood")
 
@@ -46,6 +46,7 @@ EPISODE_SCHEMA = pa.schema(
         ("source", pa.string(), False),
         ("source_path", pa.string(), False),
         ("source_sha256", pa.string(), False),
+        ("content_sha256", pa.string()),  # of its state and command values (null: frozen)
         ("source_split", pa.string()),
         ("episode_index", pa.int32(), False),
         ("robot", pa.string(), False),

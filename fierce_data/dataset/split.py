@@ -1,6 +1,7 @@
 """Parent-level splits: deterministic, by a salted hash of parent_id, plus held-out (OOD)
 parents chosen by documented source / task exclusion. All steps, views and windows of one
-parent share its split; :func:`check_splits` checks that on written shards."""
+parent share its split; :func:`check_splits` checks that on written shards, by parent id and
+by what each parent recorded (a copy under another id is a leak too)."""
 
 from __future__ import annotations
 
@@ -8,10 +9,12 @@ import hashlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
 from ..errors import FierceError
+from ..hashing import content_sha256
 from .schema import SPLITS
 
 DEFAULT_RATIOS = {"train": 0.8, "val": 0.1, "test": 0.05, "calib": 0.05}
@@ -92,6 +95,7 @@ class SplitCheck:
     files: int
     splits: tuple[str, ...]
     leaks: dict[str, list[str]]  # parent_id -> every place it was seen (two or more)
+    copies: dict[str, list[str]] = field(default_factory=dict)  # content -> "split:parent"
 
 
 def check_splits(dataset: Path) -> SplitCheck:
@@ -119,7 +123,41 @@ def check_splits(dataset: Path) -> SplitCheck:
             if places and row["split"] not in places:
                 places.add(f"splits.parquet:{row['split']}")
     leaks = {p: sorted(s) for p, s in sorted(seen.items()) if len(s) > 1}
-    return SplitCheck(len(seen), files, tuple(s.name for s in splits), leaks)
+    places: dict[str, set[str]] = {}
+    for split_dir in splits:
+        for parent, content in _step_contents(split_dir):
+            places.setdefault(content, set()).add(f"{split_dir.name}:{parent}")
+    copies = {
+        content: sorted(where)
+        for content, where in sorted(places.items())
+        if len({w.split(":", 1)[0] for w in where}) > 1
+    }
+    return SplitCheck(len(seen), files, tuple(s.name for s in splits), leaks, copies)
+
+
+def _step_contents(split_dir: Path):
+    """(parent_id, content_sha256) of every parent in a split's step files, recomputed from
+    their state and command values (a planted copy carries no honest column). Shards hold
+    whole parents in order; one may continue into the next, so one is carried over."""
+    carry = None
+    for file in sorted(split_dir.glob("steps-*.parquet")):
+        try:
+            table = pq.read_table(file, columns=["parent_id", "state", "command"])
+        except (OSError, KeyError, pa.ArrowException) as err:
+            raise SplitCheckError(f"{file}: cannot read its step values: {err}") from None
+        if carry is not None:  # files by other writers may differ in string width
+            table = pa.concat_tables([carry, table], promote_options="permissive")
+        parents = table.column("parent_id").to_numpy(zero_copy_only=False)
+        starts = [0, *(np.flatnonzero(parents[1:] != parents[:-1]) + 1).tolist()]
+        for start, end in zip(starts[:-1], starts[1:], strict=True):
+            content = content_sha256(table.slice(start, end - start))
+            if content is not None:
+                yield parents[start], content
+        carry = table.slice(starts[-1]) if len(table) else None
+    if carry is not None and len(carry):
+        content = content_sha256(carry)
+        if content is not None:
+            yield carry.column("parent_id")[0].as_py(), content
 
 
 class SplitCheckError(FierceError, ValueError):

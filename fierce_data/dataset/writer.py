@@ -127,29 +127,46 @@ def _is_current(out: Path, run_key: str) -> dict | None:
 
 
 def _deduplicate(records: list[InputRecord]) -> tuple[list[dict], list[dict]]:
-    """Episodes to write and quarantine rows; a log with the same bytes as an earlier one
-    (sorted by path) is quarantined whole, so no parent can appear twice."""
+    """Episodes to write and quarantine rows (records sorted by path). A log with the same
+    bytes as an earlier one is quarantined whole, and an episode that recorded the same values
+    as an earlier one (``content_sha256``: another shard, a duplicated record, a bag's MCAP
+    conversion) is quarantined as ``duplicate_of`` it: no execution becomes two parents."""
     first_by_sha: dict[str, str] = {}
+    first_by_content: dict[str, dict] = {}
     episodes, quarantine = [], []
+
+    def dropped(record: InputRecord, row: dict, reason: str) -> dict:
+        return {
+            "input_path": record.path,
+            "episode_key": str(row["episode_index"]),
+            "stage": "dedupe",
+            "topic": None,
+            "field": None,
+            "reason": reason,
+        }
+
     for record in records:
+        quarantine += record.quarantine
         if record.sha256 and record.sha256 in first_by_sha:
-            for key in [str(e["row"]["episode_index"]) for e in record.episodes]:
-                quarantine.append(
-                    {
-                        "input_path": record.path,
-                        "episode_key": key,
-                        "stage": "dedupe",
-                        "topic": None,
-                        "field": None,
-                        "reason": f"same bytes as {first_by_sha[record.sha256]}",
-                    }
-                )
-            quarantine += record.quarantine
+            same = f"same bytes as {first_by_sha[record.sha256]}"
+            quarantine += [dropped(record, e["row"], same) for e in record.episodes]
             continue
         if record.sha256:
             first_by_sha[record.sha256] = record.path
-        episodes += record.episodes
-        quarantine += record.quarantine
+        for episode in record.episodes:
+            row = episode["row"]
+            first = first_by_content.setdefault(row.get("content_sha256") or row["parent_id"], row)
+            if first is row:
+                episodes.append(episode)
+            else:
+                quarantine.append(
+                    dropped(
+                        record,
+                        row,
+                        f"duplicate_of {first['parent_id']}: the same recorded values as "
+                        f"{first['source_path']} episode {first['episode_index']}",
+                    )
+                )
     return episodes, quarantine
 
 

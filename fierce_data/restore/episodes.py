@@ -18,6 +18,7 @@ import pyarrow as pa
 
 from ..dataset.schema import StepLayout, camera_column, step_schema
 from ..errors import FierceError
+from ..hashing import content_sha256
 from ..ingest.ros_log import LogError, open_log
 from ..ingest.ros_streams import Stream, log_name, read_streams
 from ..ingest.sidecars import OutcomeError, Sidecar, SidecarEpisode, read_sidecar
@@ -319,6 +320,7 @@ def build_episode(
         }
     )
     table = pa.table([columns[f.name] for f in schema], schema=schema)
+    content = content_sha256(table)
 
     outcome = _outcome(config, streams, side)
     row = {
@@ -327,6 +329,7 @@ def build_episode(
         "source": config.source,
         "source_path": str(path),
         "source_sha256": sha256,
+        "content_sha256": content,
         "source_split": None,
         "episode_index": index,
         "robot": config.robot,
