@@ -263,3 +263,12 @@ def test_the_example_lerobot_config_restores_an_so101_recording(tmp_path, monkey
         degrees = np.stack([_so101_joints(row["episode_index"], i + 1) for i in range(15)])
         assert np.allclose(command[:, :5], np.deg2rad(degrees[:, :5]), atol=1e-6)  # radians
         assert np.allclose(command[:, 5], 1 - degrees[:, 5] / 100, atol=1e-6)  # closedness
+
+
+def test_a_feature_key_the_dataset_lacks_fails_the_config(written, tmp_path):
+    from fierce_data.source_config import ConfigError
+
+    config = {**CONFIG, "state": {"topic": "observation.sate"}}
+    with pytest.raises(ConfigError, match=r"state.topic: .* no feature 'observation.sate'"):
+        restore([written], parse_config(config, "lerobot"), tmp_path / "out")
+    assert not (tmp_path / "out").exists()

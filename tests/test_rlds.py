@@ -9,6 +9,7 @@ import cv2
 import numpy as np
 import polars as pl
 import pytest
+import yaml
 
 from fierce_data.ingest.rlds import RldsDataset, RldsEpisode, RldsError
 from fierce_data.ingest.tf_example import parse_example
@@ -216,3 +217,13 @@ def test_the_bridge_debug_shards_restored_together_give_25_parents(tmp_path):
     assert places == ["test:bridge:planted-copy:0", f"train:{victim}"]
     result = CliRunner().invoke(app, ["split", "check", str(out)])
     assert result.exit_code == 1 and "bridge:planted-copy:0" in result.output
+
+
+def test_a_feature_key_the_dataset_lacks_fails_the_config(tmp_path):
+    from fierce_data.source_config import ConfigError, parse_config
+
+    data = yaml.safe_load((ROOT / "manifests" / "sources" / "oxe" / "bridge.yaml").read_text())
+    data["command"]["fields"] = ["world_vector"]  # a fractal-style dict action; Bridge's is flat
+    missing = r"command.fields\[0\]: .*'action/world_vector'.*'action'"
+    with pytest.raises(ConfigError, match=missing):
+        restore([BRIDGE], parse_config(data, "bridge variant"), tmp_path / "out")

@@ -15,7 +15,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from ..source_config import SourceConfig, StreamConfig
+from ..source_config import ConfigError, SourceConfig, StreamConfig
 from .ros_streams import Stream
 from .sidecars import SidecarEpisode
 
@@ -45,6 +45,33 @@ def _matrix(steps: dict, topic: str, fields: list[str], error: ErrorFactory) -> 
                 array = array[:, a : int(match["b"]) if match["b"] else None]
         parts.append(array)
     return np.concatenate(parts, axis=1)
+
+
+def check_feature_keys(config: SourceConfig, features: set[str], where: str) -> None:
+    """Every feature key the config reads must be one of the dataset's ``features`` (its
+    per-step keys): a key it lacks is the config's error (ConfigError naming the config key
+    and listing the features), not a fault of every episode."""
+    needed = [(f"cameras[{i}].topic", c.topic) for i, c in enumerate(config.cameras) if c.required]
+    for key, stream in (
+        ("state", config.state),
+        ("command", config.command),
+        ("gripper.command", config.gripper.command),
+        ("gripper.state", config.gripper.state),
+    ):
+        if stream is None:
+            continue
+        for i, path in enumerate(stream.fields or [""]):
+            match = _FIELD.match(path)
+            name = f"{key}.fields[{i}]" if stream.fields else f"{key}.topic"
+            if match is None:
+                raise ConfigError(f"source config: {name}: malformed field {path!r}")
+            needed.append((name, "/".join(k for k in (stream.topic, match["key"]) if k)))
+    for name, feature in needed:
+        if feature not in features:
+            raise ConfigError(
+                f"source config: {name}: {where} has no feature {feature!r}; its features are "
+                f"{sorted(features)}"
+            )
 
 
 def _vector_stream(

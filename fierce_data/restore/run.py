@@ -26,6 +26,7 @@ from ..dataset.split import SplitSpec
 from ..dataset.writer import DatasetReport, InputRecord, write_dataset
 from ..engine import Engine, LocalEngine
 from ..errors import FierceError
+from ..ingest.array_streams import check_feature_keys
 from ..ingest.lerobot import LeRobotDatasetDir, LeRobotError, dataset_root, is_lerobot_directory
 from ..ingest.rlds import RldsDataset, RldsError, is_tfds_directory, missing_shard_error
 from ..ingest.ros_log import LogError, discover_logs, hash_log, open_log
@@ -203,15 +204,28 @@ def restore(
     read_branches(list(branches))  # a bad branch file fails before any work is done
     check_target(out, "dataset", config.source, overwrite)
     logs, records = discover_inputs(inputs, config.format)  # nothing to do: nothing written
-    if config.format == "rosbag":
-        check_config_paths(logs, config)
+    check_config_paths(logs, config)
     with exclusive(out):
         return _restore(logs, records, config, out, workers, split_spec, engine, progress, branches)
 
 
 def check_config_paths(logs: list[Path], config: SourceConfig) -> None:
-    """The config's field paths against the first of the logs that opens: a field its message
-    type lacks fails the run (ConfigError) before any log is restored or quarantined."""
+    """The config's field paths against the data before any input is restored or quarantined:
+    a message field the first log that opens lacks, or a feature key a dataset lacks, fails
+    the run (ConfigError) instead of quarantining every input."""
+    if config.format != "rosbag":
+        roots = {path.parent if config.format == "rlds" else dataset_root(path) for path in logs}
+        for root in sorted(roots):
+            try:
+                if config.format == "rlds":
+                    leaves = RldsDataset(root).leaves
+                    keys = {leaf.key.removeprefix("steps/") for leaf in leaves if leaf.per_step}
+                else:
+                    keys = {*LeRobotDatasetDir(root).features, "task"}
+            except (RldsError, LeRobotError):
+                continue  # an unreadable dataset: the restore quarantines it
+            check_feature_keys(config, keys, str(root))
+        return
     for path in logs[:5]:
         try:
             with open_log(path, config.msg_definitions) as log:
