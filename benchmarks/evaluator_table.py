@@ -47,6 +47,7 @@ from fierce_train.stages import (  # noqa: E402
 COLUMNS = (
     ("rollout_auroc", "rollout AUROC"),
     ("prefix_auroc_50", "prefix AUROC@50%"),
+    ("time_matched_auroc", "time-matched AUROC"),
     ("balanced_accuracy_conformal", "BalAcc (conformal)"),
     ("ece", "ECE"),
     ("voc_pearson", "VOC (Pearson)"),

@@ -208,8 +208,9 @@ def evaluate_command(
         typer.Option(help="Snapshot for the progress-only baseline (1 - p, isotonic on calib)."),
     ] = None,
 ) -> None:
-    """Score held-out executions: rollout AUROC, prefix AUROC@50%, conformal balanced
-    accuracy, ECE, VOC (Pearson and Spearman), Kendall tau_a; metrics.json + signals.png."""
+    """Score held-out executions: rollout AUROC, prefix AUROC@50%, time-matched AUROC,
+    conformal balanced accuracy, ECE, VOC (Pearson and Spearman), Kendall tau_a, beside the
+    elapsed-time baseline on the same executions; metrics.json + signals.png."""
     from fierce_train.evaluate import evaluate, write_results
 
     snapshots = {k: Path(v) for k, v in parse_pairs(snapshot, "--snapshot").items()}
@@ -222,6 +223,7 @@ def evaluate_command(
         "failures",
         "rollout_auroc",
         "prefix_auroc_50",
+        "time_matched_auroc",
         "balanced_accuracy_conformal",
         "ece",
         "voc_pearson",

@@ -62,8 +62,9 @@ masks                   (5,)         mask_<loss> in the order of ``fierce_data.l
 plus the strings ``sample_id``, ``parent_id``, ``trajectory_id``, ``split``, ``source``,
 ``sample_kind``, ``view`` and ``task`` ("" when the sample has none), and as plain values
 (None when null) ``anchor_frame``, ``anchor_step``, ``outcome``, ``policy_id``,
-``collection_round``, ``chunk_end_ns``, ``episode_start_ns``, ``episode_end_ns``. A null becomes
-zeros with its mask false; a stored NaN or infinity, a chunk larger than ``chunk_shape``, an
+``collection_round``, ``timestamp_ns``, ``chunk_end_ns``, ``episode_start_ns``,
+``episode_end_ns``. A null becomes zeros with its mask false; a stored NaN or infinity, a
+chunk larger than ``chunk_shape``, an
 undecodable frame, or a mask of 1 whose target is null raises ``SampleDataError`` naming the
 file, the row group, the sample and the field. Masks act as per-sample loss weights: the losses
 of ``fierce_train.losses`` take ``masks[:, LOSSES.index(name)]``.
@@ -106,6 +107,7 @@ META_FIELDS = (
     "outcome",
     "policy_id",
     "collection_round",
+    "timestamp_ns",
     "chunk_end_ns",
     "episode_start_ns",
     "episode_end_ns",

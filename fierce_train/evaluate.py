@@ -9,10 +9,17 @@ of the held-out split with a verified outcome is scored decision by decision, in
 * observed progress p_t.
 
 Metrics (:mod:`fierce_train.metrics`): rollout AUROC (max score per execution), prefix AUROC at
-50% (decisions whose chunk ends by half the execution), balanced accuracy at conformal
-thresholds (α ∈ {0.15, 0.20, 0.25}, thresholds from the calibration split's successes), ECE of
-the decision-level failure probabilities, VOC (Pearson and Spearman) of progress on successes,
-and Kendall τ_a of the executions' final progress against their outcome.
+50% (the last decision whose chunk ends by half the execution), time-matched AUROC (at ten
+elapsed times up to the median duration, over the executions still running, each scored by its
+latest decision), balanced accuracy at conformal thresholds (α ∈ {0.15, 0.20, 0.25}, thresholds
+from the calibration split's successes), ECE of the decision-level failure probabilities, VOC
+(Pearson and Spearman) of progress on successes, and Kendall τ_a of the executions' final
+progress against their outcome.
+
+Beside the evaluators, the same executions are scored by **elapsed time** (the failure score
+of a decision is its time since the start): a claim of failure prediction holds only where an
+evaluator beats it. Its rollout AUROC is high wherever failures last longer (deadlines); its
+time-matched AUROC is 0.5 by construction.
 """
 
 from __future__ import annotations
@@ -94,10 +101,24 @@ def progress_only_scores(
     return runs
 
 
+def elapsed_time_scores(runs: list[dict]) -> list[dict]:
+    """The elapsed-time baseline on the executions of ``runs``: each decision's failure score
+    is its time since the start (a rank score, not a probability: no ECE)."""
+    return [
+        {
+            **run,
+            "rank_scores": np.asarray(run["decision_times_s"], float),
+            "scores": None,
+            "progress": None,  # it predicts no progress: VOC and Kendall tau do not apply
+        }
+        for run in runs
+    ]
+
+
 def report(runs: list[dict], calib_runs: list[dict]) -> dict:
-    """The metrics of one evaluator on scored executions: ECE on ``scores``, the rank
-    metrics (AUROCs, conformal thresholds) on ``rank_scores`` where a run has them (a
-    strictly monotone calibrator changes none of them)."""
+    """The metrics of one evaluator on scored executions: ECE on ``scores`` (None for a rank-
+    only baseline), the rank metrics (AUROCs, conformal thresholds) on ``rank_scores`` where a
+    run has them (a strictly monotone calibrator changes none of them)."""
     outcomes = np.array([r["outcome"] for r in runs])
     out: dict = {
         "executions": len(runs),
@@ -122,6 +143,20 @@ def report(runs: list[dict], calib_runs: list[dict]) -> dict:
         if 0 < (kept == 0).sum() < len(kept)
         else None
     )
+    durations = np.array([r["duration_s"] for r in runs])
+    matched = (
+        metrics.time_matched_auroc(
+            scores,
+            [r["decision_times_s"] for r in runs],
+            durations,
+            outcomes,
+            np.linspace(0.0, float(np.median(durations)), 11)[1:],
+        )
+        if two_classes
+        else None
+    )
+    out["time_matched_auroc"] = matched.mean if matched else None
+    out["time_matched_points"] = len(matched.times) if matched else 0
     calib_success = [
         r.get("rank_scores", r["scores"]).max() for r in calib_runs if r["outcome"] == 1
     ]
@@ -132,16 +167,20 @@ def report(runs: list[dict], calib_runs: list[dict]) -> dict:
         out["balanced_accuracy_conformal"] = result.mean
     else:
         out["balanced_accuracy_conformal"] = None
-    probabilities = np.concatenate([r["scores"] for r in runs]) if runs else np.array([])
-    labels = np.concatenate(
-        [np.full(len(r["scores"]), 1 - r["outcome"]) for r in runs] or [np.array([])]
-    )
-    out["ece"] = metrics.expected_calibration_error(probabilities, labels) if len(labels) else None
-    successes = [r["progress"] for r in runs if r["outcome"] == 1]
+    probabilistic = runs and all(r["scores"] is not None for r in runs)
+    if probabilistic:
+        probabilities = np.concatenate([r["scores"] for r in runs])
+        labels = np.concatenate([np.full(len(r["scores"]), 1 - r["outcome"]) for r in runs])
+        out["ece"] = metrics.expected_calibration_error(probabilities, labels)
+    else:
+        out["ece"] = None
+    with_progress = [r for r in runs if r["progress"] is not None]
+    successes = [r["progress"] for r in with_progress if r["outcome"] == 1]
     out["voc_pearson"] = metrics.voc_pearson(successes) if successes else None
     out["voc_spearman"] = metrics.voc_spearman(successes) if successes else None
-    final = np.array([r["progress"][-1] for r in runs])
-    out["kendall_tau_a"] = metrics.kendall_tau_a(final, outcomes) if two_classes else None
+    final = np.array([r["progress"][-1] for r in with_progress])
+    ranked = two_classes and len(with_progress) == len(runs)
+    out["kendall_tau_a"] = metrics.kendall_tau_a(final, outcomes) if ranked else None
     return out
 
 
@@ -163,6 +202,12 @@ def evaluate(
         calib = score_snapshot(snapshot, samples, calib_split)
         results[name] = {"snapshot_id": snapshot.id, **report(runs, calib)}
         scored[name] = runs
+    if scored:  # the clock, on the same executions
+        first = next(iter(scored))
+        calib = score_snapshot(load_snapshot(snapshots[first]), samples, calib_split)
+        results["elapsed time"] = report(
+            elapsed_time_scores(scored[first]), elapsed_time_scores(calib)
+        )
     if progress_only is not None:
         snapshot = load_snapshot(progress_only)
         runs = progress_only_scores(snapshot, samples, split, calib_split)

@@ -7,8 +7,10 @@ Every function states its exact definition in its docstring. The definitions fol
   "Evaluator Generalization and Failure Prediction"): VOC on successful trajectories and
   Kendall's tau_a;
 - failure discrimination (same table, part B): rollout AUROC from each execution's maximum
-  failure score, 50%-prefix AUROC from the query blocks complete by half of the execution's
-  actual steps, balanced accuracy averaged over conformal levels alpha in {0.15, 0.20, 0.25};
+  failure score, 50%-prefix AUROC from the last query block complete by half of the
+  execution's actual steps, balanced accuracy averaged over conformal levels alpha in
+  {0.15, 0.20, 0.25}; and two that a clock cannot pass: AUROC at fixed elapsed times over the
+  executions still running, and candidate ranking on same-state branch sets;
 - probability calibration of the calibrated failure head: expected calibration error (the
   paper's AUROC/BalAcc "do not measure probability calibration", so ECE is reported apart);
 - specialist learning (Table "Component contributions to specialist learning"): normalized
@@ -46,9 +48,13 @@ __all__ = [
     "kendall_tau_a",
     "learning_curve_auc",
     "n80",
+    "RankingAccuracy",
+    "TimeMatchedAUROC",
+    "candidate_ranking",
     "prefix_auroc",
-    "prefix_max_scores",
+    "prefix_scores",
     "rollout_auroc",
+    "time_matched_auroc",
     "trajectory_vocs",
     "voc_pearson",
     "voc_spearman",
@@ -341,20 +347,22 @@ def execution_max_scores(decision_scores: Sequence[ArrayLike]) -> np.ndarray:
     return np.maximum.reduceat(values, starts)
 
 
-def prefix_max_scores(
+def prefix_scores(
     decision_scores: Sequence[ArrayLike],
     block_end_times: Sequence[ArrayLike],
     durations: ArrayLike,
     fraction: float = 0.5,
 ) -> np.ndarray:
-    """Score of each execution's prefix: the maximum failure score over its decisions whose
-    query block is complete by ``fraction`` of the execution's actual duration.
+    """Score of each execution's prefix: the failure score of its **last** query block that
+    is complete by ``fraction`` of the execution's actual duration (paper: "50%-prefix AUROC
+    uses the last complete query block by half of its actual steps"), not the maximum over
+    the prefix.
 
-    The prefix is cut **by time, not by decision count** (paper: "50%-prefix AUROC uses the
-    last complete query block by half of its actual steps"): decision ``j`` of execution ``i``
-    is in the prefix iff ``block_end_times[i][j] <= fraction * durations[i]``, where
+    The prefix is cut **by time, not by decision count**: decision ``j`` of execution ``i``
+    is complete iff ``block_end_times[i][j] <= fraction * durations[i]``, where
     ``block_end_times`` is when that decision's query block is complete and ``durations`` the
-    execution's actual length, in the same unit (steps or seconds). Raises ``ValueError``
+    execution's actual length, in the same unit (steps or seconds); the last complete block
+    is the one that completes latest (the later decision on a tie). Raises ``ValueError``
     for an execution with no complete block in its prefix.
     """
     if not 0.0 < fraction <= 1.0:
@@ -374,17 +382,121 @@ def prefix_max_scores(
         )
     if not (np.isfinite(duration) & (duration > 0)).all():
         raise ValueError("durations must be finite and positive")
-    cutoff = np.repeat(fraction * duration, lengths)
-    in_prefix = times <= cutoff
-    starts = np.concatenate(([0], np.cumsum(lengths)[:-1]))
-    has_decision = np.logical_or.reduceat(in_prefix, starts)
-    if not has_decision.all():
-        missing = np.flatnonzero(~has_decision)
+    execution = np.repeat(np.arange(lengths.size), lengths)
+    complete = times <= np.repeat(fraction * duration, lengths)
+    if missing := sorted(set(range(lengths.size)) - set(execution[complete].tolist())):
         raise ValueError(
             f"no query block is complete by {fraction:g} of the duration in execution(s) "
-            f"{missing[:10].tolist()} (block_end_times vs durations)"
+            f"{missing[:10]} (block_end_times vs durations)"
         )
-    return np.maximum.reduceat(np.where(in_prefix, values, -np.inf), starts)
+    # among the complete blocks of each execution: the latest end, then the latest decision
+    order = np.lexsort((np.arange(values.size), times, execution))
+    order = order[complete[order]]
+    last = order[np.r_[execution[order][1:] != execution[order][:-1], True]]
+    return values[last]
+
+
+@dataclass(frozen=True)
+class TimeMatchedAUROC:
+    """AUROC at fixed elapsed times (see :func:`time_matched_auroc`)."""
+
+    times: tuple[float, ...]  # elapsed times at which both outcomes were still running
+    per_time: tuple[float, ...]  # the AUROC at each of them
+    running: tuple[int, ...]  # executions still running (and scored) at each
+    mean: float | None  # over those times; None where there was none
+
+
+def time_matched_auroc(
+    decision_scores: Sequence[ArrayLike],
+    decision_times: Sequence[ArrayLike],
+    durations: ArrayLike,
+    outcomes: ArrayLike,
+    times: ArrayLike,
+) -> TimeMatchedAUROC:
+    """Failure AUROC at fixed elapsed times ``times``, each over the executions still running
+    then, so that elapsed time cannot give the answer.
+
+    At elapsed time ``tau`` an execution counts iff it is still running (``durations[i] >
+    tau``) and has decided by then (some ``decision_times[i][j] <= tau``); its score is that
+    of its latest decision at or before ``tau`` (what an evaluator knows at ``tau``).
+    ``AUROC(scores, outcomes == 0)`` is taken at every ``tau`` where both outcomes are among
+    them; ``mean`` averages those with equal weight. A score that depends on elapsed time
+    alone is the same for every execution at one ``tau`` (given a shared decision grid) and
+    gets 0.5 there, whatever the outcomes' durations.
+    """
+    values, lengths = _ragged("decision_scores", decision_scores)
+    clock, clock_lengths = _ragged("decision_times", decision_times)
+    if lengths.size != clock_lengths.size or (lengths != clock_lengths).any():
+        raise ValueError("decision_times must hold one time per decision of decision_scores")
+    duration = _float_vector("durations", durations)
+    y = _binary_vector("outcomes", outcomes)
+    _same_length(durations=duration, outcomes=y)
+    if duration.size != lengths.size:
+        raise ValueError(
+            f"length mismatch: decision_scores has {lengths.size} executions, "
+            f"durations has {duration.size}"
+        )
+    grid = _float_vector("times", times)
+    starts = np.concatenate(([0], np.cumsum(lengths)[:-1]))
+    kept_times, per_time, running = [], [], []
+    for tau in grid:
+        scores, labels = [], []
+        for i, start in enumerate(starts):
+            if not duration[i] > tau:
+                continue
+            seen = clock[start : start + lengths[i]] <= tau
+            if seen.any():
+                scores.append(values[start + int(np.flatnonzero(seen)[-1])])
+                labels.append(y[i])
+        labels_array = np.array(labels, dtype=bool)
+        if labels_array.size and 0 < labels_array.sum() < labels_array.size:
+            kept_times.append(float(tau))
+            per_time.append(auroc(np.array(scores), ~labels_array))
+            running.append(labels_array.size)
+    mean = float(np.mean(per_time)) if per_time else None
+    return TimeMatchedAUROC(tuple(kept_times), tuple(per_time), tuple(running), mean)
+
+
+@dataclass(frozen=True)
+class RankingAccuracy:
+    """Candidate ranking on same-state branch sets (see :func:`candidate_ranking`)."""
+
+    pairwise_accuracy: float | None  # over pairs of candidates with different success
+    kendall_tau: float | None  # mean Kendall tau_a per set of -risk against success
+    pairs: int
+    sets: int
+
+
+def candidate_ranking(risk: Sequence[ArrayLike], success: Sequence[ArrayLike]) -> RankingAccuracy:
+    """How well failure scores order the candidate chunks of same-state branch sets.
+
+    ``risk[k]`` holds the failure score (``l_f``) of each candidate of set ``k``, and
+    ``success[k]`` their estimated success (``y-bar``, the fraction of continuations that
+    succeeded). ``pairwise_accuracy``: over every pair of candidates of one set with
+    different success, the fraction whose more successful candidate has the lower risk (a
+    tie in risk counts one half). ``kendall_tau``: the mean over sets with two or more
+    candidates of :func:`kendall_tau_a` between ``-risk`` and ``success``. A constant risk
+    (the no-action baseline) gets 0.5 and 0.
+    """
+    if len(risk) != len(success):
+        raise ValueError(f"risk has {len(risk)} sets, success {len(success)}")
+    right, pairs, taus = 0.0, 0, []
+    for k, (r, y) in enumerate(zip(risk, success, strict=True)):
+        r, y = _float_vector(f"risk[{k}]", r), _float_vector(f"success[{k}]", y)
+        _same_length(**{f"risk[{k}]": r, f"success[{k}]": y})
+        if r.size < 2:
+            continue
+        taus.append(kendall_tau_a(-r, y))
+        better = y[:, None] > y[None, :]  # i more successful than j
+        right += float(((r[:, None] < r[None, :]) & better).sum())
+        right += 0.5 * float(((r[:, None] == r[None, :]) & better).sum())
+        pairs += int(better.sum())
+    return RankingAccuracy(
+        right / pairs if pairs else None,
+        float(np.mean(taus)) if taus else None,
+        pairs,
+        len(taus),
+    )
 
 
 def rollout_auroc(decision_scores: Sequence[ArrayLike], outcomes: ArrayLike) -> float:
@@ -407,11 +519,11 @@ def prefix_auroc(
     outcomes: ArrayLike,
     fraction: float = 0.5,
 ) -> float:
-    """Prefix AUROC at ``fraction`` (paper: 50%): AUROC of :func:`prefix_max_scores` against
-    failure (``outcomes == 0``) as the positive class.
+    """Prefix AUROC at ``fraction`` (paper: 50%): AUROC of :func:`prefix_scores` (the last
+    complete query block) against failure (``outcomes == 0``) as the positive class.
     """
     y = _binary_vector("outcomes", outcomes)
-    scores = prefix_max_scores(decision_scores, block_end_times, durations, fraction)
+    scores = prefix_scores(decision_scores, block_end_times, durations, fraction)
     _same_length(decision_scores=scores, outcomes=y)
     return auroc(scores, ~y)
 

@@ -539,6 +539,9 @@ def failure_logits(model: Evaluator, samples: Path, split: str, device: str = "a
                 "policy_id": first["policy_id"],
                 "collection_round": first["collection_round"],
                 "anchor_steps": [int(s["anchor_frame"]) for s in run],
+                "decision_times_s": [
+                    (s["timestamp_ns"] - s["episode_start_ns"]) / 1e9 for s in run
+                ],
                 "block_ends_s": [(s["chunk_end_ns"] - s["episode_start_ns"]) / 1e9 for s in run],
                 "duration_s": (first["episode_end_ns"] - first["episode_start_ns"]) / 1e9,
                 "failure_logits": logits,

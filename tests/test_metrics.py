@@ -52,21 +52,31 @@ def test_prefix_scores_keep_blocks_complete_by_half_the_actual_duration():
     scores = [[0.1, 0.2, 0.9, 0.95], [0.3, 0.8, 0.1], [0.7, 0.2]]
     ends = [[2, 4, 6, 8], [3, 5, 9], [4, 10]]
     durations = [8, 10, 9]  # midpoints 4, 5, 4.5
-    prefix = metrics.prefix_max_scores(scores, ends, durations)
-    # execution 0: blocks ending at 2 and 4 (<= 4); 1: ends 3 and 5 (<= 5); 2: end 4 (<= 4.5)
+    prefix = metrics.prefix_scores(scores, ends, durations)
+    # the last block complete by the midpoint: ends 4 (<= 4), 5 (<= 5), 4 (<= 4.5)
     np.testing.assert_array_equal(prefix, [0.2, 0.8, 0.7])
     outcomes = [0, 1, 0]
     expected = roc_auc_score([1, 0, 1], prefix)
     assert metrics.prefix_auroc(scores, ends, durations, outcomes) == pytest.approx(expected)
     # cut by time, not by decision count: half of execution 1's three decisions by count would
-    # keep only the first (0.3), by time its blocks ending at 3 and 5 are complete (0.8)
+    # keep only the first (0.3), by time its block ending at 5 is the last complete (0.8)
     assert prefix[1] == 0.8
-    # the whole duration keeps every decision, i.e. the rollout maxima
-    assert metrics.prefix_max_scores(scores, ends, durations, fraction=1.0).tolist() == [
+    # the whole duration: each execution's last complete block, not its maximum
+    assert metrics.prefix_scores(scores, ends, durations, fraction=1.0).tolist() == [
         0.95,
-        0.8,
+        0.1,
         0.7,
     ]
+
+
+def test_prefix_auroc_picks_the_last_complete_block_not_the_prefix_maximum():
+    scores = [[0.9, 0.1, 0.5], [0.2, 0.6, 0.9]]
+    ends = [[1, 2, 9], [1, 3, 9]]
+    # the last complete blocks by 5 are the second ones (0.1 and 0.6), although execution 0
+    # peaked at 0.9 earlier; a block that completes later wins over one listed later
+    np.testing.assert_array_equal(metrics.prefix_scores(scores, ends, [10, 10]), [0.1, 0.6])
+    assert metrics.prefix_scores([[0.3, 0.4]], [[4, 2]], [10]).tolist() == [0.3]
+    assert metrics.prefix_auroc(scores, ends, [10, 10], [1, 0]) == 1.0  # the max would say 0
 
 
 def test_prefix_auroc_random_against_sklearn():
@@ -81,7 +91,7 @@ def test_prefix_auroc_random_against_sklearn():
         s = rng.random(block_ends.size) + (0.3 if y == 0 else 0.0)
         scores.append(s)
         ends.append(block_ends)
-        expected_prefix.append(s[block_ends <= duration / 2].max())
+        expected_prefix.append(s[block_ends <= duration / 2][-1])
     got = metrics.prefix_auroc(scores, ends, durations, outcomes)
     assert got == pytest.approx(roc_auc_score(outcomes == 0, expected_prefix), abs=1e-12)
 
@@ -364,7 +374,7 @@ def test_bad_input_prefix():
     with pytest.raises(ValueError, match="durations"):
         metrics.prefix_auroc([[0.1], [0.3]], [[1], [2]], [4], [0, 1])
     with pytest.raises(ValueError, match="fraction"):
-        metrics.prefix_max_scores([[0.1]], [[1]], [4], fraction=0.0)
+        metrics.prefix_scores([[0.1]], [[1]], [4], fraction=0.0)
 
 
 def test_bad_input_voc_and_kendall():
@@ -407,3 +417,60 @@ def test_bad_input_conformal_ece_and_curves():
         metrics.learning_curve_auc([0, 30], [0.1, np.nan])
     with pytest.raises(ValueError, match="at least 2"):
         metrics.learning_curve_auc([0], [0.1])
+
+
+# --------------------------------------------------------------------------------------------
+# metrics a clock cannot pass
+
+
+def _timed_corpus(rng, count, failure_duration=None):
+    """Executions deciding every 0.2 s; durations independent of outcome unless every
+    failure runs to ``failure_duration`` (a deadline) while successes end earlier."""
+    outcomes = rng.integers(0, 2, size=count)
+    durations = rng.uniform(2.0, 6.0, size=count)
+    if failure_duration is not None:
+        durations = np.where(outcomes == 0, failure_duration, rng.uniform(1.0, 5.0, count))
+    times = [np.arange(0.0, d, 0.2) for d in durations]
+    return outcomes, durations, times
+
+
+def test_a_clock_gets_one_half_time_matched_auroc():
+    rng = np.random.default_rng(3)
+    grid = np.arange(0.5, 6.0, 0.5)
+    for failure_duration in (None, 6.25):  # outcome independent of time, and the deadline
+        outcomes, durations, times = _timed_corpus(rng, 400, failure_duration)
+        clock = [t / 6.25 for t in times]  # elapsed time as the failure score
+        matched = metrics.time_matched_auroc(clock, times, durations, outcomes, grid)
+        assert matched.mean == pytest.approx(0.5, abs=1e-9) and len(matched.times) >= 5
+    # on the deadline corpus the clock passes the rollout AUROC that time-matching takes away
+    assert metrics.rollout_auroc(clock, outcomes) == 1.0
+
+
+def test_time_matched_auroc_scores_the_latest_decision_of_running_executions():
+    scores = [[0.1, 0.9], [0.5, 0.2], [0.3, 0.3]]
+    times = [[0.0, 2.0], [0.0, 1.0], [0.0, 0.5]]
+    durations = [3.0, 3.0, 1.5]
+    outcomes = [0, 1, 0]
+    matched = metrics.time_matched_auroc(scores, times, durations, outcomes, [1.0, 2.5, 0.1])
+    # at 1.0 s: scores 0.1 (failure), 0.2 (success), 0.3 (failure) -> 1 of 2 pairs right
+    # at 2.5 s: execution 2 has ended; 0.9 (failure) vs 0.2 -> right
+    # at 0.1 s: 0.1, 0.5, 0.3 -> failure 0.1 < 0.5, failure 0.3 < 0.5 -> 0
+    assert matched.times == (1.0, 2.5, 0.1) and matched.running == (3, 2, 3)
+    assert matched.per_time == pytest.approx((0.5, 1.0, 0.0))
+    assert matched.mean == pytest.approx(0.5)
+    informative = [np.full(len(t), 1.0 - y) for t, y in zip(times, outcomes, strict=True)]
+    assert metrics.time_matched_auroc(informative, times, durations, outcomes, [1.0]).mean == 1
+
+
+def test_candidate_ranking_pairwise_accuracy_and_kendall_tau():
+    risk = [[0.1, 0.5, 0.9], [0.4, 0.4], [0.2]]
+    success = [[0.9, 0.5, 0.1], [1.0, 0.0], [0.3]]
+    result = metrics.candidate_ranking(risk, success)
+    # set 0: 3 pairs all right; set 1: one pair tied in risk (1/2); set 2: no pair
+    assert (result.pairs, result.sets) == (4, 2)
+    assert result.pairwise_accuracy == pytest.approx(3.5 / 4)
+    assert result.kendall_tau == pytest.approx((1.0 + 0.0) / 2)
+    constant = metrics.candidate_ranking([[0.3] * 4], [[0.1, 0.2, 0.3, 0.4]])
+    assert constant.pairwise_accuracy == 0.5 and constant.kendall_tau == 0.0
+    with pytest.raises(ValueError, match="risk has 1 sets, success 2"):
+        metrics.candidate_ranking([[0.1]], [[0.1], [0.2]])

@@ -177,10 +177,15 @@ def test_evaluate_reports_all_evaluators(general, samples, tmp_path):
         plot=tmp_path / "signals.png",
     )
     rows = results["evaluators"]
-    assert set(rows) == {"full", "progress-only"}
-    for row in rows.values():
+    assert set(rows) == {"full", "progress-only", "elapsed time"}
+    for name, row in rows.items():
         assert row["executions"] > 10 and 0 <= row["rollout_auroc"] <= 1
-        assert 0 <= row["ece"] <= 1
+        assert name == "elapsed time" or 0 <= row["ece"] <= 1
+    # the clock on the same executions: time-matched AUROC cannot be passed by it
+    clock = rows["elapsed time"]
+    assert clock["executions"] == rows["full"]["executions"] and clock["ece"] is None
+    assert clock["time_matched_points"] > 0
+    assert clock["time_matched_auroc"] == pytest.approx(0.5, abs=0.05)
     assert (tmp_path / "signals.png").stat().st_size > 10_000
 
 
@@ -252,7 +257,11 @@ def test_the_cli_trains_calibrates_and_evaluates(samples, tmp_path):
     )  # fmt: skip
     assert "rollout_auroc" in evaluated and "progress-only" in evaluated
     results = json.loads((tmp_path / "eval" / "metrics.json").read_text())
-    assert set(results["evaluators"]) == {"full", "progress-only"}
+    assert set(results["evaluators"]) == {"full", "progress-only", "elapsed time"}
+    clock = results["evaluators"]["elapsed time"]
+    assert clock["ece"] is None and clock["voc_pearson"] is None  # a rank score, no progress
+    if clock["time_matched_auroc"] is not None:  # both outcomes still running somewhere
+        assert clock["time_matched_auroc"] == pytest.approx(0.5, abs=0.1)
     assert (tmp_path / "eval" / "signals.png").exists()
 
 
