@@ -213,8 +213,8 @@ def split_check(
         Path, typer.Argument(help="Dataset directory.", exists=True, file_okay=False)
     ],
 ) -> None:
-    """Exit 1 and name the parents that appear in more than one split; exit 2 if DIR is not
-    a fierce dataset."""
+    """Exit 1 and name the parents, and the recorded episodes under other parent ids, that
+    appear in more than one split; exit 2 if DIR is not a fierce dataset."""
     read_manifest(dataset)  # not a dataset: one line, exit 2 (console.reported)
     check = check_splits(dataset)
     checked = (
@@ -225,20 +225,20 @@ def split_check(
         out_console.print(f"{dataset}: every parent and its recorded content in one split")
         out_console.print(f"checked {checked}")
         return
-    if check.leaks:
-        err_console.print(
-            f"[red]{len(check.leaks)} parent(s) appear in more than one split[/red] (checked "
-            f"{checked}):"
-        )
-        for parent, places in check.leaks.items():
-            err_console.print(f"  {parent}: {', '.join(places)}")
-    if check.copies:
-        err_console.print(
-            f"[red]{len(check.copies)} recorded episode(s) appear in more than one split under "
-            f"different parent ids[/red] (same state and command values; checked {checked}):"
-        )
-        for content, places in check.copies.items():
-            err_console.print(f"  {content[:16]}: {', '.join(places)}")
+    found = (
+        (check.leaks, "parent(s) appear in more than one split", lambda p: p),
+        (
+            check.copies,
+            "recorded episode(s) appear in more than one split under different parent ids "
+            "(the same state and command values)",
+            lambda content: content[:16],
+        ),
+    )
+    for places_of, what, name in found:
+        if places_of:
+            err_console.print(f"[red]{len(places_of)} {what}[/red] (checked {checked}):")
+            for key, places in places_of.items():
+                err_console.print(f"  {name(key)}: {', '.join(places)}")
     raise typer.Exit(EXIT_PROBLEMS)
 
 
