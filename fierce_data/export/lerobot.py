@@ -286,6 +286,13 @@ def _on_grid(
             yield EpisodeFrames(wanted[parent], values, images, int(steps["step"][0]))
 
 
+def _frame_value(values: np.ndarray, i: int):
+    """Frame i of a per-frame feature as add_frame takes it: a row, a (1,) array, or a str."""
+    if values.ndim > 1:
+        return values[i]
+    return str(values[i]) if values.dtype.kind == "U" else values[i : i + 1]
+
+
 class _LerobotWriter:
     """lerobot's own add_frame / save_episode (streaming encoder, or PNGs then encoding)."""
 
@@ -314,12 +321,7 @@ class _LerobotWriter:
 
     def add(self, episode: EpisodeFrames, task: str) -> None:
         for i in range(episode.length):
-            frame = {
-                key: (str(value[i]) if value.dtype.kind == "U" else value[i : i + 1])
-                if value.ndim == 1
-                else value[i]
-                for key, value in episode.values.items()
-            }
+            frame = {key: _frame_value(value, i) for key, value in episode.values.items()}
             for view, images in episode.images.items():
                 frame[f"observation.images.{view}"] = images[i]
             self.dataset.add_frame({**frame, "task": task})
