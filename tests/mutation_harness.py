@@ -9,7 +9,8 @@ duplicated range, at random offsets of a random file of the input.
 
 Every result is one of:
 
-* ``crash`` - ``restore`` (or ``load_config``) raised instead of quarantining;
+* ``crash`` - ``restore`` (or ``load_config``) raised anything but a ``ConfigError`` (a
+  damaged config is refused naming the key, when read or when its paths meet the data);
 * ``hang`` - it ran past the time limit;
 * ``accounting`` - restored + quarantined != candidates, or an input restored to nothing
   without a quarantine record;
@@ -152,11 +153,10 @@ def _restore_case(path: str, config: str, out: str) -> dict:
         from fierce_data.restore.run import restore
         from fierce_data.source_config import ConfigError, load_config
 
-        try:
-            source = load_config(Path(config))
+        try:  # a bad config is refused when read, or when its paths meet the data
+            report = restore([Path(path)], load_config(Path(config)), Path(out))
         except ConfigError as err:
             return {"config_error": str(err)}
-        report = restore([Path(path)], source, Path(out))
         quarantine = pl.read_parquet(Path(out) / "quarantine.parquet")
         return {
             "candidates": report.candidates,
