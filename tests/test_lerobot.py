@@ -272,3 +272,46 @@ def test_a_feature_key_the_dataset_lacks_fails_the_config(written, tmp_path):
     with pytest.raises(ConfigError, match=r"state.topic: .* no feature 'observation.sate'"):
         restore([written], parse_config(config, "lerobot"), tmp_path / "out")
     assert not (tmp_path / "out").exists()
+
+
+def test_image_features_restore_their_stored_frames_exactly(tmp_path, monkeypatch):
+    """Cameras stored as images in the data Parquet (use_videos=False, most older Hub
+    datasets): the encoded bytes are kept as stored; decoded, they are the source pixels."""
+    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    features = {
+        "observation.images.front": {
+            "dtype": "image",
+            "shape": (48, 64, 3),
+            "names": ["height", "width", "channels"],
+        },
+        "observation.state": {"dtype": "float32", "shape": (3,), "names": ["x", "y", "z"]},
+        "action": {"dtype": "float32", "shape": (4,), "names": ["dx", "dy", "dz", "grip"]},
+    }
+    root = tmp_path / "images"
+    dataset = LeRobotDataset.create(
+        "local/images", fps=FPS, features=features, root=root, use_videos=False
+    )
+    for episode in range(2):
+        for frame in range(8):
+            dataset.add_frame(
+                {
+                    "observation.images.front": frame_image(episode, frame),
+                    "observation.state": frame_state(episode, frame),
+                    "action": frame_action(episode, frame),
+                    "task": TASKS[episode],
+                }
+            )
+        dataset.save_episode()
+    dataset.finalize()
+    report = restore([root], parse_config(CONFIG, "lerobot"), tmp_path / "out")
+    assert (report.episodes, report.quarantined) == (2, 0)
+    steps = steps_of(tmp_path / "out")
+    for row in episodes_of(tmp_path / "out").iter_rows(named=True):
+        assert row["camera_formats"] == ["png"]
+        mine = steps.filter(pl.col("parent_id") == row["parent_id"]).sort("step")
+        for i, stored in enumerate(mine["camera_front"]):
+            decoded = cv2.imdecode(np.frombuffer(stored, np.uint8), cv2.IMREAD_COLOR)
+            rgb = cv2.cvtColor(decoded, cv2.COLOR_BGR2RGB)
+            assert np.array_equal(rgb, frame_image(row["episode_index"], i))

@@ -60,6 +60,7 @@ class LeRobotEpisode:
     timestamps: np.ndarray  # seconds, from the data rows
     columns: dict[str, np.ndarray] = field(default_factory=dict)  # (T, *shape)
     frames: dict[str, list[np.ndarray]] = field(default_factory=dict)  # RGB (H, W, 3) per row
+    images: dict[str, list[bytes]] = field(default_factory=dict)  # encoded, per row (image)
 
     @property
     def num_steps(self) -> int:
@@ -108,6 +109,7 @@ class LeRobotDatasetDir:
             self.fps = float(self.info["fps"])
             self.features = self.info["features"]
             self.video_keys = [k for k, v in self.features.items() if v["dtype"] == "video"]
+            self.image_keys = [k for k, v in self.features.items() if v["dtype"] == "image"]
         except (KeyError, TypeError, ValueError, AttributeError) as err:
             raise LeRobotError(info_path, f"malformed: {type(err).__name__} {err}") from None
         self.episodes = sorted(
@@ -225,8 +227,9 @@ class LeRobotDatasetDir:
         self, data_file: Path, cameras: Iterable[str] = ()
     ) -> Iterator[LeRobotEpisode | LeRobotError]:
         """The episodes stored in one data file (an engine's unit of work), with the frames
-        of those ``cameras`` that are video features."""
-        cameras = [key for key in cameras if key in self.video_keys]
+        of those ``cameras`` that are video features (decoded) or image features (kept
+        encoded, as the Parquet holds them)."""
+        cameras = [key for key in cameras if key in self.video_keys or key in self.image_keys]
         try:
             data = pq.read_table(data_file)
         except (OSError, pa.ArrowException) as err:
@@ -268,9 +271,30 @@ class LeRobotDatasetDir:
             columns,
         )
         for key in cameras:
+            if key in self.image_keys:
+                episode.images[key] = self._images(rows, key, entry.data_file)
+                continue
             path, start = entry.videos[key]
             episode.frames[key] = self._frames(path, key, start, episode.timestamps)
         return episode
+
+    @staticmethod
+    def _images(rows: pa.Table, key: str, data_file: Path) -> list[bytes]:
+        """An image feature's encoded frames: the ``bytes`` of its {bytes, path} structs."""
+        if key not in rows.column_names:
+            raise LeRobotError(data_file, "image feature missing from the data file", key)
+        column = rows.column(key).combine_chunks()
+        if not pa.types.is_struct(column.type) or column.type.get_field_index("bytes") < 0:
+            raise LeRobotError(data_file, f"image feature of type {column.type}", key)
+        images = column.field("bytes").to_pylist()
+        if missing := [i for i, image in enumerate(images) if not image]:
+            raise LeRobotError(
+                data_file,
+                f"{len(missing)} rows hold no image bytes (first: row {missing[0]}; images "
+                "stored by path are not read)",
+                key,
+            )
+        return images
 
     def _frames(
         self, path: Path, key: str, start: float, timestamps: np.ndarray

@@ -79,6 +79,8 @@ def restore_lerobot_file(path: Path, config: SourceConfig, sha256: str) -> LogRe
             continue
 
         def frames(key: str, item=item) -> list | None:
+            if key in item.images:  # encoded as the dataset stores them
+                return [CompressedFrame(_image_format(b), b) for b in item.images[key]]
             if key not in item.frames:
                 return None
             return [
@@ -103,6 +105,16 @@ def restore_lerobot_file(path: Path, config: SourceConfig, sha256: str) -> LogRe
             None,
         )
     return result
+
+
+def _image_format(data: bytes) -> str:
+    """'png' or 'jpeg' from an encoded image's first bytes (what LeRobot's image features
+    hold); anything else is left for the image stage to refuse."""
+    if data.startswith(b"\x89PNG"):
+        return "png"
+    if data.startswith(b"\xff\xd8"):
+        return "jpeg"
+    return "unknown"
 
 
 def _frame_stamps(seconds: np.ndarray, fps: float) -> np.ndarray:
