@@ -207,6 +207,14 @@ def evaluate_command(
         Path | None,
         typer.Option(help="Snapshot for the progress-only baseline (1 - p, isotonic on calib)."),
     ] = None,
+    all_policies: Annotated[
+        bool,
+        typer.Option(
+            "--all-policies",
+            help="Evaluate every policy's executions, not only each source's reference policy "
+            "(whose failure labels training used).",
+        ),
+    ] = False,
 ) -> None:
     """Score held-out executions: rollout AUROC, prefix AUROC@50%, time-matched AUROC,
     conformal balanced accuracy, ECE, VOC (Pearson and Spearman), Kendall tau_a, beside the
@@ -215,7 +223,13 @@ def evaluate_command(
 
     snapshots = {k: Path(v) for k, v in parse_pairs(snapshot, "--snapshot").items()}
     results = evaluate(
-        snapshots, samples, split, calib_split, progress_only, plot=out / "signals.png"
+        snapshots,
+        samples,
+        split,
+        calib_split,
+        progress_only,
+        plot=out / "signals.png",
+        all_policies=all_policies,
     )
     write_results(results, out / "metrics.json")
     metrics = (
@@ -242,4 +256,9 @@ def evaluate_command(
             *("-" if v is None else f"{v:.3f}" if isinstance(v, float) else str(v) for v in cells),
         )
     out_console.print(table)
+    if not all_policies:
+        out_console.print(
+            f"reference policies only: {results['excluded_other_policies']} executions of other "
+            "policies left out (--all-policies keeps them)"
+        )
     out_console.print(f"metrics: {out / 'metrics.json'}; signals: {out / 'signals.png'}")

@@ -1,7 +1,11 @@
 """``fierce evaluate``: score held-out executions with snapshots and report the paper's metrics.
 
 For each evaluator (a snapshot, or the progress-only baseline built from one) every execution
-of the held-out split with a verified outcome is scored decision by decision, in order:
+of the held-out split with a verified outcome is scored decision by decision, in order. By
+default only executions of each source's **reference policy** (the failure reference pi_k the
+label stage recorded in the samples' manifest) are evaluated: the failure labels of other
+policies were masked in training, and scoring them measures which policy ran, not failure
+(``all_policies=True`` keeps them; the number left out is reported).
 
 * failure score - the calibrated failure probability σ(ℓ_f / T + b) of the risk head; for the
   progress-only baseline, 1 - p_t passed through an isotonic map fitted on the calibration
@@ -70,6 +74,21 @@ def isotonic_fit(x: np.ndarray, y: np.ndarray):
 
 def _verified(runs: list[dict]) -> list[dict]:
     return [r for r in runs if r["outcome"] is not None]
+
+
+def reference_runs(runs: list[dict], samples: Path) -> list[dict]:
+    """The runs of each source's reference policy (policy, round) as the label stage chose it
+    (``reference_policy`` of the samples' manifest); a source it names no policy for keeps
+    all of its runs."""
+    from fierce_data.label.samples import read_sample_manifest
+
+    reference = read_sample_manifest(samples).get("reference_policy") or {}
+    return [
+        r
+        for r in runs
+        if r["source"] not in reference
+        or [r["policy_id"], r["collection_round"]] == list(reference[r["source"]])
+    ]
 
 
 def score_snapshot(snapshot: Snapshot, samples: Path, split: str) -> list[dict]:
@@ -191,32 +210,42 @@ def evaluate(
     calib_split: str = "calib",
     progress_only: Path | None = None,
     plot: Path | None = None,
+    all_policies: bool = False,
 ) -> dict:
     """Metrics per evaluator: each named snapshot scored by its risk head, plus the
     progress-only baseline (1 - p_t, isotonic on ``calib_split``) from the snapshot
-    ``progress_only`` when given."""
-    results, scored = {}, {}
+    ``progress_only`` when given, and the elapsed-time baseline; on the reference policies'
+    executions unless ``all_policies``."""
+    keep = (lambda runs: runs) if all_policies else (lambda runs: reference_runs(runs, samples))
+    results, scored, excluded = {}, {}, 0
     for name, path in snapshots.items():
         snapshot = load_snapshot(path)
-        runs = score_snapshot(snapshot, samples, split)
-        calib = score_snapshot(snapshot, samples, calib_split)
+        every = score_snapshot(snapshot, samples, split)
+        runs, calib = keep(every), keep(score_snapshot(snapshot, samples, calib_split))
+        excluded = len(every) - len(runs)
         results[name] = {"snapshot_id": snapshot.id, **report(runs, calib)}
         scored[name] = runs
     if scored:  # the clock, on the same executions
         first = next(iter(scored))
-        calib = score_snapshot(load_snapshot(snapshots[first]), samples, calib_split)
+        calib = keep(score_snapshot(load_snapshot(snapshots[first]), samples, calib_split))
         results["elapsed time"] = report(
             elapsed_time_scores(scored[first]), elapsed_time_scores(calib)
         )
     if progress_only is not None:
         snapshot = load_snapshot(progress_only)
-        runs = progress_only_scores(snapshot, samples, split, calib_split)
-        calib = progress_only_scores(snapshot, samples, calib_split, calib_split)
+        runs = keep(progress_only_scores(snapshot, samples, split, calib_split))
+        calib = keep(progress_only_scores(snapshot, samples, calib_split, calib_split))
         results["progress-only"] = {"snapshot_id": snapshot.id, **report(runs, calib)}
     if plot is not None and scored:
         first = next(iter(scored))
         plot_signals(scored[first], plot, title=f"{first} on {split}")
-    return {"split": split, "calibration_split": calib_split, "evaluators": results}
+    return {
+        "split": split,
+        "calibration_split": calib_split,
+        "policies": "all" if all_policies else "reference",
+        "excluded_other_policies": excluded,
+        "evaluators": results,
+    }
 
 
 def plot_signals(runs: list[dict], path: Path, title: str, per_class: int = 3) -> None:

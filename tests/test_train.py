@@ -178,8 +178,10 @@ def test_evaluate_reports_all_evaluators(general, samples, tmp_path):
     )
     rows = results["evaluators"]
     assert set(rows) == {"full", "progress-only", "elapsed time"}
+    # the reference policy's executions only: the sample holds two policies
+    assert results["policies"] == "reference" and results["excluded_other_policies"] > 0
     for name, row in rows.items():
-        assert row["executions"] > 10 and 0 <= row["rollout_auroc"] <= 1
+        assert row["executions"] >= 10 and 0 <= row["rollout_auroc"] <= 1
         assert name == "elapsed time" or 0 <= row["ece"] <= 1
     # the clock on the same executions: time-matched AUROC cannot be passed by it
     clock = rows["elapsed time"]
@@ -312,3 +314,17 @@ def test_data_parallel_ranks_train_one_model(samples, tmp_path):
     assert load_snapshot(out).id == ranks[0][0]
     alone = train_general(samples, tmp_path / "alone", FAST, model_config_for(samples, **SMALL))
     assert alone.id != ranks[0][0]  # half the data per rank and averaged steps: another model
+
+
+def test_evaluation_keeps_the_reference_policy_of_each_source(samples):
+    from fierce_data.label.samples import read_sample_manifest
+    from fierce_train.evaluate import reference_runs
+
+    [(source, (policy, round_))] = read_sample_manifest(samples)["reference_policy"].items()
+    runs = [
+        {"source": source, "policy_id": policy, "collection_round": round_},
+        {"source": source, "policy_id": policy, "collection_round": round_ - 1},
+        {"source": source, "policy_id": "other", "collection_round": round_},
+        {"source": "unnamed", "policy_id": "any", "collection_round": 0},
+    ]
+    assert reference_runs(runs, samples) == [runs[0], runs[3]]
