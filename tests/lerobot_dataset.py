@@ -34,14 +34,16 @@ def frame_action(episode: int, frame: int) -> np.ndarray:
     return np.array([0.01 * frame, -0.02, 0.005 * episode, frame % 2], np.float32)
 
 
-def write_lerobot_dataset(root: Path) -> Path:
-    """Write the dataset at ``root`` (which must not exist) with LeRobotDataset."""
+def write_lerobot_dataset(root: Path, camera: str = "video") -> Path:
+    """Write the dataset at ``root`` (which must not exist) with LeRobotDataset; ``camera``
+    is the front camera's dtype: ``video`` (MP4 files) or ``image`` (PNG bytes in the data
+    files, ``use_videos=False``)."""
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     features = {
         "observation.images.front": {
-            "dtype": "video",
+            "dtype": camera,
             "shape": (48, 64, 3),
             "names": ["height", "width", "channels"],
         },
@@ -49,7 +51,7 @@ def write_lerobot_dataset(root: Path) -> Path:
         "action": {"dtype": "float32", "shape": (4,), "names": ["dx", "dy", "dz", "grip"]},
     }
     dataset = LeRobotDataset.create(
-        "local/pushing", fps=FPS, features=features, root=root, use_videos=True
+        "local/pushing", fps=FPS, features=features, root=root, use_videos=camera == "video"
     )
     for episode, (length, task) in enumerate(zip(LENGTHS, TASKS, strict=True)):
         for frame in range(length):

@@ -274,39 +274,12 @@ def test_a_feature_key_the_dataset_lacks_fails_the_config(written, tmp_path):
     assert not (tmp_path / "out").exists()
 
 
-def test_image_features_restore_their_stored_frames_exactly(tmp_path, monkeypatch):
+def test_image_features_restore_their_stored_frames_exactly(tmp_path):
     """Cameras stored as images in the data Parquet (use_videos=False, most older Hub
     datasets): the encoded bytes are kept as stored; decoded, they are the source pixels."""
-    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
-
-    features = {
-        "observation.images.front": {
-            "dtype": "image",
-            "shape": (48, 64, 3),
-            "names": ["height", "width", "channels"],
-        },
-        "observation.state": {"dtype": "float32", "shape": (3,), "names": ["x", "y", "z"]},
-        "action": {"dtype": "float32", "shape": (4,), "names": ["dx", "dy", "dz", "grip"]},
-    }
-    root = tmp_path / "images"
-    dataset = LeRobotDataset.create(
-        "local/images", fps=FPS, features=features, root=root, use_videos=False
-    )
-    for episode in range(2):
-        for frame in range(8):
-            dataset.add_frame(
-                {
-                    "observation.images.front": frame_image(episode, frame),
-                    "observation.state": frame_state(episode, frame),
-                    "action": frame_action(episode, frame),
-                    "task": TASKS[episode],
-                }
-            )
-        dataset.save_episode()
-    dataset.finalize()
+    root = write_lerobot_dataset(tmp_path / "images", camera="image")
     report = restore([root], parse_config(CONFIG, "lerobot"), tmp_path / "out")
-    assert (report.episodes, report.quarantined) == (2, 0)
+    assert (report.episodes, report.quarantined) == (len(LENGTHS), 0)
     steps = steps_of(tmp_path / "out")
     for row in episodes_of(tmp_path / "out").iter_rows(named=True):
         assert row["camera_formats"] == ["png"]

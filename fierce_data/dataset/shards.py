@@ -221,17 +221,18 @@ def read_manifest(root: Path) -> dict:
     return manifest
 
 
-def episode_steps(dataset: Path, split: str):
-    """(parent_id, steps as a polars DataFrame) of a split's shards, in parent order. Shards
-    hold whole parents in sorted order and one may continue into the next shard, so at most a
-    shard and one episode are in memory."""
+def episode_steps(dataset: Path, split: str, columns: list[str] | None = None):
+    """(parent_id, steps as a polars DataFrame) of a split's shards, in parent order, with
+    ``columns`` only when given (parent_id among them). Shards hold whole parents in sorted
+    order and one may continue into the next shard, so at most a shard and one episode are in
+    memory."""
     import polars as pl  # readers only; restoring does not need polars
 
     carry = None
     for shard in sorted((dataset / split).glob("steps-*.parquet")):
-        table = pl.read_parquet(shard)
-        if carry is not None:
-            table = pl.concat([carry, table])
+        table = pl.read_parquet(shard, columns=columns)
+        if carry is not None:  # files by other writers may differ in string width
+            table = pl.concat([carry, table], how="vertical_relaxed")
         parts = table.partition_by("parent_id", maintain_order=True)
         for part in parts[:-1]:
             yield part["parent_id"][0], part

@@ -9,13 +9,14 @@ import hashlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
+import polars as pl
 import pyarrow as pa
 import pyarrow.parquet as pq
 
 from ..errors import FierceError
 from ..hashing import content_sha256
 from .schema import SPLITS
+from .shards import episode_steps
 
 DEFAULT_RATIOS = {"train": 0.8, "val": 0.1, "test": 0.05, "calib": 0.05}
 
@@ -137,27 +138,15 @@ def check_splits(dataset: Path) -> SplitCheck:
 
 def _step_contents(split_dir: Path):
     """(parent_id, content_sha256) of every parent in a split's step files, recomputed from
-    their state and command values (a planted copy carries no honest column). Shards hold
-    whole parents in order; one may continue into the next, so one is carried over."""
-    carry = None
-    for file in sorted(split_dir.glob("steps-*.parquet")):
-        try:
-            table = pq.read_table(file, columns=["parent_id", "state", "command"])
-        except (OSError, KeyError, pa.ArrowException) as err:
-            raise SplitCheckError(f"{file}: cannot read its step values: {err}") from None
-        if carry is not None:  # files by other writers may differ in string width
-            table = pa.concat_tables([carry, table], promote_options="permissive")
-        parents = table.column("parent_id").to_numpy(zero_copy_only=False)
-        starts = [0, *(np.flatnonzero(parents[1:] != parents[:-1]) + 1).tolist()]
-        for start, end in zip(starts[:-1], starts[1:], strict=True):
-            content = content_sha256(table.slice(start, end - start))
-            if content is not None:
-                yield parents[start], content
-        carry = table.slice(starts[-1]) if len(table) else None
-    if carry is not None and len(carry):
-        content = content_sha256(carry)
-        if content is not None:
-            yield carry.column("parent_id")[0].as_py(), content
+    their state and command values (a planted copy carries no honest column)."""
+    try:
+        for parent, steps in episode_steps(
+            split_dir.parent, split_dir.name, ["parent_id", "state", "command"]
+        ):
+            if (content := content_sha256(steps.to_arrow())) is not None:
+                yield parent, content
+    except (OSError, pl.exceptions.PolarsError) as err:
+        raise SplitCheckError(f"{split_dir}: cannot read its step values: {err}") from None
 
 
 class SplitCheckError(FierceError, ValueError):
