@@ -107,22 +107,54 @@ def write_metadata(path: Path, rows: list[dict]) -> Path:
     return path
 
 
+@dataclass(frozen=True)
+class Variant:
+    """How a corpus publishes its parents' frames."""
+
+    name: str
+    fps: float  # the video's frame rate
+    frames: str | int  # "retime" (to ``fps``) or a number of frames spread over the episode
+    keep: float = 0.9  # centre crop
+    size: tuple[int, int] | None = None  # (w, h) resize
+    rewound: bool = False  # plays the episode forward, then back to its start
+    mirrored: bool = False  # flipped left-right
+    wrong_task: bool = False  # labelled with another parent's instruction (or a foreign one)
+
+
+FOREIGN_TASK = "fold the towel in half"
+
+
+def shown_steps(variant: Variant, num_steps: int, parent_hz: float) -> np.ndarray:
+    """The parent step each frame of a variant's video shows."""
+    if variant.frames == "retime":
+        shown = retime(num_steps, parent_hz, variant.fps)
+    else:
+        shown = subsample(num_steps, variant.frames)
+    return np.concatenate([shown, shown[-2::-1]]) if variant.rewound else shown
+
+
 def ground_truth_corpus(root, parents, variants, parent_hz, data_source):
-    """An RBM-1M corpus of every parent in every variant; returns (root, truth) with truth
-    trajectory id -> (parent id, parent step per frame)."""
+    """An RBM-1M corpus of every parent in every :class:`Variant`; returns (root, truth) with
+    truth trajectory id -> (parent id, parent step per frame)."""
     rows, truth = [], {}
-    for name, fps, frames, keep, size in variants:
+    for variant in variants:
         for number, parent in enumerate(parents):
-            n = len(parent.frames)
-            shown = retime(n, parent_hz, fps) if frames == "retime" else subsample(n, frames)
-            trajectory_id = f"{name}-{number:02d}"
+            shown = shown_steps(variant, len(parent.frames), parent_hz)
+            trajectory_id = f"{variant.name}-{number:02d}"
             video = f"videos/{trajectory_id}.mp4"
-            encode_mp4(corpus_frames(parent, shown, keep, size), fps, root / "train" / video)
+            frames = corpus_frames(parent, shown, variant.keep, variant.size)
+            if variant.mirrored:
+                frames = [np.ascontiguousarray(f[:, ::-1]) for f in frames]
+            encode_mp4(frames, variant.fps, root / "train" / video)
             truth[trajectory_id] = (parent.parent_id, shown)
+            task = parent.task
+            if variant.wrong_task:
+                others = [p.task for p in parents if p.task != parent.task]
+                task = others[number % len(others)] if others else FOREIGN_TASK
             rows.append(
                 {
                     "id": trajectory_id,
-                    "task": parent.task,
+                    "task": task,
                     "data_source": data_source,
                     "quality_label": "successful",
                     "partial_success": "1.0",

@@ -21,6 +21,7 @@ from .robometer_corpus import corpus_frames, encode_mp4, parent_videos, retime, 
 SOURCE = "metaworld_peg_insert_side"
 FPS = 15.0
 MATCHED = 6  # the first parents get a corpus video each
+MARKED = ("rewound", "other_task", "mirrored")  # matched too, with a mark
 # (quality_label, partial_success) of the matched videos, as RBM-1M spells them
 LABELS = [("success", "1.0"), ("successful", "1"), ("failure", "0"), ("suboptimal", "0.4")] + [
     ("successful", "1.0")
@@ -34,8 +35,8 @@ def dataset(audited_sample) -> Path:
 
 @pytest.fixture(scope="module")
 def corpus(dataset, tmp_path_factory):
-    """Matched videos of the first parents, a mirrored video (no parent looks like it) and a
-    video of a data source mapped to a source that is not in the dataset."""
+    """Matched videos of the first parents, three matched videos with a mark, and two copies
+    of a video of a data source mapped to a source that is not in the dataset."""
     root = tmp_path_factory.mktemp("corpus-labels") / "rbm"
     videos = parent_videos(dataset, "corner")
     parents = [videos[k] for k in sorted(videos) if len(videos[k].frames) >= 40]  # whole rollouts
@@ -58,31 +59,45 @@ def corpus(dataset, tmp_path_factory):
             )
         )
         truth[f"m{number}"] = (parent.parent_id, shown, frames)
-    mirrored = [f[:, ::-1].copy() for f in corpus_frames(parents[-1], np.arange(40), keep=0.9)]
-    encode_mp4(mirrored, FPS, root / "videos/mirrored.mp4")
-    rows.append(
-        dict(
-            id="mirrored",
-            task=parents[-1].task,
-            data_source="mw",
-            file_name="videos/mirrored.mp4",
-            quality_label="successful",
-            partial_success="1.0",
-            is_robot="true",
+    # matched with a mark: played forward then back, labelled with a foreign instruction,
+    # mirrored; each keeps its parent and loses what the mark makes wrong
+    marked = {
+        "rewound": (parents[1], np.concatenate([shown := retime(40, 10.0, FPS), shown[-2::-1]])),
+        "other_task": (parents[2], retime(len(parents[2].frames), 10.0, FPS)),
+        "mirrored": (parents[-1], np.arange(40)),
+    }
+    for name, (parent, steps) in marked.items():
+        frames = corpus_frames(parent, steps, keep=0.9)
+        if name == "mirrored":
+            frames = [np.ascontiguousarray(f[:, ::-1]) for f in frames]
+        encode_mp4(frames, FPS, root / f"videos/{name}.mp4")
+        rows.append(
+            dict(
+                id=name,
+                task="fold the towel in half" if name == "other_task" else parent.task,
+                data_source="mw",
+                file_name=f"videos/{name}.mp4",
+                quality_label="successful",
+                partial_success="1.0",
+                is_robot="true",
+            )
         )
-    )
-    encode_mp4(corpus_frames(parents[0], np.arange(30), keep=0.9), FPS, root / "videos/lab.mp4")
-    rows.append(
-        dict(
-            id="elsewhere",
-            task="stack the cups",
-            data_source="other_lab",
-            file_name="videos/lab.mp4",
-            quality_label="successful",
-            partial_success="1.0",
-            is_robot="true",
+        truth[name] = (parent.parent_id, steps, frames)
+    # two re-encodes of one execution of a source that has no parents here: one group
+    for name, keep in (("elsewhere", 0.9), ("elsewhere_copy", 0.95)):
+        frames = corpus_frames(parents[0], np.arange(30), keep=keep)
+        encode_mp4(frames, FPS, root / f"videos/{name}.mp4")
+        rows.append(
+            dict(
+                id=name,
+                task="stack the cups",
+                data_source="other_lab",
+                file_name=f"videos/{name}.mp4",
+                quality_label="successful",
+                partial_success="1.0",
+                is_robot="true",
+            )
         )
-    )
     rows.append(
         dict(
             id="gone",
@@ -118,6 +133,8 @@ def test_matched_videos_join_their_parent(labelled, corpus, dataset):
     by_id = {r.trajectory_id: r for r in matched.records}
     episodes = pl.read_parquet(dataset / "*" / "episodes.parquet")
     for trajectory, (parent_id, shown, _) in truth.items():
+        if trajectory in MARKED:
+            continue  # test_marked_matches_...
         assert by_id[trajectory].accepted and by_id[trajectory].parent_id == parent_id
         mine = _of(samples, trajectory)
         split = episodes.filter(pl.col("parent_id") == parent_id)["split"][0]
@@ -149,6 +166,8 @@ def test_matched_windows_carry_the_parents_chunk_and_their_own_future_frame(labe
     }
     checked = 0
     for trajectory, (parent_id, shown, frames) in corpus[1].items():
+        if trajectory in MARKED:
+            continue
         windows = _of(samples, trajectory).filter(pl.col("sample_kind") == "window")
         for row in windows.iter_rows(named=True):
             if row["chunk"] is not None and (parent_id, row["anchor_step"]) in chunks:
@@ -170,18 +189,91 @@ def test_matched_windows_carry_the_parents_chunk_and_their_own_future_frame(labe
 def test_videos_without_a_parent_supervise_progress_and_preference_only(labelled):
     out, matched, samples = labelled
     by_id = {r.trajectory_id: r for r in matched.records}
-    assert by_id["mirrored"].reason in ("below_threshold", "ambiguous_runner_up")
-    assert by_id["elsewhere"].reason == "no_candidate_parent"
-    for trajectory in ("mirrored", "elsewhere"):
+    assert by_id["elsewhere"].reason == by_id["elsewhere_copy"].reason == "no_candidate_parent"
+    # the two copies are one group: one parent id, one split
+    assert by_id["elsewhere_copy"].duplicate_of == "elsewhere"
+    both = pl.concat([_of(samples, "elsewhere"), _of(samples, "elsewhere_copy")])
+    assert set(both["parent_id"]) == {ID_PREFIX + "elsewhere"} and both["split"].n_unique() == 1
+    for trajectory in ("elsewhere", "elsewhere_copy"):
         mine = _of(samples, trajectory)
-        assert set(mine["parent_id"]) == {ID_PREFIX + trajectory}
         assert mine["anchor_step"].is_null().all() and mine["chunk"].is_null().all()
         windows = mine.filter(pl.col("sample_kind") == "window")
         assert len(windows) > 0 and (windows["mask_progress"] == 1).all()
         for loss in ACTION_LOSSES:
             assert (windows[f"mask_{loss}"] == 0).all()
             assert set(windows[f"reason_{loss}"]) == {"parent_unmatched"}
-    assert set(_of(samples, "elsewhere")["source"]) == {"other_lab_robot"}
+        assert set(mine["source"]) == {"other_lab_robot"}
+
+
+def _reasons(rows: pl.DataFrame, loss: str) -> set[str]:
+    return {code for r in rows[f"reason_{loss}"].drop_nulls() for code in r.split(";")}
+
+
+def test_marked_matches_join_their_parent_and_lose_what_the_mark_makes_wrong(
+    labelled, corpus, dataset
+):
+    out, matched, samples = labelled
+    _, truth = corpus
+    by_id = {r.trajectory_id: r for r in matched.records}
+    episodes = pl.read_parquet(dataset / "*" / "episodes.parquet")
+    for name in MARKED:
+        parent_id = truth[name][0]
+        assert by_id[name].accepted and by_id[name].parent_id == parent_id, by_id[name]
+        mine = _of(samples, name)
+        split = episodes.filter(pl.col("parent_id") == parent_id)["split"][0]
+        assert set(mine["parent_id"]) == {parent_id} and set(mine["split"]) == {split}
+    assert not by_id["rewound"].monotone and by_id["mirrored"].mirrored
+    assert by_id["other_task"].task_match == "mismatch"
+    # the clean twins carry no mark
+    clean = samples.filter(pl.col("trajectory_id").str.contains(f"^{ID_PREFIX}m[0-9]$"))
+    for loss in ("progress", "preference", "dynamics"):
+        assert not _reasons(clean, loss) & {
+            "video_rewound",
+            "instruction_mismatch",
+            "video_mirrored",
+        }
+    # another instruction: no progress or preference from the corpus label; dynamics kept
+    other = _of(samples, "other_task")
+    for loss in ("progress", "preference"):
+        assert (other[f"mask_{loss}"] == 0).all() and "instruction_mismatch" in _reasons(
+            other, loss
+        )
+    assert other["mask_dynamics"].sum() > 0
+    # mirrored: the parent's commands are not its actions; progress kept
+    mirrored = _of(samples, "mirrored").filter(pl.col("sample_kind") == "window")
+    assert (mirrored["mask_dynamics"] == 0).all()
+    assert "video_mirrored" in _reasons(mirrored, "dynamics")
+    assert mirrored["mask_progress"].sum() > 0
+    # rewound: windows whose frames run backward supervise nothing, forward ones keep their
+    # labels with the progress of the step they show; the whole is no preference unit
+    rewound = _of(samples, "rewound")
+    shown = truth["rewound"][1]
+    parent_steps = episodes.filter(pl.col("parent_id") == truth["rewound"][0])["num_steps"][0]
+    windows = rewound.filter(pl.col("sample_kind") == "window")
+    mapped = by_id["rewound"].frame_steps  # the steps the matcher says each frame shows
+    backward = forward = disagree = 0
+    for row in windows.iter_rows(named=True):
+        span = slice(min(row["window_frames"]), max(row["window_frames"]) + 1)
+        runs_forward = bool(np.all(np.diff(mapped[span]) >= 0))
+        disagree += runs_forward != bool(np.all(np.diff(shown[span]) >= 0))  # vs the truth
+        if runs_forward:
+            forward += 1
+            assert "video_rewound" not in (row["reason_progress"] or "")
+            if row["mask_progress"]:
+                assert row["progress_target"] == pytest.approx(
+                    row["anchor_step"] / (parent_steps - 1), abs=1e-6
+                )
+        else:
+            backward += 1
+            for loss in ("progress", "preference", "dynamics", "failure", "ranking"):
+                assert row[f"mask_{loss}"] == 0 and "video_rewound" in row[f"reason_{loss}"]
+    assert forward >= 10 and backward >= 10 and disagree <= 0.1 * len(windows)
+    assert windows.filter(pl.col("mask_progress") == 1).height >= 10
+    whole = rewound.filter(pl.col("sample_kind") == "trajectory")
+    assert "video_rewound" in _reasons(whole, "preference")
+    pairs = pl.read_parquet(out / "preferences.parquet")
+    ids = set(pairs["chosen_sample_id"]) | set(pairs["rejected_sample_id"])
+    assert not {i for i in ids if i.startswith((ID_PREFIX + "rewound", ID_PREFIX + "other"))}
 
 
 def test_corpus_labels_set_progress_and_preference(labelled):
@@ -209,10 +301,11 @@ def test_no_parent_crosses_splits_and_the_record_is_kept(labelled):
     per_parent = samples.group_by("parent_id").agg(pl.col("split").n_unique().alias("n"))
     assert (per_parent["n"] == 1).all()
     table = pl.read_parquet(out / MATCHES)
-    assert table.height == len(matched.records) == MATCHED + 2
+    videos = MATCHED + len(MARKED) + 2  # and the two videos of another lab
+    assert table.height == len(matched.records) == videos
     manifest = json.loads((out / "manifest.json").read_text())
     summary = manifest["corpus"]["matching"]
-    assert summary["accepted"] == MATCHED and summary["trajectories"] == MATCHED + 2
+    assert summary["accepted"] == MATCHED + len(MARKED) and summary["trajectories"] == videos
     [error] = manifest["corpus"]["errors"]
     assert (error["episode_key"], error["field"]) == ("gone", "file_name")
     normalized = {(n["field"], n["raw"]) for n in manifest["corpus"]["normalizations"]}
@@ -245,11 +338,13 @@ def test_the_cli_labels_with_a_corpus_and_prints_the_matches(dataset, corpus, tm
     )
     assert result.exit_code == 0, result.output
     assert "parent matches" in result.output and "unmapped data sources" in result.output
-    assert f"{MATCHED} (75.0%)" in result.output  # 6 of 8 accepted
+    # unmapped here, the other lab's videos are searched in every source and their frames
+    # find the parent they were cut from, whatever their instruction says
+    assert "11 (100.0%)" in result.output
     assert "not read:" in result.output and "missing.mp4: gone: file_name: video file" in (
         " ".join(result.output.split())
     )
-    assert "parent_unmatched" in result.output  # the mask table's reasons
+    assert "instruction_mismatch" in result.output  # the mask table's reasons
     table = pl.read_parquet(out / MATCHES)
     assert table.filter(pl.col("trajectory_id") == "elsewhere")["source_mapping"][0] == (
         "unmapped_all_sources"

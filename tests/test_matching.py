@@ -27,16 +27,16 @@ from fierce_data.source_config import load_config
 
 from .conftest import BRIDGE, ROOT
 from .robometer_corpus import (
+    Variant,
     ground_truth_corpus,
     match_accuracy,
     parent_videos,
 )
 
 SAMPLE_SOURCE = "metaworld_peg_insert_side"
-# (name, corpus fps, frames: "retime" or a subsample count, centre crop kept, output size)
 SAMPLE_VARIANTS = [
-    ("retimed-15fps-crop90", 15.0, "retime", 0.90, None),
-    ("subsampled-32-crop88-112px", 10.0, 32, 0.88, (112, 112)),
+    Variant("retimed-15fps-crop90", 15.0, "retime", 0.90),
+    Variant("subsampled-32-crop88-112px", 10.0, 32, 0.88, (112, 112)),
 ]
 
 
@@ -64,12 +64,12 @@ def test_sample_videos_find_their_parent_and_frames(sample_matches, sample_corpu
     parents = sample_parents
     _, truth = sample_corpus
     assert len(sample_matches) == len(truth) == 60
-    for name, *_ in SAMPLE_VARIANTS:
-        mine = [r for r in sample_matches if r.trajectory_id.startswith(name)]
+    for variant in SAMPLE_VARIANTS:
+        mine = [r for r in sample_matches if r.trajectory_id.startswith(variant.name)]
         accuracy = match_accuracy(mine, truth)
-        assert accuracy["parent_accuracy"] == 1.0, (name, accuracy)
-        assert accuracy["frame_exact"] >= 0.9, (name, accuracy)
-        assert accuracy["mean_step_error"] <= 0.2, (name, accuracy)
+        assert accuracy["parent_accuracy"] == 1.0, (variant.name, accuracy)
+        assert accuracy["frame_exact"] >= 0.9, (variant.name, accuracy)
+        assert accuracy["mean_step_error"] <= 0.2, (variant.name, accuracy)
     for record in sample_matches:
         assert record.reason == "accepted" and record.source == SAMPLE_SOURCE
         assert record.view == "corner" and record.task_match == "exact"
@@ -77,6 +77,7 @@ def test_sample_videos_find_their_parent_and_frames(sample_matches, sample_corpu
         assert record.runner_up_confidence is not None  # siblings share the scene
         assert record.confidence - record.runner_up_confidence >= 0.3
         assert np.all(np.diff(record.frame_steps) >= 0)  # monotonic
+        assert record.monotone and not record.mirrored and record.duplicate_of is None
         assert record.frame_confidence.shape == record.frame_steps.shape
         parent_id, shown = truth[record.trajectory_id]
         fps = 15.0 if record.trajectory_id.startswith("retimed") else 10.0
@@ -130,6 +131,77 @@ def test_a_video_whose_parent_is_absent_is_rejected(sample_corpus, sample_index)
         assert record.frame_steps is None and record.frame_confidence is None
 
 
+# a corpus's defects, each with the mark an accepted record must carry; the clean twin has none
+DEFECTS = {
+    "rewound": (Variant("rewound", 15.0, "retime", 0.90, rewound=True), "monotone", False),
+    "other-instruction": (
+        Variant("other-instruction", 15.0, "retime", 0.90, wrong_task=True),
+        "task_match",
+        "mismatch",
+    ),
+    "mirrored": (Variant("mirrored", 15.0, "retime", 0.90, mirrored=True), "mirrored", True),
+    "crop70": (Variant("crop70", 15.0, "retime", 0.70), "crop", None),
+}
+CLEAN = Variant("clean", 15.0, "retime", 0.90)
+MARKS = {"monotone": True, "task_match": "exact", "mirrored": False}
+
+
+@pytest.mark.parametrize("defect", sorted(DEFECTS))
+def test_rewound_mismatched_mirrored_and_cropped_videos_find_their_parent(
+    defect, tmp_path, sample_parents, sample_index
+):
+    variant, field, value = DEFECTS[defect]
+    parents = sample_parents[3:6]
+    root, truth = ground_truth_corpus(tmp_path, parents, [variant, CLEAN], 10.0, "metaworld_sim")
+    corpus = open_robometer(root)
+    records, _ = match_corpus(corpus, sample_index, {"metaworld_sim": SAMPLE_SOURCE})
+    defective = [r for r in records if r.trajectory_id.startswith(variant.name)]
+    clean = [r for r in records if r.trajectory_id.startswith("clean")]
+    for group in (defective, clean):
+        accuracy = match_accuracy(group, truth)
+        assert accuracy["parent_accuracy"] == 1.0, (defect, group)
+        assert accuracy["frame_exact"] >= 0.9 and accuracy["mean_step_error"] <= 0.2, accuracy
+    for record in clean:  # the twin carries no mark
+        assert all(getattr(record, k) == v for k, v in MARKS.items()), record
+    for record in defective:
+        if value is not None:
+            assert getattr(record, field) == value, record
+        else:  # the crop estimate finds the 70 % crop
+            assert record.crop == pytest.approx(variant.keep, abs=0.04)
+        if defect == "rewound":  # forward, then back: the map follows both ways
+            assert record.frame_steps[-1] == truth[record.trajectory_id][1][-1] == 0
+    # with its parent left out, a defective video is rejected (the fallbacks find no other)
+    for trajectory in corpus.trajectories[:2]:
+        parent_id, _ = truth[trajectory.id]
+        frames, times = corpus.frames(trajectory)
+        alone = match_frames(
+            trajectory.id,
+            frames,
+            times,
+            sample_index.drop([parent_id]),
+            data_source="metaworld_sim",
+            task=trajectory.task,
+            source_map={"metaworld_sim": SAMPLE_SOURCE},
+        )
+        assert not alone.accepted, alone
+
+
+def test_unmatched_near_duplicates_are_grouped(tmp_path, sample_parents, sample_index):
+    """Two re-encodes (other crops and rates) of one execution whose parent is absent form
+    one group; a third video of another execution stays alone."""
+    copies = [Variant("a", 15.0, "retime", 0.90), Variant("b", 10.0, 32, 0.95, (112, 112))]
+    root, truth = ground_truth_corpus(tmp_path, sample_parents[:2], copies, 10.0, "metaworld_sim")
+    gone = [truth["a-00"][0], truth["a-01"][0]]
+    corpus = open_robometer(root)
+    records, _ = match_corpus(corpus, sample_index.drop(gone), {"metaworld_sim": SAMPLE_SOURCE})
+    by_id = {r.trajectory_id: r for r in records}
+    assert not any(r.accepted for r in records)
+    assert (by_id["a-00"].duplicate_of, by_id["b-00"].duplicate_of) == (None, "a-00")
+    assert (by_id["a-01"].duplicate_of, by_id["b-01"].duplicate_of) == (None, "a-01")
+    table = match_table(records)
+    assert table.column("duplicate_of").to_pylist() == [None, None, "a-00", "a-01"]
+
+
 def test_candidates_follow_the_source_map_and_the_task(sample_index):
     task = sample_index.entries[0].task
     mapped = candidates(sample_index, "metaworld_sim", task, {"metaworld_sim": SAMPLE_SOURCE})
@@ -146,18 +218,20 @@ def test_candidates_follow_the_source_map_and_the_task(sample_index):
         {"metaworld_sim": SAMPLE_SOURCE},
     )
     assert reworded.task_match == "token_overlap" and len(reworded.entries) == len(sample_index)
+    # no parent of the task: the frames decide among the source's parents
     other = candidates(
         sample_index, "metaworld_sim", "fold the towel", {"metaworld_sim": SAMPLE_SOURCE}
     )
-    assert other.reason == "task_mismatch" and other.entries == []
-    lenient = candidates(
+    assert (other.reason, other.task_match, other.entries) == (None, "task_mismatch", [])
+    assert len(other.others) == len(sample_index)
+    strict = candidates(
         sample_index,
         "metaworld_sim",
         "fold the towel",
         {"metaworld_sim": SAMPLE_SOURCE},
-        MatchSettings(require_task=False),
+        MatchSettings(across_tasks=False),
     )
-    assert lenient.reason is None and lenient.task_match == "none"
+    assert strict.reason == "task_mismatch" and strict.entries == []
 
 
 def test_a_task_mismatch_and_an_unmapped_source_are_recorded(sample_corpus, sample_index):
@@ -174,7 +248,20 @@ def test_a_task_mismatch_and_an_unmapped_source_are_recorded(sample_corpus, samp
         task="fold the towel",
         source_map={"metaworld_sim": SAMPLE_SOURCE},
     )
-    assert (wrong.accepted, wrong.reason, wrong.parent_id) == (False, "task_mismatch", None)
+    # the frames find the parent all the same; the record says the text disagreed
+    assert wrong.accepted and wrong.parent_id == truth[trajectory.id][0]
+    assert wrong.task_match == "mismatch" and any("every task" in n for n in wrong.notes)
+    strict = match_frames(
+        "t",
+        frames,
+        times,
+        sample_index,
+        data_source="metaworld_sim",
+        task="fold the towel",
+        source_map={"metaworld_sim": SAMPLE_SOURCE},
+        settings=MatchSettings(across_tasks=False),
+    )
+    assert (strict.accepted, strict.reason, strict.parent_id) == (False, "task_mismatch", None)
     unmapped = match_frames(
         "t", frames, times, sample_index, data_source="elsewhere", task=trajectory.task
     )
@@ -253,7 +340,10 @@ def bridge(tmp_path_factory):
 def test_bridge_videos_find_their_parent_and_frames(tmp_path, bridge):
     parents = [v for _, v in sorted(parent_videos(bridge, "image_0").items())]
     assert len(parents) == 25
-    variants = [("bridge-15fps-crop90", 15.0, "retime", 0.90, None)]
+    variants = [
+        Variant("bridge-15fps-crop90", 15.0, "retime", 0.90),
+        Variant("bridge-other-instruction", 15.0, "retime", 0.90, wrong_task=True),
+    ]
     root, truth = ground_truth_corpus(tmp_path / "rbm", parents, variants, 5.0, "bridge")
     index = ParentIndex.build([bridge])
     assert {e.view for e in index.entries} == {"image_0", "image_1", "image_2", "image_3"}
@@ -263,6 +353,11 @@ def test_bridge_videos_find_their_parent_and_frames(tmp_path, bridge):
     assert accuracy["parent_accuracy"] == 1.0, accuracy
     assert accuracy["frame_exact"] >= 0.8 and accuracy["mean_step_error"] <= 0.3, accuracy
     assert {r.view for r in records} == {"image_0"}
+    # a video labelled with another parent's instruction: the text finds other parents,
+    # the frames its own; the mismatch is recorded
+    for record in records:
+        other = record.trajectory_id.startswith("bridge-other")
+        assert record.task_match == ("mismatch" if other else "exact"), record
     # without its parent, every Bridge video is rejected
     for record in records[:6]:
         parent_id, _ = truth[record.trajectory_id]
@@ -290,10 +385,10 @@ def test_sentence_embeddings_match_a_paraphrased_task(sample_index):
     source_map = {"metaworld_sim": SAMPLE_SOURCE}
     paraphrase = "push the peg sideways into the slot"  # word overlap 0.3: below the fallback
     without = candidates(sample_index, "metaworld_sim", paraphrase, source_map)
-    assert without.reason == "task_mismatch"
+    assert without.task_match == "task_mismatch" and without.entries == []
     found = candidates(sample_index, "metaworld_sim", paraphrase, source_map, embedder=embedder)
     assert found.task_match == "embedding" and len(found.entries) == len(sample_index)
     unrelated = candidates(
         sample_index, "metaworld_sim", "fold the towel", source_map, embedder=embedder
     )
-    assert unrelated.reason == "task_mismatch"
+    assert unrelated.task_match == "task_mismatch" and unrelated.entries == []

@@ -9,9 +9,14 @@ trajectory for :func:`fierce_data.label.samples.label_dataset`:
   at that step and a dynamics target (the video's own frame that shows step t+H, if one
   does). Failure and ranking stay with the parent's own camera views
   (``counted_on_parent``): the same execution is not counted twice;
-* **no accepted match** - the video is its own parent (``robometer:<id>``), split by the
-  dataset's split rule on that id; it supervises progress and preference only, the action
-  losses masked with ``parent_unmatched``.
+* **accepted with a mark** - a rewound video (non-monotone alignment), one labelled with
+  another task's instruction (``task_match == "mismatch"``) or a mirrored one joins its
+  parent all the same (one execution, one split) and loses the labels the mark makes wrong
+  (:data:`fierce_data.label.rules.DOUBTS`);
+* **no accepted match** - the video is its own parent (``robometer:<id>``), or that of the
+  near-duplicate group it belongs to (``robometer:<id of the group>``, matching's
+  ``duplicate_of``), split by the dataset's split rule on that id; it supervises progress and
+  preference only, the action losses masked with ``parent_unmatched``.
 
 Progress and preference labels come from the corpus (quality label, partial success);
 normalizations of its labels and its unreadable rows are recorded in the sample manifest,
@@ -94,6 +99,7 @@ class CorpusVideo:
             episode=episode,
             step_rows=step_rows,
             match_confidence=confidence,
+            doubts=info.doubts,
         )
 
 
@@ -114,6 +120,16 @@ class MatchedCorpus:
             "normalizations": [n.__dict__ for n in self.normalizations],
             "errors": self.errors,
         }
+
+
+def match_doubts(record: MatchRecord) -> tuple[str, ...]:
+    """The marks of an accepted match that take labels away (label.rules.DOUBTS)."""
+    marks = {
+        "video_rewound": not record.monotone,
+        "instruction_mismatch": record.task_match == "mismatch",
+        "video_mirrored": record.mirrored,
+    }
+    return tuple(code for code, marked in marks.items() if marked)
 
 
 def match_for_labels(
@@ -145,10 +161,12 @@ def match_for_labels(
     for trajectory, record in zip(corpus.trajectories, records, strict=True):
         if record.reason == "unreadable_video":
             continue  # recorded in errors; there are no frames to label
+        doubts = ()
         if record.accepted:
             parent_id, split_name, source = record.parent_id, record.parent_split, record.source
+            doubts = match_doubts(record)
         else:
-            parent_id = f"{ID_PREFIX}{trajectory.id}"
+            parent_id = f"{ID_PREFIX}{record.duplicate_of or trajectory.id}"
             mapped = source_map.get(trajectory.data_source or "")
             source = mapped if isinstance(mapped, str) else trajectory.data_source or "robometer"
             split_name = split.assign(parent_id, source, trajectory.task)
@@ -161,6 +179,7 @@ def match_for_labels(
             views=(CORPUS_VIEW,),
             quality=trajectory.quality_label,
             partial_success=trajectory.partial_success,
+            doubts=doubts,
         )
         videos.append(CorpusVideo(info, trajectory, record))
     return MatchedCorpus(

@@ -8,7 +8,15 @@ those of docs/design.md:
 * unknown action semantics (a severe audit finding on the command, e.g. measured
   displacement) or an unmatched parent mask dynamics, failure and ranking; a matched corpus
   video leaves failure and ranking to its parent's own views (one execution, counted once);
-* rewound / reversed / instruction-mismatched videos supervise preference only;
+* rewound / reversed / instruction-mismatched videos derived from a trajectory supervise
+  preference only;
+* a corpus video matched with a mark (:data:`DOUBTS`) keeps its parent and split but not
+  what the mark makes wrong: a video labelled with another task's instruction supervises no
+  progress or preference (its corpus label is about another instruction), a mirrored one no
+  action loss (its frames are not what the parent's commands did), and a rewound one (it
+  plays its parent backward somewhere) nothing at windows whose frames do not run forward,
+  and no whole-trajectory progress or preference; its forward windows take their progress
+  from the parent step each frame shows;
 * unknown or unverified outcomes, interventions and external stops (time-limit truncation)
   are never failure labels;
 * dynamics needs a fully executed prefix (``chunk_length == H``) and a valid frame at t+H;
@@ -59,6 +67,19 @@ REASONS = {
     "no_policy_recorded": "no policy_id / collection round recorded",
     "no_same_state_branches": "no clearly ordered same-state branch pair at this step",
     "counted_on_parent": "a matched corpus video: the parent's own views carry its outcome",
+    "video_rewound": "a matched corpus video that plays its parent backward here, or whose "
+    "corpus label describes a rewound whole",
+    "instruction_mismatch": "a matched corpus video labelled with another task's instruction",
+    "video_mirrored": "a matched corpus video flipped left-right: the parent's commands are not "
+    "its actions",
+}
+
+# what a mark of a matched corpus video (:attr:`Trajectory.doubts`) masks on every sample;
+# a rewound video's forward windows keep their labels (samples.py)
+DOUBTS = {
+    "video_rewound": ("progress", "preference"),  # trajectory samples; windows: see samples
+    "instruction_mismatch": ("progress", "preference"),
+    "video_mirrored": ACTION_LOSSES,
 }
 
 

@@ -60,6 +60,7 @@ from ..restore.canonical import CommandLayout
 from .ranking import ranking_pairs
 from .rules import (
     ACTION_LOSSES,
+    DOUBTS,
     LOSSES,
     AuditMasks,
     LabelConfig,
@@ -197,6 +198,9 @@ def plan_pairs(infos: list[TrajectoryInfo], config: LabelConfig) -> PairPlan:
 
     for (split, _source, _task, view), members in sorted(groups.items()):
         members = sorted(members, key=lambda i: i.trajectory_id)
+        for info in [i for i in members if _doubted(i)]:
+            plan.skipped[f"{'+'.join(info.doubts)}: the corpus label is doubted"] += 1
+        members = [i for i in members if not _doubted(i)]
         good = [i for i in members if i.quality == "successful" and _complete(i.partial_success)]
         for info in good:
             kinds = plan.derived.setdefault(info.trajectory_id, {})
@@ -224,6 +228,11 @@ def plan_pairs(infos: list[TrajectoryInfo], config: LabelConfig) -> PairPlan:
                 if margin >= config.preference_margin:
                     plan.add("partial_success", split, a.task, ref(a, view), ref(b, view), margin)
     return plan
+
+
+def _doubted(info: TrajectoryInfo) -> bool:
+    """A matched corpus video whose marks take preference away (rules.DOUBTS)."""
+    return any("preference" in DOUBTS[code] for code in info.doubts)
 
 
 def _complete(partial_success: float | None) -> bool:
@@ -257,10 +266,15 @@ def _spread(order: list[int], count: int) -> list[int]:
     return [order[i] for i in sorted(picks)]
 
 
-def _frame_of_step(traj: Trajectory, step: int) -> bytes | None:
-    """The trajectory's first frame that shows parent step ``step`` (steps never decrease)."""
-    i = int(np.searchsorted(traj.steps, step))
-    return traj.frames[i] if i < len(traj.steps) and traj.steps[i] == step else None
+def _frame_of_step(traj: Trajectory, step: int, start: int) -> bytes | None:
+    """The first frame from ``start`` on that shows parent step ``step``, as long as the
+    steps run forward (a rewound video's backward run shows no future)."""
+    steps = traj.steps[start:]
+    turns = np.flatnonzero(np.diff(steps) < 0)
+    if len(turns):
+        steps = steps[: turns[0] + 1]
+    i = int(np.searchsorted(steps, step))
+    return traj.frames[start + i] if i < len(steps) and steps[i] == step else None
 
 
 def _frame_at(frames: list[bytes | None], index: int) -> tuple[int, bytes | None]:
@@ -345,9 +359,12 @@ class SampleBuilder:
         if traj.quality != "successful" and traj.partial_success is None:
             self._mask(row, "progress", "not_successful")
             return
+        frames, indices = traj.num_frames, np.asarray(indices)
+        if "video_rewound" in traj.doubts and traj.step_rows is not None:
+            frames, indices = len(traj.step_rows), traj.steps[indices]  # the steps shown
         targets, known = progress_targets(
-            traj.num_frames,
-            np.asarray(indices),
+            frames,
+            indices,
             self.config.success_cutoff.get(traj.source),
             traj.partial_success,
         )
@@ -407,7 +424,8 @@ class SampleBuilder:
                 for loss in ACTION_LOSSES:
                     self._mask(row, loss, "parent_unmatched")
             else:
-                self._action_labels(traj, row, int(step))
+                self._action_labels(traj, row, a)
+            self._doubts(traj, row, order)
             if row["mask_failure"]:
                 queries.append(row)
             rows.append(row)
@@ -415,9 +433,21 @@ class SampleBuilder:
             row["failure_weight"] = 1.0 / (len(queries) * traj.view_count)
         return rows
 
-    def _action_labels(self, traj: Trajectory, row: dict, step: int) -> None:
+    def _doubts(self, traj: Trajectory, row: dict, order: list[int] | None = None) -> None:
+        """Mask what a matched corpus video's marks make wrong (rules.DOUBTS); a rewound
+        video's window whose frames do not run forward supervises nothing."""
+        for code in traj.doubts:
+            if code == "video_rewound" and order is not None:
+                losses = () if traj.runs_forward(order[0], order[-1]) else LOSSES
+            else:
+                losses = DOUBTS[code]
+            for loss in losses:
+                self._mask(row, loss, code)
+
+    def _action_labels(self, traj: Trajectory, row: dict, anchor: int) -> None:
         steps, ep = traj.step_rows, traj.episode
         assert steps is not None and ep is not None
+        step = int(traj.steps[anchor])
         at = steps.row(step, named=True)
         horizon = int(ep["horizon"])
         row["horizon"], row["remaining_steps"] = horizon, at["remaining_steps"]
@@ -437,7 +467,7 @@ class SampleBuilder:
             future = self._future_step(traj, step, horizon)
             frame = None
             if future is not None and steps["valid"][future]:
-                frame = _frame_of_step(traj, future)
+                frame = _frame_of_step(traj, future, anchor)
             if frame is None:
                 self._mask(row, "dynamics", "no_future_frame")
             else:
@@ -492,6 +522,7 @@ class SampleBuilder:
         self._progress(traj, row, forward)
         for loss in ACTION_LOSSES:
             self._mask(row, loss, "not_a_decision")
+        self._doubts(traj, row)
         rows = [row]
         rng = random.Random(f"{self.config.seed}:{traj.trajectory_id}:{traj.view}")
         for kind, task in self.plan.derived.get(traj.trajectory_id, {}).items():

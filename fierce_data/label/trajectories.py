@@ -37,11 +37,16 @@ class Trajectory:
     episode: dict | None = None
     step_rows: pl.DataFrame | None = None
     match_confidence: float | None = None
+    doubts: tuple[str, ...] = ()  # marks of a matched corpus video (label.rules.DOUBTS)
     view_count: int = 1  # views of the trajectory: its failure weight is shared among them
 
     @property
     def num_frames(self) -> int:
         return len(self.frames)
+
+    def runs_forward(self, first: int, last: int) -> bool:
+        """Whether the parent steps of frames ``first`` .. ``last`` never decrease."""
+        return bool(np.all(np.diff(self.steps[first : last + 1]) >= 0))
 
 
 @dataclass(frozen=True)
@@ -56,6 +61,7 @@ class TrajectoryInfo:
     views: tuple[str, ...]
     quality: str | None
     partial_success: float | None = None
+    doubts: tuple[str, ...] = ()  # marks of a matched corpus video (label.rules.DOUBTS)
 
 
 def episode_trajectories(episode: dict, split: str, steps: pl.DataFrame) -> list[Trajectory]:

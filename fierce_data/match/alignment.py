@@ -1,4 +1,4 @@
-"""Monotonic alignment of a trajectory's frames to a parent's steps, and match settings.
+"""Alignment of a trajectory's frames to a parent's steps, and match settings.
 
 **Alignment.** A dynamic program maps every frame i to a parent step j(i), non-decreasing
 (several frames may show one step, steps may be skipped), minimizing the distances (in
@@ -9,6 +9,13 @@ jump)`` per frame and ``drift_weight * |t_parent(j) - t_expected(i)| / period``.
 nearby steps the hashes often differ by less than their noise (slow motion, 64 px views), so
 the priors place those frames. With ``coverage="partial"`` the drift prior is off and the
 trajectory may start and end anywhere in the parent.
+
+**Rewound videos.** With ``monotone=False`` the program also may play the parent backward:
+each frame is in a forward or a backward run, the pace prior applies to the jump in the run's
+direction, a change of direction costs ``reverse_penalty`` noise scales, and the drift prior
+is off (a video that plays forward, then back, is not a re-timing of the episode). The
+matcher keeps it only when it raises the best candidate's confidence by ``rewind_gain``, and
+marks the result.
 """
 
 from __future__ import annotations
@@ -34,9 +41,13 @@ class MatchSettings:
     shortlist: int = 8  # (parent, view) pairs searched finely and aligned per trajectory
     min_task_overlap: float = 0.5  # Jaccard of task tokens for the fallback
     min_task_similarity: float = 0.8  # cosine of sentence embeddings (when enabled)
-    require_task: bool = True  # False: no task match still searches the source's parents
+    across_tasks: bool = True  # none of its task accepted: search the source's other parents
+    mirror: bool = True  # none accepted: search with the frames flipped left-right
     clean_noise: float = 0.5  # frame confidence 1 at or below this many noise scales
     foreign_noise: float = 2.0  # frame confidence 0 at or above
+    reverse_penalty: float = 4.0  # noise scales per change of direction (monotone=False)
+    rewind: bool = True  # also align with backward runs, kept when better by rewind_gain
+    rewind_gain: float = 0.05  # confidence a rewound alignment must add to be kept
 
     def __post_init__(self) -> None:
         if self.coverage not in ("full", "partial"):
@@ -52,6 +63,7 @@ class Alignment:
     frame_confidence: np.ndarray  # (N,) float32 in [0, 1]
     cost: float
     time_ratio: float
+    reversals: int = 0  # changes of direction of the parent steps (0: monotone)
 
     @property
     def confidence(self) -> float:
@@ -75,10 +87,12 @@ def align(
     settings: MatchSettings = MatchSettings(),
     informative: np.ndarray | None = None,
     noise_bits: float = DEFAULT_NOISE_BITS,
+    monotone: bool = True,
 ) -> Alignment:
-    """Monotonic alignment of N trajectory frames to M parent steps from their (N, M)
-    distances (bits, :func:`frame_distances`); frames without a hash (``informative`` False)
-    cost the same at every step, so the time priors place them."""
+    """Alignment of N trajectory frames to M parent steps from their (N, M) distances (bits,
+    :func:`frame_distances`), monotone or (``monotone=False``) with backward runs; frames
+    without a hash (``informative`` False) cost the same at every step, so the priors place
+    them."""
     n, m = distances.shape
     if n == 0 or m == 0:
         raise ValueError("alignment needs at least one frame and one parent step")
@@ -92,39 +106,54 @@ def align(
         span = frame_times_s[-1] - frame_times_s[0]
         parent_span = parent_times_s[-1] - parent_times_s[0]
         ratio = parent_span / span if span > 0 and parent_span > 0 else 1.0
+        if not monotone:
+            ratio /= 2  # a whole rewound episode plays each step twice
     cost = distances.astype(np.float64) / noise_bits  # in noise scales, like the priors
     if informative is not None:
         cost[~informative] = settings.foreign_noise  # no evidence: the priors decide
-    if settings.coverage == "full" and settings.drift_weight > 0:
+    if monotone and settings.coverage == "full" and settings.drift_weight > 0:
         expected = parent_times_s[0] + (frame_times_s - frame_times_s[0]) * ratio
         drift = np.abs(parent_times_s[None, :] - expected[:, None]) / period
         cost = cost + settings.drift_weight * drift
-    total = cost[0].copy()
-    back = np.zeros((n, m), np.int32)
     steps_per_frame = np.diff(frame_times_s, prepend=frame_times_s[0]) * ratio / period
+    directions = (1,) if monotone else (1, -1)
+    total = np.stack([cost[0]] * len(directions))  # (directions, M)
+    if not monotone:
+        total[1] += settings.reverse_penalty  # an episode starts forward unless shown otherwise
+    back = np.zeros((n, len(directions), m), np.int32)  # signed jump into (frame, dir, step)
+    came = np.zeros((n, len(directions), m), np.int8)  # the direction it came from
     for i in range(1, n):
         delta = max(0.0, float(steps_per_frame[i]))
         widest = min(m - 1, int(math.ceil(3 * delta + 3)))
-        best = np.full(m, np.inf)
-        jump = np.zeros(m, np.int32)
-        for d in range(widest + 1):
-            penalty = settings.pace_weight * abs(d - delta) / (1.0 + delta)
-            candidate = np.full(m, np.inf)
-            candidate[d:] = total[: m - d] + penalty
-            better = candidate < best
-            best[better] = candidate[better]
-            jump[better] = d
+        best = np.full((len(directions), m), np.inf)
+        for k, sign in enumerate(directions):
+            for d in range(widest + 1):
+                penalty = settings.pace_weight * abs(d - delta) / (1.0 + delta)
+                for source in range(len(directions)):
+                    switch = settings.reverse_penalty if source != k else 0.0
+                    candidate = np.full(m, np.inf)
+                    if sign > 0:
+                        candidate[d:] = total[source, : m - d] + penalty + switch
+                    else:
+                        candidate[: m - d] = total[source, d:] + penalty + switch
+                    better = candidate < best[k]
+                    best[k, better] = candidate[better]
+                    back[i, k, better] = d * sign
+                    came[i, k, better] = source
         total = best + cost[i]
-        back[i] = jump
-    j = int(np.argmin(total))
-    final = float(total[j])
+    k, j = np.unravel_index(int(np.argmin(total)), total.shape)
+    final = float(total[k, j])
     positions = np.zeros(n, np.int32)
     positions[-1] = j
+    reversals = 0
     for i in range(n - 1, 0, -1):
-        j -= int(back[i, j])
+        jump, source = int(back[i, k, j]), int(came[i, k, j])
+        j -= jump
+        reversals += source != k
+        k = source
         positions[i - 1] = j
     chosen = distances[np.arange(n), positions].astype(np.float32)
     if informative is not None:
         chosen = np.where(informative, chosen, np.float32(HASH_BITS))
     confidence = frame_confidence(chosen, noise_bits, settings)
-    return Alignment(positions, chosen, confidence, final, ratio)
+    return Alignment(positions, chosen, confidence, final, ratio, reversals)

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import re
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -72,8 +72,9 @@ class Candidates:
     entries: list[ParentEntry]
     sources: tuple[str, ...]
     source_mapping: str  # "mapped" | "unmapped_all_sources"
-    task_match: str  # exact | token_overlap | embedding | no_task | none | task_mismatch
+    task_match: str  # exact | token_overlap | embedding | no_task | task_mismatch
     reason: str | None  # no_candidate_parent | task_mismatch | None
+    others: list[ParentEntry] = field(default_factory=list)  # the source's parents left out
 
 
 def candidates(
@@ -97,25 +98,26 @@ def candidates(
     if normalize_task(task) == "":
         return Candidates(pool, sources, mapping, "no_task", None)
     key = normalize_task(task)
+
+    def chosen(entries: list[ParentEntry], kind: str) -> Candidates:
+        others = [e for e in pool if e not in entries]
+        return Candidates(entries, sources, mapping, kind, None, others)
+
     exact = [e for e in pool if e.task_key == key]
     if exact:
-        return Candidates(exact, sources, mapping, "exact", None)
+        return chosen(exact, "exact")
     texts = sorted({e.task_key for e in pool})
     overlaps = {t: token_overlap(key, t) for t in texts}
     best = max(overlaps.values())
     if best >= settings.min_task_overlap:
-        chosen = {t for t, v in overlaps.items() if v == best}
-        return Candidates(
-            [e for e in pool if e.task_key in chosen], sources, mapping, "token_overlap", None
-        )
+        texts_chosen = {t for t, v in overlaps.items() if v == best}
+        return chosen([e for e in pool if e.task_key in texts_chosen], "token_overlap")
     if embedder is not None:
         similarity = embedder.similarity(key, texts)
         top = float(similarity.max())
         if top >= settings.min_task_similarity:
-            chosen = {t for t, v in zip(texts, similarity, strict=True) if v >= top - 1e-6}
-            return Candidates(
-                [e for e in pool if e.task_key in chosen], sources, mapping, "embedding", None
-            )
-    if settings.require_task:
-        return Candidates([], sources, mapping, "task_mismatch", "task_mismatch")
-    return Candidates(pool, sources, mapping, "none", None)
+            near = {t for t, v in zip(texts, similarity, strict=True) if v >= top - 1e-6}
+            return chosen([e for e in pool if e.task_key in near], "embedding")
+    if settings.across_tasks:  # the frames decide among the source's parents
+        return chosen([], "task_mismatch")
+    return Candidates([], sources, mapping, "task_mismatch", "task_mismatch")

@@ -31,7 +31,7 @@ import numpy as np
 
 HASH_BITS = 64
 HASH_SIZE = 32  # the DCT is taken of a HASH_SIZE x HASH_SIZE grey image
-DEFAULT_CROPS = tuple(round(1.0 - 0.025 * k, 4) for k in range(9))  # parent crops 1.0 ... 0.8
+DEFAULT_CROPS = tuple(round(1.0 - 0.025 * k, 4) for k in range(13))  # parent crops 1.0 ... 0.7
 REGIONS = (1.0, 0.5)  # the whole (cropped) view and its central half, one hash each
 QUERY_SCALES = tuple(round(1.0 - 0.0025 * k, 4) for k in range(11))  # 1.0 ... 0.975
 DEFAULT_NOISE_BITS = 2.0  # a trajectory's hash noise when it cannot be measured

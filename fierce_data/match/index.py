@@ -178,6 +178,11 @@ class ParentIndex:
                         entries.append(entry)
                         parts.append((numbers[keep], stamps[keep], hashes[:, :, informative]))
                         offset += len(keep)
+        return cls._of_parts(entries, parts, crops, errors, keys)
+
+    @classmethod
+    def _of_parts(cls, entries, parts, crops, errors=None, keys=()) -> ParentIndex:
+        """The index of entries and their (steps, timestamps_ns, hashes) parts, in order."""
         if parts:
             steps_all = np.concatenate([p[0] for p in parts])
             times_all = np.concatenate([p[1] for p in parts])
@@ -186,6 +191,28 @@ class ParentIndex:
             steps_all, times_all = np.zeros(0, np.int32), np.zeros(0, np.int64)
             hashes_all = np.zeros((len(crops), len(REGIONS), 0), np.uint64)
         return cls(entries, steps_all, times_all, hashes_all, crops, REGIONS, errors, keys)
+
+    @classmethod
+    def of_videos(
+        cls,
+        videos: dict[str, tuple[np.ndarray, np.ndarray]],
+        source: str,
+        crops: Sequence[float] = DEFAULT_CROPS,
+    ) -> ParentIndex:
+        """An index of decoded videos (id -> (frames, times in s)), each as a parent of
+        ``source`` with one view: how unmatched corpus videos are compared with each other."""
+        windows = [(c, 0.0, 0.0) for c in crops]
+        entries, parts, offset = [], [], 0
+        for name, (frames, times_s) in sorted(videos.items()):
+            hashes, informative = fingerprints(frames, windows)
+            keep = np.flatnonzero(informative)
+            entries.append(
+                ParentEntry(name, "", source, None, "video", len(frames), offset, len(keep))
+            )
+            stamps = np.round(np.asarray(times_s, np.float64) * 1e9).astype(np.int64)
+            parts.append((keep.astype(np.int32), stamps[keep], hashes[:, :, keep]))
+            offset += len(keep)
+        return cls._of_parts(entries, parts, crops)
 
     def drop(self, parent_ids: Iterable[str]) -> ParentIndex:
         """The index without some parents (the arrays are shared, not copied)."""

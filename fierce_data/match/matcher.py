@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from collections import Counter
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -67,6 +67,9 @@ class MatchRecord:
     time_ratio: float | None
     accepted: bool
     reason: str
+    mirrored: bool = False  # the frames matched flipped left-right
+    monotone: bool = True  # False: the frames play the parent backward somewhere (rewound)
+    duplicate_of: str | None = None  # unmatched: the trajectory naming its near-duplicate group
     frame_steps: np.ndarray | None = None  # (N,) int32 parent step per frame (accepted only)
     frame_confidence: np.ndarray | None = None  # (N,) float32 (accepted only)
     notes: tuple[str, ...] = field(default=())
@@ -90,6 +93,7 @@ class QueryFingerprint:
     probe: np.ndarray  # (P,) frame indices
     probe_hashes: np.ndarray
     noise_bits: float  # distance of window (1, 0, 0) to its half-pixel shifts: the noise scale
+    is_mirrored: bool = False  # hashes of the frames flipped left-right
     _blurred: list = field(default_factory=list, repr=False, compare=False)
     _cache: dict = field(default_factory=dict, repr=False, compare=False)
 
@@ -102,8 +106,11 @@ class QueryFingerprint:
     ) -> QueryFingerprint:
         if windows is None:
             windows = query_windows(frames[0].shape[:2] if len(frames) else None)
-        windows = tuple(windows)
         blurred, informative = blurred_stacks(frames, REGIONS)
+        return cls._of_stacks(blurred, informative, timestamps_s, tuple(windows), False)
+
+    @classmethod
+    def _of_stacks(cls, blurred, informative, timestamps_s, windows, mirrored):
         base = hash_stacks(blurred, informative, windows[:1], REGIONS)[0]
         rows = np.flatnonzero(informative)
         if len(rows) > PROBE_FRAMES:
@@ -112,7 +119,15 @@ class QueryFingerprint:
         probe_hashes = hash_stacks(probe_stacks, np.ones(len(rows), bool), windows, REGIONS)
         times = np.asarray(timestamps_s, np.float64)
         noise = _noise_bits(probe_hashes, windows)
-        return cls(base, informative, times, windows, rows, probe_hashes, noise, blurred)
+        return cls(base, informative, times, windows, rows, probe_hashes, noise, mirrored, blurred)
+
+    def mirrored(self) -> QueryFingerprint:
+        """The fingerprint of the same frames flipped left-right (the low-pass is symmetric,
+        so the blurred stacks are flipped, not recomputed)."""
+        flipped = [np.ascontiguousarray(stack[:, ::-1, :]) for stack in self._blurred]
+        return QueryFingerprint._of_stacks(
+            flipped, self.informative, self.timestamps_s, self.windows, not self.is_mirrored
+        )
 
     def hashes_at(self, window: int) -> np.ndarray:
         """(regions, N) hashes of every frame at one of the windows."""
@@ -177,6 +192,86 @@ def _fine_search(
     return window, crop
 
 
+def _search(
+    query: QueryFingerprint,
+    entries: Sequence[ParentEntry],
+    index: ParentIndex,
+    settings: MatchSettings,
+) -> list[_Scored]:
+    """The shortlisted candidates aligned, best first: a coarse pre-score of every candidate
+    (trajectory window 1.0 against every parent crop), a fine search of the shortlisted ones
+    (every trajectory window against the three nearest parent crops), the monotone alignment
+    of each at its best window and crop, and again with backward runs allowed (a rewound
+    video); the second kind is kept when its best candidate's confidence is higher by
+    ``rewind_gain`` (freedom alone buys a clean video a few hundredths)."""
+    rows = query.informative
+    coarse = []
+    for entry in entries:
+        if entry.length == 0:
+            continue
+        parent, _, _ = index.entry_arrays(entry)
+        scores = [_nearest_score(query.base[:, rows], parent[c]) for c in range(len(parent))]
+        crop = int(np.argmin(scores))
+        coarse.append((scores[crop], entry.parent_id, entry.view, entry, crop))
+    coarse.sort(key=lambda p: (p[0], p[1], p[2]))
+    shortlisted = []
+    for _, _, _, entry, crop in _shortlist(coarse, settings.shortlist):
+        parent, _, times_ns = index.entry_arrays(entry)
+        near = sorted(range(len(parent)), key=lambda c: abs(c - crop))[:3]
+        window, c = _fine_search(query, parent, near)
+        distances = frame_distances(query.hashes_at(window), parent[c])
+        crop_estimate = index.crops[c] * query.windows[window][0]
+        shortlisted.append((entry, crop_estimate, distances, times_ns / 1e9))
+
+    def aligned(monotone: bool) -> list[_Scored]:
+        scored = []
+        for entry, crop, distances, times in shortlisted:
+            alignment = align(
+                distances,
+                query.timestamps_s,
+                times,
+                settings,
+                rows,
+                query.noise_bits,
+                monotone=monotone,
+            )
+            scored.append(_Scored(entry, crop, alignment))
+        return sorted(scored, key=_rank)
+
+    forward = aligned(monotone=True)
+    if not forward or not settings.rewind:
+        return forward
+    rewound = aligned(monotone=False)
+    gain = rewound[0].alignment.confidence - forward[0].alignment.confidence
+    return rewound if gain >= settings.rewind_gain else forward
+
+
+def _rank(scored: _Scored) -> tuple:
+    return (-scored.alignment.confidence, scored.alignment.cost, scored.entry.parent_id)
+
+
+@dataclass(frozen=True)
+class _Attempt:
+    scored: list[_Scored]  # best first
+    reason: str
+    runner: _Scored | None
+    mirrored: bool
+
+    @classmethod
+    def of(cls, scored: list[_Scored], settings: MatchSettings, mirrored: bool) -> _Attempt:
+        """The acceptance rule on aligned candidates."""
+        best = scored[0]
+        runner = next((s for s in scored if s.entry.parent_id != best.entry.parent_id), None)
+        margin = best.alignment.confidence - (runner.alignment.confidence if runner else 0.0)
+        if best.alignment.confidence < settings.min_confidence:
+            reason = "below_threshold"
+        elif runner is not None and margin < settings.min_margin:
+            reason = "ambiguous_runner_up"
+        else:
+            reason = "accepted"
+        return cls(scored, reason, runner, mirrored)
+
+
 def match_fingerprint(
     trajectory_id: str,
     query: QueryFingerprint,
@@ -188,10 +283,12 @@ def match_fingerprint(
     settings: MatchSettings = MatchSettings(),
     embedder: TaskEmbedder | None = None,
 ) -> MatchRecord:
-    """Match one trajectory: candidates by source and task, a coarse pre-score of every
-    candidate (trajectory window 1.0 against every parent crop), a fine search of the
-    shortlisted ones (every trajectory window against the three nearest parent crops), the
-    alignment of each at its best window and crop, then the acceptance rule."""
+    """Match one trajectory: the parents of its source and task searched and aligned
+    (:func:`_search`), then the acceptance rule. When that accepts none, the frames decide
+    what the text and the orientation left out: the source's parents of every task are
+    searched (``across_tasks``; a parent of another task is an instruction ``mismatch``),
+    then the frames flipped left-right (``mirror``). The record keeps the accepted attempt,
+    or else the one whose best candidate scored highest, and notes every attempt."""
     found = candidates(index, data_source, task, source_map or {}, settings, embedder)
     notes = []
     if found.source_mapping == "unmapped_all_sources":
@@ -217,62 +314,56 @@ def match_fingerprint(
     }
     if found.reason is not None:
         return MatchRecord(**record, reason=found.reason, notes=tuple(notes))
-    rows = query.informative
-    if not rows.any():
+    if not query.informative.any():
         return MatchRecord(**record, reason="no_frames", notes=tuple(notes))
-    coarse = []
-    for entry in found.entries:
-        if entry.length == 0:
-            continue
-        parent, _, _ = index.entry_arrays(entry)
-        scores = [_nearest_score(query.base[:, rows], parent[c]) for c in range(len(parent))]
-        crop = int(np.argmin(scores))
-        coarse.append((scores[crop], entry.parent_id, entry.view, entry, crop))
-    if not coarse:
+    pool, attempts = list(found.entries), []
+
+    def accepted(fingerprint: QueryFingerprint) -> bool:
+        scored = _search(fingerprint, pool, index, settings)
+        if scored:
+            attempts.append(_Attempt.of(scored, settings, fingerprint.is_mirrored))
+        return bool(attempts) and attempts[-1].reason == "accepted"
+
+    done = bool(pool) and accepted(query)
+    if not done and found.others and settings.across_tasks:
+        notes.append("no parent of its task accepted: searched the source's parents of every task")
+        pool += found.others
+        done = accepted(query)
+    if not done and settings.mirror:
+        notes.append("no parent accepted: searched with the frames flipped left-right")
+        done = accepted(query.mirrored())
+    if not attempts:
         return MatchRecord(**record, reason="no_candidate_parent", notes=tuple(notes))
-    coarse.sort(key=lambda p: (p[0], p[1], p[2]))
-    scored: list[_Scored] = []
-    for _, _, _, entry, crop in _shortlist(coarse, settings.shortlist):
-        parent, _, times_ns = index.entry_arrays(entry)
-        near = sorted(range(len(parent)), key=lambda c: abs(c - crop))[:3]
-        window, chosen = _fine_search(query, parent, near)
-        distances = frame_distances(query.hashes_at(window), parent[chosen])
-        alignment = align(
-            distances, query.timestamps_s, times_ns / 1e9, settings, rows, query.noise_bits
-        )
-        scored.append(_Scored(entry, index.crops[chosen] * query.windows[window][0], alignment))
-    scored.sort(key=lambda s: (-s.alignment.confidence, s.alignment.cost, s.entry.parent_id))
-    best = scored[0]
-    runner = next((s for s in scored if s.entry.parent_id != best.entry.parent_id), None)
-    confidence = best.alignment.confidence
-    runner_confidence = runner.alignment.confidence if runner else None
-    if confidence < settings.min_confidence:
-        reason = "below_threshold"
-    elif runner_confidence is not None and confidence - runner_confidence < settings.min_margin:
-        reason = "ambiguous_runner_up"
-    else:
-        reason = "accepted"
+    chosen = attempts[-1] if done else min(attempts, key=lambda a: _rank(a.scored[0])[0])
+    best, runner, alignment = chosen.scored[0], chosen.runner, chosen.scored[0].alignment
+    if best.entry not in found.entries:
+        record["task_match"] = "mismatch"
     if runner is None:
         notes.append("a single candidate parent: no runner-up to compare with")
-    accepted = reason == "accepted"
+    monotone = bool(np.all(np.diff(alignment.positions) >= 0))
+    if not monotone:
+        notes.append(f"non-monotone alignment: {alignment.reversals} change(s) of direction")
     _, step_numbers, _ = index.entry_arrays(best.entry)
     record.update(
         source=best.entry.source,
+        candidates=len({e.parent_id for e in pool}),
         parent_id=best.entry.parent_id,
         parent_split=best.entry.split,
         view=best.entry.view,
         crop=round(best.crop, 4),
-        confidence=confidence,
+        confidence=alignment.confidence,
         runner_up_parent_id=runner.entry.parent_id if runner else None,
-        runner_up_confidence=runner_confidence,
-        time_ratio=best.alignment.time_ratio,
-        accepted=accepted,
+        runner_up_confidence=runner.alignment.confidence if runner else None,
+        time_ratio=alignment.time_ratio,
+        accepted=done,
     )
     return MatchRecord(
         **record,
-        reason=reason,
-        frame_steps=step_numbers[best.alignment.positions] if accepted else None,
-        frame_confidence=best.alignment.frame_confidence if accepted else None,
+        reason=chosen.reason,
+        mirrored=chosen.mirrored,
+        monotone=monotone,
+        frame_steps=step_numbers[alignment.positions] if done else None,
+        frame_confidence=alignment.frame_confidence if done else None,
         notes=tuple(notes),
     )
 
@@ -343,8 +434,60 @@ def match_corpus(
             done += len(part)
             if progress is not None:
                 progress(done, total)
-    ordered = [found[n] for n in range(total)]
-    return [r for r, _ in ordered], [e for _, e in ordered if e is not None]
+    records = [found[n][0] for n in range(total)]
+    errors = [found[n][1] for n in range(total) if found[n][1] is not None]
+    return group_unmatched(trajectories, records, settings), errors
+
+
+def group_unmatched(
+    trajectories: Sequence, records: Sequence[MatchRecord], settings: MatchSettings
+) -> list[MatchRecord]:
+    """Near-duplicate videos among those no parent accepted, grouped so that they split
+    together: each is matched (by frames alone, with the same rules) against the others of
+    its data source, and every group of videos joined by accepted matches is named by its
+    smallest trajectory id (``duplicate_of`` on the others). Their frames are decoded again;
+    the cost grows with the square of the unmatched videos of one data source."""
+    unmatched = [
+        (t, r)
+        for t, r in zip(trajectories, records, strict=True)
+        if not r.accepted and r.reason not in ("unreadable_video", "no_frames")
+    ]
+    by_source: dict[str, list] = {}
+    for trajectory, record in unmatched:
+        by_source.setdefault(record.data_source or "", []).append(trajectory)
+    group: dict[str, str] = {}  # trajectory id -> the id naming its group (union-find)
+    copies = replace(settings, min_margin=0.0)  # two copies of a third are no ambiguity
+
+    def root(name: str) -> str:
+        while group.get(name, name) != name:
+            name = group[name]
+        return name
+
+    for source, members in sorted(by_source.items()):
+        if len(members) < 2:
+            continue
+        videos = {t.id: t.decode() for t in members}
+        index = ParentIndex.of_videos(videos, source)
+        for trajectory in members:
+            frames, times = videos[trajectory.id]
+            found = match_frames(
+                trajectory.id,
+                frames,
+                times,
+                index.drop([trajectory.id]),
+                data_source=source,
+                source_map={source: source},
+                settings=copies,
+            )
+            if found.accepted:
+                a, b = sorted((root(trajectory.id), root(found.parent_id)))
+                group[b] = a
+    return [
+        replace(r, duplicate_of=root(r.trajectory_id))
+        if root(r.trajectory_id) != r.trajectory_id
+        else r
+        for r in records
+    ]
 
 
 _WORKER: dict[str, object] = {}  # a worker's index (by path) and embedder, loaded once
@@ -420,7 +563,8 @@ MATCH_SCHEMA = pa.schema(
         ("task", pa.string()),
         ("source", pa.string()),  # the parent's source; else the source(s) searched
         ("source_mapping", pa.string(), False),  # mapped | unmapped_all_sources
-        ("task_match", pa.string(), False),  # exact | token_overlap | embedding | no_task | none
+        # exact | token_overlap | embedding | no_task | none | task_mismatch | mismatch
+        ("task_match", pa.string(), False),
         ("candidates", pa.int32(), False),  # candidate parents after the source/task filter
         ("num_frames", pa.int32(), False),
         ("parent_id", pa.string()),  # best candidate, also when not accepted
@@ -433,6 +577,9 @@ MATCH_SCHEMA = pa.schema(
         ("time_ratio", pa.float32()),  # parent seconds per trajectory second
         ("accepted", pa.bool_(), False),
         ("reason", pa.string(), False),  # one of REASONS
+        ("mirrored", pa.bool_(), False),  # matched with the frames flipped left-right
+        ("monotone", pa.bool_(), False),  # False: the alignment plays the parent backward
+        ("duplicate_of", pa.string()),  # unmatched: its near-duplicate group's trajectory id
         ("frame_steps", pa.list_(pa.int32())),  # parent step of each frame; accepted only
         ("frame_confidence", pa.list_(pa.float32())),  # accepted only
         ("notes", pa.list_(pa.string()), False),
