@@ -202,8 +202,9 @@ def _search(
     (trajectory window 1.0 against every parent crop), a fine search of the shortlisted ones
     (every trajectory window against the three nearest parent crops), the monotone alignment
     of each at its best window and crop, and again with backward runs allowed (a rewound
-    video); the second kind is kept when its best candidate's confidence is higher by
-    ``rewind_gain`` (freedom alone buys a clean video a few hundredths)."""
+    video); the second kind is kept when it raises the best forward candidate's confidence by
+    ``rewind_gain`` (freedom alone buys a clean video a few hundredths), and then every
+    candidate is aligned that way."""
     rows = query.informative
     coarse = []
     for entry in entries:
@@ -223,9 +224,9 @@ def _search(
         crop_estimate = index.crops[c] * query.windows[window][0]
         shortlisted.append((entry, crop_estimate, distances, times_ns / 1e9))
 
-    def aligned(monotone: bool) -> list[_Scored]:
+    def aligned(monotone: bool, chosen=shortlisted) -> list[_Scored]:
         scored = []
-        for entry, crop, distances, times in shortlisted:
+        for entry, crop, distances, times in chosen:
             alignment = align(
                 distances,
                 query.timestamps_s,
@@ -241,9 +242,13 @@ def _search(
     forward = aligned(monotone=True)
     if not forward or not settings.rewind:
         return forward
-    rewound = aligned(monotone=False)
-    gain = rewound[0].alignment.confidence - forward[0].alignment.confidence
-    return rewound if gain >= settings.rewind_gain else forward
+    # the best forward candidate first: the others are aligned again only if it gains
+    first = next(c for c in shortlisted if c[0] is forward[0].entry)
+    rewound = aligned(monotone=False, chosen=[first])[0]
+    if rewound.alignment.confidence - forward[0].alignment.confidence < settings.rewind_gain:
+        return forward
+    others = [c for c in shortlisted if c is not first]
+    return sorted([rewound, *aligned(monotone=False, chosen=others)], key=_rank)
 
 
 def _rank(scored: _Scored) -> tuple:
