@@ -192,6 +192,11 @@ def manifest_show(
         f"{counts['steps']} ({counts['valid_steps']} valid)  quarantined "
         f"{counts['quarantined']}  splits {counts['by_split']}"
     )
+    if manifest["config"].get("passive"):
+        out_console.print(
+            "passive recordings: no command logged (no command or chunk columns; the action "
+            "losses are masked: no_command_logged)"
+        )
     table = Table(title="files")
     for column in ("path", "table", "split", "rows", "bytes", "sha256"):
         table.add_column(column)

@@ -10,6 +10,7 @@ import numpy as np
 import pyarrow as pa
 
 BLOCK = 1 << 22
+CONTENT_COLUMNS = ("state", "command")  # what content_sha256 reads of a step table
 
 
 def sha256_file(path: Path) -> str:
@@ -22,14 +23,15 @@ def sha256_file(path: Path) -> str:
 
 def content_sha256(steps: pa.Table) -> str | None:
     """sha256 of what an episode recorded: its number of steps and its state and command rows
-    (float32, NaN where a step has none), in step order. Copies of one execution (the same
+    (float32, NaN where a step has none; a passive recording has no command column, so its
+    state alone), in step order. Copies of one execution (the same
     episode in two shards, a duplicated record, a bag and its MCAP conversion) have the same
     values whatever their file bytes and frame encoding; two executions do not. Frames are left
     out on purpose: re-encoding changes their bytes, not what happened. None where neither
     values vary (a frozen recording could equal another)."""
     digest = hashlib.sha256(f"steps:{steps.num_rows}".encode())
     varies = False
-    for name in ("state", "command"):
+    for name in (c for c in CONTENT_COLUMNS if c in steps.column_names):
         column = steps.column(name).combine_chunks()  # fixed-size lists, null where missing
         width = column.type.list_size
         matrix = np.full((len(column), width), np.nan, np.float32)

@@ -299,7 +299,13 @@ class SourceConfig(_Model):
     episode: EpisodeConfig = EpisodeConfig()
     cameras: list[CameraConfig] = Field(default_factory=list)
     state: StateConfig
-    command: CommandConfig
+    command: CommandConfig | None = Field(
+        None,
+        description="The command stream. Absent: every log is restored as a passive recording "
+        "(teleoperation without a logged command, a state-only bag): no command or chunk "
+        "columns, and the action losses (dynamics, failure, ranking) masked with "
+        "no_command_logged; progress and preference keep their labels.",
+    )
     gripper: GripperConfig = GripperConfig()
     task: TaskConfig = TaskConfig()
     outcome: OutcomeConfig = OutcomeConfig()
@@ -319,7 +325,18 @@ class SourceConfig(_Model):
             raise ValueError("camera names must be unique")
         if self.clock.camera is not None and self.clock.camera not in names:
             raise ValueError(f"clock.camera {self.clock.camera!r} is not one of cameras {names}")
+        if self.command is None and self.gripper.command is not None:
+            raise ValueError(
+                "gripper.command without command: a config without a command section restores "
+                "passive recordings, which log no command; drop gripper.command or declare "
+                "command"
+            )
         return self
+
+    @property
+    def passive(self) -> bool:
+        """No command declared: the logs are passive recordings."""
+        return self.command is None
 
     def digest(self) -> str:
         """A stable hash of the declaration (part of every output's provenance)."""

@@ -15,6 +15,10 @@ state[t+1] - state[t]); commands logged after the motion they caused; header clo
 against the recorder's; timestamp jitter and gaps per stream; frozen streams (over the time
 range of the repeated frames); raw quaternion norms; the share of invalid steps; and, from the
 quarantine, non-monotonic timestamps.
+
+A passive recording (no command logged, ``command_convention`` null) has nothing the command
+checks (``COMMAND_CHECKS``) could test: they are skipped for it, and one ``info`` finding
+(``no_command``) says so; the state, camera and timing checks run as for any episode.
 """
 
 from __future__ import annotations
@@ -74,6 +78,18 @@ class EpisodeData:
     convention: dict
     _matrices: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
 
+    @classmethod
+    def of(cls, row: dict, steps: pl.DataFrame) -> EpisodeData:
+        """An episode row and its steps (sorted by step); a passive recording has an empty
+        convention."""
+        text = row.get("command_convention")
+        return cls(row, steps.sort("step"), json.loads(text) if text else {})
+
+    @property
+    def has_command(self) -> bool:
+        """False for a passive recording: no command column, no convention."""
+        return self.row.get("command_convention") is not None
+
     @property
     def source(self) -> str:
         return self.row["source"]
@@ -122,8 +138,9 @@ class EpisodeData:
         return self.steps[column].cast(pl.Float64).fill_null(np.nan).to_numpy()
 
     def kinds(self) -> list[str]:
-        """Canonical command dimension kinds (the rotation block is 3 'angle' dims)."""
-        kinds = list(self.convention["raw_dim_kinds"])
+        """Canonical command dimension kinds (the rotation block is 3 'angle' dims; none
+        without a command)."""
+        kinds = list(self.convention.get("raw_dim_kinds", []))
         if self.convention.get("canonical_rotation") == "axis_angle":
             first = kinds.index("angle")
             width = sum(1 for k in kinds if k == "angle")
@@ -139,7 +156,7 @@ class EpisodeData:
         return None
 
     def gripper_convention(self) -> dict | None:
-        if "gripper" in self.convention["raw_dim_kinds"]:
+        if "gripper" in self.convention.get("raw_dim_kinds", []):
             return self.convention.get("gripper_convention")
         text = self.row.get("gripper_command_convention")
         return json.loads(text) if text else None
@@ -154,7 +171,7 @@ def _corr(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def check_finite(ep: EpisodeData) -> Iterator[Finding]:
-    for column in ("state", "command"):
+    for column in ("state", "command") if ep.has_command else ("state",):
         values = ep.matrix(column)
         present = ~np.isnan(values).all(axis=1)  # a null row is a missing value, not NaN
         bad = ~np.isfinite(values[present])
@@ -376,7 +393,7 @@ def check_state_units(ep: EpisodeData) -> Iterator[Finding]:
                 f"they look like {what} with state.dim_kinds",
             )
             return
-    if ep.convention["space"] not in ("joint_position", "eef_pose_absolute") or not pairs:
+    if not pairs or ep.convention["space"] not in ("joint_position", "eef_pose_absolute"):
         return
     command = ep.matrix("command")
     command = command[np.isfinite(command).all(axis=1)]
@@ -402,7 +419,9 @@ _AXIS = re.compile(r"(?:^|[._\[])(x|y|z)\]?$")
 
 def paired_dims(ep: EpisodeData) -> list[tuple[int, int, str]]:
     """(command dim, state dim, name) pairs to compare: joints by name, end-effector
-    positions by axis name (x, y, z)."""
+    positions by axis name (x, y, z); none without a command."""
+    if not ep.has_command:
+        return []
     kinds, state_names = ep.kinds(), list(ep.row["state_names"])
     command_names = list(ep.row["command_names"])
     if ep.convention["space"].startswith("joint"):
@@ -758,6 +777,37 @@ CHECKS: dict[str, Callable[[EpisodeData], Iterator[Finding]]] = {
 }
 
 
+# checks that test the command (or the gripper command): skipped for a passive recording
+COMMAND_CHECKS = (
+    "gripper_range",
+    "gripper_agreement",
+    "angle_units",
+    "position_scale",
+    "action_semantics",
+    "command_is_state",
+    "command_timing",
+    "quaternion_norm",
+)
+
+
+def episode_findings(ep: EpisodeData) -> Iterator[Finding]:
+    """Every check on one episode; a passive recording gets the checks that need no command
+    and one info finding saying that no command was logged."""
+    if not ep.has_command:
+        yield ep.finding(
+            "command",
+            "no_command",
+            "info",
+            None,
+            "no command logged (a passive recording: the source config has no command "
+            f"section): {', '.join(COMMAND_CHECKS)} not run; the label stage masks the action "
+            "losses (no_command_logged)",
+        )
+    for name, check in CHECKS.items():
+        if ep.has_command or name not in COMMAND_CHECKS:
+            yield from check(ep)
+
+
 def quarantine_findings(dataset: Path) -> Iterator[Finding]:
     """Inputs the restore rejected for reasons an audit reports (non-monotonic stamps)."""
     path = dataset / "quarantine.parquet"
@@ -787,10 +837,7 @@ def audit_dataset(
     done = 0
     for split in sorted(set(episodes["split"])):
         for parent, steps in episode_steps(dataset, split):
-            row = rows[parent]
-            data = EpisodeData(row, steps.sort("step"), json.loads(row["command_convention"]))
-            for check in CHECKS.values():
-                findings.extend(check(data))
+            findings.extend(episode_findings(EpisodeData.of(rows[parent], steps)))
             done += 1
             if progress:
                 progress(done, len(rows))

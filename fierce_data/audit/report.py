@@ -4,7 +4,6 @@ per source (gripper command against the measured gripper, command against state 
 
 from __future__ import annotations
 
-import json
 from collections import Counter, defaultdict
 from dataclasses import asdict
 from pathlib import Path
@@ -126,9 +125,7 @@ def write_report(dataset: Path, findings: list[Finding], examples_per_source: in
         for parent, steps in episode_steps(dataset, split):
             row = rows[parent]
             if len(examples[row["source"]]) < examples_per_source:
-                examples[row["source"]].append(
-                    EpisodeData(row, steps.sort("step"), json.loads(row["command_convention"]))
-                )
+                examples[row["source"]].append(EpisodeData.of(row, steps))
             if all(len(examples[s]) >= examples_per_source for s in wanted):
                 break
     plots = {}

@@ -7,7 +7,10 @@ Three tables (documented column by column in README.md):
 * **step** - one row per reference-clock step of a parent: frames, proprio, executed command,
   the command chunk A_t (H x D) with planned and realized lengths, remaining time b_t, and a
   validity flag with its reason. Its layout (camera views, state / command widths, H) is fixed
-  per dataset, so :func:`step_schema` builds it from a :class:`StepLayout`.
+  per dataset, so :func:`step_schema` builds it from a :class:`StepLayout`. A passive
+  recording (no command logged, ``command_dim == 0``) has no command-derived column at all
+  (Arrow has no zero-width fixed-size list): readers ask ``StepLayout.has_command`` or look
+  for the ``command`` column (:func:`has_command_columns`).
 * **quarantine** - one row per input or episode that could not be restored, with the reason.
 """
 
@@ -18,7 +21,8 @@ from dataclasses import dataclass
 
 import pyarrow as pa
 
-SCHEMA_VERSION = "1.2.0"  # 1.2.0: stream offsets, episode.state_convention, content_sha256
+SCHEMA_VERSION = "1.3.0"  # 1.3.0: passive recordings (no command columns, convention null)
+# 1.2.0: stream offsets, episode.state_convention, content_sha256
 TERMINATIONS = ("success", "deadline", "failure", "truncation", "intervention", "unknown")
 SPLITS = ("train", "val", "test", "calib", "ood")
 
@@ -68,8 +72,8 @@ EPISODE_SCHEMA = pa.schema(
         ("camera_views", pa.list_(pa.string()), False),
         ("camera_formats", pa.list_(pa.string()), False),
         ("state_names", pa.list_(pa.string()), False),
-        ("command_names", pa.list_(pa.string()), False),
-        ("command_convention", pa.string(), False),
+        ("command_names", pa.list_(pa.string()), False),  # empty: no command logged
+        ("command_convention", pa.string()),  # null: a passive recording, no command logged
         ("state_convention", pa.string()),  # state dim kinds and units (JSON)
         ("command_period_ns", pa.int64()),
         ("rotation_norm_min", pa.float64()),  # raw quaternion norms of the commands
@@ -156,11 +160,37 @@ class StepLayout:
     def to_dict(self) -> dict:
         return {**self.__dict__, "camera_views": list(self.camera_views)}
 
+    @property
+    def has_command(self) -> bool:
+        """Whether the step table has the command-derived columns (``COMMAND_COLUMNS`` and
+        the gripper command's); False for a passive recording, where ``command_dim`` is 0."""
+        return self.command_dim > 0
+
     def describe(self) -> str:
         return (
             f"views={list(self.camera_views)} state_dim={self.state_dim} "
             f"command_dim={self.command_dim} H={self.horizon}"
         )
+
+
+# the step columns derived from the command (absent where no command was logged)
+COMMAND_COLUMNS = (
+    "command",
+    "command_stamp_ns",
+    "chunk",
+    "chunk_planned",
+    "chunk_length",
+    "chunk_stamp_ns",
+    "decision",
+    "gripper_command",
+    "gripper_command_raw",
+)
+
+
+def has_command_columns(column_names) -> bool:
+    """Whether a step table (its column names) holds a logged command; False for a passive
+    recording."""
+    return "command" in column_names
 
 
 def camera_column(view: str) -> str:
@@ -184,17 +214,20 @@ def step_schema(layout: StepLayout) -> pa.Schema:
     fields += [
         pa.field("state", vec(layout.state_dim)),
         pa.field("state_stamp_ns", pa.int64()),
-        pa.field("command", vec(layout.command_dim)),
-        pa.field("command_stamp_ns", pa.int64()),
-        pa.field("chunk", pa.list_(vec(layout.command_dim), layout.horizon)),
-        pa.field("chunk_planned", pa.int16()),
-        pa.field("chunk_length", pa.int16()),
-        pa.field("chunk_stamp_ns", pa.int64()),
-        pa.field("decision", pa.bool_(), False),
-        pa.field("remaining_steps", pa.int32()),
     ]
+    if layout.has_command:
+        fields += [
+            pa.field("command", vec(layout.command_dim)),
+            pa.field("command_stamp_ns", pa.int64()),
+            pa.field("chunk", pa.list_(vec(layout.command_dim), layout.horizon)),
+            pa.field("chunk_planned", pa.int16()),
+            pa.field("chunk_length", pa.int16()),
+            pa.field("chunk_stamp_ns", pa.int64()),
+            pa.field("decision", pa.bool_(), False),
+        ]
+    fields.append(pa.field("remaining_steps", pa.int32()))
     for role, present in (
-        ("gripper_command", layout.gripper_command),
+        ("gripper_command", layout.gripper_command and layout.has_command),
         ("gripper_state", layout.gripper_state),
     ):
         if present:

@@ -14,7 +14,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from ..errors import FierceError
-from ..hashing import content_sha256
+from ..hashing import CONTENT_COLUMNS, content_sha256
 from .schema import SPLITS
 from .shards import episode_steps
 
@@ -138,14 +138,16 @@ def check_splits(dataset: Path) -> SplitCheck:
 
 def _step_contents(split_dir: Path):
     """(parent_id, content_sha256) of every parent in a split's step files, recomputed from
-    their state and command values (a planted copy carries no honest column)."""
+    their state and command values (a planted copy carries no honest column; a passive
+    recording has no command column)."""
     try:
-        for parent, steps in episode_steps(
-            split_dir.parent, split_dir.name, ["parent_id", "state", "command"]
-        ):
+        shards = sorted(split_dir.glob("steps-*.parquet"))
+        names = pq.read_schema(shards[0]).names if shards else []
+        columns = ["parent_id", *(c for c in CONTENT_COLUMNS if c in names)]
+        for parent, steps in episode_steps(split_dir.parent, split_dir.name, columns):
             if (content := content_sha256(steps.to_arrow())) is not None:
                 yield parent, content
-    except (OSError, pl.exceptions.PolarsError) as err:
+    except (OSError, pa.ArrowException, pl.exceptions.PolarsError) as err:
         raise SplitCheckError(f"{split_dir}: cannot read its step values: {err}") from None
 
 

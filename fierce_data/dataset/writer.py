@@ -295,6 +295,7 @@ def write_dataset(
                 "source": config.source,
                 "sha256": config.digest(),
                 "declaration": config.model_dump(mode="json"),
+                "passive": config.passive,  # no command declared: passive recordings
             },
             "split": spec.describe(),
             "layout": layout.to_dict() if layout else None,

@@ -574,6 +574,13 @@ def export_lerobot(
     episodes = _episode_rows(dataset, splits)
     if not episodes:
         raise ExportError(f"{dataset}: no episodes in split {', '.join(splits)} to export")
+    passive = [r["parent_id"] for r in episodes if r["command_convention"] is None]
+    if passive:
+        raise ExportError(
+            f"{dataset}: {len(passive)} of {len(episodes)} episodes to export have no logged "
+            f"command (passive recordings, e.g. {passive[0]}): a LeRobot dataset needs an "
+            "'action' feature; export a dataset restored with a command"
+        )
     first = episodes[0]
     views = list(first["camera_views"])
     for row in episodes:

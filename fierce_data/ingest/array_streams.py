@@ -126,9 +126,10 @@ def array_streams(
     streams["state"] = _vector_stream(
         "state", steps, config.state, stamps, names(config.state), error, kind
     )
-    streams["command"] = _vector_stream(
-        "command", steps, config.command, stamps, names(config.command), error, kind
-    )
+    if config.command is not None:  # absent: a passive recording
+        streams["command"] = _vector_stream(
+            "command", steps, config.command, stamps, names(config.command), error, kind
+        )
     for role in ("gripper_command", "gripper_state"):
         gripper = getattr(config.gripper, role.removeprefix("gripper_"))
         if gripper is not None:

@@ -318,9 +318,9 @@ def _handlers(config: SourceConfig, log: RosLog) -> tuple[list[_Handler], list[s
         ),
     )
     cmd = config.command
-    if cmd.message == "trajectory":
+    if cmd is not None and cmd.message == "trajectory":
         want("command", cmd, lambda role, s: _TrajectoryHandler(role, s.topic, s.stamp, log, s))
-    else:
+    else:  # want() skips a config without a command (a passive recording)
         want(
             "command",
             cmd,
@@ -386,7 +386,7 @@ def configured_paths(config: SourceConfig) -> list[tuple[str, str, str]]:
 
     add("state", config.state)
     command = config.command
-    if command.message == "trajectory":
+    if command is not None and command.message == "trajectory":
         paths.append(("command.points_field", command.topic, command.points_field))
         add("command", command, f"{command.points_field}[0].")
         if command.time_from_start_field:

@@ -6,7 +6,8 @@ failure, ranking. Every sample carries ``mask_<loss>`` (1 = may supervise) and, 
 those of docs/design.md:
 
 * unknown action semantics (a severe audit finding on the command, e.g. measured
-  displacement) or an unmatched parent mask dynamics, failure and ranking; a matched corpus
+  displacement), a passive recording (no command logged) or an unmatched parent mask
+  dynamics, failure and ranking; a matched corpus
   video leaves failure and ranking to its parent's own views (one execution, counted once);
 * rewound / reversed / instruction-mismatched videos supervise preference only;
 * unknown or unverified outcomes, interventions and external stops (time-limit truncation)
@@ -49,6 +50,7 @@ REASONS = {
     "observation_corrupt": "a severe audit finding on a camera or the state",
     "parent_unmatched": "action-free video without an accepted parent match",
     "no_chunk_at_t": "no command chunk known at t",
+    "no_command_logged": "a passive recording: the source logged no command",
     "prefix_not_fully_executed": "realized chunk length below H",
     "no_future_frame": "no valid frame at t+H",
     "outcome_unknown": "no outcome recorded",
@@ -189,6 +191,12 @@ class AuditMasks:
                     if reason not in out[loss]:
                         out[loss].append(reason)
         return dict(out)
+
+
+def command_logged(episode: dict | None) -> bool:
+    """False for a passive recording (its episode row has no command convention); True
+    without a parent episode (an action-free video), whose own rules apply."""
+    return episode is None or episode.get("command_convention") is not None
 
 
 def convention_of(episode: dict) -> dict:

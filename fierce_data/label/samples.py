@@ -41,7 +41,7 @@ import pyarrow.parquet as pq
 
 from .. import __version__
 from ..dataset.output import OutputFiles, check_target, exclusive
-from ..dataset.schema import SCHEMA_VERSION, SPLITS
+from ..dataset.schema import SCHEMA_VERSION, SPLITS, has_command_columns
 from ..dataset.shards import (
     MANIFEST,
     ShardInfo,
@@ -63,6 +63,7 @@ from .rules import (
     LOSSES,
     AuditMasks,
     LabelConfig,
+    command_logged,
     convention_of,
     failure_reason,
     progress_targets,
@@ -291,6 +292,9 @@ class SampleBuilder:
         for row in rows:
             if row["mask_preference"] and row["sample_id"] not in self.plan.members:
                 self._mask(row, "preference", "no_preference_pair")
+            if not command_logged(traj.episode):  # a passive recording: every sample
+                for loss in ACTION_LOSSES:
+                    self._mask(row, loss, "no_command_logged")
         return rows
 
     # -- common parts ---------------------------------------------------------------
@@ -379,11 +383,16 @@ class SampleBuilder:
     # -- decision windows -----------------------------------------------------------
     def _anchors(self, traj: Trajectory) -> list[int]:
         """Frames to anchor windows at: every anchor_stride-th decision (every frame of an
-        action-free video), plus every frame at a branch state."""
+        action-free video, every valid step of a passive recording, which has no decisions),
+        plus every frame at a branch state."""
         if traj.step_rows is None:
             return list(range(0, traj.num_frames, self.config.anchor_stride))
-        decision = traj.step_rows["decision"].to_numpy()
         valid = traj.step_rows["valid"].to_numpy()
+        decision = (
+            traj.step_rows["decision"].to_numpy()
+            if has_command_columns(traj.step_rows.columns)
+            else np.ones(len(valid), dtype=bool)
+        )
         frames = [i for i in range(traj.num_frames) if traj.steps[i] >= 0]
         decisions = [i for i in frames if decision[traj.steps[i]] and valid[traj.steps[i]]]
         chosen = set(decisions[:: self.config.anchor_stride])
@@ -421,6 +430,12 @@ class SampleBuilder:
         at = steps.row(step, named=True)
         horizon = int(ep["horizon"])
         row["horizon"], row["remaining_steps"] = horizon, at["remaining_steps"]
+        if not command_logged(ep):  # a passive recording: no chunk at any step
+            for loss in ACTION_LOSSES:
+                self._mask(row, loss, "no_command_logged")
+            if reason := failure_reason(ep, self.reference):
+                self._mask(row, "failure", reason)  # the outcome's reason is kept too
+            return
         if not at["decision"] or at["chunk_planned"] is None or not at["chunk_length"]:
             for loss in ACTION_LOSSES:
                 self._mask(row, loss, "no_chunk_at_t")

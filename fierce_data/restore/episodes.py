@@ -254,24 +254,7 @@ def build_episode(
     columns["state"] = _fixed_list(state_matrix[np.maximum(state_asof.index, 0)], state_asof.usable)
     columns["state_stamp_ns"] = _stamp_column(state.stamps, state_asof.index)
 
-    command = streams.get("command")
-    if command is None or not len(command):
-        raise EpisodeError("no command messages in this episode", config.command.topic, "command")
-    try:
-        layout = CommandLayout.build(config.command, command.names)
-    except ValueError as err:
-        raise EpisodeError(str(err), config.command.topic, "command.dim_kinds") from None
-    chunks = _chunks(config, command, layout, int(times[-1]))
-    norms = layout.rotation_norms(np.concatenate([np.atleast_2d(v) for v in command.values]))
-    cmd_age = int(config.command.max_age_ms * MS)
-    executed_stamps, executed_rows, in_force_until = chunks.executed(cmd_age)
-    cmd_asof = align.as_of(executed_stamps, times, cmd_age, until=in_force_until)
-    if config.command.required:
-        reasons.append(_reasons("command", cmd_asof, cmd_age))
-    dim = executed_rows.shape[1]
-    columns["command"] = _fixed_list(executed_rows[np.maximum(cmd_asof.index, 0)], cmd_asof.usable)
-    columns["command_stamp_ns"] = _stamp_column(executed_stamps, cmd_asof.index)
-    columns.update(_chunk_columns(chunks, times, cmd_age, config.horizon, dim))
+    command = _command_columns(config, streams, times, columns, reasons)
 
     t_max_steps, t_max_ns = _t_max(config, side, times)
     steps = np.arange(n, dtype=np.int32)
@@ -303,7 +286,7 @@ def build_episode(
     step_layout = StepLayout(
         tuple(c.name for c in config.cameras),
         state_matrix.shape[1],
-        dim,
+        command.dim,
         config.horizon,
         config.gripper.command is not None,
         config.gripper.state is not None,
@@ -353,20 +336,65 @@ def build_episode(
         "camera_views": [c.name for c in config.cameras],
         "camera_formats": formats,
         "state_names": state.names,
-        "command_names": layout.canonical_names,
-        "command_convention": layout.convention_json(),
+        "command_names": command.names,
+        "command_convention": command.convention,
         "state_convention": state_convention,
-        "rotation_norm_min": float(norms.min()) if norms is not None else None,
-        "rotation_norm_max": float(norms.max()) if norms is not None else None,
-        "command_period_ns": int(np.median(np.diff(executed_stamps)))
-        if len(executed_stamps) > 1
-        else None,
+        "rotation_norm_min": float(command.norms.min()) if command.norms is not None else None,
+        "rotation_norm_max": float(command.norms.max()) if command.norms is not None else None,
+        "command_period_ns": command.period_ns,
         "gripper_command_convention": conventions.get("gripper_command"),
         "gripper_state_convention": conventions.get("gripper_state"),
         "horizon": config.horizon,
         "config_sha256": config.digest(),
     }
     return RestoredEpisode(row, table, step_layout)
+
+
+@dataclass
+class _Command:
+    """What the episode row records of its command (a passive recording: nothing)."""
+
+    dim: int = 0
+    names: list[str] = field(default_factory=list)
+    convention: str | None = None  # None: no command logged (a passive recording)
+    norms: np.ndarray | None = None
+    period_ns: int | None = None
+
+
+def _command_columns(
+    config: SourceConfig,
+    streams: dict[str, Stream],
+    times: np.ndarray,
+    columns: dict[str, pa.Array],
+    reasons: list[list[str | None]],
+) -> _Command:
+    """Add the executed command and the chunk known at each step to ``columns`` (and the
+    command's staleness to ``reasons``); a config without a command adds nothing."""
+    cmd = config.command
+    if cmd is None:
+        return _Command()
+    command = streams.get("command")
+    if command is None or not len(command):
+        raise EpisodeError("no command messages in this episode", cmd.topic, "command")
+    try:
+        layout = CommandLayout.build(cmd, command.names)
+    except ValueError as err:
+        raise EpisodeError(str(err), cmd.topic, "command.dim_kinds") from None
+    chunks = _chunks(config, command, layout, int(times[-1]))
+    norms = layout.rotation_norms(np.concatenate([np.atleast_2d(v) for v in command.values]))
+    cmd_age = int(cmd.max_age_ms * MS)
+    executed_stamps, executed_rows, in_force_until = chunks.executed(cmd_age)
+    cmd_asof = align.as_of(executed_stamps, times, cmd_age, until=in_force_until)
+    if cmd.required:
+        reasons.append(_reasons("command", cmd_asof, cmd_age))
+    dim = executed_rows.shape[1]
+    if dim == 0:  # a zero width would read as a passive recording
+        raise EpisodeError("the command has no dimensions", cmd.topic, "command.fields")
+    columns["command"] = _fixed_list(executed_rows[np.maximum(cmd_asof.index, 0)], cmd_asof.usable)
+    columns["command_stamp_ns"] = _stamp_column(executed_stamps, cmd_asof.index)
+    columns.update(_chunk_columns(chunks, times, cmd_age, config.horizon, dim))
+    period = int(np.median(np.diff(executed_stamps))) if len(executed_stamps) > 1 else None
+    return _Command(dim, layout.canonical_names, layout.convention_json(), norms, period)
 
 
 def _reference_times(
