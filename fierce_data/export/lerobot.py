@@ -21,6 +21,9 @@ sample directory of ``fierce label`` (``labels=``), each frame also gets its dec
 window's labels: ``fierce.progress_target`` (-1 unknown), ``fierce.mask_<loss>`` for the five
 losses and ``fierce.failure_weight`` (frames without a window: masks false).
 
+A dataset of passive recordings (no command logged, ``command_convention`` null) is refused:
+a LeRobot dataset needs an ``action`` feature.
+
 Writers (``writer=``):
 
 * ``direct`` (default): the data Parquet written with pyarrow in lerobot's own feature schema,

@@ -5,7 +5,9 @@ and the per-loss masks of :mod:`fierce_data.label.rules`. Kinds (``sample_kind``
 
 * ``window`` - anchored at a decision step t: ``window`` frames ending at t, the chunk A_t
   known at t with its realized length, b_t, the frame at t+H, the verified outcome as a
-  failure target with its episode-normalized weight, and the same-state branch pairs at t;
+  failure target with its episode-normalized weight, and the same-state branch pairs at t
+  (a passive recording, with no command logged, has no decisions and no chunk: its windows
+  are anchored at every valid step, their action losses masked);
 * ``trajectory`` - ``preference_frames`` frames spread over the whole trajectory (first and
   last included), the unit that preference pairs compare;
 * ``rewound`` / ``reversed`` / ``instruction_mismatch`` - derived from a successful
