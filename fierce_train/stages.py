@@ -542,7 +542,7 @@ def failure_logits(model: Evaluator, samples: Path, split: str, device: str = "a
                 "decision_times_s": [
                     (s["timestamp_ns"] - s["episode_start_ns"]) / 1e9 for s in run
                 ],
-                "block_ends_s": [(s["chunk_end_ns"] - s["episode_start_ns"]) / 1e9 for s in run],
+                "block_ends_s": [(_block_end_ns(s) - s["episode_start_ns"]) / 1e9 for s in run],
                 "duration_s": (first["episode_end_ns"] - first["episode_start_ns"]) / 1e9,
                 "failure_logits": logits,
                 "progress": progress,
@@ -551,6 +551,13 @@ def failure_logits(model: Evaluator, samples: Path, split: str, device: str = "a
         )
     model.cpu()
     return scored
+
+
+def _block_end_ns(sample: dict) -> int:
+    """When a decision's query block is complete: the end of its realized chunk, or the
+    decision itself where no chunk was known (a passive recording, a step without a chunk)."""
+    end = sample["chunk_end_ns"]
+    return end if end is not None else sample["timestamp_ns"]
 
 
 def calibrate(

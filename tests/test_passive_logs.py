@@ -242,11 +242,19 @@ def test_the_training_loader_and_one_training_step_on_passive_samples(labelled):
     from fierce_data.label.samples import read_sample_manifest
     from fierce_train.data import SampleStream, collate, sample_chunk_shape
     from fierce_train.evaluator import Evaluator
-    from fierce_train.stages import LOSS_INDEX, TrainConfig, Trainer, executions, model_config_for
+    from fierce_train.stages import (
+        LOSS_INDEX,
+        TrainConfig,
+        Trainer,
+        executions,
+        failure_logits,
+        model_config_for,
+    )
     from fierce_train.text import TextEmbedder
 
     samples = labelled["passive"]
-    splits = sorted(read_sample_manifest(samples)["counts"]["samples"])
+    counts = read_sample_manifest(samples)["counts"]["samples"]
+    splits = sorted(counts)
     shape = sample_chunk_shape(samples)
     assert shape == (8, 1)  # H from the episodes; no chunk anywhere: one padded dimension
     batch = collate(list(SampleStream(samples, splits)))
@@ -271,6 +279,11 @@ def test_the_training_loader_and_one_training_step_on_passive_samples(labelled):
     optimizer.step()
     after = list(model.parameters())
     assert any(not torch.equal(a, b) for a, b in zip(after, before, strict=True))
+    # scoring (calibrate, evaluate) runs too: a decision without a chunk ends its own block
+    scored = failure_logits(model, samples, max(counts, key=counts.get), device="cpu")
+    assert scored and not any(run["failure_masks"].any() for run in scored)
+    for run in scored:
+        assert run["block_ends_s"] == run["decision_times_s"]
 
 
 def test_an_rlds_dataset_without_command_features_restores_passive(tmp_path):
