@@ -9,8 +9,8 @@ Three tables (documented column by column in README.md):
   validity flag with its reason. Its layout (camera views, state / command widths, H) is fixed
   per dataset, so :func:`step_schema` builds it from a :class:`StepLayout`. A passive
   recording (no command logged, ``command_dim == 0``) has no command-derived column at all
-  (Arrow has no zero-width fixed-size list): readers ask ``StepLayout.has_command`` or look
-  for the ``command`` column (:func:`has_command_columns`).
+  (Arrow has no zero-width fixed-size list, ``COMMAND_COLUMNS`` are absent): readers ask
+  ``StepLayout.has_command``, or the episode row, whose ``command_convention`` is null.
 * **quarantine** - one row per input or episode that could not be restored, with the reason.
 """
 
@@ -185,12 +185,6 @@ COMMAND_COLUMNS = (
     "gripper_command",
     "gripper_command_raw",
 )
-
-
-def has_command_columns(column_names) -> bool:
-    """Whether a step table (its column names) holds a logged command; False for a passive
-    recording."""
-    return "command" in column_names
 
 
 def camera_column(view: str) -> str:

@@ -7,8 +7,8 @@ those of docs/design.md:
 
 * unknown action semantics (a severe audit finding on the command, e.g. measured
   displacement), a passive recording (no command logged) or an unmatched parent mask
-  dynamics, failure and ranking; a matched corpus
-  video leaves failure and ranking to its parent's own views (one execution, counted once);
+  dynamics, failure and ranking; a matched corpus video leaves failure and ranking to its
+  parent's own views (one execution, counted once);
 * rewound / reversed / instruction-mismatched videos supervise preference only;
 * unknown or unverified outcomes, interventions and external stops (time-limit truncation)
   are never failure labels;

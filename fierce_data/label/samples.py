@@ -43,7 +43,7 @@ import pyarrow.parquet as pq
 
 from .. import __version__
 from ..dataset.output import OutputFiles, check_target, exclusive
-from ..dataset.schema import SCHEMA_VERSION, SPLITS, has_command_columns
+from ..dataset.schema import SCHEMA_VERSION, SPLITS
 from ..dataset.shards import (
     MANIFEST,
     ShardInfo,
@@ -392,7 +392,7 @@ class SampleBuilder:
         valid = traj.step_rows["valid"].to_numpy()
         decision = (
             traj.step_rows["decision"].to_numpy()
-            if has_command_columns(traj.step_rows.columns)
+            if command_logged(traj.episode)
             else np.ones(len(valid), dtype=bool)
         )
         frames = [i for i in range(traj.num_frames) if traj.steps[i] >= 0]
