@@ -21,6 +21,9 @@ sample directory of ``fierce label`` (``labels=``), each frame also gets its dec
 window's labels: ``fierce.progress_target`` (-1 unknown), ``fierce.mask_<loss>`` for the five
 losses and ``fierce.failure_weight`` (frames without a window: masks false).
 
+A dataset of passive recordings (no command logged, ``command_convention`` null) is refused:
+a LeRobot dataset needs an ``action`` feature.
+
 Writers (``writer=``):
 
 * ``direct`` (default): the data Parquet written with pyarrow in lerobot's own feature schema,
@@ -574,6 +577,13 @@ def export_lerobot(
     episodes = _episode_rows(dataset, splits)
     if not episodes:
         raise ExportError(f"{dataset}: no episodes in split {', '.join(splits)} to export")
+    passive = [r["parent_id"] for r in episodes if r["command_convention"] is None]
+    if passive:
+        raise ExportError(
+            f"{dataset}: {len(passive)} of {len(episodes)} episodes to export have no logged "
+            f"command (passive recordings, e.g. {passive[0]}): a LeRobot dataset needs an "
+            "'action' feature; export a dataset restored with a command"
+        )
     first = episodes[0]
     views = list(first["camera_views"])
     for row in episodes:

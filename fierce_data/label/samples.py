@@ -5,7 +5,9 @@ and the per-loss masks of :mod:`fierce_data.label.rules`. Kinds (``sample_kind``
 
 * ``window`` - anchored at a decision step t: ``window`` frames ending at t, the chunk A_t
   known at t with its realized length, b_t, the frame at t+H, the verified outcome as a
-  failure target with its episode-normalized weight, and the same-state branch pairs at t;
+  failure target with its episode-normalized weight, and the same-state branch pairs at t
+  (a passive recording, with no command logged, has no decisions and no chunk: its windows
+  are anchored at every valid step, their action losses masked);
 * ``trajectory`` - ``preference_frames`` frames spread over the whole trajectory (first and
   last included), the unit that preference pairs compare;
 * ``rewound`` / ``reversed`` / ``instruction_mismatch`` - derived from a successful
@@ -64,6 +66,7 @@ from .rules import (
     LOSSES,
     AuditMasks,
     LabelConfig,
+    command_logged,
     convention_of,
     failure_reason,
     progress_targets,
@@ -305,6 +308,9 @@ class SampleBuilder:
         for row in rows:
             if row["mask_preference"] and row["sample_id"] not in self.plan.members:
                 self._mask(row, "preference", "no_preference_pair")
+            if not command_logged(traj.episode):  # a passive recording: every sample
+                for loss in ACTION_LOSSES:
+                    self._mask(row, loss, "no_command_logged")
         return rows
 
     # -- common parts ---------------------------------------------------------------
@@ -396,11 +402,16 @@ class SampleBuilder:
     # -- decision windows -----------------------------------------------------------
     def _anchors(self, traj: Trajectory) -> list[int]:
         """Frames to anchor windows at: every anchor_stride-th decision (every frame of an
-        action-free video), plus every frame at a branch state."""
+        action-free video, every valid step of a passive recording, which has no decisions),
+        plus every frame at a branch state."""
         if traj.step_rows is None:
             return list(range(0, traj.num_frames, self.config.anchor_stride))
-        decision = traj.step_rows["decision"].to_numpy()
         valid = traj.step_rows["valid"].to_numpy()
+        decision = (
+            traj.step_rows["decision"].to_numpy()
+            if command_logged(traj.episode)
+            else np.ones(len(valid), dtype=bool)
+        )
         frames = [i for i in range(traj.num_frames) if traj.steps[i] >= 0]
         decisions = [i for i in frames if decision[traj.steps[i]] and valid[traj.steps[i]]]
         chosen = set(decisions[:: self.config.anchor_stride])
@@ -451,6 +462,10 @@ class SampleBuilder:
         at = steps.row(step, named=True)
         horizon = int(ep["horizon"])
         row["horizon"], row["remaining_steps"] = horizon, at["remaining_steps"]
+        if not command_logged(ep):  # a passive recording (masked in samples()): no chunk
+            if reason := failure_reason(ep, self.reference):
+                self._mask(row, "failure", reason)  # the outcome's reason is kept too
+            return
         if not at["decision"] or at["chunk_planned"] is None or not at["chunk_length"]:
             for loss in ACTION_LOSSES:
                 self._mask(row, loss, "no_chunk_at_t")
