@@ -9,7 +9,7 @@ mean Hamming distance of their two hashes (bits of 64). Re-encoding and resizing
 or two. Cropping shifts content and flips many: on the bundled 128 px sample a 2.5 % scale
 mismatch costs about 4 bits and an integer-pixel crop that sits half a pixel off-centre 2 - 3
 bits, as much as two rollouts of the same scene differ by. So parents are hashed at a grid
-of centre crops (:data:`DEFAULT_CROPS`, 100 % to 80 % of each side in 2.5 % steps) and the
+of centre crops (:data:`DEFAULT_CROPS`, 100 % to 70 % of each side in 2.5 % steps) and the
 trajectory at a fine grid of windows (:func:`query_windows`: scales 100 % to 97.5 % in
 0.25 % steps, each with centre shifts of about half a pixel), so that some (parent crop,
 trajectory window) pair reproduces the corpus's crop within about 0.25 %. The central-half

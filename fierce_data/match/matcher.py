@@ -4,11 +4,20 @@
 ``clean_noise`` (0.5) noise scales, 0 at ``foreign_noise`` (2) or more, linear between; the
 trajectory's confidence is the mean over its frames. A match is accepted when the best
 parent's confidence is at least ``min_confidence`` (0.7) and at least ``min_margin`` (0.1)
-above the best *other* parent's; otherwise the record says why (:data:`REASONS`). Measured
-on H.264 copies of the bundled MetaWorld sample and the Bridge fixture, re-timed (15, 30 fps)
-or subsampled (8 - 32 frames), cropped to 88 - 95 % and resized (benchmarks/parent_matching.py,
-tests/test_matching.py): every video found its parent, true parents scored 0.82 - 1.0, the
-best other parent at most 0.41, and every video was rejected with its parent left out.
+above the best *other* parent's; otherwise the record says why (:data:`REASONS`).
+
+**What the text and the playback do not decide.** When the parents of its task accept none,
+a trajectory is searched among its source's parents of every task (an instruction
+``mismatch``), then flipped left-right (``mirrored``); the alignment may run backward (a
+rewound video, ``monotone`` False; :mod:`.alignment`); and the trajectories no parent
+accepted are matched against each other, near-duplicates grouped (:func:`group_unmatched`).
+
+Measured on H.264 copies of the bundled MetaWorld sample and the Bridge fixture, re-timed (15,
+30 fps) or subsampled (8 - 32 frames), cropped to 70 - 95 %, resized, rewound, mirrored and
+labelled with another instruction (benchmarks/parent_matching.py, tests/test_matching.py):
+every video found its parent, true parents scored 0.78 - 1.0, the best other parent at most
+0.44, every video was rejected with its parent left out, and all but 3 of 25 rewound Bridge
+videos were marked non-monotone.
 """
 
 from __future__ import annotations
