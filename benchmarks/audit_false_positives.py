@@ -3,9 +3,10 @@
     python benchmarks/audit_false_positives.py [--reaching 40]
 
 Restores and audits, each as its own dataset: the bundled MetaWorld sample (30 episodes),
-``--reaching`` clean scripted reaching logs (seeds 0.., ROS 2 MCAP and ROS 1), the clean twins
-of the audit's ground-truth tests (a noise-free camera on a trembling arm, an arm that never
-settles) and the Bridge fixture (25 real episodes). A severe finding on any of them is a false
+``--reaching`` clean scripted reaching logs (seeds 0.., ROS 2 MCAP and ROS 1) with the clean
+twins of the audit's ground-truth tests (a noise-free camera on a trembling arm, an arm that
+never settles), the same logs restored as passive recordings (the config without its command)
+and the Bridge fixture (25 real episodes). A severe finding on any of them is a false
 positive, except where the data really has the defect: Bridge's ``image_3`` holds the
 dataset's all-black placeholder frames (flagged ``frozen_stream``), listed separately. Prints
 episodes, episodes with a severe finding and the checks that fired, per set and in total.
@@ -19,16 +20,19 @@ import tempfile
 from collections import Counter
 from pathlib import Path
 
+import yaml
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from fierce_data.audit.checks import audit_dataset  # noqa: E402
 from fierce_data.demo import SAMPLE, SAMPLE_CONFIG  # noqa: E402
 from fierce_data.restore.run import restore  # noqa: E402
 from fierce_data.sim.reaching import ReachingEpisode, write_reaching_log  # noqa: E402
-from fierce_data.source_config import load_config  # noqa: E402
+from fierce_data.source_config import SourceConfig, load_config  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 BRIDGE = ROOT / "tests" / "fixtures" / "rlds" / "bridge_dataset" / "1.0.0"
+REACHING_CONFIG = ROOT / "manifests" / "sources" / "example_reaching.yaml"
 KNOWN_DEFECTS = {("bridge", "camera_image_3", "frozen_stream")}  # all-black placeholder frames
 
 
@@ -50,18 +54,25 @@ def reaching_logs(directory: Path, count: int) -> list[Path]:
     return logs
 
 
+def passive(path: Path) -> SourceConfig:
+    """The config without its command: the same logs restored as passive recordings."""
+    data = yaml.safe_load(path.read_text())
+    data.pop("command")
+    data.get("gripper", {}).pop("command", None)
+    return SourceConfig.model_validate(data)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--reaching", type=int, default=40)
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
+        reaching = reaching_logs(work / "reaching", args.reaching)
         sets = {
             "metaworld sample": ([SAMPLE], load_config(SAMPLE_CONFIG)),
-            "reaching logs + twins": (
-                reaching_logs(work / "reaching", args.reaching),
-                load_config(ROOT / "manifests" / "sources" / "example_reaching.yaml"),
-            ),
+            "reaching logs + twins": (reaching, load_config(REACHING_CONFIG)),
+            "the same, passive": (reaching, passive(REACHING_CONFIG)),
             "bridge fixture": (
                 [BRIDGE],
                 load_config(ROOT / "manifests" / "sources" / "oxe" / "bridge.yaml"),
