@@ -1,22 +1,25 @@
 """The README's evaluator table: the full evaluator against its baselines on held-out
 MetaWorld peg-insert-side executions.
 
-The bundled sample (30 rollouts) holds only two test executions, too few for an AUROC, so this
-script records a larger corpus with the same generator (``fierce sim generate``, another seed),
-restores it with a larger test share, audits and labels it, then trains on the train split:
+The bundled sample holds too few test executions for a stable AUROC, so this script records a
+larger corpus with the same generator, by the command the README gives (``fierce sim
+generate --rollouts 300 --seed 1 --branch-rollouts 30 --branch-states 2 --repeats 16``: the
+predefined failures, the lapses and the speeds make failures early and successes late, and 60
+branch states with K = 4 candidates drawn from the policies), restores it with 20 % test and
+20 % calibration executions (≥ 50 in calib), audits and labels it, then trains on the train
+split:
 
 * full        - the evaluator with every loss (eq. general_loss), then calibrated on calib;
 * no-action   - the same model without candidate-action conditioning, calibrated on calib;
 * progress-only - the evaluator trained with progress and preference only; failure score
   1 - p_t, isotonic-fitted on the calib split.
 
-and evaluates all three on the test split, for ``--seeds`` training seeds on the same data
-(the test split has a few dozen executions, so one seed's AUROC moves by several hundredths
-with the batch order alone): the table gives the mean and the range over seeds. Needs the
-[sim] and [train] extras; about 20 minutes on 2 CPU cores with the defaults. A second run
-with the same ``--out`` reuses the corpus and the samples.
+and evaluates all three on the test split, beside the elapsed-time baseline, for ``--seeds``
+training seeds on the same data: the table gives the mean and the range over seeds. Needs the
+[sim] and [train] extras; the corpus takes about 20 minutes on 2 CPU cores, each seed about
+10. A second run with the same ``--out`` reuses the corpus and the samples.
 
-    .venv/bin/python benchmarks/evaluator_table.py --out fierce-eval [--rollouts 120]
+    .venv/bin/python benchmarks/evaluator_table.py --out fierce-eval
 """
 
 from __future__ import annotations
@@ -81,23 +84,24 @@ def table(per_seed: list[dict]) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, required=True)
-    parser.add_argument("--rollouts", type=int, default=120)
+    parser.add_argument("--rollouts", type=int, default=300)
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--epochs", type=int, default=6)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--seeds", type=int, default=3, help="training seeds 0 .. N-1")
     args = parser.parse_args()
-    from fierce_data.sim.peg_insert import CorpusSpec, generate_corpus
+    from fierce_data.sim.peg_insert import cli_spec, generate_corpus
 
     started = time.perf_counter()
     corpus = args.out / "corpus"
     if not (corpus / "corpus.yaml").exists():
-        generate_corpus(corpus, CorpusSpec(seed=args.seed, rollouts=args.rollouts))
+        spec = cli_spec(30, rollouts=args.rollouts, seed=args.seed, branch_states=2, repeats=16)
+        generate_corpus(corpus, spec)
     print(f"corpus: {corpus} ({time.perf_counter() - started:.0f} s)")
     dataset = args.out / "dataset"
     samples = args.out / "samples"
     if not (samples / "manifest.json").exists():
-        spec = SplitSpec(ratios={"train": 0.6, "val": 0.1, "test": 0.2, "calib": 0.1})
+        spec = SplitSpec(ratios={"train": 0.5, "val": 0.1, "test": 0.2, "calib": 0.2})
         restore(
             [corpus],
             load_config(SAMPLE_CONFIG),

@@ -17,23 +17,38 @@ def sim_generate(
     out: Annotated[Path, typer.Option("--out", "-o", help="Corpus directory (must not exist).")],
     rollouts: Annotated[int, typer.Option(min=1, help="Number of rollouts.")] = 30,
     seed: Annotated[int, typer.Option(help="Seed of everything random in the corpus.")] = 0,
+    image_size: Annotated[int, typer.Option(min=16, help="Camera side in pixels.")] = 128,
+    branch_rollouts: Annotated[
+        int | None,
+        typer.Option(min=0, help="Branch from the first N rollouts (default: 0-4 and 6)."),
+    ] = None,
+    branch_states: Annotated[int, typer.Option(min=0, help="Branch states per rollout.")] = 2,
+    candidates: Annotated[int, typer.Option(min=2, help="Candidate chunks per state (K).")] = 4,
+    repeats: Annotated[int, typer.Option(min=1, help="Continuations per candidate (M).")] = 8,
 ) -> None:
     """Record MetaWorld peg-insert-side rollouts as ROS2 MCAP logs, with outcome sidecars and
     same-state branches (needs the \\[sim] extra and an off-screen OpenGL such as OSMesa)."""
     try:
-        from fierce_data.sim.peg_insert import CorpusSpec, generate_corpus
+        from fierce_data.sim.peg_insert import cli_spec, generate_corpus
     except RuntimeError as err:
         fail(f"{err}", EXIT_USAGE)
     if out.exists():
         fail(f"{out} exists; choose a new directory", EXIT_USAGE)
+    spec = cli_spec(
+        branch_rollouts,
+        rollouts=rollouts,
+        seed=seed,
+        image_size=image_size,
+        branch_states=branch_states,
+        candidates=candidates,
+        repeats=repeats,
+    )
     with progress_bars() as progress:
         try:
-            summary = generate_corpus(
-                out, CorpusSpec(seed=seed, rollouts=rollouts), progress=Bars(progress)
-            )
+            summary = generate_corpus(out, spec, progress=Bars(progress))
         except RuntimeError as err:
             fail(f"{err}", EXIT_USAGE)
     out_console.print(
-        f"{out}: outcomes {summary['outcomes']}, {summary['branch_sets']} branch "
-        f"sets ({summary['branch_rows']} candidate rows)"
+        f"{out}: outcomes {summary['outcomes']} (failures {summary['failure_modes']}), "
+        f"{summary['branch_sets']} branch sets ({summary['branch_rows']} candidate rows)"
     )

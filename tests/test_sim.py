@@ -27,6 +27,7 @@ TINY = CorpusSpec(
     interventions=(),
     unverified=(),
     branch_rollouts=(0,),
+    branch_states=1,
     candidates=2,
     repeats=2,
 )
@@ -57,11 +58,56 @@ def test_tiny_corpus_has_both_outcomes_and_a_branch_set(tiny):
     root, summary = tiny
     sidecars = [yaml.safe_load(p.read_text()) for p in sorted((root / "a").glob("*.outcome.yaml"))]
     assert {s["success"] for s in sidecars} == {True, False}
-    assert {s["termination"] for s in sidecars} == {"success", "deadline"}
+    assert {s["termination"] for s in sidecars} <= {"success", "failure", "deadline"}
     assert all(s["verified"] and s["t_max_s"] == 6.25 for s in sidecars)
+    failures = sum(s["termination"] == "failure" for s in sidecars)
+    assert sum(summary["failure_modes"].values()) == summary["outcomes"]["failure"] == failures
     assert summary["branch_sets"] == 1 and summary["branch_rows"] == 2
     branches = pl.read_parquet(root / "a" / "branches.parquet")
-    assert branches["candidate_kind"].to_list() == ["nominal", "release"]
+    # candidates drawn from the policies in turn, continued by the reference (latest) policy
+    assert branches["candidate_kind"].to_list() == ["careful #0", "clumsy #1"]
+    assert set(branches["continuation_policy"]) == {"clumsy"}
+
+
+def _lift_then(sim, open_gripper: bool):
+    """The scripted policy without noise until the peg is lifted, then either the same policy
+    (the clean twin) or the same motions with the gripper open; the first predefined failure
+    (or success) and its control step."""
+    from fierce_data.sim.peg_insert import MAX_STEPS, FailureMonitor
+
+    monitor = FailureMonitor(sim.reset(0))
+    while sim.steps < MAX_STEPS:
+        action = sim.scripted.get_action(sim.obs).astype(np.float32)
+        if monitor.lifted and open_gripper:
+            action[3] = -1.0
+        if sim.step(action):
+            return "success", sim.steps
+        if failure := monitor.check(sim.obs):
+            return failure, sim.steps
+    return "deadline", sim.steps
+
+
+def test_a_dropped_peg_ends_the_episode_as_a_failure_and_its_twin_succeeds():
+    from fierce_data.sim.peg_insert import PegInsertSim
+
+    sim = PegInsertSim(64, 0)
+    clean, clean_step = _lift_then(sim, open_gripper=False)
+    dropped, drop_step = _lift_then(sim, open_gripper=True)
+    assert clean == "success"
+    assert dropped == "peg_dropped" and drop_step < 250  # long before the 500-step deadline
+
+
+def test_failures_restore_as_failures_before_the_deadline(tiny, tmp_path):
+    root, summary = tiny
+    out = tmp_path / "out"
+    restore([root / "a"], load_config(CONFIG), out)
+    episodes = episodes_of(out)
+    assert summary["outcomes"]["failure"] > 0  # the clumsy policy drops or misses the peg
+    failed = episodes.filter(pl.col("termination") == "failure")
+    assert len(failed) == summary["outcomes"]["failure"]
+    assert (failed["outcome"] == 0).all()
+    duration = (failed["end_ns"] - failed["start_ns"]) / 1e9
+    assert (duration < 6.0).all()  # ended by the failure, not by T_max = 6.25 s
 
 
 def test_restored_commands_are_what_the_simulator_received(tiny, tmp_path):

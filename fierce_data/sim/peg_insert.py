@@ -6,19 +6,30 @@ headless machine Debian's ``libosmesa6`` with ``MUJOCO_GL=osmesa`` (set here by 
 
 **The policy acts in chunks.** At each replan time t (every H control steps) the chunked
 scripted policy plans H commands by running MetaWorld's scripted policy forward on a snapshot
-of the simulator, adds its action noise, publishes the whole chunk as one
+of the simulator, adds its action noise, scales the motion by the rollout's speed (drawn per
+rollout: some executions are slow), with a small chance per chunk opens the gripper for the
+whole chunk (a lapse: what it holds falls), publishes the whole chunk as one
 ``fierce_msgs/msg/ActionChunk`` stamped t (the time of the observation it was computed from),
-and executes it open-loop. An episode that ends inside a chunk (success, deadline, an external
-stop) leaves a realized length below H in the log.
+and executes it open-loop. An episode that ends inside a chunk (success, failure, deadline, an
+external stop) leaves a realized length below H in the log.
+
+**Failures are not only deadlines.** Predefined failure terminations (:class:`FailureMonitor`:
+the grasp missed, the peg dropped, pushed out of reach, the arm stuck) end an episode as
+``termination: failure`` at the moment they happen, and MetaWorld's 500-step limit stays a
+``deadline``; with the lapses and the speeds, failures come early and successes late, so the
+elapsed time alone does not tell them apart.
 
 **The log** is laid out like a real robot's: a JPEG ``CompressedImage`` camera at 10 Hz, the
 end-effector pose (``PoseStamped``) and gripper opening (``JointState``) at 40 Hz with header
 jitter, the chunk topic, every command as applied (``Float32MultiArray`` on ``/robot/command``,
 at its own log time), ``/operator/intervention`` for external stops, and an outcome sidecar.
 
-**Branches**: from a saved simulator state at a decision time, each of K candidate chunks is
-executed and then continued by the same reference policy with the same remaining time, M times
-with fresh noise; the success fraction ȳ per candidate is recorded with the branch relation.
+**Branches**: the simulator is saved at decisions of a rollout once the peg is lifted; from
+each saved state, K candidate chunks are drawn from the corpus's policies in turn (their own
+noise and lapses), each executed and then continued by the reference policy (the latest
+round's, the failure reference of the labels) with the same remaining time and terminations,
+M times with fresh noise; the success fraction ȳ per candidate is recorded with the branch
+relation.
 """
 
 from __future__ import annotations
@@ -27,7 +38,7 @@ import copy
 import os
 import warnings
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "osmesa")
@@ -68,6 +79,56 @@ class PolicySpec:
     policy_id: str
     round: int
     noise: float  # std of the Gaussian action noise added to every planned command
+    lapse: float = 0.0  # chance per chunk that it opens the gripper (drops what it holds)
+    speed: tuple[float, float] = (1.0, 1.0)  # scale of the planned motion, drawn per rollout
+
+
+FAILURE_MODES = ("grasp_missed", "peg_dropped", "peg_out_of_reach", "arm_stuck")
+LIFTED_M = 0.03  # the peg counts as lifted this far above its start height
+DROPPED_M = 0.01  # ... and as dropped when it is back within this of it
+OUT_OF_REACH_M = 0.08  # an unlifted peg pushed this far from where it stood
+RELEASED_M = 0.06  # the peg is not in the hand when its centre is this far from the hand
+REACHED_M = 0.03  # the hand came this close to the peg (a grasp was tried) ...
+MISSED_XY_M = 0.02  # ... and is over the unlifted peg ...
+MISSED_RISE_M = 0.08  # ... risen this far above the peg's start: the grasp missed
+STUCK_STEPS = 80  # 1 s of control steps ...
+STUCK_M = 0.002  # ... in which the hand moved less than this
+
+
+class FailureMonitor:
+    """The corpus's predefined failure terminations, checked after every control step (the
+    simulator's state, not the log): the hand risen over an unlifted peg (the grasp missed),
+    the peg lifted and dropped back to the table, an unlifted peg pushed out of reach, or the
+    arm stuck (the hand still for a second). An episode ends
+    at the first one, as a ``failure`` termination with d = 1; MetaWorld's 500-step deadline
+    stays a ``deadline``."""
+
+    def __init__(self, obs: np.ndarray):
+        self.peg_start = obs[4:7].copy()
+        self.lifted = self.reached = False
+        self.hands: list[np.ndarray] = [obs[:3].copy()]
+
+    def check(self, obs: np.ndarray) -> str | None:
+        peg, hand = obs[4:7], obs[:3]
+        rise = peg[2] - self.peg_start[2]
+        self.lifted |= bool(rise >= LIFTED_M)
+        self.hands.append(hand.copy())
+        held = np.linalg.norm(peg - hand) < RELEASED_M
+        if self.lifted and not held and rise <= DROPPED_M:
+            return "peg_dropped"
+        self.reached |= bool(np.linalg.norm(hand - peg) < REACHED_M)
+        over = np.linalg.norm(hand[:2] - peg[:2]) < MISSED_XY_M
+        risen = hand[2] - self.peg_start[2] >= MISSED_RISE_M
+        if self.reached and not self.lifted and over and risen:
+            return "grasp_missed"
+        pushed = np.linalg.norm(peg[:2] - self.peg_start[:2]) >= OUT_OF_REACH_M
+        if not self.lifted and not held and pushed:
+            return "peg_out_of_reach"
+        if len(self.hands) > STUCK_STEPS:
+            window = np.asarray(self.hands[-STUCK_STEPS - 1 :])
+            if np.linalg.norm(window - window[-1], axis=1).max() < STUCK_M:
+                return "arm_stuck"
+        return None
 
 
 @dataclass(frozen=True)
@@ -81,16 +142,17 @@ class CorpusSpec:
     camera_every: int = 8  # control steps per frame: 10 Hz
     state_every: int = 2  # 40 Hz
     jpeg_quality: int = 90
-    policies: tuple[PolicySpec, ...] = (
-        PolicySpec("scripted-chunked-noise0.5", 0, 0.5),
-        PolicySpec("scripted-chunked-noise1.4", 1, 1.4),
+    policies: tuple[PolicySpec, ...] = (  # the last round's is the reference policy
+        PolicySpec("scripted-chunked-noise1.0-lapse0.03", 0, 1.0, 0.03, (0.5, 1.0)),
+        PolicySpec("scripted-chunked-noise0.6-lapse0.05", 1, 0.6, 0.05, (0.5, 1.0)),
     )
     interventions: tuple[int, ...] = (5, 17)  # rollout indices stopped by an operator
     unverified: tuple[int, ...] = (8, 21)  # rollout indices whose outcome nobody checked
-    branch_rollouts: tuple[int, ...] = (0, 2, 4, 6)  # round-0 rollouts to branch from
-    branch_lift_m: float = 0.02  # branch at the first decision with the peg lifted this much
-    candidates: int = 3
-    repeats: int = 8
+    branch_rollouts: tuple[int, ...] = (0, 1, 2, 3, 4, 6)  # rollouts to branch from
+    branch_states: int = 2  # branch states per rollout: decisions once the peg is lifted ...
+    branch_spacing: int = 48  # ... this many control steps apart
+    candidates: int = 4  # candidate chunks per state, drawn from the policies in turn
+    repeats: int = 8  # continuations per candidate (M)
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -199,6 +261,17 @@ class Rollout:
     end_step: int = 0
     success: bool = False
     stopped_at: int | None = None  # control step of an external stop
+    failure: str | None = None  # the predefined failure that ended it (FAILURE_MODES)
+    speed: float = 1.0
+    branch_points: list[tuple[int, Snapshot, FailureMonitor]] = field(default_factory=list)
+
+    @property
+    def termination(self) -> str:
+        if self.stopped_at is not None:
+            return "intervention"
+        if self.success:
+            return "success"
+        return "failure" if self.failure else "deadline"
 
 
 def _encode_jpeg(image: np.ndarray, quality: int) -> bytes:
@@ -218,27 +291,55 @@ def _observe(
         rollout.states.append((step, sim.obs[:3].copy(), float(sim.obs[3])))
 
 
+def policy_chunk(
+    sim: PegInsertSim, policy: PolicySpec, speed: float, horizon: int, rng: np.random.Generator
+) -> np.ndarray:
+    """The policy's next chunk: the scripted plan with its noise, the motion scaled by the
+    rollout's speed, and with probability ``lapse`` the gripper opened for the whole chunk."""
+    chunk = sim.plan(horizon, policy.noise, rng)
+    chunk[:, :3] *= np.float32(speed)
+    if policy.lapse > 0 and rng.random() < policy.lapse:
+        chunk[:, 3] = -1.0
+    return chunk
+
+
 def run_rollout(
-    sim: PegInsertSim, spec: CorpusSpec, index: int, stop_at: int | None = None
+    sim: PegInsertSim,
+    spec: CorpusSpec,
+    index: int,
+    stop_at: int | None = None,
+    branch_states: int = 0,
 ) -> Rollout:
+    """One rollout of the policy of ``index``'s round; it ends at success, a predefined
+    failure (:class:`FailureMonitor`), the deadline or ``stop_at``. With ``branch_states``,
+    the simulator is saved at that many decisions once the peg is lifted
+    (``branch_spacing`` apart, at least H steps before the deadline) for :func:`run_branches`."""
     policy = spec.policies[index % len(spec.policies)]
     rng = np.random.default_rng([spec.seed, index])
     rollout = Rollout(f"rollout-{index:03d}", index, policy)
-    sim.reset(index)
-    step = 0
+    monitor = FailureMonitor(sim.reset(index))
+    rollout.speed = float(rng.uniform(*policy.speed))
+    step, solved, failure = 0, False, None
     while True:
         _observe(sim, rollout, spec, step)
         if step % spec.horizon == 0:
-            chunk = sim.plan(spec.horizon, policy.noise, rng)
+            due = not rollout.branch_points or step - rollout.branch_points[-1][0] >= (
+                spec.branch_spacing
+            )
+            room = step + spec.horizon < MAX_STEPS
+            if len(rollout.branch_points) < branch_states and monitor.lifted and due and room:
+                rollout.branch_points.append((step, sim.snapshot(), copy.deepcopy(monitor)))
+            chunk = policy_chunk(sim, policy, rollout.speed, spec.horizon, rng)
             rollout.chunks.append((step, chunk))
         action = rollout.chunks[-1][1][step % spec.horizon]
         rollout.commands.append((step, action))
         solved = sim.step(action)
+        failure = None if solved else monitor.check(sim.obs)
         step += 1
-        if solved or step >= MAX_STEPS or (stop_at is not None and step >= stop_at):
+        if solved or failure or step >= MAX_STEPS or (stop_at is not None and step >= stop_at):
             break
-    rollout.end_step, rollout.success = step, solved
-    if stop_at is not None and not solved and step < MAX_STEPS:
+    rollout.end_step, rollout.success, rollout.failure = step, solved, failure
+    if stop_at is not None and not solved and not failure and step < MAX_STEPS:
         rollout.stopped_at = step
     _observe(sim, rollout, spec, step, final=True)
     return rollout
@@ -342,17 +443,10 @@ def write_rollout(directory: Path, rollout: Rollout, spec: CorpusSpec, verified:
             )
         for log_ns, topic, message in sorted(events, key=lambda e: (e[0], e[1])):
             log.write(topic, log_ns, message)
-    termination = (
-        "intervention"
-        if rollout.stopped_at is not None
-        else "success"
-        if rollout.success
-        else "deadline"
-    )
     sidecar = {
         "success": None if rollout.stopped_at is not None else rollout.success,
         "verified": verified and rollout.stopped_at is None,
-        "termination": termination,
+        "termination": rollout.termination,
         "t_max_s": MAX_STEPS * CONTROL_DT_NS / 1e9,
         "policy_id": rollout.policy.policy_id,
         "round": rollout.policy.round,
@@ -365,71 +459,106 @@ def write_rollout(directory: Path, rollout: Rollout, spec: CorpusSpec, verified:
 def _continue(
     sim: PegInsertSim,
     policy: PolicySpec,
+    speed: float,
     horizon: int,
     rng: np.random.Generator,
     first_chunk: np.ndarray,
+    monitor: FailureMonitor,
 ) -> bool:
-    """Execute a chunk open-loop, then the reference chunked policy until success or T_max."""
+    """Execute a chunk open-loop, then the reference policy's chunks, until success, a
+    predefined failure or T_max: the same terminations as a rollout."""
     chunk = first_chunk
     while True:
         for action in chunk:
             if sim.step(action):
                 return True
-            if sim.steps >= MAX_STEPS:
+            if monitor.check(sim.obs) or sim.steps >= MAX_STEPS:
                 return False
-        chunk = sim.plan(horizon, policy.noise, rng)
+        chunk = policy_chunk(sim, policy, speed, horizon, rng)
 
 
-def run_branches(sim: PegInsertSim, spec: CorpusSpec, index: int) -> list[dict]:
-    """K candidates from the state of rollout ``index`` at its first decision with the peg
-    lifted (the moment where the next chunk matters most); none if it never gets there."""
-    policy = spec.policies[index % len(spec.policies)]
-    rng = np.random.default_rng([spec.seed, index])  # the rollout's own noise stream
-    peg_start = sim.reset(index)[6]
-    step = 0
-    while True:  # replay the rollout's own chunks up to the branch state
-        if step % spec.horizon == 0:
-            if sim.obs[6] - peg_start >= spec.branch_lift_m:
-                break
-            chunk = sim.plan(spec.horizon, policy.noise, rng)
-        if sim.step(chunk[step % spec.horizon]) or sim.steps >= MAX_STEPS - spec.horizon:
-            return []
-        step += 1
-    state = sim.snapshot()
-    nominal = sim.plan(spec.horizon, 0.0, rng)
-    release = nominal.copy()
-    release[:, 3] = -1.0  # the same motion with the gripper opened: drops the peg
-    noisy = np.clip(nominal + rng.normal(0, 2.0, nominal.shape), -1, 1).astype(np.float32)
-    candidates = [("nominal", nominal), ("release", release), ("noisy", noisy)]
+def reference_policy(spec: CorpusSpec) -> PolicySpec:
+    """The failure reference policy of the corpus's labels: the latest round's."""
+    return max(spec.policies, key=lambda p: p.round)
+
+
+def run_branches(sim: PegInsertSim, spec: CorpusSpec, rollout: Rollout) -> list[dict]:
+    """At each saved state of a rollout, K candidate chunks drawn from the policies in turn
+    (each with its own noise and lapses), each executed and then continued by the reference
+    policy with the same remaining time, M times with fresh noise."""
+    reference = reference_policy(spec)
     rows = []
-    for k, (kind, chunk) in enumerate(candidates[: spec.candidates]):
-        successes = 0
-        for repeat in range(spec.repeats):
+    for step, state, monitor in rollout.branch_points:
+        name = f"{rollout.name}@step{step}"
+        for k in range(spec.candidates):
+            policy = spec.policies[k % len(spec.policies)]
             sim.restore(state)
-            successes += _continue(
-                sim,
-                policy,
-                spec.horizon,
-                np.random.default_rng([spec.seed, index, k, repeat]),
-                chunk,
+            draw = np.random.default_rng([spec.seed, rollout.task_index, step, k])
+            chunk = policy_chunk(sim, policy, rollout.speed, spec.horizon, draw)
+            successes = 0
+            for repeat in range(spec.repeats):
+                sim.restore(state)
+                successes += _continue(
+                    sim,
+                    reference,
+                    rollout.speed,
+                    spec.horizon,
+                    np.random.default_rng([spec.seed, rollout.task_index, step, k, repeat]),
+                    chunk,
+                    copy.deepcopy(monitor),
+                )
+            rows.append(
+                {
+                    "branch_set": name,
+                    "log": rollout.name,
+                    "state_stamp_ns": _stamp(step),
+                    "state_control_step": step,
+                    "candidate": k,
+                    "candidate_kind": f"{policy.policy_id} #{k}",
+                    "chunk": chunk.tolist(),
+                    "continuation_policy": reference.policy_id,
+                    "remaining_control_steps": MAX_STEPS - step,
+                    "repeats": spec.repeats,
+                    "successes": successes,
+                    "success_rate": successes / spec.repeats,
+                }
             )
-        rows.append(
-            {
-                "branch_set": f"rollout-{index:03d}@step{step}",
-                "log": f"rollout-{index:03d}",
-                "state_stamp_ns": _stamp(step),
-                "state_control_step": step,
-                "candidate": k,
-                "candidate_kind": kind,
-                "chunk": chunk.tolist(),
-                "continuation_policy": policy.policy_id,
-                "remaining_control_steps": MAX_STEPS - step,
-                "repeats": spec.repeats,
-                "successes": successes,
-                "success_rate": successes / spec.repeats,
-            }
-        )
     return rows
+
+
+# what `fierce sim generate` can set: option -> CorpusSpec field
+CLI_OPTIONS = {
+    "--rollouts": "rollouts",
+    "--seed": "seed",
+    "--image-size": "image_size",
+    "--branch-states": "branch_states",
+    "--candidates": "candidates",
+    "--repeats": "repeats",
+}
+
+
+def cli_spec(branch_rollouts: int | None = None, **options) -> CorpusSpec:
+    """The spec of a command line: CLI_OPTIONS values, and ``--branch-rollouts N`` for the
+    first N rollouts (the default set when None)."""
+    spec = CorpusSpec(**options)
+    if branch_rollouts is not None:
+        spec = replace(spec, branch_rollouts=tuple(range(branch_rollouts)))
+    return spec
+
+
+def command_line(spec: CorpusSpec, out: Path) -> str | None:
+    """The `fierce sim generate` command that gives a spec's bytes again; None where the spec
+    has no command-line form."""
+    options = {field: getattr(spec, field) for field in CLI_OPTIONS.values()}
+    first = tuple(range(len(spec.branch_rollouts)))
+    for branch in (None, len(first)):
+        if cli_spec(branch, **options) == spec:
+            words = [f"fierce sim generate --out {out}"]
+            words += [f"{o} {getattr(spec, f)}" for o, f in CLI_OPTIONS.items()]
+            if branch is not None:
+                words.append(f"--branch-rollouts {branch}")
+            return " ".join(words)
+    return None
 
 
 def generate_corpus(
@@ -439,39 +568,32 @@ def generate_corpus(
     ``corpus.yaml`` (the spec and a summary) into ``out``, which must not exist."""
     out.mkdir(parents=True, exist_ok=False)
     sim = PegInsertSim(spec.image_size, spec.seed)
-    outcomes = {"success": 0, "deadline": 0, "intervention": 0}
+    outcomes = {"success": 0, "failure": 0, "deadline": 0, "intervention": 0}
+    modes = dict.fromkeys(FAILURE_MODES, 0)
+    by_policy: dict[str, dict[str, int]] = {}
+    rows = []
     for index in range(spec.rollouts):
         stop_rng = np.random.default_rng([spec.seed, index, 3])
         stop_at = int(stop_rng.integers(60, 200)) if index in spec.interventions else None
-        rollout = run_rollout(sim, spec, index, stop_at)
+        states = spec.branch_states if index in spec.branch_rollouts else 0
+        rollout = run_rollout(sim, spec, index, stop_at, states)
         write_rollout(out, rollout, spec, verified=index not in spec.unverified)
-        kind = (
-            "intervention"
-            if rollout.stopped_at is not None
-            else "success"
-            if rollout.success
-            else "deadline"
-        )
-        outcomes[kind] += 1
+        outcomes[rollout.termination] += 1
+        if rollout.failure:
+            modes[rollout.failure] += 1
+        counts = by_policy.setdefault(rollout.policy.policy_id, {})
+        counts[rollout.termination] = counts.get(rollout.termination, 0) + 1
+        rows += run_branches(sim, spec, rollout)
         if progress:
             progress("rollouts", index + 1, spec.rollouts)
-    rows = []
-    branch_rollouts = [i for i in spec.branch_rollouts if i < spec.rollouts]
-    for n, index in enumerate(branch_rollouts):
-        rows += run_branches(sim, spec, index)
-        if progress:
-            progress("branches", n + 1, len(branch_rollouts))
     pq.write_table(pa.Table.from_pylist(rows, schema=BRANCH_SCHEMA), out / "branches.parquet")
-    default_spec = spec == CorpusSpec(seed=spec.seed, rollouts=spec.rollouts)
     summary = {
         "env": ENV_NAME,
         "spec": spec.to_json(),
-        # the command line that gives these bytes again (None: the spec has no CLI form)
-        "regenerate": f"fierce sim generate --out {out} --rollouts {spec.rollouts} "
-        f"--seed {spec.seed}"
-        if default_spec
-        else None,
+        "regenerate": command_line(spec, out),
         "outcomes": outcomes,
+        "failure_modes": modes,
+        "outcomes_by_policy": by_policy,
         "branch_sets": len({r["branch_set"] for r in rows}),
         "branch_rows": len(rows),
     }
