@@ -15,6 +15,7 @@ from pathlib import Path
 
 from .audit.checks import audit_dataset
 from .audit.report import write_report
+from .dataset.split import SplitSpec
 from .label.samples import LabelReport, label_dataset
 from .restore.run import Progress, RestoreReport, restore
 from .source_config import load_config
@@ -23,8 +24,12 @@ ROOT = Path(__file__).resolve().parent.parent
 SAMPLE = ROOT / "data" / "sample" / "metaworld_peg_insert_side"
 SAMPLE_CONFIG = ROOT / "manifests" / "sources" / "metaworld_peg_insert_side.yaml"
 SAMPLE_COMMAND = (
-    "fierce sim generate --out data/sample/metaworld_peg_insert_side --rollouts 30 --seed 0"
+    "fierce sim generate --out data/sample/metaworld_peg_insert_side --rollouts 50 --seed 0 "
+    "--branch-rollouts 50 --branch-states 1"
 )
+# the demo holds out more than the default 5 % for test and calibration, so that the README's
+# train -> calibrate -> evaluate after it has executions of both outcomes to score
+DEMO_SPLIT = SplitSpec(ratios={"train": 0.6, "val": 0.1, "test": 0.15, "calib": 0.15})
 
 
 @dataclass
@@ -52,6 +57,7 @@ def run_demo(out: Path, workers: int = 1, progress: Progress | None = None) -> D
         workers=workers,
         progress=progress,
         branches=[SAMPLE / "branches.parquet"],
+        split_spec=DEMO_SPLIT,
     )
     findings = audit_dataset(
         dataset, progress=(lambda d, t: progress("audit", d, t)) if progress else None

@@ -574,6 +574,8 @@ def calibrate(
     logits, labels, episodes = [], [], []
     for run in failure_logits(base.model, samples, split):
         keep = run["failure_masks"] > 0
+        if not keep.any():  # no valid failure label (an unknown outcome, an intervention)
+            continue
         logits += run["failure_logits"][keep].tolist()
         labels += [1 - run["outcome"]] * int(keep.sum())
         episodes += [run["trajectory_id"]] * int(keep.sum())

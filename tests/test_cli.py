@@ -9,10 +9,12 @@ import sys
 
 import polars as pl
 import pytest
+import yaml
 from typer.testing import CliRunner
 
 from cli.console import EXIT_QUARANTINED, EXIT_USAGE
 from cli.main import app
+from fierce_data.demo import SAMPLE
 from fierce_data.sim.reaching import ReachingEpisode, write_reaching_log
 
 from .conftest import EXAMPLE_CONFIG, ROOT
@@ -78,7 +80,8 @@ def test_demo_as_the_readme_says():
     result = subprocess.run(["make", "demo"], cwd=ROOT, capture_output=True, text=True, timeout=900)
     assert result.returncode == 0, result.stdout + result.stderr
     manifest = json.loads((out / "dataset" / "manifest.json").read_text())
-    assert manifest["counts"]["episodes"] == 30 and manifest["counts"]["quarantined"] == 0
+    rollouts = yaml.safe_load((SAMPLE / "corpus.yaml").read_text())["spec"]["rollouts"]
+    assert manifest["counts"]["episodes"] == rollouts and manifest["counts"]["quarantined"] == 0
     for words in (
         "episodes restored",
         "successes",
@@ -98,7 +101,8 @@ def test_demo_as_the_readme_says():
     samples = json.loads((out / "samples" / "manifest.json").read_text())
     assert samples["table"] == "samples" and samples["counts"]["preference_pairs"] > 0
     episodes = pl.read_parquet(out / "dataset" / "*" / "episodes.parquet")
-    assert set(episodes["termination"]) == {"success", "deadline", "intervention"}
+    assert set(episodes["termination"]) == {"success", "failure", "deadline", "intervention"}
+    assert (episodes.filter(pl.col("termination") == "failure")["outcome"] == 0).all()
     assert episodes.filter(pl.col("termination") == "intervention")["outcome"].is_null().all()
 
 

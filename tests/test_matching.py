@@ -63,7 +63,7 @@ def sample_matches(sample_corpus, sample_index):
 def test_sample_videos_find_their_parent_and_frames(sample_matches, sample_corpus, sample_parents):
     parents = sample_parents
     _, truth = sample_corpus
-    assert len(sample_matches) == len(truth) == 60
+    assert len(sample_matches) == len(truth) == len(SAMPLE_VARIANTS) * len(parents)
     for variant in SAMPLE_VARIANTS:
         mine = [r for r in sample_matches if r.trajectory_id.startswith(variant.name)]
         accuracy = match_accuracy(mine, truth)
@@ -99,7 +99,7 @@ def test_worker_processes_give_the_same_records_in_corpus_order(
         batch=7,
         progress=lambda done, total: calls.append((done, total)),
     )
-    assert errors == [] and calls[-1] == (60, 60)
+    assert errors == [] and calls[-1] == (len(sample_matches),) * 2
     assert [r.trajectory_id for r in records] == [r.trajectory_id for r in sample_matches]
     for a, b in zip(records, sample_matches, strict=True):
         assert (a.parent_id, a.reason, a.confidence) == (b.parent_id, b.reason, b.confidence)
@@ -308,10 +308,10 @@ def test_the_match_table_and_summary_report_rate_and_confidence(sample_matches):
     assert table.num_rows == len(sample_matches)
     assert set(table.column("reason").to_pylist()) <= set(REASONS)
     summary = match_summary(table)
-    assert summary["trajectories"] == 60 and summary["accepted"] == 60
+    assert summary["trajectories"] == summary["accepted"] == len(sample_matches)
     assert summary["match_rate"] == 1.0
     assert summary["confidence_accepted"]["min"] >= 0.8
-    assert summary["reasons"] == {"accepted": 60}
+    assert summary["reasons"] == {"accepted": len(sample_matches)}
     json.dumps(summary)  # a report can be written as it is
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -251,8 +252,10 @@ def test_the_cli_trains_calibrates_and_evaluates(samples, tmp_path):
         "calibrate", snapshot, samples, "--out", tmp_path / "cal2",
         "--min-executions", 2, "--min-per-outcome", 1,
     )  # fmt: skip
-    # the sample's calib split has one usable execution: kept, but against the given minimum
-    assert "1 episodes < min_samples 2" in " ".join(lowered.split())
+    # with the minimums lowered to what the sample's calib split holds, the calibrator fits
+    assert re.search(
+        r"calibrator: fitted on \d+ samples .*; [2-9] episodes\)", " ".join(lowered.split())
+    )
     evaluated = fierce(
         "evaluate", samples, "--snapshot", f"full={tmp_path / 'cal'}", "--progress-only",
         snapshot, "--out", tmp_path / "eval", "--split", "train", "--calib-split", "val",

@@ -80,7 +80,8 @@ ALL_SPLITS = ("train", "val", "test", "calib")
 def test_the_rechunked_copy_has_several_row_groups(samples, chunked):
     before = pq.ParquetFile(samples / "train" / "samples-00000.parquet").num_row_groups
     after = pq.ParquetFile(chunked / "train" / "samples-00000.parquet").num_row_groups
-    assert before == 1 and after == -(-920 // SMALL_GROUPS)
+    train = len(_rows(samples, ["train"]))
+    assert before == 1 and after == -(-train // SMALL_GROUPS) > 1
 
 
 @pytest.mark.parametrize("world_size", [1, 2, 3])
@@ -94,7 +95,7 @@ def test_every_sample_once_over_workers_and_ranks(chunked, workers, world_size):
         assert len(ids) == len(stream)
         seen += ids
         per_rank.append(len(ids))
-    assert len(seen) == len(expected) == 1095
+    assert len(seen) == len(expected) > 1000
     assert Counter(seen) == Counter(expected)  # no duplicate, no skip
     assert max(per_rank) - min(per_rank) <= 1  # ranks stay in step
     if workers == 0 and world_size == 1:
@@ -124,7 +125,7 @@ def test_one_row_group_is_shared_by_every_worker(samples):
         if len(firsts) == 3:
             break
     ids = [r["sample_id"] for r in _rows(samples, ["train"])]
-    assert firsts == [ids[0], ids[920 // 3], ids[2 * 920 // 3]]
+    assert firsts == [ids[0], ids[len(ids) // 3], ids[2 * len(ids) // 3]]
 
 
 def test_shuffle_is_deterministic_per_seed_and_epoch(chunked):
@@ -149,7 +150,7 @@ def test_kind_filter_keeps_only_those_kinds(chunked):
     stream = SampleStream(chunked, "train", sample_kinds=("rewound", "reversed"), frame_size=8)
     items = list(stream)
     assert [i["sample_id"] for i in items] == [r["sample_id"] for r in stored]
-    assert len(items) == len(stream) == 26
+    assert len(items) == len(stream) == len(stored) > 0
     assert {i["sample_kind"] for i in items} == {"rewound", "reversed"}
 
 
@@ -414,7 +415,9 @@ def test_ranks_of_an_initialized_process_group_share_the_samples(samples, tmp_pa
     mp.spawn(_distributed_worker, args=(2, str(samples), init, str(out)), nprocs=2, join=True)
     gathered = torch.load(out)
     expected = [r["sample_id"] for r in _rows(samples, ["val"])]
-    assert [len(ids) for _, ids in gathered] == [n for n, _ in gathered] == [16, 17]
+    half = len(expected) // 2  # the two ranks split the rows, one more on the second if odd
+    assert [len(ids) for _, ids in gathered] == [n for n, _ in gathered]
+    assert sorted(n for n, _ in gathered) == [half, len(expected) - half]
     assert Counter(gathered[0][1] + gathered[1][1]) == Counter(expected)
 
 

@@ -1,21 +1,84 @@
-branch_rows: 12
-branch_sets: 4
+branch_rows: 180
+branch_sets: 45
 env: peg-insert-side-v3
+failure_modes:
+  arm_stuck: 0
+  grasp_missed: 0
+  peg_dropped: 21
+  peg_out_of_reach: 2
 outcomes:
-  deadline: 11
+  deadline: 7
+  failure: 23
   intervention: 2
-  success: 17
-regenerate: fierce sim generate --out data/sample/metaworld_peg_insert_side --rollouts
-  30 --seed 0
+  success: 18
+outcomes_by_policy:
+  scripted-chunked-noise0.6-lapse0.05:
+    deadline: 2
+    failure: 11
+    intervention: 2
+    success: 10
+  scripted-chunked-noise1.0-lapse0.03:
+    deadline: 5
+    failure: 12
+    success: 8
+regenerate: fierce sim generate --out data/sample/metaworld_peg_insert_side --rollouts 50 --seed 0 --image-size
+  128 --branch-states 1 --candidates 4 --repeats 8 --branch-rollouts 50
 spec:
-  branch_lift_m: 0.02
   branch_rollouts:
   - 0
+  - 1
   - 2
+  - 3
   - 4
+  - 5
   - 6
+  - 7
+  - 8
+  - 9
+  - 10
+  - 11
+  - 12
+  - 13
+  - 14
+  - 15
+  - 16
+  - 17
+  - 18
+  - 19
+  - 20
+  - 21
+  - 22
+  - 23
+  - 24
+  - 25
+  - 26
+  - 27
+  - 28
+  - 29
+  - 30
+  - 31
+  - 32
+  - 33
+  - 34
+  - 35
+  - 36
+  - 37
+  - 38
+  - 39
+  - 40
+  - 41
+  - 42
+  - 43
+  - 44
+  - 45
+  - 46
+  - 47
+  - 48
+  - 49
+  branch_spacing: 48
+  branch_states: 1
   camera_every: 8
-  candidates: 3
+  candidates: 4
   horizon: 8
   image_size: 128
   interventions:
@@ -23,14 +86,22 @@ spec:
   - 17
   jpeg_quality: 90
   policies:
-  - noise: 0.5
-    policy_id: scripted-chunked-noise0.5
+  - lapse: 0.03
+    noise: 1.0
+    policy_id: scripted-chunked-noise1.0-lapse0.03
     round: 0
-  - noise: 1.4
-    policy_id: scripted-chunked-noise1.4
+    speed:
+    - 0.5
+    - 1.0
+  - lapse: 0.05
+    noise: 0.6
+    policy_id: scripted-chunked-noise0.6-lapse0.05
     round: 1
+    speed:
+    - 0.5
+    - 1.0
   repeats: 8
-  rollouts: 30
+  rollouts: 50
   seed: 0
   state_every: 2
   unverified:
