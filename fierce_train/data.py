@@ -56,6 +56,15 @@ rank_plus_valid, ...    (H,) bool    rows of each (``rank_minus_valid`` likewise
 rank_dims               (D,) bool    dimensions of the ranking chunks
 rank_success_plus/minus ()           their repeated success estimates
 has_rank                () bool
+rank_candidates         list         every candidate of the branch set at t: ``(chunk (H, D),
+                                     valid (H,), success)`` (a plain list; [] without one)
+window_states           (W, Q)       the proprio state at each window frame, zero-padded to
+                                     Q = ``state_dim``
+window_states_valid     (W,) bool    a state was stored for the frame
+past_commands           (H, D)       a_{<t}: the commands executed in the H steps before t,
+                                     oldest first, the one at t - 1 in the last row
+past_commands_valid     (H,) bool    rows holding a known command (the last
+                                     ``past_commands_length`` rows, less unknown commands)
 masks                   (5,)         mask_<loss> in the order of ``fierce_data.label.rules.LOSSES``
 ======================  ==========  ===========================================================
 
@@ -63,11 +72,13 @@ plus the strings ``sample_id``, ``parent_id``, ``trajectory_id``, ``split``, ``s
 ``sample_kind``, ``view`` and ``task`` ("" when the sample has none), and as plain values
 (None when null) ``anchor_frame``, ``anchor_step``, ``outcome``, ``policy_id``,
 ``collection_round``, ``timestamp_ns``, ``chunk_end_ns``, ``episode_start_ns``,
-``episode_end_ns``. A null becomes zeros with its mask false; a stored NaN or infinity, a
-chunk larger than ``chunk_shape``, an
-undecodable frame, or a mask of 1 whose target is null raises ``SampleDataError`` naming the
-file, the row group, the sample and the field. Masks act as per-sample loss weights: the losses
-of ``fierce_train.losses`` take ``masks[:, LOSSES.index(name)]``.
+``episode_end_ns``. A sample directory written before the label stage stored states and
+past commands (no such columns) decodes with both absent. A null becomes zeros with its mask
+false; a stored NaN or infinity, a chunk larger than ``chunk_shape``, a state wider than
+``state_dim``, an undecodable frame, or a mask of 1 whose target is null raises
+``SampleDataError`` naming the file, the row group, the sample and the field. Masks act as
+per-sample loss weights: the losses of ``fierce_train.losses`` take
+``masks[:, LOSSES.index(name)]``.
 """
 
 from __future__ import annotations
@@ -134,6 +145,8 @@ COLUMNS = (
     "ranking_success_minus",
     *(f"mask_{loss}" for loss in LOSSES),
 )
+# read where a shard has them (sample directories written before them decode without)
+OPTIONAL_COLUMNS = ("window_states", "past_commands", "past_commands_length")
 # what a mask of 1 promises is stored (the label stage's contract)
 REQUIRED_BY_MASK = {
     "progress": ("progress_target",),
@@ -143,7 +156,17 @@ REQUIRED_BY_MASK = {
     "ranking": ("chunk", "ranking_chunks_plus", "ranking_chunks_minus"),
 }
 # per-frame keys: windows of different lengths are padded by collate
-WINDOW_KEYS = frozenset({"frames", "frames_valid", "progress_targets", "progress_known"})
+WINDOW_KEYS = frozenset(
+    {
+        "frames",
+        "frames_valid",
+        "progress_targets",
+        "progress_known",
+        "window_states",
+        "window_states_valid",
+    }
+)
+STATE_DIM = 16  # default width the proprio states are padded to
 
 
 class SampleDataError(FierceError, ValueError):
@@ -229,6 +252,23 @@ def sample_chunk_shape(samples: Path) -> tuple[int, int]:
     return horizon, dims
 
 
+def sample_state_dim(samples: Path) -> int:
+    """The widest proprio state of any window of any split of a sample directory (0 when
+    none is stored, or the directory predates stored states)."""
+    samples = Path(samples)
+    manifest = read_sample_manifest(samples)
+    widest = 0
+    for split in sorted({e["split"] for e in manifest.get("files", []) if e["table"] == "sample"}):
+        for path in sample_files(samples, split):
+            with pq.ParquetFile(path) as shard:
+                if "window_states" not in shard.schema_arrow.names:
+                    continue
+                for group in range(shard.num_row_groups):
+                    states = shard.read_row_group(group, columns=["window_states"])
+                    widest = max(widest, _max_list_length(pc.list_flatten(states["window_states"])))
+    return widest
+
+
 # -- decoding -----------------------------------------------------------------------------
 
 
@@ -263,13 +303,21 @@ def _float(value, where: str, name: str) -> float:
 class SampleDecoder:
     """One shard row (a dict of ``COLUMNS``) -> the tensors of the module docstring."""
 
-    def __init__(self, frame_size: int = FRAME_SIZE, chunk_shape: tuple[int, int] = (1, 1)):
+    def __init__(
+        self,
+        frame_size: int = FRAME_SIZE,
+        chunk_shape: tuple[int, int] = (1, 1),
+        state_dim: int = STATE_DIM,
+    ):
         if frame_size < 1:
             raise ValueError(f"frame_size must be positive, got {frame_size}")
         horizon, dims = chunk_shape
         if horizon < 1 or dims < 1:
             raise ValueError(f"chunk_shape must be positive, got {chunk_shape}")
+        if state_dim < 1:
+            raise ValueError(f"state_dim must be positive, got {state_dim}")
         self.frame_size, self.chunk_shape = frame_size, (int(horizon), int(dims))
+        self.state_dim = int(state_dim)
 
     def _image(self, data: bytes | None, where: str, name: str) -> tuple[np.ndarray, bool]:
         size = self.frame_size
@@ -307,6 +355,46 @@ class SampleDecoder:
         out[:h, :d] = torch.from_numpy(values)
         valid[:h], dim_mask[:d] = True, True
         return out, valid, dim_mask
+
+    def _states(self, states, frames: int, where: str) -> tuple[torch.Tensor, torch.Tensor]:
+        out, valid = torch.zeros(frames, self.state_dim), torch.zeros(frames, dtype=torch.bool)
+        if states is None:
+            return out, valid
+        if len(states) != frames:
+            raise SampleDataError(
+                f"{where}: field 'window_states' has {len(states)} states for {frames} frames"
+            )
+        for i, state in enumerate(states):
+            if state is None:
+                continue
+            values = np.asarray(state, dtype=np.float32)
+            if values.ndim != 1 or values.size > self.state_dim:
+                raise SampleDataError(
+                    f"{where}: field 'window_states[{i}]' has shape {values.shape}, wider than "
+                    f"state_dim {self.state_dim}; pass a larger state_dim (default: "
+                    "fierce_train.data.sample_state_dim of the directory)"
+                )
+            if not np.isfinite(values).all():
+                raise SampleDataError(f"{where}: field 'window_states[{i}]' holds NaN or infinity")
+            out[i, : values.size], valid[i] = torch.from_numpy(values), True
+        return out, valid
+
+    def _past_commands(self, row: dict, where: str) -> tuple[torch.Tensor, torch.Tensor]:
+        """Right-aligned into (H, D): the command at t - 1 is always the last row."""
+        horizon, dims = self.chunk_shape
+        out, valid = torch.zeros(horizon, dims), torch.zeros(horizon, dtype=torch.bool)
+        stored = row.get("past_commands")
+        if not stored:
+            return out, valid
+        width = len(next((r for r in stored if r is not None), ()))
+        known = [r is not None for r in stored]
+        matrix = [r if r is not None else [0.0] * width for r in stored]
+        values, _, _ = self._chunk(matrix, where, "past_commands")
+        h, length = len(stored), int(row.get("past_commands_length") or 0)
+        out[horizon - h :] = values[:h]
+        rows = torch.arange(h) >= h - length
+        valid[horizon - h :] = rows & torch.tensor(known, dtype=torch.bool)
+        return out, valid
 
     def __call__(self, row: dict, where: str) -> dict:
         where = f"{where}: sample {row.get('sample_id')!r}"
@@ -378,8 +466,31 @@ class SampleDecoder:
             item[f"rank_success_{side}"] = torch.tensor(
                 0.0 if value is None else _float(value, where, name)
             )
+        item["rank_candidates"] = self._candidates(row, where)
+        item["window_states"], item["window_states_valid"] = self._states(
+            row.get("window_states"), len(stored), where
+        )
+        item["past_commands"], item["past_commands_valid"] = self._past_commands(row, where)
         item["masks"] = torch.tensor([float(row[f"mask_{loss}"]) for loss in LOSSES])
         return item
+
+    def _candidates(self, row: dict, where: str) -> list[tuple[torch.Tensor, torch.Tensor, float]]:
+        """The distinct candidate chunks of the branch set at t with their success fractions
+        y-bar, from its clearly ordered pairs (a candidate ordered against no other is not
+        stored by the label stage)."""
+        found: dict[tuple, tuple] = {}
+        for side in ("plus", "minus"):
+            chunks = row[f"ranking_chunks_{side}"] or []
+            rates = row[f"ranking_success_{side}"] or []
+            for k, (chunk, rate) in enumerate(zip(chunks, rates, strict=False)):
+                if chunk is None or rate is None:
+                    continue
+                name = f"ranking_chunks_{side}[{k}]"
+                key = (tuple(map(tuple, chunk)), float(rate))
+                if key not in found:
+                    tensor, valid, _ = self._chunk(chunk, where, name)
+                    found[key] = (tensor, valid, _float(rate, where, f"ranking_success_{side}"))
+        return list(found.values())
 
 
 def _stack(key: str, values: list[torch.Tensor]) -> torch.Tensor:
@@ -477,7 +588,9 @@ class _Shards:
     def read(self, file: int, group: int) -> pa.Table:
         if file not in self.open:
             self.open[file] = pq.ParquetFile(self.files[file])
-        return self.open[file].read_row_group(group, columns=list(COLUMNS))
+        shard = self.open[file]
+        present = [c for c in OPTIONAL_COLUMNS if c in shard.schema_arrow.names]
+        return shard.read_row_group(group, columns=[*COLUMNS, *present])
 
     def close(self) -> None:
         for shard in self.open.values():
@@ -492,7 +605,7 @@ class SampleStream(IterableDataset):
     (``fierce_data.label.samples.SAMPLE_KINDS``). ``rank`` / ``world_size`` default to
     torch.distributed's if it is initialized when the stream is built, else a single rank.
     ``chunk_shape`` (H_max, D_max) defaults to :func:`sample_chunk_shape` of the directory;
-    pass it to skip that scan."""
+    pass it to skip that scan. States are padded to ``state_dim`` (a wider one raises)."""
 
     def __init__(
         self,
@@ -502,6 +615,7 @@ class SampleStream(IterableDataset):
         sample_kinds: str | Sequence[str] | None = None,
         frame_size: int = FRAME_SIZE,
         chunk_shape: tuple[int, int] | None = None,
+        state_dim: int = STATE_DIM,
         shuffle: bool = False,
         seed: int = 0,
         shuffle_buffer: int = SHUFFLE_BUFFER,
@@ -520,7 +634,9 @@ class SampleStream(IterableDataset):
             raise ValueError(f"shuffle_buffer must be positive, got {shuffle_buffer}")
         self.files = sample_files(self.samples, self.splits)
         self.decoder = SampleDecoder(
-            frame_size, chunk_shape if chunk_shape is not None else sample_chunk_shape(samples)
+            frame_size,
+            chunk_shape if chunk_shape is not None else sample_chunk_shape(samples),
+            state_dim,
         )
         self.shuffle, self.seed, self.shuffle_buffer = shuffle, seed, shuffle_buffer
         self.epoch = 0
@@ -622,6 +738,7 @@ class PreferencePairs(IterableDataset):
         pair_kinds: str | Sequence[str] | None = None,
         frame_size: int = FRAME_SIZE,
         chunk_shape: tuple[int, int] | None = None,
+        state_dim: int = STATE_DIM,
         shuffle: bool = False,
         seed: int = 0,
         rank: int | None = None,
@@ -636,7 +753,9 @@ class PreferencePairs(IterableDataset):
         self.samples, self.split = Path(samples), split
         self.files = sample_files(self.samples, split)
         self.decoder = SampleDecoder(
-            frame_size, chunk_shape if chunk_shape is not None else sample_chunk_shape(samples)
+            frame_size,
+            chunk_shape if chunk_shape is not None else sample_chunk_shape(samples),
+            state_dim,
         )
         self.shuffle, self.seed, self.epoch = shuffle, seed, 0
         self.block_pairs, self.cache_row_groups = block_pairs, cache_row_groups

@@ -84,6 +84,8 @@ if TYPE_CHECKING:
 SAMPLE_KINDS = ("window", "trajectory", "rewound", "reversed", "instruction_mismatch")
 DERIVED_KINDS = ("rewound", "reversed", "instruction_mismatch")
 PREFERENCE_FRAMES = 8
+# the sample table's version: the dataset schema's, plus what the label stage added since
+SAMPLE_SCHEMA_VERSION = f"{SCHEMA_VERSION}+samples.2"  # 2: window_states, past_commands
 
 _chunk = pa.list_(pa.list_(pa.float32()))
 SAMPLE_SCHEMA = pa.schema(
@@ -126,10 +128,17 @@ SAMPLE_SCHEMA = pa.schema(
         pa.field("ranking_success_plus", pa.list_(pa.float32())),
         pa.field("ranking_success_minus", pa.list_(pa.float32())),
         pa.field("match_confidence", pa.float32()),
+        # proprioception and past commands, inputs of E (h_t = (o<=t, q<=t, a<t)): the parent's
+        # canonical state of the step each window frame shows (null: step or state unknown),
+        # and the H executed commands before t, oldest first, zero rows in front where the
+        # execution started later (null: no command logged, no parent steps)
+        pa.field("window_states", pa.list_(pa.list_(pa.float32()))),
+        pa.field("past_commands", _chunk),
+        pa.field("past_commands_length", pa.int16()),
         *[pa.field(f"mask_{loss}", pa.int8(), False) for loss in LOSSES],
         *[pa.field(f"reason_{loss}", pa.string()) for loss in LOSSES],
     ],
-    metadata={"fierce.table": "sample", "fierce.schema_version": SCHEMA_VERSION},
+    metadata={"fierce.table": "sample", "fierce.schema_version": SAMPLE_SCHEMA_VERSION},
 )
 PREFERENCE_SCHEMA = pa.schema(
     [
@@ -280,6 +289,16 @@ def _frame_of_step(traj: Trajectory, step: int, start: int) -> bytes | None:
     return traj.frames[start + i] if i < len(steps) and steps[i] == step else None
 
 
+def _step_inputs(traj: Trajectory) -> tuple[list | None, list | None]:
+    """The parent's canonical state and executed command per step as lists (None: no parent
+    steps; commands None for a passive recording, which logged none)."""
+    if traj.step_rows is None:
+        return None, None
+    states = traj.step_rows["state"].to_list()
+    logged = command_logged(traj.episode) and "command" in traj.step_rows.columns
+    return states, traj.step_rows["command"].to_list() if logged else None
+
+
 def _frame_at(frames: list[bytes | None], index: int) -> tuple[int, bytes | None]:
     """The frame at ``index``, or the latest earlier one when that step has none."""
     for i in range(index, -1, -1):
@@ -304,6 +323,7 @@ class SampleBuilder:
         self.ranking, self.plan = ranking, plan
 
     def samples(self, traj: Trajectory) -> list[dict]:
+        self._states, self._commands = _step_inputs(traj)
         rows = self._windows(traj) + self._trajectory_samples(traj)
         for row in rows:
             if row["mask_preference"] and row["sample_id"] not in self.plan.members:
@@ -339,6 +359,7 @@ class SampleBuilder:
             "episode_end_ns": int(traj.timestamps_ns[-1]),
             "window_frames": used,
             "window_steps": steps,
+            "window_states": self._window_states(steps),
             "frames": frames,
             "t_max_steps": ep.get("t_max_steps"),
             "outcome": ep.get("outcome"),
@@ -436,6 +457,8 @@ class SampleBuilder:
                     self._mask(row, loss, "parent_unmatched")
             else:
                 self._action_labels(traj, row, a)
+            if step >= 0 and "video_mirrored" not in traj.doubts:  # not its actions (DOUBTS)
+                self._past_commands(traj, row, int(step))
             self._doubts(traj, row, order)
             if row["mask_failure"]:
                 queries.append(row)
@@ -443,6 +466,24 @@ class SampleBuilder:
         for row in queries:  # episode normalization of the failure loss (eq. failure_loss)
             row["failure_weight"] = 1.0 / (len(queries) * traj.view_count)
         return rows
+
+    def _window_states(self, steps: list[int | None]) -> list | None:
+        """The parent's state at each window frame's step (None where unknown)."""
+        if self._states is None:
+            return None
+        return [None if s is None else self._states[s] for s in steps]
+
+    def _past_commands(self, traj: Trajectory, row: dict, step: int) -> None:
+        """a_{<t}: the commands executed at the H steps before ``step``, oldest first; the
+        rows before the execution's first step are zeros, not counted in the length; a step
+        whose command is unknown stays a null row."""
+        dims = len(next((c for c in self._commands or () if c is not None), ()))
+        if not dims:
+            return
+        horizon = int(traj.episode["horizon"])
+        known = self._commands[max(0, step - horizon) : step]
+        row["past_commands"] = [[0.0] * dims] * (horizon - len(known)) + known
+        row["past_commands_length"] = len(known)
 
     def _doubts(self, traj: Trajectory, row: dict, order: list[int] | None = None) -> None:
         """Mask what a matched corpus video's marks make wrong (rules.DOUBTS); a rewound
@@ -700,7 +741,7 @@ def _write_samples(
         out / MANIFEST,
         {
             "fierce_version": __version__,
-            "schema_version": SCHEMA_VERSION,
+            "schema_version": SAMPLE_SCHEMA_VERSION,
             "table": "samples",
             "dataset": str(dataset),
             "dataset_run_key": dataset_manifest.get("run_key"),
