@@ -217,8 +217,10 @@ def evaluate_command(
     ] = False,
 ) -> None:
     """Score held-out executions: rollout AUROC, prefix AUROC@50%, time-matched AUROC,
-    conformal balanced accuracy, ECE, VOC (Pearson and Spearman), Kendall tau_a, beside the
-    elapsed-time baseline on the same executions; metrics.json + signals.png."""
+    conformal balanced accuracy, ECE, VOC (Pearson and Spearman), Kendall tau_a, and the
+    candidate ranking of the split's same-state branch sets, beside the elapsed-time,
+    chunk-magnitude and policy-id baselines on the same executions; metrics.json +
+    signals.png."""
     from fierce_train.evaluate import evaluate, write_results
 
     snapshots = {k: Path(v) for k, v in parse_pairs(snapshot, "--snapshot").items()}
@@ -243,6 +245,9 @@ def evaluate_command(
         "voc_pearson",
         "voc_spearman",
         "kendall_tau_a",
+        "ranking_pairwise_accuracy",
+        "ranking_kendall_tau",
+        "ranking_sets",
     )
     rows = results["evaluators"]
     table = Table(title=f"held-out split {split!r} (calibration: {calib_split!r})")
@@ -256,6 +261,9 @@ def evaluate_command(
             *("-" if v is None else f"{v:.3f}" if isinstance(v, float) else str(v) for v in cells),
         )
     out_console.print(table)
+    for name, row in rows.items():
+        if row.get("unavailable"):
+            out_console.print(f"{name}: not scored ({row['unavailable']})")
     if not all_policies:
         out_console.print(
             f"reference policies only: {results['excluded_other_policies']} executions of other "

@@ -20,10 +20,32 @@ from the calibration split's successes), ECE of the decision-level failure proba
 (Pearson and Spearman) of progress on successes, and Kendall τ_a of the executions' final
 progress against their outcome.
 
-Beside the evaluators, the same executions are scored by **elapsed time** (the failure score
-of a decision is its time since the start): a claim of failure prediction holds only where an
-evaluator beats it. Its rollout AUROC is high wherever failures last longer (deadlines); its
-time-matched AUROC is 0.5 by construction.
+Candidate ranking (:func:`fierce_train.metrics.candidate_ranking`): at every decision of the
+split with a same-state branch set, every candidate chunk stored with it (the candidates of its
+clearly ordered pairs, with their success fractions ȳ) is scored by the risk head at that state,
+l_f after the execution's earlier decisions; pairwise accuracy and mean Kendall τ of -l_f
+against ȳ, over the branch sets of *every* execution of the split (the reference-policy filter
+is about failure labels; the branch sets' ȳ come from their own repeated continuations), with
+the number of sets scored (``ranking_sets``; None where the split has none). A score that
+ignores the candidate (the no-action evaluator, whose F never sees the chunk, and the elapsed-
+time, policy-id and progress-only baselines) ties every candidate: 0.5 and 0 by construction,
+the chance level an evaluator must beat.
+
+Beside the evaluators, the same executions are scored by trivial baselines, each a rank score
+(no probability: no ECE): a claim of failure prediction holds only where an evaluator beats
+them all.
+
+* **elapsed time** - the failure score of a decision is its time since the start. Its rollout
+  AUROC is high wherever failures last longer (deadlines); its time-matched AUROC is 0.5 by
+  construction.
+* **chunk magnitude** - the mean absolute command of the chunk executed at the decision (its
+  realized rows and stored dimensions, :func:`fierce_train.stages.chunk_magnitude`; 0 where no
+  chunk is known); on branch sets, each candidate's own magnitude.
+* **policy id** - every decision of an execution scores the failure rate of its policy id
+  among the calibration executions (the calibration executions' overall rate for a policy they
+  lack or an unknown one). With fewer than two known policies among the evaluated executions
+  (the default reference-policy evaluation usually has one per source) it has nothing to tell
+  apart: its metrics are None.
 """
 
 from __future__ import annotations
@@ -91,8 +113,11 @@ def reference_runs(runs: list[dict], samples: Path) -> list[dict]:
     ]
 
 
-def score_snapshot(snapshot: Snapshot, samples: Path, split: str) -> list[dict]:
-    runs = _verified(failure_logits(snapshot.model, samples, split))
+def score_snapshot(
+    snapshot: Snapshot, samples: Path, split: str, verified_only: bool = True
+) -> list[dict]:
+    runs = failure_logits(snapshot.model, samples, split)
+    runs = _verified(runs) if verified_only else runs
     for run in runs:
         run["scores"] = np.asarray(snapshot.calibrator.apply(run["failure_logits"]), float)
     return runs
@@ -132,6 +157,88 @@ def elapsed_time_scores(runs: list[dict]) -> list[dict]:
         }
         for run in runs
     ]
+
+
+def chunk_magnitude_scores(runs: list[dict]) -> list[dict]:
+    """The chunk-magnitude baseline: each decision's failure score is the mean absolute
+    command of its executed chunk (rank-only)."""
+    return [
+        {
+            **run,
+            "rank_scores": np.asarray(run["chunk_magnitude"], float),
+            "scores": None,
+            "progress": None,
+        }
+        for run in runs
+    ]
+
+
+def policy_rates(calib_runs: list[dict]) -> tuple[dict[str, float], float]:
+    """(policy id -> failure rate, overall failure rate) of verified calibration executions."""
+    failed: dict[str, list[float]] = {}
+    for run in _verified(calib_runs):
+        failed.setdefault(run["policy_id"], []).append(1.0 - run["outcome"])
+    every = [f for values in failed.values() for f in values]
+    overall = float(np.mean(every)) if every else 0.0
+    return {p: float(np.mean(v)) for p, v in failed.items() if p is not None}, overall
+
+
+def policy_id_scores(runs: list[dict], calib_runs: list[dict]) -> list[dict]:
+    """The policy-id baseline: every decision of an execution scores the calibration failure
+    rate of its policy id (the overall rate where the calibration executions lack it)."""
+    rates, overall = policy_rates(calib_runs)
+    return [
+        {
+            **run,
+            "rank_scores": np.full(
+                len(run["decision_times_s"]), rates.get(run["policy_id"], overall), float
+            ),
+            "scores": None,
+            "progress": None,
+        }
+        for run in runs
+    ]
+
+
+def ranking_report(runs: list[dict], key: str | None = "risk") -> dict:
+    """Candidate ranking over the branch sets of ``runs`` (their ``branch_sets``), each
+    candidate scored by ``key`` (``risk``: the evaluator's l_f; ``chunk_magnitude``; None: a
+    score that ignores the candidate, which ties them all)."""
+    sets = [b for run in runs for b in run.get("branch_sets", ())]
+    risk = [np.zeros(len(b["success"])) if key is None else b[key] for b in sets]
+    result = metrics.candidate_ranking(risk, [b["success"] for b in sets])
+    return {
+        "ranking_pairwise_accuracy": result.pairwise_accuracy,
+        "ranking_kendall_tau": result.kendall_tau,
+        "ranking_sets": result.sets,
+        "ranking_pairs": result.pairs,
+    }
+
+
+def unavailable(runs: list[dict], why: str) -> dict:
+    """The row of a baseline that cannot score these executions: counts, every metric None."""
+    outcomes = [r["outcome"] for r in runs]
+    return {
+        "executions": len(runs),
+        "failures": outcomes.count(0),
+        "successes": outcomes.count(1),
+        "unavailable": why,
+        **{key: None for key in METRICS},
+        "prefix_excluded": 0,
+        "time_matched_points": 0,
+    }
+
+
+METRICS = (
+    "rollout_auroc",
+    "prefix_auroc_50",
+    "time_matched_auroc",
+    "balanced_accuracy_conformal",
+    "ece",
+    "voc_pearson",
+    "voc_spearman",
+    "kendall_tau_a",
+)
 
 
 def report(runs: list[dict], calib_runs: list[dict]) -> dict:
@@ -214,31 +321,60 @@ def evaluate(
 ) -> dict:
     """Metrics per evaluator: each named snapshot scored by its risk head, plus the
     progress-only baseline (1 - p_t, isotonic on ``calib_split``) from the snapshot
-    ``progress_only`` when given, and the elapsed-time baseline; on the reference policies'
-    executions unless ``all_policies``."""
+    ``progress_only`` when given, and the elapsed-time, chunk-magnitude and policy-id
+    baselines on the first snapshot's executions; on the reference policies' executions
+    unless ``all_policies``. Every row has the candidate-ranking metrics of the split's
+    branch sets (module docstring)."""
     keep = (lambda runs: runs) if all_policies else (lambda runs: reference_runs(runs, samples))
     results, scored, excluded = {}, {}, 0
     for name, path in snapshots.items():
         snapshot = load_snapshot(path)
-        every = score_snapshot(snapshot, samples, split)
-        runs, calib = keep(every), keep(score_snapshot(snapshot, samples, calib_split))
-        excluded = len(every) - len(runs)
-        results[name] = {"snapshot_id": snapshot.id, **report(runs, calib)}
-        scored[name] = runs
-    if scored:  # the clock, on the same executions
-        first = next(iter(scored))
-        calib = keep(score_snapshot(load_snapshot(snapshots[first]), samples, calib_split))
-        results["elapsed time"] = report(
-            elapsed_time_scores(scored[first]), elapsed_time_scores(calib)
-        )
+        every = score_snapshot(snapshot, samples, split, verified_only=False)
+        verified = _verified(every)
+        runs, calib = keep(verified), keep(score_snapshot(snapshot, samples, calib_split))
+        excluded = len(verified) - len(runs)
+        results[name] = {
+            "snapshot_id": snapshot.id,
+            **report(runs, calib),
+            **ranking_report(every),
+        }
+        scored[name] = (runs, calib, every)
+    if scored:  # the trivial baselines, on the same executions
+        runs, calib, every = next(iter(scored.values()))
+        results["elapsed time"] = {
+            **report(elapsed_time_scores(runs), elapsed_time_scores(calib)),
+            **ranking_report(every, None),  # one state, one time: every candidate ties
+        }
+        results["chunk magnitude"] = {
+            **report(chunk_magnitude_scores(runs), chunk_magnitude_scores(calib)),
+            **ranking_report(every, "chunk_magnitude"),
+        }
+        policies = {r["policy_id"] for r in runs if r["policy_id"] is not None}
+        results["policy id"] = {
+            **(
+                report(policy_id_scores(runs, calib), policy_id_scores(calib, calib))
+                if len(policies) > 1 and calib
+                else unavailable(
+                    runs,
+                    f"fewer than two known policy ids among the executions ({len(policies)})"
+                    if len(policies) <= 1
+                    else "no calibration executions",
+                )
+            ),
+            **ranking_report(every, None),
+        }
     if progress_only is not None:
         snapshot = load_snapshot(progress_only)
-        runs = keep(progress_only_scores(snapshot, samples, split, calib_split))
+        verified = progress_only_scores(snapshot, samples, split, calib_split)
         calib = keep(progress_only_scores(snapshot, samples, calib_split, calib_split))
-        results["progress-only"] = {"snapshot_id": snapshot.id, **report(runs, calib)}
+        results["progress-only"] = {
+            "snapshot_id": snapshot.id,
+            **report(keep(verified), calib),
+            **ranking_report(verified, None),  # progress does not depend on the candidate
+        }
     if plot is not None and scored:
         first = next(iter(scored))
-        plot_signals(scored[first], plot, title=f"{first} on {split}")
+        plot_signals(scored[first][0], plot, title=f"{first} on {split}")
     return {
         "split": split,
         "calibration_split": calib_split,

@@ -1,6 +1,6 @@
 """The progress-failure evaluator (paper, section "Progress--Failure Evaluator Architecture"):
 
-    z_t       = E(h_t, g)                 observation-language encoder
+    z_t       = E(h_t, g)                 observation-language encoder, h_t = (o<=t, q<=t, a<t)
     p_t       = P(z_t)                    observed progress (two-hot logits over bins)
     z_{t+H}^  = F(z_t, Enc_a(A_t))        action-conditioned latent predictor
     f_t       = D(z^_{<=t+H}, b_t)        causal risk head over its own predictions
@@ -8,8 +8,17 @@
 E embeds each frame of the observation window with a frame encoder (a small CNN trained from
 scratch by default, or a pretrained backbone from a local path, see
 :mod:`fierce_train.backbones`), pools the window (mean and last frame) and fuses it with the
-task's sentence embedding. F predicts the *frame embedding* of o_{t+H}; its target comes from
-an EMA copy of the frame encoder (stop-gradient). D is a unidirectional GRU over the sequence
+task's sentence embedding. With ``proprio`` (the default) E also reads the proprio state q at
+each window frame (a per-frame MLP of the zero-padded state and its presence flag, pooled as
+the frames are: mean over the frames with a state and the last frame's) and the commands a_{<t}
+executed in the H steps before t (an MLP of the flattened, masked (H, D) matrix, shaped like
+the chunk encoder); their embeddings join the pooled frame embedding before the fusion with
+the text. Every input of z_t is from t or before: the states are those of the window frames,
+the commands end at t - 1. ``proprio=False`` is the frames-only encoder (and the config every
+snapshot written before these inputs existed loads as).
+
+F predicts the *frame embedding* of o_{t+H}; its target comes from an EMA copy of the frame
+encoder (stop-gradient). D is a unidirectional GRU over the sequence
 of (z^_{t+H}, b_t) of one execution's decisions: the risk at decision t depends only on
 predictions formed at decisions <= t, never on later inputs or observed future frames.
 """
@@ -38,13 +47,18 @@ class EvaluatorConfig:
     risk_hidden: int = 64
     action_conditioning: bool = True  # False: the "w/o candidate-action conditioning" baseline
     backbone: str = "cnn"  # or "hf:<directory of a saved transformers vision model>"
+    proprio: bool = True  # E reads the window's states and the past commands (False: frames)
+    state_dim: int = 16  # Q_max the proprio states are padded to
+    proprio_hidden: int = 64
 
     def to_dict(self) -> dict:
         return asdict(self)
 
     @classmethod
     def from_dict(cls, data: dict) -> EvaluatorConfig:
-        return cls(**data)
+        """A config as ``to_dict`` wrote it; one from before the proprio inputs (no
+        ``proprio`` key) is the frames-only model it was trained as."""
+        return cls(**{"proprio": False, **data})
 
 
 class SmallCNN(nn.Module):
@@ -83,9 +97,19 @@ class Evaluator(nn.Module):
         d = config.latent_dim
         self.frame_encoder = build_frame_encoder(config)
         self.text_projection = nn.Linear(config.text_dim, d)
-        self.fuse = nn.Sequential(
-            nn.Linear(2 * config.frame_dim + d, d), nn.GELU(), nn.Linear(d, d), nn.LayerNorm(d)
-        )
+        fused = 2 * config.frame_dim + d
+        if config.proprio:
+            p = config.proprio_hidden
+            self.state_encoder = nn.Sequential(
+                nn.Linear(config.state_dim + 1, p), nn.GELU(), nn.Linear(p, p)
+            )
+            self.past_command_encoder = nn.Sequential(
+                nn.Linear(config.horizon * config.action_dim + config.horizon, p),
+                nn.GELU(),
+                nn.Linear(p, p),
+            )
+            fused += 3 * p  # states: mean and last frame; past commands
+        self.fuse = nn.Sequential(nn.Linear(fused, d), nn.GELU(), nn.Linear(d, d), nn.LayerNorm(d))
         self.progress_head = nn.Sequential(
             nn.Linear(d, d), nn.GELU(), nn.Linear(d, config.progress_bins)
         )
@@ -104,16 +128,59 @@ class Evaluator(nn.Module):
 
     # E -------------------------------------------------------------------------------------
     def encode(
-        self, frames: torch.Tensor, frame_valid: torch.Tensor, text: torch.Tensor
+        self,
+        frames: torch.Tensor,
+        frame_valid: torch.Tensor,
+        text: torch.Tensor,
+        states: torch.Tensor | None = None,
+        states_valid: torch.Tensor | None = None,
+        past_commands: torch.Tensor | None = None,
+        past_valid: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """frames (B, W, 3, S, S), frame_valid (B, W), text (B, text_dim) -> z (B, d)."""
+        """frames (B, W, 3, S, S), frame_valid (B, W), text (B, text_dim) -> z (B, d); with
+        ``proprio`` also states (B, W, Q) with states_valid (B, W) and past_commands (B, H, D)
+        with past_valid (B, H) (None: unknown, zeros with mask 0)."""
         b, w = frames.shape[:2]
         embedded = self.frame_encoder(frames.flatten(0, 1)).view(b, w, -1)
         weight = frame_valid.float().unsqueeze(-1)
         mean = (embedded * weight).sum(1) / weight.sum(1).clamp(min=1)
         last_index = (frame_valid.float() * torch.arange(1, w + 1, device=frames.device)).argmax(1)
-        last = embedded[torch.arange(b, device=frames.device), last_index]
-        return self.fuse(torch.cat([mean, last, self.text_projection(text)], dim=-1))
+        rows = torch.arange(b, device=frames.device)
+        parts = [mean, embedded[rows, last_index]]
+        if self.config.proprio:
+            parts += self._proprio(
+                b, w, frames, last_index, states, states_valid, past_commands, past_valid
+            )
+        return self.fuse(torch.cat([*parts, self.text_projection(text)], dim=-1))
+
+    def _proprio(self, b, w, frames, last_index, states, states_valid, past, past_valid):
+        """[mean state embedding, the last frame's state embedding, past-command embedding]."""
+        c, device = self.config, frames.device
+        if states is None:
+            states = frames.new_zeros(b, w, c.state_dim)
+            states_valid = torch.zeros(b, w, dtype=torch.bool, device=device)
+        if past is None:
+            past = frames.new_zeros(b, c.horizon, c.action_dim)
+            past_valid = torch.zeros(b, c.horizon, dtype=torch.bool, device=device)
+        known = states_valid.float().unsqueeze(-1)
+        per_frame = self.state_encoder(torch.cat([states * known, known], dim=-1))
+        mean = (per_frame * known).sum(1) / known.sum(1).clamp(min=1)
+        last = per_frame[torch.arange(b, device=device), last_index]
+        valid = past_valid.float()
+        flat = torch.cat([(past * valid.unsqueeze(-1)).flatten(-2), valid], dim=-1)
+        return [mean, last, self.past_command_encoder(flat)]
+
+    def encode_batch(self, batch: dict, text: torch.Tensor) -> torch.Tensor:
+        """:meth:`encode` of a collated batch of :mod:`fierce_train.data` samples."""
+        return self.encode(
+            batch["frames"],
+            batch["frames_valid"],
+            text,
+            batch.get("window_states"),
+            batch.get("window_states_valid"),
+            batch.get("past_commands"),
+            batch.get("past_commands_valid"),
+        )
 
     @torch.no_grad()
     def target_embedding(self, frames: torch.Tensor) -> torch.Tensor:

@@ -35,6 +35,7 @@ from .data import (
     SampleStream,
     collate,
     sample_chunk_shape,
+    sample_state_dim,
     shuffle_buffered,
 )
 from .evaluator import Evaluator, EvaluatorConfig
@@ -213,7 +214,7 @@ class Trainer:
 
     def _encode(self, batch: dict) -> torch.Tensor:
         text = self.text(batch["task"]).to(self.device)
-        return self.model.encode(batch["frames"], batch["frames_valid"], text)
+        return self.model.encode_batch(batch, text)
 
     def execution_losses(
         self, runs: list[list[dict]], failure_filter: Callable[[dict], bool] | None = None
@@ -305,13 +306,18 @@ def _stream(samples: Path, split: str, config: EvaluatorConfig) -> SampleStream:
         sample_kinds="window",
         frame_size=config.image_size,
         chunk_shape=(config.horizon, config.action_dim),
+        state_dim=config.state_dim,
     )
 
 
 def model_config_for(samples: Path, **overrides) -> EvaluatorConfig:
-    """An evaluator config whose chunk padding fits every chunk of the samples."""
+    """An evaluator config whose chunk and state padding fit every chunk and state of the
+    samples (the state width at least the default's)."""
     horizon, dims = sample_chunk_shape(samples)
-    return EvaluatorConfig(**{"horizon": horizon, "action_dim": dims, **overrides})
+    states = max(EvaluatorConfig.state_dim, sample_state_dim(samples))
+    return EvaluatorConfig(
+        **{"horizon": horizon, "action_dim": dims, "state_dim": states, **overrides}
+    )
 
 
 def train(
@@ -345,6 +351,7 @@ def train(
         config.split,
         frame_size=model.config.image_size,
         chunk_shape=(model.config.horizon, model.config.action_dim),
+        state_dim=model.config.state_dim,
         shuffle=True,  # a permutation of the pair list per epoch; blocks read row groups once
         seed=config.seed,
     )
@@ -511,9 +518,13 @@ def _merge_lora(model: Evaluator) -> None:
 
 @torch.no_grad()
 def failure_logits(model: Evaluator, samples: Path, split: str, device: str = "auto") -> list[dict]:
-    """Score every execution of a split in order: per decision the failure logit and the
-    observed progress, with the execution's outcome and timing. The model runs on ``device``
-    (auto: CUDA when available) and is left on the CPU."""
+    """Score every execution of a split in order: per decision the failure logit, the
+    observed progress and the magnitude of the executed chunk (:func:`chunk_magnitude`), with
+    the execution's outcome and timing; and at each decision with a same-state branch set, the
+    failure logit l_f of every candidate chunk there (:meth:`Evaluator.risk_step` after the
+    execution's earlier decisions, as the ranking loss scores them) with the candidates'
+    success fractions (``branch_sets``). The model runs on ``device`` (auto: CUDA when
+    available) and is left on the CPU."""
     text = TextEmbedder()
     target = resolve_device(device)
     model.to(target).eval()
@@ -521,9 +532,10 @@ def failure_logits(model: Evaluator, samples: Path, split: str, device: str = "a
     for run in executions(_stream(samples, split, model.config)):
         batch = to_device(collate(run), target)
         tasks = text(batch["task"]).to(target)
-        z = model.encode(batch["frames"], batch["frames_valid"], tasks)
+        z = model.encode_batch(batch, tasks)
         predicted = model.predict_latent(z, batch["chunk"], batch["chunk_valid"])
-        logits, _ = model.risk_logits(predicted.unsqueeze(0), batch["remaining"].unsqueeze(0))
+        logits, states = model.risk_logits(predicted.unsqueeze(0), batch["remaining"].unsqueeze(0))
+        branch_sets = _branch_sets(model, run, batch, z, states[0])
         logits, progress, masks = (
             logits[0].cpu().numpy(),
             model.progress(z).cpu().numpy(),
@@ -547,10 +559,63 @@ def failure_logits(model: Evaluator, samples: Path, split: str, device: str = "a
                 "failure_logits": logits,
                 "progress": progress,
                 "failure_masks": masks,
+                "chunk_magnitude": chunk_magnitude(
+                    batch["chunk"],
+                    batch["chunk_valid"] & batch["chunk_executed"],
+                    batch["chunk_dims"],
+                )
+                .cpu()
+                .numpy(),
+                "branch_sets": branch_sets,
             }
         )
     model.cpu()
     return scored
+
+
+def chunk_magnitude(chunk: torch.Tensor, rows: torch.Tensor, dims: torch.Tensor) -> torch.Tensor:
+    """The chunk-magnitude baseline's score of a chunk (..., H, D): the mean absolute command
+    over its ``rows`` (..., H) and stored ``dims`` (..., D); 0 for a chunk without rows."""
+    mask = rows.float().unsqueeze(-1) * dims.float().unsqueeze(-2)
+    return (chunk.abs() * mask).sum((-2, -1)) / mask.sum((-2, -1)).clamp(min=1)
+
+
+def _branch_sets(model: Evaluator, run: list[dict], batch: dict, z, states) -> list[dict]:
+    """The candidates of each branch set of one execution scored at their decision."""
+    found = []
+    for i, candidates in enumerate(batch["rank_candidates"]):
+        if not candidates:
+            continue
+        device = z.device
+        chunks = torch.stack([c[0] for c in candidates]).to(device)
+        valid = torch.stack([c[1] for c in candidates]).to(device)
+        k = len(candidates)
+        # the candidates share the embodiment of the decision's own chunk (all dims without one)
+        dims = batch["chunk_dims"][i] if batch["chunk_dims"][i].any() else valid.new_ones(1)
+        dims = dims.expand(k, chunks.shape[-1])
+        hidden = states[i - 1] if i > 0 else states.new_zeros(states.shape[-1])
+        # one candidate per call: a batched matmul may round identical rows differently, and a
+        # model that ignores the chunk (no action conditioning) must tie its candidates exactly
+        risk = torch.cat(
+            [
+                model.risk_step(
+                    model.predict_latent(z[i : i + 1], chunks[j : j + 1], valid[j : j + 1]),
+                    batch["remaining"][i : i + 1],
+                    hidden.unsqueeze(0),
+                )
+                for j in range(k)
+            ]
+        )
+        found.append(
+            {
+                "decision": i,
+                "anchor_step": run[i]["anchor_step"],
+                "risk": risk.cpu().numpy(),
+                "success": np.array([c[2] for c in candidates], float),
+                "chunk_magnitude": chunk_magnitude(chunks, valid, dims).cpu().numpy(),
+            }
+        )
+    return found
 
 
 def _block_end_ns(sample: dict) -> int:
