@@ -250,17 +250,32 @@ def evaluate_command(
         "ranking_sets",
     )
     rows = results["evaluators"]
-    table = Table(title=f"held-out split {split!r} (calibration: {calib_split!r})")
-    table.add_column("metric")  # one column per evaluator: fits a narrow terminal
-    for name in rows:
-        table.add_column(name, justify="right")
-    for metric in metrics:
-        cells = [rows[name][metric] for name in rows]
-        table.add_row(
-            metric,
-            *("-" if v is None else f"{v:.3f}" if isinstance(v, float) else str(v) for v in cells),
-        )
-    out_console.print(table)
+    # the evaluators, then the trivial baselines on the same executions: two tables of a few
+    # columns each (one per evaluator) fit a narrow terminal
+    trivial = [n for n in ("elapsed time", "chunk magnitude", "policy id") if n in rows]
+    titles = {
+        f"held-out split {split!r} (calibration: {calib_split!r})": [
+            n for n in rows if n not in trivial
+        ],
+        "trivial baselines, same executions": trivial,
+    }
+    for title, names in titles.items():
+        if not names:
+            continue
+        table = Table(title=title)
+        table.add_column("metric", no_wrap=True)
+        for name in names:
+            table.add_column(name, justify="right", no_wrap=True)
+        for metric in metrics:
+            cells = [rows[name][metric] for name in names]
+            table.add_row(
+                metric,
+                *(
+                    "-" if v is None else f"{v:.3f}" if isinstance(v, float) else str(v)
+                    for v in cells
+                ),
+            )
+        out_console.print(table)
     for name, row in rows.items():
         if row.get("unavailable"):
             out_console.print(f"{name}: not scored ({row['unavailable']})")

@@ -140,3 +140,34 @@ def audited_sample(tmp_path_factory) -> Path:
     )
     write_report(out, audit_dataset(out))
     return out
+
+
+def check_proprio_inputs(windows: pl.DataFrame, dataset: Path) -> tuple[int, int]:
+    """Assert that every window's ``window_states`` are the parent's step states at its
+    ``window_steps`` and its ``past_commands`` the parent's commands of the H steps before its
+    anchor (oldest first, zero rows in front; null without a command column). Returns
+    (windows checked, windows with a full H of past commands)."""
+    steps = steps_of(dataset)
+    has_command = "command" in steps.columns
+    state = {(p, s): v for p, s, v in steps.select("parent_id", "step", "state").iter_rows()}
+    command = (
+        {(p, s): v for p, s, v in steps.select("parent_id", "step", "command").iter_rows()}
+        if has_command
+        else {}
+    )
+    horizon = dict(episodes_of(dataset).select("parent_id", "horizon").iter_rows())
+    full = 0
+    for row in windows.iter_rows(named=True):
+        p, t = row["parent_id"], row["anchor_step"]
+        expected = [None if s is None else state[(p, s)] for s in row["window_steps"]]
+        assert row["window_states"] == expected, row["sample_id"]
+        if not has_command:
+            assert row["past_commands"] is None and row["past_commands_length"] is None
+            continue
+        h = horizon[p]
+        before = [command[(p, s)] for s in range(max(0, t - h), t)]
+        assert row["past_commands_length"] == len(before), row["sample_id"]
+        assert row["past_commands"][h - len(before) :] == before, row["sample_id"]
+        assert all(not any(c) for c in row["past_commands"][: h - len(before)])
+        full += len(before) == h
+    return windows.height, full

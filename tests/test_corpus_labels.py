@@ -197,6 +197,8 @@ def test_videos_without_a_parent_supervise_progress_and_preference_only(labelled
     for trajectory in ("elsewhere", "elsewhere_copy"):
         mine = _of(samples, trajectory)
         assert mine["anchor_step"].is_null().all() and mine["chunk"].is_null().all()
+        # no parent steps: neither proprio states nor past commands are known
+        assert mine["window_states"].is_null().all() and mine["past_commands"].is_null().all()
         windows = mine.filter(pl.col("sample_kind") == "window")
         assert len(windows) > 0 and (windows["mask_progress"] == 1).all()
         for loss in ACTION_LOSSES:

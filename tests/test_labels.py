@@ -17,7 +17,7 @@ from fierce_data.audit.checks import FINDING_SCHEMA
 from fierce_data.label.rules import LOSSES, REASONS, LabelConfig, progress_targets
 from fierce_data.label.samples import label_dataset
 
-from .conftest import has_reason, steps_of
+from .conftest import check_proprio_inputs, has_reason, steps_of
 
 SOURCE = "metaworld_peg_insert_side"
 
@@ -189,6 +189,19 @@ def test_windows_hold_the_logged_chunk_and_frames(labelled, dataset):
     assert (joined["frames"].list.last() == joined["camera_corner"]).all()
     config = LabelConfig()
     assert (samples["frames"].list.len() == config.window).all()
+
+
+def test_windows_hold_the_parents_states_and_the_commands_before_t(labelled, dataset):
+    samples = windows(samples_of(labelled))
+    checked, full = check_proprio_inputs(samples, dataset)
+    assert checked == samples.height and 0 < full < checked  # early windows have fewer than H
+    assert samples["window_states"].list.eval(pl.element().is_not_null()).list.any().all()
+    # a_{<t}: the command at t itself (the first row of A_t's step) is not among them
+    late = samples.filter(pl.col("past_commands_length") == pl.col("horizon"))
+    steps = steps_of(dataset).select("parent_id", "step", "command")
+    at_t = late.join(steps, left_on=["parent_id", "anchor_step"], right_on=["parent_id", "step"])
+    assert at_t.height == late.height
+    assert any(row["past_commands"][-1] != row["command"] for row in at_t.iter_rows(named=True))
 
 
 def test_rewound_and_reversed_videos_are_preference_only(labelled):

@@ -35,6 +35,7 @@ from fierce_data.source_config import ConfigError, load_config, parse_config
 from .conftest import (
     BRIDGE,
     ROOT,
+    check_proprio_inputs,
     config_with,
     episodes_of,
     example_config_dict,
@@ -211,6 +212,17 @@ def test_passive_samples_mask_the_action_losses_for_no_command_logged(labelled):
     # a window is anchored at every valid step: a passive recording has no decision steps
     windows = passive.filter(pl.col("sample_kind") == "window")
     assert windows.height > twin.filter(pl.col("sample_kind") == "window").height
+
+
+def test_passive_windows_hold_states_and_no_past_commands(labelled, datasets):
+    for name in ("passive", "twin"):
+        windows = samples_of(labelled[name]).filter(pl.col("sample_kind") == "window")
+        checked, full = check_proprio_inputs(windows, datasets[name])
+        assert checked == windows.height > 0
+        if name == "passive":  # no command logged: states, but no a_{<t}
+            assert windows["past_commands"].is_null().all() and full == 0
+        else:
+            assert full > 0
 
 
 def test_the_mask_report_counts_no_command_logged(labelled):

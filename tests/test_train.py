@@ -3,6 +3,8 @@ deterministic training, LoRA adaptation, calibration rules, refresh masking, eva
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 import hashlib
 import json
 from pathlib import Path
@@ -44,6 +46,14 @@ def general(samples, tmp_path_factory) -> Path:
     return out
 
 
+@pytest.fixture(scope="module")
+def no_action(samples, tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("train") / "no-action"
+    config = model_config_for(samples, **SMALL, action_conditioning=False)
+    train_general(samples, out, FAST, config)
+    return out
+
+
 def test_risk_head_is_causal():
     torch.manual_seed(0)
     model = Evaluator(EvaluatorConfig(horizon=4, action_dim=3)).eval()
@@ -56,6 +66,66 @@ def test_risk_head_is_causal():
     after, _ = model.risk_logits(changed, remaining_changed)
     assert torch.equal(before[:, :4], after[:, :4])  # ... earlier risks do not
     assert not torch.allclose(before[:, 4:], after[:, 4:])
+
+
+def _run_logits(model: Evaluator, run: list[dict]) -> torch.Tensor:
+    from fierce_train.data import collate
+
+    batch = collate(run)
+    z = model.encode_batch(batch, torch.zeros(len(run), model.config.text_dim))
+    predicted = model.predict_latent(z, batch["chunk"], batch["chunk_valid"])
+    logits, _ = model.risk_logits(predicted.unsqueeze(0), batch["remaining"].unsqueeze(0))
+    return logits[0]
+
+
+def test_proprio_states_and_past_commands_enter_z_causally(samples):
+    config = model_config_for(samples, **SMALL)
+    run = next(
+        r
+        for r in executions(_stream(samples, "train", config))
+        if len(r) >= 6 and r[3]["window_states_valid"][-1] and r[3]["past_commands_valid"].any()
+    )
+    t = 3
+    later = copy.deepcopy(run)  # the states and commands of decisions after t change ...
+    for sample in later[t + 1 :]:
+        sample["window_states"] += 3.0
+        sample["past_commands"] += 3.0
+    state_at_t, commands_before_t = copy.deepcopy(run), copy.deepcopy(run)
+    state_at_t[t]["window_states"][-1] += 3.0  # the state of the anchor frame (step t)
+    commands_before_t[t]["past_commands"][-1] += 3.0  # a_{t-1}
+    for proprio in (True, False):
+        torch.manual_seed(0)
+        model = Evaluator(dataclasses.replace(config, proprio=proprio)).eval()
+        with torch.no_grad():
+            before = _run_logits(model, run)
+            after_later = _run_logits(model, later)
+            after_state = _run_logits(model, state_at_t)
+            after_commands = _run_logits(model, commands_before_t)
+        assert torch.equal(before[: t + 1], after_later[: t + 1])  # ... nothing up to t does
+        assert torch.equal(before[:t], after_state[:t])
+        if proprio:
+            assert not torch.allclose(before[t + 1 :], after_later[t + 1 :])
+            assert not torch.isclose(before[t], after_state[t])
+            assert not torch.isclose(before[t], after_commands[t])
+        else:  # frames only: neither input is read
+            assert torch.equal(before, after_later) and torch.equal(before, after_state)
+            assert torch.equal(before, after_commands)
+
+
+def test_a_config_without_the_proprio_keys_loads_as_the_frames_only_model(samples, tmp_path):
+    from fierce_train.calibration import Calibrator
+    from fierce_train.snapshot import save_snapshot
+
+    config = model_config_for(samples, **SMALL, proprio=False)
+    written = save_snapshot(tmp_path / "old", Evaluator(config), Calibrator(), {"stage": "general"})
+    card = json.loads((tmp_path / "old" / "card.json").read_text())
+    for key in ("proprio", "state_dim", "proprio_hidden"):  # as written before they existed
+        del card["model_config"][key]
+    (tmp_path / "old" / "card.json").write_text(json.dumps(card))
+    loaded = load_snapshot(tmp_path / "old")
+    assert loaded.model.config.proprio is False and loaded.id == written.id
+    assert not any("state_encoder" in name for name in loaded.model.state_dict())
+    assert EvaluatorConfig.from_dict(EvaluatorConfig().to_dict()).proprio is True
 
 
 def test_the_future_frame_is_never_an_input():
@@ -167,9 +237,9 @@ def test_isotonic_fit_matches_sklearn():
     assert np.allclose(ours, reference)
 
 
-def test_evaluate_reports_all_evaluators(general, samples, tmp_path):
+def test_evaluate_reports_all_evaluators(general, no_action, samples, tmp_path):
     results = evaluate(
-        {"full": general},
+        {"full": general, "no-action": no_action},
         samples,
         split="train",
         calib_split="val",
@@ -177,18 +247,133 @@ def test_evaluate_reports_all_evaluators(general, samples, tmp_path):
         plot=tmp_path / "signals.png",
     )
     rows = results["evaluators"]
-    assert set(rows) == {"full", "progress-only", "elapsed time"}
+    baselines = {"progress-only", "elapsed time", "chunk magnitude", "policy id"}
+    assert set(rows) == {"full", "no-action"} | baselines
     # the reference policy's executions only: the sample holds two policies
     assert results["policies"] == "reference" and results["excluded_other_policies"] > 0
     for name, row in rows.items():
-        assert row["executions"] >= 10 and 0 <= row["rollout_auroc"] <= 1
-        assert name == "elapsed time" or 0 <= row["ece"] <= 1
+        assert row["executions"] == rows["full"]["executions"] >= 10
+        if name == "policy id":  # one policy among the reference executions: nothing to rank
+            assert row["unavailable"] and row["rollout_auroc"] is None
+            continue
+        assert 0 <= row["rollout_auroc"] <= 1
+        rank_only = name in ("elapsed time", "chunk magnitude")
+        assert (row["ece"] is None) if rank_only else 0 <= row["ece"] <= 1
+    # candidate ranking on the two clearly ordered branch sets of train (3 candidates each)
+    for name, row in rows.items():
+        assert (row["ranking_sets"], row["ranking_pairs"]) == (2, 4), name
+    assert 0 <= rows["full"]["ranking_pairwise_accuracy"] <= 1
+    for name in ("no-action", "elapsed time", "policy id", "progress-only"):  # ties: chance
+        assert rows[name]["ranking_pairwise_accuracy"] == 0.5, name
+        assert rows[name]["ranking_kendall_tau"] == 0.0, name
     # the clock on the same executions: time-matched AUROC cannot be passed by it
     clock = rows["elapsed time"]
     assert clock["executions"] == rows["full"]["executions"] and clock["ece"] is None
     assert clock["time_matched_points"] > 0
     assert clock["time_matched_auroc"] == pytest.approx(0.5, abs=0.05)
     assert (tmp_path / "signals.png").stat().st_size > 10_000
+    # a split without a branch set reports no ranking, and says it scored none
+    held_out = evaluate({"full": general}, samples, split="val", calib_split="train")
+    assert held_out["evaluators"]["full"]["ranking_sets"] == 0
+    assert held_out["evaluators"]["full"]["ranking_pairwise_accuracy"] is None
+
+
+def _synthetic_runs(magnitudes: list[float], outcomes: list[int], policies=None) -> list[dict]:
+    """Scored executions of five decisions each, every decision of execution i with a chunk
+    of magnitude ``magnitudes[i]`` (and the same clock for all)."""
+    policies = policies or ["p"] * len(outcomes)
+    return [
+        {
+            "outcome": y,
+            "policy_id": policy,
+            "decision_times_s": [0.0, 1.0, 2.0, 3.0, 4.0],
+            "block_ends_s": [1.0, 2.0, 3.0, 4.0, 5.0],
+            "duration_s": 5.0,
+            "chunk_magnitude": np.full(5, m),
+            "scores": np.full(5, 0.5),
+            "progress": np.linspace(0, 1, 5),
+        }
+        for m, y, policy in zip(magnitudes, outcomes, policies, strict=True)
+    ]
+
+
+def test_the_chunk_magnitude_baseline_scores_the_executed_chunk():
+    from fierce_train.evaluate import chunk_magnitude_scores, elapsed_time_scores, report
+    from fierce_train.stages import chunk_magnitude
+
+    # failures execute larger chunks; every execution has the same clock
+    runs = _synthetic_runs([0.9, 0.8, 0.7, 0.2, 0.1, 0.3], [0, 0, 0, 1, 1, 1])
+    row = report(chunk_magnitude_scores(runs), chunk_magnitude_scores(runs))
+    assert row["rollout_auroc"] == 1.0 and row["time_matched_auroc"] == 1.0 and row["ece"] is None
+    assert report(elapsed_time_scores(runs), elapsed_time_scores(runs))["rollout_auroc"] == 0.5
+    # mean |a| over the realized rows and the stored dimensions of the chunk
+    chunk = torch.tensor([[1.0, -2.0, 0.0], [3.0, 4.0, 0.0], [9.0, 9.0, 0.0]])
+    rows, dims = torch.tensor([True, True, False]), torch.tensor([True, True, False])
+    assert chunk_magnitude(chunk, rows, dims).item() == pytest.approx(10 / 4)
+    assert chunk_magnitude(chunk, torch.zeros(3, dtype=torch.bool), dims).item() == 0.0
+
+
+def test_scored_decisions_carry_the_magnitude_of_their_stored_chunk(general, samples):
+    import polars as pl
+
+    from fierce_train.stages import failure_logits
+
+    runs = failure_logits(load_snapshot(general).model, samples, "test")
+    stored = pl.read_parquet(samples / "test" / "samples-*.parquet").filter(
+        pl.col("sample_kind") == "window"
+    )
+    by_step = {(r["trajectory_id"], r["anchor_frame"]): r for r in stored.iter_rows(named=True)}
+    checked = 0
+    for run in runs:
+        for frame, magnitude in zip(run["anchor_steps"], run["chunk_magnitude"], strict=True):
+            row = by_step[(run["trajectory_id"], frame)]
+            if row["chunk"] is None:
+                assert magnitude == 0.0
+                continue
+            executed = np.abs(np.asarray(row["chunk"])[: row["chunk_length"]])
+            assert magnitude == pytest.approx(executed.mean(), rel=1e-5)
+            checked += 1
+    assert checked > 20
+
+
+def test_the_policy_id_baseline_scores_calibration_failure_rates():
+    from fierce_train import metrics
+    from fierce_train.evaluate import policy_id_scores, report
+
+    calib = _synthetic_runs(
+        [0.0] * 8, [0, 0, 0, 1, 0, 1, 1, 1], ["a", "a", "a", "a", "b", "b", "b", "b"]
+    )
+    test = _synthetic_runs([0.0] * 5, [0, 1, 1, 0, 1], ["a", "b", "b", "a", "new"])
+    scored = policy_id_scores(test, calib)
+    # a: 3 of 4 calibration executions failed, b: 1 of 4; an unseen policy: all 4 of 8
+    assert [s["rank_scores"][0] for s in scored] == [0.75, 0.25, 0.25, 0.75, 0.5]
+    assert all(s["scores"] is None for s in scored)
+    row = report(scored, policy_id_scores(calib, calib))
+    outcomes = np.array([r["outcome"] for r in test])
+    expected = metrics.rollout_auroc([s["rank_scores"] for s in scored], outcomes)
+    assert row["rollout_auroc"] == pytest.approx(expected) and row["rollout_auroc"] == 1.0
+    assert row["ece"] is None
+
+
+def test_evaluate_over_all_policies_scores_the_policy_id_baseline(general, samples):
+    from fierce_train.evaluate import policy_rates, score_snapshot
+
+    results = evaluate(
+        {"full": general}, samples, split="train", calib_split="train", all_policies=True
+    )
+    row = results["evaluators"]["policy id"]
+    assert (
+        not row.get("unavailable")
+        and row["executions"] == results["evaluators"]["full"]["executions"]
+    )
+    runs = score_snapshot(load_snapshot(general), samples, "train")
+    rates, _ = policy_rates(runs)
+    assert len(rates) == 2 and len(set(rates.values())) == 2  # two policies, two failure rates
+    from fierce_train import metrics
+
+    outcomes = np.array([r["outcome"] for r in runs])
+    expected = metrics.rollout_auroc([[rates[r["policy_id"]]] for r in runs], outcomes)
+    assert row["rollout_auroc"] == pytest.approx(expected)
 
 
 def test_the_progress_only_baseline_ranks_by_progress_and_calibrates_by_isotonic(general, samples):
