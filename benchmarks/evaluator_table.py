@@ -52,6 +52,8 @@ COLUMNS = (
     ("ece", "ECE"),
     ("voc_pearson", "VOC (Pearson)"),
     ("voc_spearman", "VOC (Spearman)"),
+    ("ranking_pairwise_accuracy", "ranking pairwise acc."),
+    ("ranking_kendall_tau", "ranking Kendall τ"),
 )
 
 
