@@ -443,8 +443,16 @@ def test_the_cli_trains_calibrates_and_evaluates(samples, tmp_path):
         snapshot, "--out", tmp_path / "eval", "--split", "train", "--calib-split", "val",
     )  # fmt: skip
     assert "rollout_auroc" in evaluated and "progress-only" in evaluated
+    assert "trivial baselines" in evaluated and "ranking_pairwise_accuracy" in evaluated
+    assert "policy id: not scored" in evaluated  # one reference policy
     results = json.loads((tmp_path / "eval" / "metrics.json").read_text())
-    assert set(results["evaluators"]) == {"full", "progress-only", "elapsed time"}
+    assert set(results["evaluators"]) == {
+        "full",
+        "progress-only",
+        "elapsed time",
+        "chunk magnitude",
+        "policy id",
+    }
     clock = results["evaluators"]["elapsed time"]
     assert clock["ece"] is None and clock["voc_pearson"] is None  # a rank score, no progress
     if clock["time_matched_auroc"] is not None:  # both outcomes still running somewhere
