@@ -11,6 +11,7 @@ import re
 from pathlib import Path
 
 import numpy as np
+import polars as pl
 import pytest
 import torch
 
@@ -260,9 +261,16 @@ def test_evaluate_reports_all_evaluators(general, no_action, samples, tmp_path):
         assert 0 <= row["rollout_auroc"] <= 1
         rank_only = name in ("elapsed time", "chunk magnitude")
         assert (row["ece"] is None) if rank_only else 0 <= row["ece"] <= 1
-    # candidate ranking on the two clearly ordered branch sets of train (3 candidates each)
+    # candidate ranking on the clearly ordered branch sets of train, the same for every row
+    ordered = samples_where(samples, "train", pl.col("mask_ranking") == 1)
+    assert rows["full"]["ranking_sets"] == ordered["parent_id"].n_unique() >= 2
+    full = (rows["full"]["ranking_sets"], rows["full"]["ranking_pairs"])
     for name, row in rows.items():
-        assert (row["ranking_sets"], row["ranking_pairs"]) == (2, 4), name
+        counts = (row["ranking_sets"], row["ranking_pairs"])
+        if name == "progress-only":  # it scores only the executions with a verified outcome
+            assert 0 < counts[0] <= full[0] and 0 < counts[1] <= full[1]
+        else:
+            assert counts == full, name
     assert 0 <= rows["full"]["ranking_pairwise_accuracy"] <= 1
     for name in ("no-action", "elapsed time", "policy id", "progress-only"):  # ties: chance
         assert rows[name]["ranking_pairwise_accuracy"] == 0.5, name
@@ -274,9 +282,14 @@ def test_evaluate_reports_all_evaluators(general, no_action, samples, tmp_path):
     assert clock["time_matched_auroc"] == pytest.approx(0.5, abs=0.05)
     assert (tmp_path / "signals.png").stat().st_size > 10_000
     # a split without a branch set reports no ranking, and says it scored none
+    assert samples_where(samples, "val", pl.col("mask_ranking") == 1).is_empty()
     held_out = evaluate({"full": general}, samples, split="val", calib_split="train")
     assert held_out["evaluators"]["full"]["ranking_sets"] == 0
     assert held_out["evaluators"]["full"]["ranking_pairwise_accuracy"] is None
+
+
+def samples_where(samples: Path, split: str, condition) -> pl.DataFrame:
+    return pl.read_parquet(samples / split / "samples-*.parquet").filter(condition)
 
 
 def _synthetic_runs(magnitudes: list[float], outcomes: list[int], policies=None) -> list[dict]:
@@ -437,9 +450,12 @@ def test_the_cli_trains_calibrates_and_evaluates(samples, tmp_path):
         "calibrate", snapshot, samples, "--out", tmp_path / "cal2",
         "--min-executions", 2, "--min-per-outcome", 1,
     )  # fmt: skip
-    # with the minimums lowered to what the sample's calib split holds, the calibrator fits
+    # with the minimums lowered to what the sample's calib split holds, they no longer stop
+    # it: it fits, or refuses for what the logits say (a 1-epoch model may not rank failures)
+    words = " ".join(lowered.split())
+    assert "< min_samples" not in words and "min_per_class is" not in words
     assert re.search(
-        r"calibrator: fitted on \d+ samples .*; [2-9] episodes\)", " ".join(lowered.split())
+        r"calibrator: (fitted on \d+ samples|previous calibrator kept .*logits)", words
     )
     evaluated = fierce(
         "evaluate", samples, "--snapshot", f"full={tmp_path / 'cal'}", "--progress-only",
