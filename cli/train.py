@@ -221,7 +221,7 @@ def evaluate_command(
     candidate ranking of the split's same-state branch sets, beside the elapsed-time,
     chunk-magnitude and policy-id baselines on the same executions; metrics.json +
     signals.png."""
-    from fierce_train.evaluate import evaluate, write_results
+    from fierce_train.evaluate import METRICS, evaluate, write_results
 
     snapshots = {k: Path(v) for k, v in parse_pairs(snapshot, "--snapshot").items()}
     results = evaluate(
@@ -237,14 +237,7 @@ def evaluate_command(
     metrics = (
         "executions",
         "failures",
-        "rollout_auroc",
-        "prefix_auroc_50",
-        "time_matched_auroc",
-        "balanced_accuracy_conformal",
-        "ece",
-        "voc_pearson",
-        "voc_spearman",
-        "kendall_tau_a",
+        *METRICS,
         "ranking_pairwise_accuracy",
         "ranking_kendall_tau",
         "ranking_sets",

@@ -106,6 +106,21 @@ def test_worker_processes_give_the_same_records_in_corpus_order(
         assert np.array_equal(a.frame_steps, b.frame_steps)
 
 
+def _without_parent(corpus, trajectory, index, parent_id, source=("metaworld_sim", SAMPLE_SOURCE)):
+    """The trajectory matched against the index with its parent left out."""
+    frames, times = corpus.frames(trajectory)
+    data_source, mapped = source
+    return match_frames(
+        trajectory.id,
+        frames,
+        times,
+        index.drop([parent_id]),
+        data_source=data_source,
+        task=trajectory.task,
+        source_map={data_source: mapped},
+    )
+
+
 def test_a_video_whose_parent_is_absent_is_rejected(sample_corpus, sample_index):
     root, truth = sample_corpus
     corpus = open_robometer(root)
@@ -113,18 +128,8 @@ def test_a_video_whose_parent_is_absent_is_rejected(sample_corpus, sample_index)
     assert len(chosen) == 8
     for trajectory in chosen:
         parent_id, _ = truth[trajectory.id]
-        frames, times = corpus.frames(trajectory)
-        index = sample_index.drop([parent_id])
-        assert parent_id not in index.parent_ids
-        record = match_frames(
-            trajectory.id,
-            frames,
-            times,
-            index,
-            data_source="metaworld_sim",
-            task=trajectory.task,
-            source_map={"metaworld_sim": SAMPLE_SOURCE},
-        )
+        assert parent_id not in sample_index.drop([parent_id]).parent_ids
+        record = _without_parent(corpus, trajectory, sample_index, parent_id)
         assert not record.accepted, record
         assert record.reason in ("below_threshold", "ambiguous_runner_up")
         assert record.confidence < MatchSettings().min_confidence
@@ -172,17 +177,7 @@ def test_rewound_mismatched_mirrored_and_cropped_videos_find_their_parent(
             assert record.frame_steps[-1] == truth[record.trajectory_id][1][-1] == 0
     # with its parent left out, a defective video is rejected (the fallbacks find no other)
     for trajectory in corpus.trajectories[:2]:
-        parent_id, _ = truth[trajectory.id]
-        frames, times = corpus.frames(trajectory)
-        alone = match_frames(
-            trajectory.id,
-            frames,
-            times,
-            sample_index.drop([parent_id]),
-            data_source="metaworld_sim",
-            task=trajectory.task,
-            source_map={"metaworld_sim": SAMPLE_SOURCE},
-        )
+        alone = _without_parent(corpus, trajectory, sample_index, truth[trajectory.id][0])
         assert not alone.accepted, alone
 
 
@@ -359,21 +354,10 @@ def test_bridge_videos_find_their_parent_and_frames(tmp_path, bridge):
         other = record.trajectory_id.startswith("bridge-other")
         assert record.task_match == ("mismatch" if other else "exact"), record
     # without its parent, every Bridge video is rejected
-    for record in records[:6]:
-        parent_id, _ = truth[record.trajectory_id]
-        trajectory = next(
-            t for t in open_robometer(root).trajectories if t.id == record.trajectory_id
-        )
-        frames, times = open_robometer(root).frames(trajectory)
-        alone = match_frames(
-            record.trajectory_id,
-            frames,
-            times,
-            index.drop([parent_id]),
-            data_source="bridge",
-            task=trajectory.task,
-            source_map={"bridge": "bridge"},
-        )
+    corpus = open_robometer(root)
+    for trajectory in corpus.trajectories[:6]:
+        parent_id = truth[trajectory.id][0]
+        alone = _without_parent(corpus, trajectory, index, parent_id, ("bridge", "bridge"))
         assert not alone.accepted, alone
 
 
