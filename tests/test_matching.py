@@ -234,27 +234,17 @@ def test_a_task_mismatch_and_an_unmapped_source_are_recorded(sample_corpus, samp
     corpus = open_robometer(root)
     trajectory = corpus.trajectories[0]
     frames, times = corpus.frames(trajectory)
-    wrong = match_frames(
-        "t",
-        frames,
-        times,
-        sample_index,
+    foreign = dict(
         data_source="metaworld_sim",
         task="fold the towel",
         source_map={"metaworld_sim": SAMPLE_SOURCE},
     )
+    wrong = match_frames("t", frames, times, sample_index, **foreign)
     # the frames find the parent all the same; the record says the text disagreed
     assert wrong.accepted and wrong.parent_id == truth[trajectory.id][0]
     assert wrong.task_match == "mismatch" and any("every task" in n for n in wrong.notes)
     strict = match_frames(
-        "t",
-        frames,
-        times,
-        sample_index,
-        data_source="metaworld_sim",
-        task="fold the towel",
-        source_map={"metaworld_sim": SAMPLE_SOURCE},
-        settings=MatchSettings(across_tasks=False),
+        "t", frames, times, sample_index, settings=MatchSettings(across_tasks=False), **foreign
     )
     assert (strict.accepted, strict.reason, strict.parent_id) == (False, "task_mismatch", None)
     unmapped = match_frames(

@@ -37,6 +37,7 @@ from __future__ import annotations
 import copy
 import os
 import warnings
+from collections import deque
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -106,7 +107,7 @@ class FailureMonitor:
     def __init__(self, obs: np.ndarray):
         self.peg_start = obs[4:7].copy()
         self.lifted = self.reached = False
-        self.hands: list[np.ndarray] = [obs[:3].copy()]
+        self.hands: deque[np.ndarray] = deque([obs[:3].copy()], maxlen=STUCK_STEPS + 1)
 
     def check(self, obs: np.ndarray) -> str | None:
         peg, hand = obs[4:7], obs[:3]
@@ -124,8 +125,8 @@ class FailureMonitor:
         pushed = np.linalg.norm(peg[:2] - self.peg_start[:2]) >= OUT_OF_REACH_M
         if not self.lifted and not held and pushed:
             return "peg_out_of_reach"
-        if len(self.hands) > STUCK_STEPS:
-            window = np.asarray(self.hands[-STUCK_STEPS - 1 :])
+        if len(self.hands) > STUCK_STEPS:  # the last second of hand positions
+            window = np.asarray(self.hands)
             if np.linalg.norm(window - window[-1], axis=1).max() < STUCK_M:
                 return "arm_stuck"
         return None
