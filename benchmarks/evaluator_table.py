@@ -3,11 +3,12 @@ MetaWorld peg-insert-side executions.
 
 The bundled sample holds too few test executions for a stable AUROC, so this script records a
 larger corpus with the same generator, by the command the README gives (``fierce sim
-generate --rollouts 300 --seed 1 --branch-rollouts 30 --branch-states 2 --repeats 16``: the
-predefined failures, the lapses and the speeds make failures early and successes late, and 60
-branch states with K = 4 candidates drawn from the policies), restores it with 20 % test and
-20 % calibration executions (≥ 50 in calib), audits and labels it, then trains on the train
-split:
+generate --rollouts 400 --seed 1 --branch-rollouts 40 --branch-states 2 --repeats 16``: the
+predefined failures, the lapses, the speeds and the worn grippers make failures early and
+successes late; up to 80 branch states with K = 4 candidates drawn from the policies, each
+continued M = 16 times by the reference policy), restores it with a 45 / 5 / 20 / 30
+train / val / test / calib split by parent (the calib split holds more than 50 verified
+executions of the reference policy), audits and labels it, then trains on the train split:
 
 * full        - the evaluator with every loss (eq. general_loss), then calibrated on calib;
 * no-action   - the same model without candidate-action conditioning, calibrated on calib;
@@ -16,8 +17,9 @@ split:
 
 and evaluates all three on the test split, beside the elapsed-time baseline, for ``--seeds``
 training seeds on the same data: the table gives the mean and the range over seeds. Needs the
-[sim] and [train] extras; the corpus takes about 20 minutes on 2 CPU cores, each seed about
-10. A second run with the same ``--out`` reuses the corpus and the samples.
+[sim] and [train] extras; the corpus takes about 20 minutes on one CPU core; the evaluators
+see 32 × 32 frames by default (``--image-size``), so that a seed takes about 15 minutes on 2
+cores. A second run with the same ``--out`` reuses the corpus and the samples.
 
     .venv/bin/python benchmarks/evaluator_table.py --out fierce-eval
 """
@@ -86,9 +88,10 @@ def table(per_seed: list[dict]) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, required=True)
-    parser.add_argument("--rollouts", type=int, default=300)
+    parser.add_argument("--rollouts", type=int, default=400)
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--epochs", type=int, default=6)
+    parser.add_argument("--image-size", type=int, default=32, help="frames fed to the evaluator")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--seeds", type=int, default=3, help="training seeds 0 .. N-1")
     args = parser.parse_args()
@@ -97,13 +100,13 @@ def main() -> None:
     started = time.perf_counter()
     corpus = args.out / "corpus"
     if not (corpus / "corpus.yaml").exists():
-        spec = cli_spec(30, rollouts=args.rollouts, seed=args.seed, branch_states=2, repeats=16)
+        spec = cli_spec(40, rollouts=args.rollouts, seed=args.seed, branch_states=2, repeats=16)
         generate_corpus(corpus, spec)
     print(f"corpus: {corpus} ({time.perf_counter() - started:.0f} s)")
     dataset = args.out / "dataset"
     samples = args.out / "samples"
     if not (samples / "manifest.json").exists():
-        spec = SplitSpec(ratios={"train": 0.5, "val": 0.1, "test": 0.2, "calib": 0.2})
+        spec = SplitSpec(ratios={"train": 0.45, "val": 0.05, "test": 0.2, "calib": 0.3})
         restore(
             [corpus],
             load_config(SAMPLE_CONFIG),
@@ -116,7 +119,7 @@ def main() -> None:
         label_dataset(dataset, samples)
     print(f"restored, audited, labelled ({time.perf_counter() - started:.0f} s)")
 
-    per_seed = []
+    per_seed, size = [], {"image_size": args.image_size}
     for seed in range(args.seeds):
         config = TrainConfig(epochs=args.epochs, seed=seed)
         progress_only = TrainConfig(
@@ -127,9 +130,9 @@ def main() -> None:
         )
         snapshots = {}
         for name, train_config, model_config in (
-            ("full", config, model_config_for(samples)),
-            ("no-action", config, model_config_for(samples, action_conditioning=False)),
-            ("progress-only", progress_only, model_config_for(samples)),
+            ("full", config, model_config_for(samples, **size)),
+            ("no-action", config, model_config_for(samples, **size, action_conditioning=False)),
+            ("progress-only", progress_only, model_config_for(samples, **size)),
         ):
             trained = args.out / "snapshots" / f"seed{seed}" / name
             train_general(samples, trained, train_config, model_config)

@@ -29,7 +29,7 @@ SAMPLE_COMMAND = (
 )
 # the demo holds out more than the default 5 % for test and calibration, so that the README's
 # train -> calibrate -> evaluate after it has executions of both outcomes to score
-DEMO_SPLIT = SplitSpec(ratios={"train": 0.6, "val": 0.1, "test": 0.15, "calib": 0.15})
+DEMO_SPLIT = SplitSpec(ratios={"train": 0.45, "val": 0.1, "test": 0.25, "calib": 0.2})
 
 
 @dataclass

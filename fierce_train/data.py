@@ -58,7 +58,8 @@ rank_success_plus/minus ()           their repeated success estimates
 has_rank                () bool
 rank_candidates         list         every candidate of the branch set at t: ``(chunk (H, D),
                                      valid (H,), success)`` (a plain list; [] without one)
-window_states           (W, Q)       the proprio state at each window frame, zero-padded to
+window_states           (W, Q)       the proprio state q at each window frame (the state and
+                                     the gripper's closedness), zero-padded to
                                      Q = ``state_dim``
 window_states_valid     (W,) bool    a state was stored for the frame
 past_commands           (H, D)       a_{<t}: the commands executed in the H steps before t,

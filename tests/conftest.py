@@ -143,13 +143,19 @@ def audited_sample(tmp_path_factory) -> Path:
 
 
 def check_proprio_inputs(windows: pl.DataFrame, dataset: Path) -> tuple[int, int]:
-    """Assert that every window's ``window_states`` are the parent's step states at its
+    """Assert that every window's ``window_states`` are the parent's step states (followed by
+    its gripper state where the steps have one, none where that is unknown) at its
     ``window_steps`` and its ``past_commands`` the parent's commands of the H steps before its
     anchor (oldest first, zero rows in front; null without a command column). Returns
     (windows checked, windows with a full H of past commands)."""
     steps = steps_of(dataset)
     has_command = "command" in steps.columns
-    state = {(p, s): v for p, s, v in steps.select("parent_id", "step", "state").iter_rows()}
+    grip = "gripper_state" in steps.columns
+    columns = ["parent_id", "step", "state", *(["gripper_state"] if grip else [])]
+    state = {
+        (p, s): v if not grip else None if v is None or g[0] is None else [*v, g[0]]
+        for p, s, v, *g in steps.select(columns).iter_rows()
+    }
     command = (
         {(p, s): v for p, s, v in steps.select("parent_id", "step", "command").iter_rows()}
         if has_command

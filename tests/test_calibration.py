@@ -170,3 +170,61 @@ def test_invalid_values_and_inputs_are_rejected():
         fit_calibrator(np.full(10, np.inf), np.zeros(10))
     with pytest.raises(ValueError, match="logits"):
         fit_calibrator(np.zeros((2, 5)), np.zeros((2, 5)))
+
+
+@pytest.mark.sim
+@pytest.mark.slow  # about 5 minutes on 2 cores, most of it recording the 160 rollouts
+def test_calibration_fits_on_a_recorded_calib_split_and_lowers_held_out_ece(tmp_path):
+    """The whole chain on a corpus the simulator records for it: one policy (the reference,
+    so every verified calib execution is usable), calib and test about 60 executions each.
+    `calibrate` with its default minimums (50 executions, 20 of each outcome) fits, and the
+    calibrated snapshot's ECE on the held-out test split is below the uncalibrated one's."""
+    from dataclasses import replace
+
+    from fierce_data.audit.checks import audit_dataset
+    from fierce_data.audit.report import write_report
+    from fierce_data.dataset.split import SplitSpec
+    from fierce_data.demo import SAMPLE_CONFIG
+    from fierce_data.label.samples import label_dataset
+    from fierce_data.restore.run import restore
+    from fierce_data.sim.peg_insert import CorpusSpec, generate_corpus, reference_policy
+    from fierce_data.source_config import load_config
+    from fierce_train.evaluate import score_snapshot
+    from fierce_train.snapshot import load_snapshot
+    from fierce_train.stages import TrainConfig, calibrate, model_config_for, train_general
+
+    base = CorpusSpec()
+    spec = replace(
+        base,
+        seed=2,
+        rollouts=160,
+        image_size=32,
+        policies=(reference_policy(base),),
+        interventions=(),
+        unverified=(),
+        branch_rollouts=(),
+    )
+    generate_corpus(tmp_path / "corpus", spec)
+    dataset, samples = tmp_path / "dataset", tmp_path / "samples"
+    ratios = {"train": 0.25, "test": 0.35, "calib": 0.4}
+    restore(
+        [tmp_path / "corpus"],
+        load_config(SAMPLE_CONFIG),
+        dataset,
+        split_spec=SplitSpec(ratios=ratios),
+    )
+    write_report(dataset, audit_dataset(dataset))
+    label_dataset(dataset, samples)
+    raw = tmp_path / "raw"
+    train_general(samples, raw, TrainConfig(epochs=4), model_config_for(samples, image_size=32))
+    calibrated, note = calibrate(raw, samples, tmp_path / "calibrated")
+    assert note.startswith("fitted"), note
+    assert calibrated.card["calibration"]["executions"] >= 50
+    ece = {}
+    for name, path in (("raw", raw), ("calibrated", calibrated.path)):
+        runs = score_snapshot(load_snapshot(path), samples, "test")
+        assert len(runs) >= 50
+        scores = np.concatenate([r["scores"] for r in runs])
+        failed = np.concatenate([np.full(len(r["scores"]), 1 - r["outcome"]) for r in runs])
+        ece[name] = expected_calibration_error(scores, failed)
+    assert ece["calibrated"] < ece["raw"], ece

@@ -97,6 +97,38 @@ def test_a_dropped_peg_ends_the_episode_as_a_failure_and_its_twin_succeeds():
     assert dropped == "peg_dropped" and drop_step < 250  # long before the 500-step deadline
 
 
+def test_a_worn_gripper_closes_less_far_and_slips_while_its_commands_stay_as_sent():
+    from fierce_data.sim.peg_insert import (
+        MAX_STEPS,
+        SLIP_STEPS,
+        FailureMonitor,
+        Gripper,
+        PegInsertSim,
+    )
+
+    close = np.array([0.0, 0.0, 0.0, 1.0], np.float32)
+    command = close.copy()
+    assert Gripper(0.4).apply(command)[3] == pytest.approx(0.4)  # a closing command, weaker
+    assert (command == close).all()  # what was sent (and logged) is unchanged
+    assert Gripper(0.4).apply(-close)[3] == -1.0  # opening is not affected
+    worn = Gripper(0.0, slip=1.0)  # fully worn: the first closing step slips
+    assert [worn.apply(close)[3] for _ in range(SLIP_STEPS)] == [-1.0] * SLIP_STEPS
+    new = Gripper(1.0, slip=1.0)  # chance slip * (1 - s) = 0
+    assert all(new.apply(close)[3] == 1.0 for _ in range(100))
+    # in MuJoCo: holding the peg with the same commands, a worn gripper's fingers stay wider
+    # apart (closing on nothing, both close fully: the opening shows the wear only on a grasp)
+    sim = PegInsertSim(32, 0)
+    openings = {}
+    for strength in (1.0, 0.3):
+        sim.gripper = Gripper(strength)
+        monitor = FailureMonitor(sim.reset(0))
+        while not monitor.lifted:
+            sim.step(sim.scripted.get_action(sim.obs))
+            assert monitor.check(sim.obs) is None and sim.steps < MAX_STEPS
+        openings[strength] = float(sim.obs[3])
+    assert openings[0.3] > openings[1.0] + 0.03, openings
+
+
 def test_failures_restore_as_failures_before_the_deadline(tiny, tmp_path):
     root, summary = tiny
     out = tmp_path / "out"

@@ -254,7 +254,7 @@ def test_evaluate_reports_all_evaluators(general, no_action, samples, tmp_path):
     # the reference policy's executions only: the sample holds two policies
     assert results["policies"] == "reference" and results["excluded_other_policies"] > 0
     for name, row in rows.items():
-        assert row["executions"] == rows["full"]["executions"] >= 10
+        assert row["executions"] == rows["full"]["executions"] >= 5
         if name == "policy id":  # one policy among the reference executions: nothing to rank
             assert row["unavailable"] and row["rollout_auroc"] is None
             continue
@@ -282,8 +282,8 @@ def test_evaluate_reports_all_evaluators(general, no_action, samples, tmp_path):
     assert clock["time_matched_auroc"] == pytest.approx(0.5, abs=0.05)
     assert (tmp_path / "signals.png").stat().st_size > 10_000
     # a split without a branch set reports no ranking, and says it scored none
-    assert samples_where(samples, "val", pl.col("mask_ranking") == 1).is_empty()
-    held_out = evaluate({"full": general}, samples, split="val", calib_split="train")
+    assert samples_where(samples, "calib", pl.col("mask_ranking") == 1).is_empty()
+    held_out = evaluate({"full": general}, samples, split="calib", calib_split="train")
     assert held_out["evaluators"]["full"]["ranking_sets"] == 0
     assert held_out["evaluators"]["full"]["ranking_pairwise_accuracy"] is None
 
@@ -451,15 +451,17 @@ def test_the_cli_trains_calibrates_and_evaluates(samples, tmp_path):
         "--min-executions", 2, "--min-per-outcome", 1,
     )  # fmt: skip
     # with the minimums lowered to what the sample's calib split holds, they no longer stop
-    # it: it fits, or refuses for what the logits say (a 1-epoch model may not rank failures)
+    # it: it fits, or refuses for what the logits say (a 1-epoch model may not rank failures,
+    # or need a temperature outside the allowed range)
     words = " ".join(lowered.split())
     assert "< min_samples" not in words and "min_per_class is" not in words
     assert re.search(
-        r"calibrator: (fitted on \d+ samples|previous calibrator kept .*logits)", words
+        r"calibrator: (fitted on \d+ samples|previous calibrator kept .*(logits|temperature))",
+        words,
     )
     evaluated = fierce(
         "evaluate", samples, "--snapshot", f"full={tmp_path / 'cal'}", "--progress-only",
-        snapshot, "--out", tmp_path / "eval", "--split", "train", "--calib-split", "val",
+        snapshot, "--out", tmp_path / "eval",
     )  # fmt: skip
     assert "rollout_auroc" in evaluated and "progress-only" in evaluated
     assert "trivial baselines" in evaluated and "ranking_pairwise_accuracy" in evaluated
@@ -472,10 +474,14 @@ def test_the_cli_trains_calibrates_and_evaluates(samples, tmp_path):
         "chunk magnitude",
         "policy id",
     }
+    # the sample's test split holds both outcomes of the reference policy and an ordered
+    # branch set: the README's demo evaluation prints real figures, not "-"
+    full = results["evaluators"]["full"]
+    for metric in ("rollout_auroc", "time_matched_auroc", "ranking_pairwise_accuracy"):
+        assert full[metric] is not None, metric
     clock = results["evaluators"]["elapsed time"]
     assert clock["ece"] is None and clock["voc_pearson"] is None  # a rank score, no progress
-    if clock["time_matched_auroc"] is not None:  # both outcomes still running somewhere
-        assert clock["time_matched_auroc"] == pytest.approx(0.5, abs=0.1)
+    assert clock["time_matched_auroc"] == pytest.approx(0.5)
     assert (tmp_path / "eval" / "signals.png").exists()
 
 

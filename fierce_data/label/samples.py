@@ -85,7 +85,8 @@ SAMPLE_KINDS = ("window", "trajectory", "rewound", "reversed", "instruction_mism
 DERIVED_KINDS = ("rewound", "reversed", "instruction_mismatch")
 PREFERENCE_FRAMES = 8
 # the sample table's version: the dataset schema's, plus what the label stage added since
-SAMPLE_SCHEMA_VERSION = f"{SCHEMA_VERSION}+samples.2"  # 2: window_states, past_commands
+# 2: window_states and past_commands; 3: the window states hold the gripper
+SAMPLE_SCHEMA_VERSION = f"{SCHEMA_VERSION}+samples.3"
 
 _chunk = pa.list_(pa.list_(pa.float32()))
 SAMPLE_SCHEMA = pa.schema(
@@ -290,11 +291,18 @@ def _frame_of_step(traj: Trajectory, step: int, start: int) -> bytes | None:
 
 
 def _step_inputs(traj: Trajectory) -> tuple[list | None, list | None]:
-    """The parent's canonical state and executed command per step as lists (None: no parent
-    steps; commands None for a passive recording, which logged none)."""
+    """The parent's proprio state q and executed command per step as lists (None: no parent
+    steps; commands None for a passive recording, which logged none). q is the canonical state
+    followed, where the episode logs one, by the gripper's closedness (0 open, 1 closed); a
+    step where either is unknown has no q."""
     if traj.step_rows is None:
         return None, None
     states = traj.step_rows["state"].to_list()
+    if "gripper_state" in traj.step_rows.columns:
+        grip = traj.step_rows["gripper_state"].to_list()
+        states = [
+            None if s is None or g is None else [*s, g] for s, g in zip(states, grip, strict=True)
+        ]
     logged = command_logged(traj.episode) and "command" in traj.step_rows.columns
     return states, traj.step_rows["command"].to_list() if logged else None
 

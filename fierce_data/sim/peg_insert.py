@@ -19,6 +19,15 @@ the grasp missed, the peg dropped, pushed out of reach, the arm stuck) end an ep
 ``deadline``; with the lapses and the speeds, failures come early and successes late, so the
 elapsed time alone does not tell them apart.
 
+**The gripper wears** (:class:`Gripper`). Each rollout's robot closes its fingers with a
+strength s drawn per rollout (``CorpusSpec.grip_strength``): the simulator applies a closing
+command scaled by s, while the log records the command as sent, so a worn gripper closes less
+far (its measured opening stays wider, from the grasp on). And it slips: at each control step
+of a closing command it lets go for one chunk's time with chance ``slip * (1 - s)`` (a
+modelling choice: wear makes the grip both weaker and intermittent), and the peg it holds
+falls. The commands do not show the wear; the measured opening and the camera do, long before
+the drop. That is what an evaluator can read at a fixed elapsed time and a clock cannot.
+
 **The log** is laid out like a real robot's: a JPEG ``CompressedImage`` camera at 10 Hz, the
 end-effector pose (``PoseStamped``) and gripper opening (``JointState``) at 40 Hz with header
 jitter, the chunk topic, every command as applied (``Float32MultiArray`` on ``/robot/command``,
@@ -94,6 +103,7 @@ MISSED_XY_M = 0.02  # ... and is over the unlifted peg ...
 MISSED_RISE_M = 0.08  # ... risen this far above the peg's start: the grasp missed
 STUCK_STEPS = 80  # 1 s of control steps ...
 STUCK_M = 0.002  # ... in which the hand moved less than this
+SLIP_STEPS = 8  # a worn gripper's slip lets go for one chunk's time
 
 
 class FailureMonitor:
@@ -143,9 +153,11 @@ class CorpusSpec:
     camera_every: int = 8  # control steps per frame: 10 Hz
     state_every: int = 2  # 40 Hz
     jpeg_quality: int = 90
+    grip_strength: tuple[float, float] = (0.3, 1.0)  # s of the Gripper, drawn per rollout
+    slip: float = 0.01  # a closing step slips with chance slip * (1 - s)
     policies: tuple[PolicySpec, ...] = (  # the last round's is the reference policy
-        PolicySpec("scripted-chunked-noise1.0-lapse0.03", 0, 1.0, 0.03, (0.5, 1.0)),
-        PolicySpec("scripted-chunked-noise0.6-lapse0.05", 1, 0.6, 0.05, (0.5, 1.0)),
+        PolicySpec("scripted-chunked-noise1.0-lapse0.02", 0, 1.0, 0.02, (0.5, 1.0)),
+        PolicySpec("scripted-chunked-noise0.6-lapse0.03", 1, 0.6, 0.03, (0.5, 1.0)),
     )
     interventions: tuple[int, ...] = (5, 17)  # rollout indices stopped by an operator
     unverified: tuple[int, ...] = (8, 21)  # rollout indices whose outcome nobody checked
@@ -180,6 +192,31 @@ class Snapshot:
     python: dict
 
 
+class Gripper:
+    """The robot's gripper hardware: strength ``s`` (1: as MetaWorld's) scales a closing
+    command, and with chance ``slip * (1 - s)`` per closing step the grip lets go for
+    ``SLIP_STEPS`` steps. Its random draws come from its own generator, so the policy's noise
+    does not depend on them."""
+
+    def __init__(self, strength: float = 1.0, slip: float = 0.0, rng=None):
+        self.strength, self.slip = strength, slip
+        self.rng = rng or np.random.default_rng(0)
+        self.slipping = 0  # steps of the current slip left
+
+    def apply(self, action: np.ndarray) -> np.ndarray:
+        applied = np.array(action, dtype=np.float32)
+        if applied[3] <= 0:
+            return applied
+        if not self.slipping and self.rng.random() < self.slip * (1 - self.strength):
+            self.slipping = SLIP_STEPS
+        if self.slipping:
+            self.slipping -= 1
+            applied[3] = -1.0
+        else:
+            applied[3] *= np.float32(self.strength)
+        return applied
+
+
 class PegInsertSim:
     """One MetaWorld environment with snapshot / restore and a CPU renderer."""
 
@@ -196,6 +233,7 @@ class PegInsertSim:
         self.image_size = image_size
         self._renderer = None
         self.obs: np.ndarray | None = None
+        self.gripper = Gripper()  # the robot's hardware, set per rollout
 
     def reset(self, task_index: int) -> np.ndarray:
         tasks = self.benchmark.train_tasks
@@ -203,9 +241,11 @@ class PegInsertSim:
         self.obs, _ = self.env.reset()
         return self.obs
 
-    def step(self, action: np.ndarray) -> bool:
-        """Apply one command; return whether the task is solved."""
-        self.obs, _, _, _, info = self.env.step(np.asarray(action, dtype=np.float32))
+    def step(self, action: np.ndarray, nominal: bool = False) -> bool:
+        """Apply one command through the gripper hardware (``nominal``: as MetaWorld's, for
+        the planner's look-ahead); return whether the task is solved."""
+        applied = np.asarray(action, dtype=np.float32) if nominal else self.gripper.apply(action)
+        self.obs, _, _, _, info = self.env.step(applied)
         return bool(info["success"])
 
     @property
@@ -214,13 +254,15 @@ class PegInsertSim:
 
     def snapshot(self) -> Snapshot:
         python = {k: copy.deepcopy(getattr(self.env, k)) for k in self._PYTHON_STATE}
-        return Snapshot(copy.copy(self.env.data), {**python, "obs": self.obs.copy()})
+        extra = {"obs": self.obs.copy(), "slipping": self.gripper.slipping}
+        return Snapshot(copy.copy(self.env.data), {**python, **extra})
 
     def restore(self, snap: Snapshot) -> None:
         self.env.data = copy.copy(snap.data)
         for key in self._PYTHON_STATE:
             setattr(self.env, key, copy.deepcopy(snap.python[key]))
         self.obs = snap.python["obs"].copy()
+        self.gripper.slipping = snap.python["slipping"]
 
     def render(self) -> np.ndarray:
         mujoco = self.mujoco
@@ -239,7 +281,7 @@ class PegInsertSim:
         for _ in range(horizon):
             action = self.scripted.get_action(self.obs)
             nominal.append(action)
-            if self.steps + 1 >= MAX_STEPS or self.step(action):
+            if self.steps + 1 >= MAX_STEPS or self.step(action, nominal=True):
                 break
         self.restore(snap)
         while len(nominal) < horizon:  # the plan reached the goal early: hold the last command
@@ -264,6 +306,7 @@ class Rollout:
     stopped_at: int | None = None  # control step of an external stop
     failure: str | None = None  # the predefined failure that ended it (FAILURE_MODES)
     speed: float = 1.0
+    gripper: Gripper = field(default_factory=Gripper)
     branch_points: list[tuple[int, Snapshot, FailureMonitor]] = field(default_factory=list)
 
     @property
@@ -320,6 +363,9 @@ def run_rollout(
     rollout = Rollout(f"rollout-{index:03d}", index, policy)
     monitor = FailureMonitor(sim.reset(index))
     rollout.speed = float(rng.uniform(*policy.speed))
+    hardware = np.random.default_rng([spec.seed, index, 5])
+    strength = float(hardware.uniform(*spec.grip_strength))
+    sim.gripper = rollout.gripper = Gripper(strength, spec.slip, hardware)
     step, solved, failure = 0, False, None
     while True:
         _observe(sim, rollout, spec, step)
@@ -486,8 +532,10 @@ def reference_policy(spec: CorpusSpec) -> PolicySpec:
 def run_branches(sim: PegInsertSim, spec: CorpusSpec, rollout: Rollout) -> list[dict]:
     """At each saved state of a rollout, K candidate chunks drawn from the policies in turn
     (each with its own noise and lapses), each executed and then continued by the reference
-    policy with the same remaining time, M times with fresh noise."""
+    policy with the same remaining time, M times with fresh noise (the policy's and the
+    gripper's slips; the same worn gripper)."""
     reference = reference_policy(spec)
+    sim.gripper = rollout.gripper
     rows = []
     for step, state, monitor in rollout.branch_points:
         name = f"{rollout.name}@step{step}"
@@ -499,6 +547,9 @@ def run_branches(sim: PegInsertSim, spec: CorpusSpec, rollout: Rollout) -> list[
             successes = 0
             for repeat in range(spec.repeats):
                 sim.restore(state)
+                sim.gripper.rng = np.random.default_rng(
+                    [spec.seed, rollout.task_index, step, k, repeat, 5]
+                )
                 successes += _continue(
                     sim,
                     reference,

@@ -4,25 +4,26 @@ env: peg-insert-side-v3
 failure_modes:
   arm_stuck: 0
   grasp_missed: 0
-  peg_dropped: 21
-  peg_out_of_reach: 2
+  peg_dropped: 22
+  peg_out_of_reach: 3
 outcomes:
-  deadline: 7
-  failure: 23
+  deadline: 4
+  failure: 25
   intervention: 2
-  success: 18
+  success: 19
 outcomes_by_policy:
-  scripted-chunked-noise0.6-lapse0.05:
-    deadline: 2
-    failure: 11
+  scripted-chunked-noise0.6-lapse0.03:
+    deadline: 3
+    failure: 6
     intervention: 2
-    success: 10
-  scripted-chunked-noise1.0-lapse0.03:
-    deadline: 5
-    failure: 12
-    success: 8
-regenerate: fierce sim generate --out data/sample/metaworld_peg_insert_side --rollouts 50 --seed 0 --image-size
-  128 --branch-states 1 --candidates 4 --repeats 8 --branch-rollouts 50
+    success: 14
+  scripted-chunked-noise1.0-lapse0.02:
+    deadline: 1
+    failure: 19
+    success: 5
+regenerate: fierce sim generate --out data/sample/metaworld_peg_insert_side --rollouts
+  50 --seed 0 --image-size 128 --branch-states 1 --candidates 4 --repeats 8 --branch-rollouts
+  50
 spec:
   branch_rollouts:
   - 0
@@ -79,6 +80,9 @@ spec:
   branch_states: 1
   camera_every: 8
   candidates: 4
+  grip_strength:
+  - 0.3
+  - 1.0
   horizon: 8
   image_size: 128
   interventions:
@@ -86,16 +90,16 @@ spec:
   - 17
   jpeg_quality: 90
   policies:
-  - lapse: 0.03
+  - lapse: 0.02
     noise: 1.0
-    policy_id: scripted-chunked-noise1.0-lapse0.03
+    policy_id: scripted-chunked-noise1.0-lapse0.02
     round: 0
     speed:
     - 0.5
     - 1.0
-  - lapse: 0.05
+  - lapse: 0.03
     noise: 0.6
-    policy_id: scripted-chunked-noise0.6-lapse0.05
+    policy_id: scripted-chunked-noise0.6-lapse0.03
     round: 1
     speed:
     - 0.5
@@ -103,6 +107,7 @@ spec:
   repeats: 8
   rollouts: 50
   seed: 0
+  slip: 0.01
   state_every: 2
   unverified:
   - 8

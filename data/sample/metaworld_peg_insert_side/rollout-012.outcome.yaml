@@ -1,4 +1,4 @@
-policy_id: scripted-chunked-noise1.0-lapse0.03
+policy_id: scripted-chunked-noise1.0-lapse0.02
 round: 0
 success: false
 t_max_s: 6.25

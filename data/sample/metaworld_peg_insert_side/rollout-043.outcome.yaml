@@ -1,7 +1,7 @@
-policy_id: scripted-chunked-noise0.6-lapse0.05
+policy_id: scripted-chunked-noise0.6-lapse0.03
 round: 1
-success: false
+success: true
 t_max_s: 6.25
 task: insert the peg into the hole from the side
-termination: failure
+termination: success
 verified: true
