@@ -101,7 +101,7 @@ def main() -> None:
     corpus = args.out / "corpus"
     if not (corpus / "corpus.yaml").exists():
         spec = cli_spec(40, rollouts=args.rollouts, seed=args.seed, branch_states=2, repeats=16)
-        generate_corpus(corpus, spec)
+        generate_corpus(corpus, spec, workers=args.workers)
     print(f"corpus: {corpus} ({time.perf_counter() - started:.0f} s)")
     dataset = args.out / "dataset"
     samples = args.out / "samples"

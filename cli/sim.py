@@ -25,6 +25,9 @@ def sim_generate(
     branch_states: Annotated[int, typer.Option(min=0, help="Branch states per rollout.")] = 2,
     candidates: Annotated[int, typer.Option(min=2, help="Candidate chunks per state (K).")] = 4,
     repeats: Annotated[int, typer.Option(min=1, help="Continuations per candidate (M).")] = 8,
+    workers: Annotated[
+        int, typer.Option(min=1, help="Processes recording rollouts (same bytes for any).")
+    ] = 1,
 ) -> None:
     """Record MetaWorld peg-insert-side rollouts as ROS2 MCAP logs, with outcome sidecars and
     same-state branches (needs the \\[sim] extra and an off-screen OpenGL such as OSMesa)."""
@@ -45,7 +48,7 @@ def sim_generate(
     )
     with progress_bars() as progress:
         try:
-            summary = generate_corpus(out, spec, progress=Bars(progress))
+            summary = generate_corpus(out, spec, progress=Bars(progress), workers=workers)
         except RuntimeError as err:
             fail(f"{err}", EXIT_USAGE)
     out_console.print(

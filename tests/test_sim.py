@@ -48,10 +48,12 @@ def tiny(tmp_path_factory):
     return root, summary
 
 
-def test_generation_is_deterministic_for_a_seed(tiny):
+def test_generation_is_deterministic_for_a_seed_and_any_number_of_workers(tiny):
     root, _ = tiny
     generate_corpus(root / "b", TINY)
     assert _digests(root / "a") == _digests(root / "b")
+    generate_corpus(root / "c", TINY, workers=2)  # rollouts recorded side by side
+    assert _digests(root / "a") == _digests(root / "c")
 
 
 def test_tiny_corpus_has_both_outcomes_and_a_branch_set(tiny):

@@ -61,6 +61,7 @@ import pyarrow.parquet as pq  # noqa: E402
 import yaml  # noqa: E402
 
 from ..dataset.schema import BRANCH_SCHEMA  # noqa: E402
+from ..engine import LocalEngine  # noqa: E402
 from .log_writer import LogWriter  # noqa: E402
 
 ENV_NAME = "peg-insert-side-v3"
@@ -613,31 +614,60 @@ def command_line(spec: CorpusSpec, out: Path) -> str | None:
     return None
 
 
+_SIMULATORS: dict[tuple[int, int], PegInsertSim] = {}  # per process, by (image size, seed)
+
+
+def record_rollout(item: tuple[Path, CorpusSpec, int]) -> dict:
+    """One work item of :func:`generate_corpus`: rollout ``index`` of the spec written into
+    ``out`` (log and sidecar), with its branch rows. A rollout depends on (spec, index) alone,
+    not on the rollouts a process recorded before it, so any worker may record any of them and
+    the bytes are those of a sequential run."""
+    out, spec, index = item
+    key = (spec.image_size, spec.seed)
+    if key not in _SIMULATORS:
+        _SIMULATORS[key] = PegInsertSim(*key)
+    sim = _SIMULATORS[key]
+    stop_rng = np.random.default_rng([spec.seed, index, 3])
+    stop_at = int(stop_rng.integers(60, 200)) if index in spec.interventions else None
+    states = spec.branch_states if index in spec.branch_rollouts else 0
+    rollout = run_rollout(sim, spec, index, stop_at, states)
+    write_rollout(out, rollout, spec, verified=index not in spec.unverified)
+    return {
+        "index": index,
+        "termination": rollout.termination,
+        "failure": rollout.failure,
+        "policy_id": rollout.policy.policy_id,
+        "branches": run_branches(sim, spec, rollout),
+    }
+
+
 def generate_corpus(
-    out: Path, spec: CorpusSpec, progress: Callable[[str, int, int], None] | None = None
+    out: Path,
+    spec: CorpusSpec,
+    progress: Callable[[str, int, int], None] | None = None,
+    workers: int = 1,
 ) -> dict:
     """Write ``spec.rollouts`` rollouts, their sidecars, ``branches.parquet`` and
-    ``corpus.yaml`` (the spec and a summary) into ``out``, which must not exist."""
+    ``corpus.yaml`` (the spec and a summary) into ``out``, which must not exist; ``workers``
+    processes record rollouts side by side (the same bytes for any number)."""
     out.mkdir(parents=True, exist_ok=False)
-    sim = PegInsertSim(spec.image_size, spec.seed)
+    items = [(out, spec, index) for index in range(spec.rollouts)]
+    results: list[dict] = [{}] * spec.rollouts
+    for done, result in enumerate(LocalEngine(workers).map_unordered(record_rollout, items), 1):
+        results[result["index"]] = result
+        if progress:
+            progress("rollouts", done, spec.rollouts)
     outcomes = {"success": 0, "failure": 0, "deadline": 0, "intervention": 0}
     modes = dict.fromkeys(FAILURE_MODES, 0)
     by_policy: dict[str, dict[str, int]] = {}
     rows = []
-    for index in range(spec.rollouts):
-        stop_rng = np.random.default_rng([spec.seed, index, 3])
-        stop_at = int(stop_rng.integers(60, 200)) if index in spec.interventions else None
-        states = spec.branch_states if index in spec.branch_rollouts else 0
-        rollout = run_rollout(sim, spec, index, stop_at, states)
-        write_rollout(out, rollout, spec, verified=index not in spec.unverified)
-        outcomes[rollout.termination] += 1
-        if rollout.failure:
-            modes[rollout.failure] += 1
-        counts = by_policy.setdefault(rollout.policy.policy_id, {})
-        counts[rollout.termination] = counts.get(rollout.termination, 0) + 1
-        rows += run_branches(sim, spec, rollout)
-        if progress:
-            progress("rollouts", index + 1, spec.rollouts)
+    for result in results:  # in rollout order
+        outcomes[result["termination"]] += 1
+        if result["failure"]:
+            modes[result["failure"]] += 1
+        counts = by_policy.setdefault(result["policy_id"], {})
+        counts[result["termination"]] = counts.get(result["termination"], 0) + 1
+        rows += result["branches"]
     pq.write_table(pa.Table.from_pylist(rows, schema=BRANCH_SCHEMA), out / "branches.parquet")
     summary = {
         "env": ENV_NAME,
