@@ -30,7 +30,7 @@ the drop. That is what an evaluator can read at a fixed elapsed time and a clock
 
 **The log** is laid out like a real robot's: a JPEG ``CompressedImage`` camera at 10 Hz, the
 end-effector pose (``PoseStamped``) and gripper opening (``JointState``) at 40 Hz with header
-jitter, the chunk topic, every command as applied (``Float32MultiArray`` on ``/robot/command``,
+jitter, the chunk topic, every command as sent (``Float32MultiArray`` on ``/robot/command``,
 at its own log time), ``/operator/intervention`` for external stops, and an outcome sidecar.
 
 **Branches**: the simulator is saved at decisions of a rollout once the peg is lifted; from
@@ -301,7 +301,7 @@ class Rollout:
     frames: list[tuple[int, bytes]] = field(default_factory=list)  # (step, jpeg)
     states: list[tuple[int, np.ndarray, float]] = field(default_factory=list)
     chunks: list[tuple[int, np.ndarray]] = field(default_factory=list)  # (step, H x 4)
-    commands: list[tuple[int, np.ndarray]] = field(default_factory=list)  # as applied
+    commands: list[tuple[int, np.ndarray]] = field(default_factory=list)  # as sent, per step
     end_step: int = 0
     success: bool = False
     stopped_at: int | None = None  # control step of an external stop
