@@ -15,11 +15,12 @@ executions of the reference policy), audits and labels it, then trains on the tr
 * progress-only - the evaluator trained with progress and preference only; failure score
   1 - p_t, isotonic-fitted on the calib split.
 
-and evaluates all three on the test split, beside the elapsed-time baseline, for ``--seeds``
-training seeds on the same data: the table gives the mean and the range over seeds. Needs the
-[sim] and [train] extras; the corpus takes about 20 minutes on one CPU core; the evaluators
-see 32 × 32 frames by default (``--image-size``), so that a seed takes about 15 minutes on 2
-cores. A second run with the same ``--out`` reuses the corpus and the samples.
+and evaluates all three on the test split, beside every trivial baseline of ``fierce
+evaluate``, for ``--seeds`` training seeds on the same data: the table gives the mean and the
+range over seeds. Needs the [sim] and [train] extras; the corpus takes 19 minutes on one CPU
+core (``--workers``, 2 by default, records rollouts side by side); the evaluators see 32 × 32
+frames by default (``--image-size``), so that a seed takes about 13 minutes on 2 cores. A
+second run with the same ``--out`` reuses the corpus and the samples.
 
     .venv/bin/python benchmarks/evaluator_table.py --out fierce-eval
 """
