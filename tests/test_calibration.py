@@ -173,7 +173,7 @@ def test_invalid_values_and_inputs_are_rejected():
 
 
 @pytest.mark.sim
-@pytest.mark.slow  # about 5 minutes on 2 cores, most of it recording the 160 rollouts
+@pytest.mark.slow  # about 4 minutes on 2 cores, most of it recording the 160 rollouts
 def test_calibration_fits_on_a_recorded_calib_split_and_lowers_held_out_ece(tmp_path):
     """The whole chain on a corpus the simulator records for it: one policy (the reference,
     so every verified calib execution is usable), calib and test about 60 executions each.
@@ -220,11 +220,14 @@ def test_calibration_fits_on_a_recorded_calib_split_and_lowers_held_out_ece(tmp_
     calibrated, note = calibrate(raw, samples, tmp_path / "calibrated")
     assert note.startswith("fitted"), note
     assert calibrated.card["calibration"]["executions"] >= 50
-    ece = {}
-    for name, path in (("raw", raw), ("calibrated", calibrated.path)):
-        runs = score_snapshot(load_snapshot(path), samples, "test")
-        assert len(runs) >= 50
-        scores = np.concatenate([r["scores"] for r in runs])
-        failed = np.concatenate([np.full(len(r["scores"]), 1 - r["outcome"]) for r in runs])
-        ece[name] = expected_calibration_error(scores, failed)
+    runs = score_snapshot(load_snapshot(raw), samples, "test")  # same weights: score once
+    assert len(runs) >= 50
+    logits = np.concatenate([r["failure_logits"] for r in runs])
+    failed = np.concatenate([np.full(len(r["failure_logits"]), 1 - r["outcome"]) for r in runs])
+    ece = {
+        "raw": expected_calibration_error(np.concatenate([r["scores"] for r in runs]), failed),
+        "calibrated": expected_calibration_error(
+            np.asarray(calibrated.calibrator.apply(logits), float), failed
+        ),
+    }
     assert ece["calibrated"] < ece["raw"], ece
