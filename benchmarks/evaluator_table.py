@@ -3,10 +3,10 @@ MetaWorld peg-insert-side executions.
 
 The bundled sample holds too few test executions for a stable AUROC, so this script records a
 larger corpus with the same generator, by the command the README gives (``fierce sim
-generate --rollouts 400 --seed 1 --branch-rollouts 40 --branch-states 2 --repeats 16``: the
-predefined failures, the lapses, the speeds and the worn grippers make failures early and
-successes late; up to 80 branch states with K = 4 candidates drawn from the policies, each
-continued M = 16 times by the reference policy), restores it with a 45 / 5 / 20 / 30
+generate --rollouts 400 --seed 1 --branch-rollouts 60 --branch-states 2 --repeats 24``: the
+predefined failures, the lapses, the speeds and the fading grippers make failures early and
+successes late; up to 120 branch states with K = 4 candidates drawn from the policies, each
+continued M = 24 times by the reference policy), restores it with a 45 / 5 / 20 / 30
 train / val / test / calib split by parent (the calib split holds more than 50 verified
 executions of the reference policy), audits and labels it, then trains on the train split:
 
@@ -16,11 +16,14 @@ executions of the reference policy), audits and labels it, then trains on the tr
   1 - p_t, isotonic-fitted on the calib split.
 
 and evaluates all three on the test split, beside every trivial baseline of ``fierce
-evaluate``, for ``--seeds`` training seeds on the same data: the table gives the mean and the
-range over seeds. Needs the [sim] and [train] extras; the corpus takes 19 minutes on one CPU
-core (``--workers``, 2 by default, records rollouts side by side); the evaluators see 32 × 32
-frames by default (``--image-size``), so that a seed takes about 13 minutes on 2 cores. A
-second run with the same ``--out`` reuses the corpus and the samples.
+evaluate`` and two hand-made scores of the robot's own measurements (the gripper opening and
+the distance the hand has travelled: how much there is to read at a fixed elapsed time),
+for ``--seeds`` training seeds on the same data: the table gives the mean and the range over
+seeds. Candidate ranking pools the branch sets of every held-out split (val, test, calib: the
+test split alone holds few ordered sets). Needs the [sim] and [train] extras; the corpus takes
+24 minutes with 2 workers (``--workers``); the evaluators see 32 × 32 frames by default
+(``--image-size``). A second run with the same ``--out`` reuses the corpus, the samples and
+the trained snapshots.
 
     .venv/bin/python benchmarks/evaluator_table.py --out fierce-eval
 """
@@ -28,9 +31,12 @@ second run with the same ``--out`` reuses the corpus and the samples.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from pathlib import Path
+
+import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
@@ -61,6 +67,20 @@ COLUMNS = (
     ("ranking_pairwise_accuracy", "ranking pairwise acc."),
     ("ranking_kendall_tau", "ranking Kendall τ"),
 )
+
+
+def measured_opening(run: dict) -> np.ndarray:
+    """Hand-made score from the robot's measurements: the gripper's opening at the decision
+    (q = end-effector position, then gripper closedness; a fading grip holds wider). Unknown
+    states score 0."""
+    return np.nan_to_num(-run["states"][:, 3])
+
+
+def measured_lag(run: dict) -> np.ndarray:
+    """Hand-made score: minus the distance the hand has travelled by the decision (a slow
+    rollout, or one whose grasp stalls, is behind)."""
+    steps = np.nan_to_num(np.linalg.norm(np.diff(run["states"][:, :3], axis=0), axis=1))
+    return -np.concatenate([[0.0], np.cumsum(steps)])
 
 
 def table(per_seed: list[dict]) -> str:
@@ -101,7 +121,7 @@ def main() -> None:
     started = time.perf_counter()
     corpus = args.out / "corpus"
     if not (corpus / "corpus.yaml").exists():
-        spec = cli_spec(40, rollouts=args.rollouts, seed=args.seed, branch_states=2, repeats=16)
+        spec = cli_spec(60, rollouts=args.rollouts, seed=args.seed, branch_states=2, repeats=24)
         generate_corpus(corpus, spec, workers=args.workers)
     print(f"corpus: {corpus} ({time.perf_counter() - started:.0f} s)")
     dataset = args.out / "dataset"
@@ -136,11 +156,15 @@ def main() -> None:
             ("progress-only", progress_only, model_config_for(samples, **size)),
         ):
             trained = args.out / "snapshots" / f"seed{seed}" / name
-            train_general(samples, trained, train_config, model_config)
+            if not (trained / "card.json").exists():
+                train_general(samples, trained, train_config, model_config)
             if name != "progress-only":
-                calibrated, note = calibrate(trained, samples, trained.with_name(f"{name}-cal"))
-                print(f"seed {seed} {name}: calibration: {note}")
-                trained = calibrated.path
+                calibrated = trained.with_name(f"{name}-cal")
+                if not (calibrated / "card.json").exists():
+                    calibrate(trained, samples, calibrated)
+                card = json.loads((calibrated / "card.json").read_text())
+                print(f"seed {seed} {name}: calibration: {card['calibration']['note']}")
+                trained = calibrated
             snapshots[name] = trained
             print(f"seed {seed}: trained {name} ({time.perf_counter() - started:.0f} s)")
         results = evaluate(
@@ -149,6 +173,8 @@ def main() -> None:
             split="test",
             calib_split="calib",
             progress_only=snapshots["progress-only"],
+            measured={"measured opening": measured_opening, "measured lag": measured_lag},
+            ranking_splits=("val", "test", "calib"),  # test alone holds few ordered sets
             plot=args.out / "signals.png" if seed == 0 else None,
         )
         results["seed"] = seed

@@ -215,10 +215,15 @@ def evaluate_command(
             "(whose failure labels training used).",
         ),
     ] = False,
+    ranking_split: Annotated[
+        list[str] | None,
+        typer.Option(help="Splits whose branch sets rank the candidates (repeatable; --split)."),
+    ] = None,
 ) -> None:
     """Score held-out executions: rollout AUROC, prefix AUROC@50%, time-matched AUROC,
     conformal balanced accuracy, ECE, VOC (Pearson and Spearman), Kendall tau_a, and the
-    candidate ranking of the split's same-state branch sets, beside the elapsed-time,
+    candidate ranking of the same-state branch sets of the split (or of --ranking-split),
+    beside the elapsed-time,
     chunk-magnitude and policy-id baselines on the same executions; metrics.json +
     signals.png."""
     from fierce_train.evaluate import METRICS, evaluate, write_results
@@ -232,6 +237,7 @@ def evaluate_command(
         progress_only,
         plot=out / "signals.png",
         all_policies=all_policies,
+        ranking_splits=tuple(ranking_split) if ranking_split else None,
     )
     write_results(results, out / "metrics.json")
     metrics = (

@@ -21,12 +21,13 @@ from the calibration split's successes), ECE of the decision-level failure proba
 progress against their outcome.
 
 Candidate ranking (:func:`fierce_train.metrics.candidate_ranking`): at every decision of the
-split with a same-state branch set, every candidate chunk stored with it (the candidates of its
+ranking splits (the held-out split by default; several held-out splits where one holds few
+sets) with a same-state branch set, every candidate chunk stored with it (the candidates of its
 clearly ordered pairs, with their success fractions ȳ) is scored by the risk head at that state,
 l_f after the execution's earlier decisions; pairwise accuracy and mean Kendall τ of -l_f
-against ȳ, over the branch sets of *every* execution of the split (the reference-policy filter
-is about failure labels; the branch sets' ȳ come from their own repeated continuations), with
-the number of sets scored (``ranking_sets``; None where the split has none). A score that
+against ȳ, over the branch sets of *every* execution of those splits (the reference-policy
+filter is about failure labels; the branch sets' ȳ come from their own repeated continuations),
+with the number of sets scored (``ranking_sets``; None where the splits have none). A score that
 ignores the candidate (the no-action evaluator, whose F never sees the chunk, and the elapsed-
 time, policy-id and progress-only baselines) ties every candidate: 0.5 and 0 by construction,
 the chance level an evaluator must beat.
@@ -51,6 +52,7 @@ them all.
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -145,32 +147,24 @@ def progress_only_scores(
     return runs
 
 
-def elapsed_time_scores(runs: list[dict]) -> list[dict]:
-    """The elapsed-time baseline on the executions of ``runs``: each decision's failure score
-    is its time since the start (a rank score, not a probability: no ECE)."""
+def rank_only(runs: list[dict], score: Callable[[dict], np.ndarray]) -> list[dict]:
+    """The runs scored by a rank score per decision, ``score(run)``: no probability (no ECE)
+    and no progress (no VOC, no Kendall τ)."""
     return [
-        {
-            **run,
-            "rank_scores": np.asarray(run["decision_times_s"], float),
-            "scores": None,
-            "progress": None,  # it predicts no progress: VOC and Kendall tau do not apply
-        }
+        {**run, "rank_scores": np.asarray(score(run), float), "scores": None, "progress": None}
         for run in runs
     ]
+
+
+def elapsed_time_scores(runs: list[dict]) -> list[dict]:
+    """The elapsed-time baseline: each decision's failure score is its time since the start."""
+    return rank_only(runs, lambda run: run["decision_times_s"])
 
 
 def chunk_magnitude_scores(runs: list[dict]) -> list[dict]:
     """The chunk-magnitude baseline: each decision's failure score is the mean absolute
-    command of its executed chunk (rank-only)."""
-    return [
-        {
-            **run,
-            "rank_scores": np.asarray(run["chunk_magnitude"], float),
-            "scores": None,
-            "progress": None,
-        }
-        for run in runs
-    ]
+    command of its executed chunk."""
+    return rank_only(runs, lambda run: run["chunk_magnitude"])
 
 
 def policy_rates(calib_runs: list[dict]) -> tuple[dict[str, float], float]:
@@ -318,36 +312,46 @@ def evaluate(
     progress_only: Path | None = None,
     plot: Path | None = None,
     all_policies: bool = False,
+    measured: dict[str, Callable[[dict], np.ndarray]] | None = None,
+    ranking_splits: tuple[str, ...] | None = None,
 ) -> dict:
     """Metrics per evaluator: each named snapshot scored by its risk head, plus the
     progress-only baseline (1 - p_t, isotonic on ``calib_split``) from the snapshot
     ``progress_only`` when given, and the elapsed-time, chunk-magnitude and policy-id
     baselines on the first snapshot's executions; on the reference policies' executions
-    unless ``all_policies``. Every row has the candidate-ranking metrics of the split's
-    branch sets (module docstring)."""
+    unless ``all_policies``. ``measured`` adds hand-made rows on the same executions: a name
+    and a function from a run (:func:`fierce_train.stages.failure_logits`) to one rank score
+    per decision, e.g. of its measured ``states``. Every row has the candidate-ranking metrics
+    of the branch sets of ``ranking_splits`` (default: ``split``; e.g. every held-out split,
+    where one holds few sets: module docstring)."""
     keep = (lambda runs: runs) if all_policies else (lambda runs: reference_runs(runs, samples))
+    ranking_splits = tuple(ranking_splits or (split,))
     results, scored, excluded = {}, {}, 0
     for name, path in snapshots.items():
         snapshot = load_snapshot(path)
-        every = score_snapshot(snapshot, samples, split, verified_only=False)
-        verified = _verified(every)
-        runs, calib = keep(verified), keep(score_snapshot(snapshot, samples, calib_split))
+        by_split = {
+            s: score_snapshot(snapshot, samples, s, verified_only=False)
+            for s in dict.fromkeys((split, calib_split, *ranking_splits))
+        }
+        verified = _verified(by_split[split])
+        runs, calib = keep(verified), keep(_verified(by_split[calib_split]))
+        ranked = [run for s in ranking_splits for run in by_split[s]]
         excluded = len(verified) - len(runs)
         results[name] = {
             "snapshot_id": snapshot.id,
             **report(runs, calib),
-            **ranking_report(every),
+            **ranking_report(ranked),
         }
-        scored[name] = (runs, calib, every)
+        scored[name] = (runs, calib, ranked)
     if scored:  # the trivial baselines, on the same executions
-        runs, calib, every = next(iter(scored.values()))
+        runs, calib, ranked = next(iter(scored.values()))
         results["elapsed time"] = {
             **report(elapsed_time_scores(runs), elapsed_time_scores(calib)),
-            **ranking_report(every, None),  # one state, one time: every candidate ties
+            **ranking_report(ranked, None),  # one state, one time: every candidate ties
         }
         results["chunk magnitude"] = {
             **report(chunk_magnitude_scores(runs), chunk_magnitude_scores(calib)),
-            **ranking_report(every, "chunk_magnitude"),
+            **ranking_report(ranked, "chunk_magnitude"),
         }
         policies = {r["policy_id"] for r in runs if r["policy_id"] is not None}
         results["policy id"] = {
@@ -361,8 +365,13 @@ def evaluate(
                     else "no calibration executions",
                 )
             ),
-            **ranking_report(every, None),
+            **ranking_report(ranked, None),
         }
+        for label, score in (measured or {}).items():
+            results[label] = {
+                **report(rank_only(runs, score), rank_only(calib, score)),
+                **ranking_report(ranked, None),
+            }
     if progress_only is not None:
         snapshot = load_snapshot(progress_only)
         verified = progress_only_scores(snapshot, samples, split, calib_split)
@@ -370,7 +379,8 @@ def evaluate(
         results["progress-only"] = {
             "snapshot_id": snapshot.id,
             **report(keep(verified), calib),
-            **ranking_report(verified, None),  # progress does not depend on the candidate
+            # progress does not depend on the candidate: every candidate of the sets ties
+            **ranking_report(next(iter(scored.values()))[2] if scored else verified, None),
         }
     if plot is not None and scored:
         first = next(iter(scored))

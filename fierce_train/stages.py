@@ -519,7 +519,8 @@ def _merge_lora(model: Evaluator) -> None:
 @torch.no_grad()
 def failure_logits(model: Evaluator, samples: Path, split: str, device: str = "auto") -> list[dict]:
     """Score every execution of a split in order: per decision the failure logit, the
-    observed progress and the magnitude of the executed chunk (:func:`chunk_magnitude`), with
+    observed progress, the magnitude of the executed chunk (:func:`chunk_magnitude`) and the
+    proprio state q of the decision's frame (``states``, NaN where unknown), with
     the execution's outcome and timing; and at each decision with a same-state branch set, the
     failure logit l_f of every candidate chunk there (:meth:`Evaluator.risk_step` after the
     execution's earlier decisions, as the ranking loss scores them) with the candidates'
@@ -566,6 +567,11 @@ def failure_logits(model: Evaluator, samples: Path, split: str, device: str = "a
                 )
                 .cpu()
                 .numpy(),
+                "states": np.where(  # the latest window frame's proprio q; NaN where unknown
+                    batch["window_states_valid"][:, -1, None].cpu().numpy(),
+                    batch["window_states"][:, -1].cpu().numpy(),
+                    np.nan,
+                ),
                 "branch_sets": branch_sets,
             }
         )

@@ -13,6 +13,7 @@ import numpy as np
 import polars as pl
 import pytest
 
+from fierce_data.dataset.schema import SPLITS
 from fierce_data.demo import SAMPLE, SAMPLE_CONFIG
 from fierce_data.export import lerobot as lerobot_export
 from fierce_data.export.lerobot import ExportError, export_lerobot, grid_rows
@@ -29,6 +30,10 @@ def exported(tmp_path_factory):
     restore(logs, load_config(SAMPLE_CONFIG), root / "dataset")
     report = export_lerobot(root / "dataset", root / "lerobot", splits=None)
     return root / "dataset", root / "lerobot", report
+
+
+def _splits(dataset: Path) -> set[str]:
+    return set(pl.read_parquet(dataset / "*" / "episodes.parquet")["split"])
 
 
 def _load(path, repo="fierce/metaworld_peg_insert_side", **kwargs):
@@ -106,8 +111,10 @@ def test_an_empty_split_and_mixed_cameras_are_clear_errors(exported, tmp_path):
     dataset, _, _ = exported
     with pytest.raises(ExportError, match="unknown split 'heldout'"):
         export_lerobot(dataset, tmp_path / "x", splits=["heldout"])
-    with pytest.raises(ExportError, match="no episodes in split calib, ood"):
-        export_lerobot(dataset, tmp_path / "x", splits=["calib", "ood"])
+    empty = [split for split in SPLITS if split not in _splits(dataset)]
+    assert len(empty) >= 2  # five episodes, most of them in train
+    with pytest.raises(ExportError, match=f"no episodes in split {', '.join(empty[:2])}"):
+        export_lerobot(dataset, tmp_path / "x", splits=empty[:2])
     mixed = tmp_path / "mixed"
     import shutil
 
@@ -397,7 +404,8 @@ def test_an_export_merges_with_a_dataset_lerobots_writer_wrote(exported, tmp_pat
 
     dataset, _, _ = exported
     export_lerobot(dataset, tmp_path / "direct")  # train
-    export_lerobot(dataset, tmp_path / "written", splits=["test"], writer="lerobot")
+    held_out = next(split for split in SPLITS[1:] if split in _splits(dataset))
+    export_lerobot(dataset, tmp_path / "written", splits=[held_out], writer="lerobot")
     direct, written = _load(tmp_path / "direct"), _load(tmp_path / "written")
     info = direct.meta.features["observation.images.corner"]["info"]
     assert info["video.height"] == 128 and info["video.codec"] == "av1"

@@ -99,10 +99,10 @@ def test_a_dropped_peg_ends_the_episode_as_a_failure_and_its_twin_succeeds():
     assert dropped == "peg_dropped" and drop_step < 250  # long before the 500-step deadline
 
 
-def test_a_worn_gripper_closes_less_far_and_slips_while_its_commands_stay_as_sent():
+def test_a_fading_gripper_opens_under_load_before_the_peg_falls_while_its_commands_stay_as_sent():
     from fierce_data.sim.peg_insert import (
+        LIFTED_M,
         MAX_STEPS,
-        SLIP_STEPS,
         FailureMonitor,
         Gripper,
         PegInsertSim,
@@ -112,23 +112,32 @@ def test_a_worn_gripper_closes_less_far_and_slips_while_its_commands_stay_as_sen
     command = close.copy()
     assert Gripper(0.4).apply(command)[3] == pytest.approx(0.4)  # a closing command, weaker
     assert (command == close).all()  # what was sent (and logged) is unchanged
-    assert Gripper(0.4).apply(-close)[3] == -1.0  # opening is not affected
-    worn = Gripper(0.0, slip=1.0)  # fully worn: the first closing step slips
-    assert [worn.apply(close)[3] for _ in range(SLIP_STEPS)] == [-1.0] * SLIP_STEPS
-    new = Gripper(1.0, slip=1.0)  # chance slip * (1 - s) = 0
-    assert all(new.apply(close)[3] == 1.0 for _ in range(100))
-    # in MuJoCo: holding the peg with the same commands, a worn gripper's fingers stay wider
-    # apart (closing on nothing, both close fully: the opening shows the wear only on a grasp)
+    fading = Gripper(0.5, fade=0.1)
+    assert fading.apply(-close)[3] == -1.0  # opening is applied as sent and spends no effort
+    applied = [fading.apply(close * 0.5)[3] for _ in range(3)]  # effort h: 0, 0.5, 1.0
+    assert applied == pytest.approx([0.25, 0.5 * (0.5 - 0.05), 0.5 * (0.5 - 0.1)])
+    # in MuJoCo: the peg lifted by the scripted policy and then held still, a healthy gripper
+    # holds it for two seconds; a fading one's measured opening creeps up, then the peg falls
     sim = PegInsertSim(32, 0)
-    openings = {}
-    for strength in (1.0, 0.3):
-        sim.gripper = Gripper(strength)
+    runs = {}
+    for fade in (0.0, 0.005):
+        sim.gripper = Gripper(1.0, fade)
         monitor = FailureMonitor(sim.reset(0))
         while not monitor.lifted:
             sim.step(sim.scripted.get_action(sim.obs))
             assert monitor.check(sim.obs) is None and sim.steps < MAX_STEPS
-        openings[strength] = float(sim.obs[3])
-    assert openings[0.3] > openings[1.0] + 0.03, openings
+        openings, heights = [], []
+        for _ in range(240):  # 3 s
+            sim.step(np.array([0.0, 0.0, 0.0, 1.0], np.float32))
+            openings.append(float(sim.obs[3]))
+            heights.append(float(sim.obs[6] - monitor.peg_start[2]))
+        runs[fade] = np.array(openings), np.array(heights)
+    openings, heights = runs[0.0]
+    assert heights.min() > LIFTED_M and np.ptp(openings) < 0.01  # held, fingers still
+    openings, heights = runs[0.005]
+    fell = int(np.argmax(heights < LIFTED_M))
+    assert heights[-1] < LIFTED_M and fell > 40, heights  # it held the peg a while, then fell
+    assert openings[fell - 10] > openings[0] + 0.05, openings  # its fingers opening under load
 
 
 def test_failures_restore_as_failures_before_the_deadline(tiny, tmp_path):

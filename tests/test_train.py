@@ -247,9 +247,16 @@ def test_evaluate_reports_all_evaluators(general, no_action, samples, tmp_path):
         calib_split="val",
         progress_only=general,
         plot=tmp_path / "signals.png",
+        measured={  # hand-made rows from the runs: the clock again, the measured opening
+            "clock again": lambda run: run["decision_times_s"],
+            "opening": lambda run: -run["states"][:, 3],  # q = position, then closedness
+        },
     )
     rows = results["evaluators"]
+    assert rows["clock again"] == rows["elapsed time"]
+    assert rows["opening"]["rollout_auroc"] != rows["elapsed time"]["rollout_auroc"]
     baselines = {"progress-only", "elapsed time", "chunk magnitude", "policy id"}
+    baselines |= {"clock again", "opening"}
     assert set(rows) == {"full", "no-action"} | baselines
     # the reference policy's executions only: the sample holds two policies
     assert results["policies"] == "reference" and results["excluded_other_policies"] > 0
@@ -259,18 +266,14 @@ def test_evaluate_reports_all_evaluators(general, no_action, samples, tmp_path):
             assert row["unavailable"] and row["rollout_auroc"] is None
             continue
         assert 0 <= row["rollout_auroc"] <= 1
-        rank_only = name in ("elapsed time", "chunk magnitude")
+        rank_only = name in ("elapsed time", "chunk magnitude", "clock again", "opening")
         assert (row["ece"] is None) if rank_only else 0 <= row["ece"] <= 1
     # candidate ranking on the clearly ordered branch sets of train, the same for every row
     ordered = samples_where(samples, "train", pl.col("mask_ranking") == 1)
     assert rows["full"]["ranking_sets"] == ordered["parent_id"].n_unique() >= 2
     full = (rows["full"]["ranking_sets"], rows["full"]["ranking_pairs"])
     for name, row in rows.items():
-        counts = (row["ranking_sets"], row["ranking_pairs"])
-        if name == "progress-only":  # it scores only the executions with a verified outcome
-            assert 0 < counts[0] <= full[0] and 0 < counts[1] <= full[1]
-        else:
-            assert counts == full, name
+        assert (row["ranking_sets"], row["ranking_pairs"]) == full, name
     assert 0 <= rows["full"]["ranking_pairwise_accuracy"] <= 1
     for name in ("no-action", "elapsed time", "policy id", "progress-only"):  # ties: chance
         assert rows[name]["ranking_pairwise_accuracy"] == 0.5, name
@@ -282,10 +285,19 @@ def test_evaluate_reports_all_evaluators(general, no_action, samples, tmp_path):
     assert clock["time_matched_auroc"] == pytest.approx(0.5, abs=0.05)
     assert (tmp_path / "signals.png").stat().st_size > 10_000
     # a split without a branch set reports no ranking, and says it scored none
-    assert samples_where(samples, "calib", pl.col("mask_ranking") == 1).is_empty()
-    held_out = evaluate({"full": general}, samples, split="calib", calib_split="train")
+    bare = next(
+        s
+        for s in ("val", "test", "calib")
+        if samples_where(samples, s, pl.col("mask_ranking") == 1).is_empty()
+    )
+    held_out = evaluate({"full": general}, samples, split=bare, calib_split="train")
     assert held_out["evaluators"]["full"]["ranking_sets"] == 0
     assert held_out["evaluators"]["full"]["ranking_pairwise_accuracy"] is None
+    # ... and ranks the sets of the splits it is given
+    pooled = evaluate(
+        {"full": general}, samples, split=bare, calib_split="train", ranking_splits=("train",)
+    )
+    assert pooled["evaluators"]["full"]["ranking_sets"] == full[0]
 
 
 def samples_where(samples: Path, split: str, condition) -> pl.DataFrame:
@@ -461,7 +473,8 @@ def test_the_cli_trains_calibrates_and_evaluates(samples, tmp_path):
     )
     evaluated = fierce(
         "evaluate", samples, "--snapshot", f"full={tmp_path / 'cal'}", "--progress-only",
-        snapshot, "--out", tmp_path / "eval",
+        snapshot, "--out", tmp_path / "eval", "--ranking-split", "test",
+        "--ranking-split", "calib",
     )  # fmt: skip
     assert "rollout_auroc" in evaluated and "progress-only" in evaluated
     assert "trivial baselines" in evaluated and "ranking_pairwise_accuracy" in evaluated
@@ -474,9 +487,10 @@ def test_the_cli_trains_calibrates_and_evaluates(samples, tmp_path):
         "chunk magnitude",
         "policy id",
     }
-    # the sample's test split holds both outcomes of the reference policy and an ordered
-    # branch set: the README's demo evaluation prints real figures, not "-"
+    # the sample's test split holds both outcomes of the reference policy, and its held-out
+    # splits an ordered branch set: the README's demo evaluation prints real figures, not "-"
     full = results["evaluators"]["full"]
+    assert full["ranking_sets"] >= 1
     for metric in ("rollout_auroc", "time_matched_auroc", "ranking_pairwise_accuracy"):
         assert full[metric] is not None, metric
     clock = results["evaluators"]["elapsed time"]

@@ -14,19 +14,22 @@ and executes it open-loop. An episode that ends inside a chunk (success, failure
 external stop) leaves a realized length below H in the log.
 
 **Failures are not only deadlines.** Predefined failure terminations (:class:`FailureMonitor`:
-the grasp missed, the peg dropped, pushed out of reach, the arm stuck) end an episode as
-``termination: failure`` at the moment they happen, and MetaWorld's 500-step limit stays a
-``deadline``; with the lapses and the speeds, failures come early and successes late, so the
-elapsed time alone does not tell them apart.
+the grasp missed or stalled, the peg dropped, pushed out of reach, the arm stuck) end an
+episode as ``termination: failure`` at the moment they happen, and MetaWorld's 500-step limit
+stays a ``deadline``; with the lapses, the speeds and the worn grippers, failures come early
+and successes late, so the elapsed time alone does not tell them apart.
 
-**The gripper wears** (:class:`Gripper`). Each rollout's robot closes its fingers with a
-strength s drawn per rollout (``CorpusSpec.grip_strength``): the simulator applies a closing
-command scaled by s, while the log records the command as sent, so a worn gripper closes less
-far (its measured opening stays wider, from the grasp on). And it slips: at each control step
-of a closing command it lets go for one chunk's time with chance ``slip * (1 - s)`` (a
-modelling choice: wear makes the grip both weaker and intermittent), and the peg it holds
-falls. The commands do not show the wear; the measured opening and the camera do, long before
-the drop. That is what an evaluator can read at a fixed elapsed time and a clock cannot.
+**The gripper wears** (:class:`Gripper`). Each rollout's robot has a gripper of strength s and
+fade r, drawn per rollout (``CorpusSpec.grip_strength``, ``CorpusSpec.grip_fade``). The
+simulator applies a closing command c as c · (s − r · h), where h is the closing effort the
+gripper has spent in this episode (the sum of its closing commands: a motor that weakens as it
+heats and does not cool within an episode); the log records the command as sent. MetaWorld's
+fingers are position-controlled, so a weaker applied grip holds the peg with the fingers wider
+apart: the measured opening creeps up while the grip fades (0.30 at full grip, 0.43 when it
+reaches zero, measured in MuJoCo), then the fingers give way and the peg falls. The fade is a
+modelling choice. The commands do not show it; the measured opening and the camera do, about a
+second before the drop. That is what an evaluator can read at a fixed elapsed time and a clock
+cannot.
 
 **The log** is laid out like a real robot's: a JPEG ``CompressedImage`` camera at 10 Hz, the
 end-effector pose (``PoseStamped``) and gripper opening (``JointState``) at 40 Hz with header
@@ -94,30 +97,32 @@ class PolicySpec:
     speed: tuple[float, float] = (1.0, 1.0)  # scale of the planned motion, drawn per rollout
 
 
-FAILURE_MODES = ("grasp_missed", "peg_dropped", "peg_out_of_reach", "arm_stuck")
+FAILURE_MODES = ("grasp_missed", "grasp_stalled", "peg_dropped", "peg_out_of_reach", "arm_stuck")
 LIFTED_M = 0.03  # the peg counts as lifted this far above its start height
-DROPPED_M = 0.01  # ... and as dropped when it is back within this of it
+LET_GO_OPENING = 0.9  # a lifted peg is let go of when the fingers open this wide
 OUT_OF_REACH_M = 0.08  # an unlifted peg pushed this far from where it stood
 RELEASED_M = 0.06  # the peg is not in the hand when its centre is this far from the hand
 REACHED_M = 0.03  # the hand came this close to the peg (a grasp was tried) ...
 MISSED_XY_M = 0.02  # ... and is over the unlifted peg ...
 MISSED_RISE_M = 0.08  # ... risen this far above the peg's start: the grasp missed
+STALLED_STEPS = 160  # 2 s at the peg without lifting it: the grasp stalled
 STUCK_STEPS = 80  # 1 s of control steps ...
 STUCK_M = 0.002  # ... in which the hand moved less than this
-SLIP_STEPS = 8  # a worn gripper's slip lets go for one chunk's time
 
 
 class FailureMonitor:
     """The corpus's predefined failure terminations, checked after every control step (the
     simulator's state, not the log): the hand risen over an unlifted peg (the grasp missed),
-    the peg lifted and dropped back to the table, an unlifted peg pushed out of reach, or the
-    arm stuck (the hand still for a second). An episode ends
-    at the first one, as a ``failure`` termination with d = 1; MetaWorld's 500-step deadline
-    stays a ``deadline``."""
+    the peg not lifted two seconds after the hand reached it (the grasp stalled: fingers that
+    do not close), the peg lifted and then let go of (out of the hand, or the fingers wide
+    open), an unlifted peg pushed out of reach, or the arm stuck (the hand still for a
+    second). An episode ends at the first one, as a ``failure`` termination with d = 1;
+    MetaWorld's 500-step deadline stays a ``deadline``."""
 
     def __init__(self, obs: np.ndarray):
         self.peg_start = obs[4:7].copy()
-        self.lifted = self.reached = False
+        self.lifted = False
+        self.reached: int | None = None  # steps since the hand first reached the peg
         self.hands: deque[np.ndarray] = deque([obs[:3].copy()], maxlen=STUCK_STEPS + 1)
 
     def check(self, obs: np.ndarray) -> str | None:
@@ -126,13 +131,19 @@ class FailureMonitor:
         self.lifted |= bool(rise >= LIFTED_M)
         self.hands.append(hand.copy())
         held = np.linalg.norm(peg - hand) < RELEASED_M
-        if self.lifted and not held and rise <= DROPPED_M:
+        if self.lifted and (not held or obs[3] > LET_GO_OPENING):
             return "peg_dropped"
-        self.reached |= bool(np.linalg.norm(hand - peg) < REACHED_M)
+        if self.reached is not None:
+            self.reached += 1
+        elif np.linalg.norm(hand - peg) < REACHED_M:
+            self.reached = 0
         over = np.linalg.norm(hand[:2] - peg[:2]) < MISSED_XY_M
         risen = hand[2] - self.peg_start[2] >= MISSED_RISE_M
-        if self.reached and not self.lifted and over and risen:
-            return "grasp_missed"
+        if self.reached is not None and not self.lifted:
+            if over and risen:
+                return "grasp_missed"
+            if self.reached >= STALLED_STEPS:
+                return "grasp_stalled"
         pushed = np.linalg.norm(peg[:2] - self.peg_start[:2]) >= OUT_OF_REACH_M
         if not self.lifted and not held and pushed:
             return "peg_out_of_reach"
@@ -155,10 +166,10 @@ class CorpusSpec:
     state_every: int = 2  # 40 Hz
     jpeg_quality: int = 90
     grip_strength: tuple[float, float] = (0.3, 1.0)  # s of the Gripper, drawn per rollout
-    slip: float = 0.01  # a closing step slips with chance slip * (1 - s)
+    grip_fade: tuple[float, float] = (0.0, 0.006)  # r of the Gripper, drawn per rollout
     policies: tuple[PolicySpec, ...] = (  # the last round's is the reference policy
         PolicySpec("scripted-chunked-noise1.0-lapse0.02", 0, 1.0, 0.02, (0.5, 1.0)),
-        PolicySpec("scripted-chunked-noise0.6-lapse0.03", 1, 0.6, 0.03, (0.5, 1.0)),
+        PolicySpec("scripted-chunked-noise0.6-lapse0.01", 1, 0.6, 0.01, (0.5, 1.0)),
     )
     interventions: tuple[int, ...] = (5, 17)  # rollout indices stopped by an operator
     unverified: tuple[int, ...] = (8, 21)  # rollout indices whose outcome nobody checked
@@ -194,27 +205,20 @@ class Snapshot:
 
 
 class Gripper:
-    """The robot's gripper hardware: strength ``s`` (1: as MetaWorld's) scales a closing
-    command, and with chance ``slip * (1 - s)`` per closing step the grip lets go for
-    ``SLIP_STEPS`` steps. Its random draws come from its own generator, so the policy's noise
-    does not depend on them."""
+    """The robot's gripper hardware: a closing command c is applied as c · (s − r · h), with h
+    the closing effort spent so far (the sum of the closing commands since the reset; past
+    h = s / r the fingers give way); opening commands are applied as sent."""
 
-    def __init__(self, strength: float = 1.0, slip: float = 0.0, rng=None):
-        self.strength, self.slip = strength, slip
-        self.rng = rng or np.random.default_rng(0)
-        self.slipping = 0  # steps of the current slip left
+    def __init__(self, strength: float = 1.0, fade: float = 0.0):
+        self.strength, self.fade = strength, fade
+        self.effort = 0.0  # h
 
     def apply(self, action: np.ndarray) -> np.ndarray:
         applied = np.array(action, dtype=np.float32)
-        if applied[3] <= 0:
-            return applied
-        if not self.slipping and self.rng.random() < self.slip * (1 - self.strength):
-            self.slipping = SLIP_STEPS
-        if self.slipping:
-            self.slipping -= 1
-            applied[3] = -1.0
-        else:
-            applied[3] *= np.float32(self.strength)
+        if applied[3] > 0:
+            grip = self.strength - self.fade * self.effort
+            self.effort += float(applied[3])
+            applied[3] *= np.float32(grip)
         return applied
 
 
@@ -255,7 +259,7 @@ class PegInsertSim:
 
     def snapshot(self) -> Snapshot:
         python = {k: copy.deepcopy(getattr(self.env, k)) for k in self._PYTHON_STATE}
-        extra = {"obs": self.obs.copy(), "slipping": self.gripper.slipping}
+        extra = {"obs": self.obs.copy(), "effort": self.gripper.effort}
         return Snapshot(copy.copy(self.env.data), {**python, **extra})
 
     def restore(self, snap: Snapshot) -> None:
@@ -263,7 +267,7 @@ class PegInsertSim:
         for key in self._PYTHON_STATE:
             setattr(self.env, key, copy.deepcopy(snap.python[key]))
         self.obs = snap.python["obs"].copy()
-        self.gripper.slipping = snap.python["slipping"]
+        self.gripper.effort = snap.python["effort"]
 
     def render(self) -> np.ndarray:
         mujoco = self.mujoco
@@ -366,7 +370,8 @@ def run_rollout(
     rollout.speed = float(rng.uniform(*policy.speed))
     hardware = np.random.default_rng([spec.seed, index, 5])
     strength = float(hardware.uniform(*spec.grip_strength))
-    sim.gripper = rollout.gripper = Gripper(strength, spec.slip, hardware)
+    fade = float(hardware.uniform(*spec.grip_fade))
+    sim.gripper = rollout.gripper = Gripper(strength, fade)
     step, solved, failure = 0, False, None
     while True:
         _observe(sim, rollout, spec, step)
@@ -533,8 +538,8 @@ def reference_policy(spec: CorpusSpec) -> PolicySpec:
 def run_branches(sim: PegInsertSim, spec: CorpusSpec, rollout: Rollout) -> list[dict]:
     """At each saved state of a rollout, K candidate chunks drawn from the policies in turn
     (each with its own noise and lapses), each executed and then continued by the reference
-    policy with the same remaining time, M times with fresh noise (the policy's and the
-    gripper's slips; the same worn gripper)."""
+    policy with the same remaining time, M times with fresh noise (the same worn gripper, from
+    its state at the saved decision)."""
     reference = reference_policy(spec)
     sim.gripper = rollout.gripper
     rows = []
@@ -548,9 +553,6 @@ def run_branches(sim: PegInsertSim, spec: CorpusSpec, rollout: Rollout) -> list[
             successes = 0
             for repeat in range(spec.repeats):
                 sim.restore(state)
-                sim.gripper.rng = np.random.default_rng(
-                    [spec.seed, rollout.task_index, step, k, repeat, 5]
-                )
                 successes += _continue(
                     sim,
                     reference,

@@ -1,28 +1,27 @@
-branch_rows: 180
-branch_sets: 45
+branch_rows: 124
+branch_sets: 31
 env: peg-insert-side-v3
 failure_modes:
   arm_stuck: 0
   grasp_missed: 0
-  peg_dropped: 22
-  peg_out_of_reach: 3
+  grasp_stalled: 14
+  peg_dropped: 16
+  peg_out_of_reach: 2
 outcomes:
-  deadline: 4
-  failure: 25
+  deadline: 3
+  failure: 32
   intervention: 2
-  success: 19
+  success: 13
 outcomes_by_policy:
-  scripted-chunked-noise0.6-lapse0.03:
+  scripted-chunked-noise0.6-lapse0.01:
     deadline: 3
-    failure: 6
+    failure: 7
     intervention: 2
-    success: 14
+    success: 13
   scripted-chunked-noise1.0-lapse0.02:
-    deadline: 1
-    failure: 19
-    success: 5
+    failure: 25
 regenerate: fierce sim generate --out data/sample/metaworld_peg_insert_side --rollouts
-  50 --seed 0 --image-size 128 --branch-states 1 --candidates 4 --repeats 8 --branch-rollouts
+  50 --seed 0 --image-size 128 --branch-states 1 --candidates 4 --repeats 24 --branch-rollouts
   50
 spec:
   branch_rollouts:
@@ -80,6 +79,9 @@ spec:
   branch_states: 1
   camera_every: 8
   candidates: 4
+  grip_fade:
+  - 0.0
+  - 0.006
   grip_strength:
   - 0.3
   - 1.0
@@ -97,17 +99,16 @@ spec:
     speed:
     - 0.5
     - 1.0
-  - lapse: 0.03
+  - lapse: 0.01
     noise: 0.6
-    policy_id: scripted-chunked-noise0.6-lapse0.03
+    policy_id: scripted-chunked-noise0.6-lapse0.01
     round: 1
     speed:
     - 0.5
     - 1.0
-  repeats: 8
+  repeats: 24
   rollouts: 50
   seed: 0
-  slip: 0.01
   state_every: 2
   unverified:
   - 8

@@ -3,5 +3,5 @@ round: 0
 success: false
 t_max_s: 6.25
 task: insert the peg into the hole from the side
-termination: deadline
+termination: failure
 verified: true

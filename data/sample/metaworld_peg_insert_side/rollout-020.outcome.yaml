@@ -1,7 +1,7 @@
 policy_id: scripted-chunked-noise1.0-lapse0.02
 round: 0
-success: true
+success: false
 t_max_s: 6.25
 task: insert the peg into the hole from the side
-termination: success
+termination: failure
 verified: true

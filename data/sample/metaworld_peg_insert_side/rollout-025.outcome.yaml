@@ -1,7 +1,7 @@
-policy_id: scripted-chunked-noise0.6-lapse0.03
+policy_id: scripted-chunked-noise0.6-lapse0.01
 round: 1
 success: false
 t_max_s: 6.25
 task: insert the peg into the hole from the side
-termination: deadline
+termination: failure
 verified: true

@@ -1,4 +1,4 @@
-policy_id: scripted-chunked-noise0.6-lapse0.03
+policy_id: scripted-chunked-noise0.6-lapse0.01
 round: 1
 success: true
 t_max_s: 6.25

@@ -3,15 +3,15 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 2078890117
+    nanoseconds: 2053890117
   files:
   - duration:
-      nanoseconds: 2078890117
-    message_count: 377
+      nanoseconds: 2053890117
+    message_count: 373
     path: rollout-022.mcap
     starting_time:
       nanoseconds_since_epoch: 1750000000000100000
-  message_count: 377
+  message_count: 373
   relative_file_paths:
   - rollout-022.mcap
   ros_distro: rosbags
@@ -27,7 +27,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/CompressedImage
       type_description_hash: 
         RIHS01_15640771531571185e2efc8a100baf923961a4d15d5569652e6cb6691e8e371a
-  - message_count: 84
+  - message_count: 83
     topic_metadata:
       name: /robot/ee_pose
       offered_qos_profiles: []
@@ -35,7 +35,7 @@ rosbag2_bagfile_information:
       type: geometry_msgs/msg/PoseStamped
       type_description_hash: 
         RIHS01_10f3786d7d40fd2b54367835614bff85d4ad3b5dab62bf8bca0cc232d73b4cd8
-  - message_count: 84
+  - message_count: 83
     topic_metadata:
       name: /robot/gripper_state
       offered_qos_profiles: []
@@ -51,7 +51,7 @@ rosbag2_bagfile_information:
       type: fierce_msgs/msg/ActionChunk
       type_description_hash: 
         RIHS01_636c0a2801e00b56891057b58795b389d7387441c87b1e39a0e550c85ad7ab48
-  - message_count: 166
+  - message_count: 164
     topic_metadata:
       name: /robot/command
       offered_qos_profiles: []

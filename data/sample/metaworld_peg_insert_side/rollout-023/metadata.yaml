@@ -3,15 +3,15 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 1553151015
+    nanoseconds: 5165019113
   files:
   - duration:
-      nanoseconds: 1553151015
-    message_count: 283
+      nanoseconds: 5165019113
+    message_count: 934
     path: rollout-023.mcap
     starting_time:
       nanoseconds_since_epoch: 1750000000000100000
-  message_count: 283
+  message_count: 934
   relative_file_paths:
   - rollout-023.mcap
   ros_distro: rosbags
@@ -19,7 +19,7 @@ rosbag2_bagfile_information:
     nanoseconds_since_epoch: 1750000000000100000
   storage_identifier: mcap
   topics_with_message_count:
-  - message_count: 17
+  - message_count: 53
     topic_metadata:
       name: /camera/corner/image/compressed
       offered_qos_profiles: []
@@ -27,7 +27,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/CompressedImage
       type_description_hash: 
         RIHS01_15640771531571185e2efc8a100baf923961a4d15d5569652e6cb6691e8e371a
-  - message_count: 63
+  - message_count: 208
     topic_metadata:
       name: /robot/ee_pose
       offered_qos_profiles: []
@@ -35,7 +35,7 @@ rosbag2_bagfile_information:
       type: geometry_msgs/msg/PoseStamped
       type_description_hash: 
         RIHS01_10f3786d7d40fd2b54367835614bff85d4ad3b5dab62bf8bca0cc232d73b4cd8
-  - message_count: 63
+  - message_count: 208
     topic_metadata:
       name: /robot/gripper_state
       offered_qos_profiles: []
@@ -43,7 +43,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/JointState
       type_description_hash: 
         RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
-  - message_count: 16
+  - message_count: 52
     topic_metadata:
       name: /policy/action_chunk
       offered_qos_profiles: []
@@ -51,7 +51,7 @@ rosbag2_bagfile_information:
       type: fierce_msgs/msg/ActionChunk
       type_description_hash: 
         RIHS01_636c0a2801e00b56891057b58795b389d7387441c87b1e39a0e550c85ad7ab48
-  - message_count: 124
+  - message_count: 413
     topic_metadata:
       name: /robot/command
       offered_qos_profiles: []

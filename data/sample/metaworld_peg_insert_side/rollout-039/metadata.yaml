@@ -3,15 +3,15 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 1255726173
+    nanoseconds: 1268226173
   files:
   - duration:
-      nanoseconds: 1255726173
-    message_count: 229
+      nanoseconds: 1268226173
+    message_count: 232
     path: rollout-039.mcap
     starting_time:
       nanoseconds_since_epoch: 1750000000000100000
-  message_count: 229
+  message_count: 232
   relative_file_paths:
   - rollout-039.mcap
   ros_distro: rosbags
@@ -27,7 +27,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/CompressedImage
       type_description_hash: 
         RIHS01_15640771531571185e2efc8a100baf923961a4d15d5569652e6cb6691e8e371a
-  - message_count: 51
+  - message_count: 52
     topic_metadata:
       name: /robot/ee_pose
       offered_qos_profiles: []
@@ -35,7 +35,7 @@ rosbag2_bagfile_information:
       type: geometry_msgs/msg/PoseStamped
       type_description_hash: 
         RIHS01_10f3786d7d40fd2b54367835614bff85d4ad3b5dab62bf8bca0cc232d73b4cd8
-  - message_count: 51
+  - message_count: 52
     topic_metadata:
       name: /robot/gripper_state
       offered_qos_profiles: []
@@ -51,7 +51,7 @@ rosbag2_bagfile_information:
       type: fierce_msgs/msg/ActionChunk
       type_description_hash: 
         RIHS01_636c0a2801e00b56891057b58795b389d7387441c87b1e39a0e550c85ad7ab48
-  - message_count: 100
+  - message_count: 101
     topic_metadata:
       name: /robot/command
       offered_qos_profiles: []
