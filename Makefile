@@ -1,10 +1,11 @@
 # The README's two commands. Both install what they need from pyproject.toml + uv.lock first;
 # `test` adds the [sim] extra (MetaWorld + MuJoCo), the [lerobot] extra (lerobot writes the
-# datasets the LeRobot reader is tested on) and the [train] extra (torch, peft, safetensors),
-# after scripts/system-deps.sh has installed OSMesa (or said how to).
+# datasets the LeRobot reader is tested on), the [train] extra (torch, peft, safetensors)
+# and the [ray] extra (a local Ray instance for the Ray engine's tests), after
+# scripts/system-deps.sh has installed OSMesa (or said how to).
 .PHONY: demo test test-all bench system-deps
 OUT ?= fierce-demo
-TEST_EXTRAS = --extra sim --extra lerobot --extra train
+TEST_EXTRAS = --extra sim --extra lerobot --extra train --extra ray
 
 demo:
 	bin="$$(scripts/bootstrap.sh)" && "$$bin/fierce" demo --out "$(OUT)"

@@ -222,7 +222,7 @@ def test_flat_chunk_message_is_reshaped_by_the_declared_width(tmp_path):
 class ReversedEngine:
     """Any engine that runs the stage somewhere else, in any order (as Ray would)."""
 
-    def map_unordered(self, stage, items):
+    def map_unordered(self, stage, items, on_failure=None):
         return (stage(item) for item in reversed(list(items)))
 
 

@@ -46,8 +46,14 @@ class LocalEngine:
         self.workers = workers
 
     def map_unordered(
-        self, stage: Callable[[Item], Result], items: Iterable[Item]
+        self,
+        stage: Callable[[Item], Result],
+        items: Iterable[Item],
+        on_failure: Callable[[Item, Exception], Result] | None = None,
     ) -> Iterator[Result]:
+        """``stage(item)`` for every item, in completion order. A process pool whose worker
+        dies is broken for every item (``BrokenProcessPool`` ends the run), so ``on_failure``
+        is never called here: retrying and quarantining dead workers is the Ray engine's."""
         if self.workers == 1:
             for item in items:
                 yield stage(item)

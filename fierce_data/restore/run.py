@@ -235,11 +235,21 @@ def check_config_paths(logs: list[Path], config: SourceConfig) -> None:
             continue  # a damaged log: the restore quarantines it; try the next
 
 
+def worker_died(task: RestoreTask, error: Exception) -> InputRecord:
+    """The record of a log whose worker process died on every try (an engine's retries spent):
+    quarantined with the error, not lost."""
+    path = Path(task.path)
+    detail = (str(error).strip().splitlines() or [""])[0]
+    reason = RuntimeError(f"its worker died on every try: {type(error).__name__}: {detail}")
+    return InputRecord(str(path), "", [], [], [quarantine_record(path, "*", "internal", reason)])
+
+
 def _restore(logs, records, config, out, workers, split_spec, engine, progress, branches):
     engine = engine or LocalEngine(workers)
     work_root = out / ".work" / config.digest()[:16]
     tasks = [RestoreTask(str(p), config, str(work_root)) for p in logs]
-    for done, record in enumerate(engine.map_unordered(restore_input, tasks), 1):
+    records_of = engine.map_unordered(restore_input, tasks, on_failure=worker_died)
+    for done, record in enumerate(records_of, 1):
         records.append(record)
         if progress:
             progress("restore", done, len(tasks))
