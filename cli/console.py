@@ -123,3 +123,25 @@ class OneLineErrors(typer.core.TyperGroup):
             err_console.print("[red]error:[/red] aborted", soft_wrap=True)
             sys.exit(EXIT_PROBLEMS)
         sys.exit(code if isinstance(code, int) else EXIT_OK)
+
+
+ENGINE_HELP = "local: this machine's processes (--workers); ray: Ray tasks."
+RAY_ADDRESS_HELP = (
+    "With --engine ray: auto or HOST:PORT of a running cluster (default: start a local Ray "
+    "with --workers CPUs)."
+)
+
+
+def make_engine(kind: str, workers: int, ray_address: str | None):
+    """The engine of ``--engine``: None for local (the stage builds a pool of --workers)."""
+    import importlib.util
+
+    if kind == "local":
+        if ray_address:
+            fail("--ray-address needs --engine ray", EXIT_USAGE)
+        return None
+    if importlib.util.find_spec("ray") is None:
+        fail("--engine ray needs the [ray] extra: uv sync --extra ray", EXIT_USAGE)
+    from fierce_data.engine.ray import RayEngine
+
+    return RayEngine(ray_address, num_cpus=None if ray_address else workers)

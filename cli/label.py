@@ -5,7 +5,7 @@ and ``fierce masks``.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Literal
 
 import polars as pl
 import typer
@@ -15,7 +15,18 @@ from fierce_data.dataset.output import OutputError
 from fierce_data.dataset.schema import SPLITS
 from fierce_data.dataset.shards import read_manifest
 
-from .console import EXIT_USAGE, Bars, err_console, fail, out_console, parse_pairs, progress_bars
+from .console import (
+    ENGINE_HELP,
+    EXIT_USAGE,
+    RAY_ADDRESS_HELP,
+    Bars,
+    err_console,
+    fail,
+    make_engine,
+    out_console,
+    parse_pairs,
+    progress_bars,
+)
 
 
 def print_masks(samples: Path) -> None:
@@ -96,6 +107,8 @@ def label_command(
         ),
     ] = False,
     workers: Annotated[int, typer.Option(min=1, help="Processes matching corpus videos.")] = 1,
+    engine: Annotated[Literal["local", "ray"], typer.Option(help=ENGINE_HELP)] = "local",
+    ray_address: Annotated[str | None, typer.Option(help=RAY_ADDRESS_HELP)] = None,
     parent_index: Annotated[
         Path | None,
         typer.Option(
@@ -132,12 +145,13 @@ def label_command(
     )
     read_manifest(dataset)  # not a dataset: one line, exit 2 (console.reported)
     mapping = parse_pairs(source_map, "--source-map")
+    runner = make_engine(engine, workers, ray_address)
     with progress_bars() as progress:
         bars = Bars(progress)
         corpus = None
         if robometer is not None:
             corpus = _match_corpus(
-                robometer, dataset, mapping, bars, task_embeddings, workers, parent_index
+                robometer, dataset, mapping, bars, task_embeddings, workers, runner, parent_index
             )
         try:
             report = label_dataset(dataset, out, config, corpus=corpus, progress=bars)
@@ -156,6 +170,7 @@ def _match_corpus(
     bars,
     embeddings: bool,
     workers: int,
+    engine,
     index_path: Path | None,
 ):
     from fierce_data.ingest.robometer import RobometerError
@@ -188,6 +203,7 @@ def _match_corpus(
             embedder=embedder,
             progress=lambda done, total: bars("match", done, total),
             workers=workers,
+            engine=engine,
         )
     except RobometerError as err:
         fail(f"{err}", EXIT_USAGE)

@@ -4,7 +4,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 from typing import Annotated, Literal
@@ -23,13 +22,16 @@ from fierce_data.restore.run import RestoreReport, restore
 from fierce_data.source_config import ConfigError, load_config
 
 from .console import (
+    ENGINE_HELP,
     EXIT_OK,
     EXIT_PROBLEMS,
     EXIT_QUARANTINED,
     EXIT_USAGE,
+    RAY_ADDRESS_HELP,
     Bars,
     err_console,
     fail,
+    make_engine,
     out_console,
     progress_bars,
 )
@@ -92,17 +94,8 @@ def restore_command(
     ],
     out: Annotated[Path, typer.Option("--out", "-o", help="Dataset directory to write.")],
     workers: Annotated[int, typer.Option(min=1, help="Processes restoring logs in parallel.")] = 1,
-    engine: Annotated[
-        Literal["local", "ray"],
-        typer.Option(help="local: this machine's processes (--workers); ray: Ray tasks."),
-    ] = "local",
-    ray_address: Annotated[
-        str | None,
-        typer.Option(
-            help="With --engine ray: auto or HOST:PORT of a running cluster (default: start a "
-            "local Ray with --workers CPUs)."
-        ),
-    ] = None,
+    engine: Annotated[Literal["local", "ray"], typer.Option(help=ENGINE_HELP)] = "local",
+    ray_address: Annotated[str | None, typer.Option(help=RAY_ADDRESS_HELP)] = None,
     split_salt: Annotated[str, typer.Option(help="Salt of the parent-id hash.")] = "fierce-v1",
     split_ratios: Annotated[
         str, typer.Option(help="Fractions per split, summing to 1.")
@@ -180,19 +173,6 @@ def restore_command(
     print_report(report)
     print_quarantine(out)
     raise typer.Exit(EXIT_QUARANTINED if report.quarantined else EXIT_OK)
-
-
-def make_engine(kind: str, workers: int, ray_address: str | None):
-    """The engine of ``--engine``: None for local (the stage builds one of --workers)."""
-    if kind == "local":
-        if ray_address:
-            fail("--ray-address needs --engine ray", EXIT_USAGE)
-        return None
-    if importlib.util.find_spec("ray") is None:
-        fail("--engine ray needs the [ray] extra: uv sync --extra ray", EXIT_USAGE)
-    from fierce_data.engine.ray import RayEngine
-
-    return RayEngine(ray_address, num_cpus=None if ray_address else workers)
 
 
 @manifest_app.command("show")

@@ -177,3 +177,13 @@ def check_proprio_inputs(windows: pl.DataFrame, dataset: Path) -> tuple[int, int
         assert all(not any(c) for c in row["past_commands"][: h - len(before)])
         full += len(before) == h
     return windows.height, full
+
+
+@pytest.fixture(scope="session")
+def local_ray():
+    """A local Ray instance of 2 CPUs (the [ray] extra), shared by the tests that need one."""
+    import ray
+
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    yield
+    ray.shutdown()

@@ -86,11 +86,16 @@ def test_sample_videos_find_their_parent_and_frames(sample_matches, sample_corpu
         assert record.time_ratio == pytest.approx(expected, rel=0.1)
 
 
+@pytest.mark.parametrize("engine", ["local", "ray"])
 def test_worker_processes_give_the_same_records_in_corpus_order(
-    sample_matches, sample_corpus, sample_index
+    sample_matches, sample_corpus, sample_index, engine, request
 ):
     root, _ = sample_corpus
     calls = []
+    if engine == "ray":
+        from fierce_data.engine.ray import RayEngine
+
+        request.getfixturevalue("local_ray")
     records, errors = match_corpus(
         open_robometer(root),
         sample_index,
@@ -98,6 +103,7 @@ def test_worker_processes_give_the_same_records_in_corpus_order(
         workers=2,
         batch=7,
         progress=lambda done, total: calls.append((done, total)),
+        engine=RayEngine() if engine == "ray" else None,
     )
     assert errors == [] and calls[-1] == (len(sample_matches),) * 2
     assert [r.trajectory_id for r in records] == [r.trajectory_id for r in sample_matches]

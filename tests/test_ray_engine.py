@@ -20,14 +20,8 @@ from fierce_data.source_config import load_config
 
 from .conftest import BRIDGE, ROOT, quarantine_of
 
-
-@pytest.fixture(scope="module")
-def local_ray():
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
-    # this module's stage wrappers travel by value: Ray's workers need not import the tests
-    ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])
-    yield
-    ray.shutdown()
+# this module's stage wrappers travel by value: Ray's workers need not import the tests
+ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])
 
 
 def _files(root: Path) -> dict[str, bytes]:
@@ -111,4 +105,7 @@ def test_the_cli_restores_with_the_ray_engine(local_ray, tmp_path):
     wrong = CliRunner().invoke(
         app, ["restore", *args, "--out", str(tmp_path / "x"), "--ray-address", "auto"]
     )
+    assert wrong.exit_code == 2 and "--ray-address needs --engine ray" in wrong.output
+    label = ["label", str(tmp_path / "local"), "--out", str(tmp_path / "s")]
+    wrong = CliRunner().invoke(app, [*label, "--ray-address", "auto"])
     assert wrong.exit_code == 2 and "--ray-address needs --engine ray" in wrong.output

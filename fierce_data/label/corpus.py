@@ -142,9 +142,11 @@ def match_for_labels(
     embedder: TaskEmbedder | None = None,
     progress: Callable[[int, int], None] | None = None,
     workers: int = 1,
+    engine=None,
 ) -> MatchedCorpus:
     """Open a Robometer corpus, match every trajectory to the dataset's parents and give
-    each its label-stage identity (parent, split, source)."""
+    each its label-stage identity (parent, split, source); ``workers`` or ``engine`` as in
+    :func:`~fierce_data.match.matcher.match_corpus`."""
     corpus = open_robometer(corpus_path)
     index = index if index is not None else ParentIndex.build([dataset])
     records, errors = match_corpus(
@@ -155,6 +157,7 @@ def match_for_labels(
         embedder=embedder,
         progress=progress,
         workers=workers,
+        engine=engine,
     )
     split = SplitSpec.from_description(read_manifest(dataset).get("split") or {})
     videos = []

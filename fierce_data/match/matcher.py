@@ -415,28 +415,33 @@ def match_corpus(
     progress: Callable[[int, int], None] | None = None,
     workers: int = 1,
     batch: int = 16,
+    engine=None,
 ) -> tuple[list[MatchRecord], list[dict]]:
     """Match every trajectory of a :class:`~fierce_data.ingest.robometer.RobometerCorpus`,
     in corpus order. A video that does not decode gives an ``unreadable_video`` record and
-    an error record. With ``workers`` > 1, batches of ``batch`` trajectories are matched in
-    worker processes, each loading the index once (saved to a temporary Parquet file) and,
-    when ``embedder`` is given, its own sentence-embedding model."""
+    an error record. With ``workers`` > 1 (a local process pool) or an ``engine``, batches of
+    ``batch`` trajectories are matched as work items, each loading the index (saved to a
+    temporary Parquet file the workers must see) and, when ``embedder`` is given, its own
+    sentence-embedding model."""
     import tempfile
 
     from ..engine.local import LocalEngine
+
+    if engine is None and workers > 1:
+        engine = LocalEngine(workers)
 
     trajectories = list(corpus.trajectories)
     total, done = len(trajectories), 0
     found: dict[int, tuple[MatchRecord, dict | None]] = {}
     with tempfile.TemporaryDirectory(prefix="fierce-index-") as tmp:
-        if workers > 1:
+        if engine is not None:
             path = str(index.save(Path(tmp) / "index.parquet"))
             embeddings = embedder is not None  # each worker loads its own model
             jobs = [
                 (path, start, trajectories[start : start + batch], source_map, settings, embeddings)
                 for start in range(0, total, batch)
             ]
-            results = LocalEngine(workers).map_unordered(_match_batch, jobs)
+            results = engine.map_unordered(_match_batch, jobs)
         else:
             results = (
                 [(n, *_match_one(t, index, source_map, settings, embedder))]
