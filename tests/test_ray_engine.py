@@ -109,3 +109,19 @@ def test_the_cli_restores_with_the_ray_engine(local_ray, tmp_path):
     label = ["label", str(tmp_path / "local"), "--out", str(tmp_path / "s")]
     wrong = CliRunner().invoke(app, [*label, "--ray-address", "auto"])
     assert wrong.exit_code == 2 and "--ray-address needs --engine ray" in wrong.output
+
+
+def test_a_stages_own_error_is_raised_and_the_driver_pulls_items_as_tasks_finish(local_ray):
+    with pytest.raises(ValueError, match="invalid literal"):
+        list(RayEngine().map_unordered(int, ["7", "seven"]))
+    pulled = []
+
+    def items():
+        for i in range(20):
+            pulled.append(i)
+            yield i
+
+    results = RayEngine(max_in_flight=3).map_unordered(abs, items())
+    first = next(results)
+    assert len(pulled) == 3  # in flight: the bound, not the whole input
+    assert sorted([first, *results]) == list(range(20))
