@@ -45,7 +45,8 @@ def main() -> None:
     import ray
 
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
-    engines = {"local, 1 worker": LocalEngine(1), "local, 2 workers": LocalEngine(2)}
+    # None: the stages' own one-process path (restore's LocalEngine(1), matching in-process)
+    engines = {"local, 1 worker": None, "local, 2 workers": LocalEngine(2)}
     engines["ray, 2 CPUs"] = RayEngine()
     config = load_config(SAMPLE_CONFIG)
     logs = sorted(p for p in SAMPLE.iterdir() if p.is_dir())[: args.logs]
@@ -66,9 +67,7 @@ def main() -> None:
                 times.setdefault(("restore", name), []).append(time.perf_counter() - start)
                 shutil.rmtree(out)
                 start = time.perf_counter()
-                one = engine.__class__ is LocalEngine and engine.workers == 1  # the direct path
-                corpus = open_robometer(root)
-                match_corpus(corpus, index, {"corpus": SOURCE}, engine=None if one else engine)
+                match_corpus(open_robometer(root), index, {"corpus": SOURCE}, engine=engine)
                 times.setdefault(("matching", name), []).append(time.perf_counter() - start)
     ray.shutdown()
     print(f"{len(logs)} logs, {len(parents)} corpus videos, {args.repeats} repeats (median s)\n")

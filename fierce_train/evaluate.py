@@ -343,11 +343,13 @@ def evaluate(
             **ranking_report(ranked),
         }
         scored[name] = (runs, calib, ranked)
+    ties = None  # the ranking of a score that ignores the candidate: every candidate ties
     if scored:  # the trivial baselines, on the same executions
         runs, calib, ranked = next(iter(scored.values()))
+        ties = ranking_report(ranked, None)
         results["elapsed time"] = {
             **report(elapsed_time_scores(runs), elapsed_time_scores(calib)),
-            **ranking_report(ranked, None),  # one state, one time: every candidate ties
+            **ties,  # one state, one time
         }
         results["chunk magnitude"] = {
             **report(chunk_magnitude_scores(runs), chunk_magnitude_scores(calib)),
@@ -365,13 +367,10 @@ def evaluate(
                     else "no calibration executions",
                 )
             ),
-            **ranking_report(ranked, None),
+            **ties,
         }
         for label, score in (measured or {}).items():
-            results[label] = {
-                **report(rank_only(runs, score), rank_only(calib, score)),
-                **ranking_report(ranked, None),
-            }
+            results[label] = {**report(rank_only(runs, score), rank_only(calib, score)), **ties}
     if progress_only is not None:
         snapshot = load_snapshot(progress_only)
         verified = progress_only_scores(snapshot, samples, split, calib_split)
@@ -379,8 +378,7 @@ def evaluate(
         results["progress-only"] = {
             "snapshot_id": snapshot.id,
             **report(keep(verified), calib),
-            # progress does not depend on the candidate: every candidate of the sets ties
-            **ranking_report(next(iter(scored.values()))[2] if scored else verified, None),
+            **(ties or ranking_report(verified, None)),  # progress ignores the candidate
         }
     if plot is not None and scored:
         first = next(iter(scored))
