@@ -36,6 +36,8 @@ frames                  (W, 3, S, S) RGB in [0, 1], resized to S x S (aspect not
 frames_valid            (W,) bool    a frame was stored
 future_frame            (3, S, S)    the frame at t + H (zeros without one)
 has_future              () bool
+future_state            (Q,)         the proprio state q at t + H, zero-padded (zeros without one)
+has_future_state        () bool
 remaining               ()           b_t / T_max (0 when either is unknown)
 remaining_steps         ()           b_t in steps (0 when unknown)
 t_max_steps             ()           T_max in steps (0 when unknown)
@@ -147,7 +149,7 @@ COLUMNS = (
     *(f"mask_{loss}" for loss in LOSSES),
 )
 # read where a shard has them (sample directories written before them decode without)
-OPTIONAL_COLUMNS = ("window_states", "past_commands", "past_commands_length")
+OPTIONAL_COLUMNS = ("window_states", "past_commands", "past_commands_length", "future_state")
 # what a mask of 1 promises is stored (the label stage's contract)
 REQUIRED_BY_MASK = {
     "progress": ("progress_target",),
@@ -357,13 +359,15 @@ class SampleDecoder:
         valid[:h], dim_mask[:d] = True, True
         return out, valid, dim_mask
 
-    def _states(self, states, frames: int, where: str) -> tuple[torch.Tensor, torch.Tensor]:
+    def _states(
+        self, states, frames: int, where: str, name: str = "window_states"
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         out, valid = torch.zeros(frames, self.state_dim), torch.zeros(frames, dtype=torch.bool)
         if states is None:
             return out, valid
         if len(states) != frames:
             raise SampleDataError(
-                f"{where}: field 'window_states' has {len(states)} states for {frames} frames"
+                f"{where}: field {name!r} has {len(states)} states for {frames} frames"
             )
         for i, state in enumerate(states):
             if state is None:
@@ -371,12 +375,12 @@ class SampleDecoder:
             values = np.asarray(state, dtype=np.float32)
             if values.ndim != 1 or values.size > self.state_dim:
                 raise SampleDataError(
-                    f"{where}: field 'window_states[{i}]' has shape {values.shape}, wider than "
+                    f"{where}: field '{name}[{i}]' has shape {values.shape}, wider than "
                     f"state_dim {self.state_dim}; pass a larger state_dim (default: "
                     "fierce_train.data.sample_state_dim of the directory)"
                 )
             if not np.isfinite(values).all():
-                raise SampleDataError(f"{where}: field 'window_states[{i}]' holds NaN or infinity")
+                raise SampleDataError(f"{where}: field '{name}[{i}]' holds NaN or infinity")
             out[i, : values.size], valid[i] = torch.from_numpy(values), True
         return out, valid
 
@@ -420,6 +424,11 @@ class SampleDecoder:
         future, has_future = self._image(row["future_frame"], where, "future_frame")
         item["future_frame"] = _unit_float(future.transpose(2, 0, 1))
         item["has_future"] = torch.tensor(has_future)
+        stored_state = row.get("future_state")
+        state, known = self._states(
+            None if stored_state is None else [stored_state], 1, where, "future_state"
+        )
+        item["future_state"], item["has_future_state"] = state[0], known[0]
 
         remaining, t_max = row["remaining_steps"], row["t_max_steps"]
         known = remaining is not None and t_max is not None and t_max > 0

@@ -17,8 +17,12 @@ the text. Every input of z_t is from t or before: the states are those of the wi
 the commands end at t - 1. ``proprio=False`` is the frames-only encoder (and the config every
 snapshot written before these inputs existed loads as).
 
-F predicts the *frame embedding* of o_{t+H}; its target comes from an EMA copy of the frame
-encoder (stop-gradient). D is a unidirectional GRU over the sequence
+F predicts the embedding of the observation at t + H: the frame embedding of o_{t+H} and, with
+``future_state`` (the default, with ``proprio``), the state embedding of q_{t+H}, each
+target from an EMA copy of its encoder (stop-gradient). The state part is what lets D see a
+precursor that is a few pixels in a small frame and a clear number in q (a gripper opening
+under load). ``future_state=False`` is the frame-only target (and the config every snapshot
+written before it existed loads as). D is a unidirectional GRU over the sequence
 of (z^_{t+H}, b_t) of one execution's decisions: the risk at decision t depends only on
 predictions formed at decisions <= t, never on later inputs or observed future frames.
 """
@@ -50,6 +54,18 @@ class EvaluatorConfig:
     proprio: bool = True  # E reads the window's states and the past commands (False: frames)
     state_dim: int = 16  # Q_max the proprio states are padded to
     proprio_hidden: int = 64
+    future_state: bool = True  # with proprio: F also predicts the state embedding of q_{t+H}
+
+    @property
+    def state_target(self) -> bool:
+        """Whether F's target holds q_{t+H}'s embedding (a frames-only model has no state
+        encoder to embed it)."""
+        return self.proprio and self.future_state
+
+    @property
+    def predicted_dim(self) -> int:
+        """Width of F's prediction z^_{t+H}: the frame embedding, plus the state's."""
+        return self.frame_dim + (self.proprio_hidden if self.state_target else 0)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -57,8 +73,9 @@ class EvaluatorConfig:
     @classmethod
     def from_dict(cls, data: dict) -> EvaluatorConfig:
         """A config as ``to_dict`` wrote it; one from before the proprio inputs (no
-        ``proprio`` key) is the frames-only model it was trained as."""
-        return cls(**{"proprio": False, **data})
+        ``proprio`` key) or the state target (no ``future_state`` key) is the model it was
+        trained as."""
+        return cls(**{"proprio": False, "future_state": False, **data})
 
 
 class SmallCNN(nn.Module):
@@ -120,11 +137,20 @@ class Evaluator(nn.Module):
             nn.Linear(config.action_hidden, config.action_hidden),
         )
         self.predictor = nn.Sequential(
-            nn.Linear(d + config.action_hidden, d), nn.GELU(), nn.Linear(d, config.frame_dim)
+            nn.Linear(d + config.action_hidden, d), nn.GELU(), nn.Linear(d, config.predicted_dim)
         )
-        self.risk_rnn = nn.GRU(config.frame_dim + 1, config.risk_hidden, batch_first=True)
+        self.risk_rnn = nn.GRU(config.predicted_dim + 1, config.risk_hidden, batch_first=True)
         self.risk_out = nn.Linear(config.risk_hidden, 1)
         self.target_frame_encoder = copy.deepcopy(self.frame_encoder).requires_grad_(False)
+        if config.state_target:
+            self.target_state_encoder = copy.deepcopy(self.state_encoder).requires_grad_(False)
+
+    def target_pairs(self) -> list[tuple[nn.Module, nn.Module]]:
+        """(EMA target, online encoder) pairs of the dynamics targets."""
+        pairs = [(self.target_frame_encoder, self.frame_encoder)]
+        if self.config.state_target:
+            pairs.append((self.target_state_encoder, self.state_encoder))
+        return pairs
 
     # E -------------------------------------------------------------------------------------
     def encode(
@@ -163,7 +189,7 @@ class Evaluator(nn.Module):
             past = frames.new_zeros(b, c.horizon, c.action_dim)
             past_valid = torch.zeros(b, c.horizon, dtype=torch.bool, device=device)
         known = states_valid.float().unsqueeze(-1)
-        per_frame = self.state_encoder(torch.cat([states * known, known], dim=-1))
+        per_frame = self._embed_states(self.state_encoder, states, states_valid)
         mean = (per_frame * known).sum(1) / known.sum(1).clamp(min=1)
         last = per_frame[torch.arange(b, device=device), last_index]
         valid = past_valid.float()
@@ -182,10 +208,30 @@ class Evaluator(nn.Module):
             batch.get("past_commands_valid"),
         )
 
+    @staticmethod
+    def _embed_states(encoder: nn.Module, states: torch.Tensor, valid: torch.Tensor):
+        """States (..., Q) with their presence (...) -> (..., proprio_hidden)."""
+        known = valid.float().unsqueeze(-1)
+        return encoder(torch.cat([states * known, known], dim=-1))
+
     @torch.no_grad()
-    def target_embedding(self, frames: torch.Tensor) -> torch.Tensor:
-        """sg(E_target(o_{t+H})): (B, 3, S, S) -> (B, frame_dim), from the EMA encoder."""
-        return self.target_frame_encoder(frames)
+    def target_embedding(
+        self,
+        frames: torch.Tensor,
+        states: torch.Tensor | None = None,
+        states_valid: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """sg(E_target(o_{t+H}, q_{t+H})) from the EMA encoders: frames (B, 3, S, S) and, with
+        ``state_target``, states (B, Q) with states_valid (B,) (None: unknown) ->
+        (B, predicted_dim)."""
+        target = self.target_frame_encoder(frames)
+        if not self.config.state_target:
+            return target
+        if states is None:
+            states = frames.new_zeros(frames.shape[0], self.config.state_dim)
+            states_valid = torch.zeros(frames.shape[0], dtype=torch.bool, device=frames.device)
+        state = self._embed_states(self.target_state_encoder, states, states_valid)
+        return torch.cat([target, state], dim=-1)
 
     # P -------------------------------------------------------------------------------------
     def progress_logits(self, z: torch.Tensor) -> torch.Tensor:
@@ -198,7 +244,7 @@ class Evaluator(nn.Module):
     def predict_latent(
         self, z: torch.Tensor, chunk: torch.Tensor, chunk_valid: torch.Tensor
     ) -> torch.Tensor:
-        """z (..., d), chunk (..., H, D), chunk_valid (..., H) -> z^_{t+H} (..., frame_dim)."""
+        """z (..., d), chunk (..., H, D), chunk_valid (..., H) -> z^_{t+H} (..., predicted_dim)."""
         valid = chunk_valid.float()
         features = torch.cat([(chunk * valid.unsqueeze(-1)).flatten(-2), valid], dim=-1)
         action = self.action_encoder(features)
@@ -210,7 +256,7 @@ class Evaluator(nn.Module):
     def risk_logits(
         self, predicted: torch.Tensor, remaining: torch.Tensor, hidden: torch.Tensor | None = None
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Failure logits of a sequence of decisions. predicted (B, T, frame_dim), remaining
+        """Failure logits of a sequence of decisions. predicted (B, T, predicted_dim), remaining
         (B, T) as a fraction of T_max; returns (logits (B, T), hidden states (B, T, h)). The
         GRU is unidirectional, so logit t sees decisions <= t only."""
         inputs = torch.cat([predicted, remaining.unsqueeze(-1)], dim=-1)

@@ -239,7 +239,9 @@ class Trainer:
             )
         }
         predicted = model.predict_latent(z, batch["chunk"], batch["chunk_valid"])
-        target = model.target_embedding(batch["future_frame"])
+        target = model.target_embedding(
+            batch["future_frame"], batch.get("future_state"), batch.get("has_future_state")
+        )
         losses["dynamics"] = dynamics_loss(
             predicted, target, masks[:, LOSS_INDEX["dynamics"]] * batch["has_future"]
         )
@@ -395,7 +397,8 @@ def train(
                 _average_gradients(parameters)
             optimizer.step()
             if ema:
-                ema_update(model.target_frame_encoder, model.frame_encoder, config.ema_decay)
+                for target, online in model.target_pairs():
+                    ema_update(target, online, config.ema_decay)
             for key, value in {"total": total.detach(), **parts}.items():
                 totals[key] = totals.get(key, 0.0) + float(value)
             steps = step + 1

@@ -164,11 +164,14 @@ def test_dynamics_needs_a_fully_executed_prefix_and_the_frame_at_t_plus_h(labell
     full = samples.filter(pl.col("mask_dynamics") == 1)
     assert len(full) > 500 and (full["chunk_length"] == 8).all()
     # one step is 100 ms = H x 12.5 ms: the future frame is the next step's frame, unchanged
-    steps = steps_of(dataset).select("parent_id", "step", "camera_corner")
+    steps = steps_of(dataset).select("parent_id", "step", "camera_corner", "state", "gripper_state")
     joined = full.join(steps, left_on=["parent_id", "future_step"], right_on=["parent_id", "step"])
     assert len(joined) == len(full)
     assert (joined["future_step"] == joined["anchor_step"] + 1).all()
     assert (joined["future_frame"] == joined["camera_corner"]).all()
+    # and the proprio state q there (the state and the gripper's closedness), F's other target
+    for row in joined.iter_rows(named=True):
+        assert row["future_state"] == pytest.approx([*row["state"], row["gripper_state"]])
     # never past the episode: the last step (no decision there) is the latest future frame
     last = dict(episodes(dataset).select("parent_id", "num_steps").iter_rows())
     assert all(f < last[p] for p, f in full.select("parent_id", "future_step").iter_rows())

@@ -59,7 +59,7 @@ def no_action(samples, tmp_path_factory) -> Path:
 def test_risk_head_is_causal():
     torch.manual_seed(0)
     model = Evaluator(EvaluatorConfig(horizon=4, action_dim=3)).eval()
-    predicted, remaining = torch.randn(2, 6, 128), torch.rand(2, 6)
+    predicted, remaining = torch.randn(2, 6, model.config.predicted_dim), torch.rand(2, 6)
     before, _ = model.risk_logits(predicted, remaining)
     changed = predicted.clone()
     changed[:, 4:] += 5.0  # later predictions change ...
@@ -128,6 +128,49 @@ def test_a_config_without_the_proprio_keys_loads_as_the_frames_only_model(sample
     assert loaded.model.config.proprio is False and loaded.id == written.id
     assert not any("state_encoder" in name for name in loaded.model.state_dict())
     assert EvaluatorConfig.from_dict(EvaluatorConfig().to_dict()).proprio is True
+
+
+def test_a_config_without_the_future_state_key_loads_with_the_frame_target(samples, tmp_path):
+    from fierce_train.calibration import Calibrator
+    from fierce_train.snapshot import save_snapshot
+
+    config = model_config_for(samples, **SMALL, future_state=False)
+    written = save_snapshot(tmp_path / "old", Evaluator(config), Calibrator(), {"stage": "general"})
+    card = json.loads((tmp_path / "old" / "card.json").read_text())
+    del card["model_config"]["future_state"]  # a proprio snapshot from before the state target
+    (tmp_path / "old" / "card.json").write_text(json.dumps(card))
+    loaded = load_snapshot(tmp_path / "old")
+    assert loaded.model.config.proprio and not loaded.model.config.state_target
+    assert loaded.id == written.id and loaded.model.config.predicted_dim == config.frame_dim
+    assert EvaluatorConfig().state_target  # new models predict q_{t+H} too
+
+
+def test_the_dynamics_target_is_the_frame_and_the_state_at_t_plus_h(samples):
+    from fierce_train.data import collate
+
+    config = model_config_for(samples, **SMALL)
+    run = next(
+        r
+        for r in executions(_stream(samples, "train", config))
+        if sum(bool(s["has_future_state"]) for s in r) >= 3
+    )
+    batch = collate(run)
+    known, frame_dim = batch["has_future_state"], config.frame_dim
+    torch.manual_seed(0)
+    model = Evaluator(config).eval()
+    target = model.target_embedding(batch["future_frame"], batch["future_state"], known)
+    assert target.shape == (len(run), frame_dim + config.proprio_hidden)
+    moved = model.target_embedding(batch["future_frame"], batch["future_state"] + 1.0, known)
+    assert torch.equal(target[:, :frame_dim], moved[:, :frame_dim])  # the frame part stays
+    assert not torch.allclose(target[known, frame_dim:], moved[known, frame_dim:])
+    assert torch.equal(target[~known], moved[~known])  # an unknown state is not read
+    frame_only = Evaluator(dataclasses.replace(config, future_state=False)).eval()
+    assert frame_only.target_embedding(batch["future_frame"]).shape == (len(run), frame_dim)
+    # the state target follows its online encoder as an EMA, as the frame target does
+    assert [online for _, online in model.target_pairs()] == [
+        model.frame_encoder,
+        model.state_encoder,
+    ]
 
 
 def test_the_future_frame_is_never_an_input():

@@ -232,6 +232,12 @@ def test_targets_and_masks_equal_the_shard_columns(decoded):
         if row["mask_failure"]:
             assert item["failure_weight"] > 0
         assert bool(item["has_future"]) == (row["future_frame"] is not None)
+        state = row["future_state"]
+        assert bool(item["has_future_state"]) == (state is not None)
+        stored_state = torch.tensor(state or [], dtype=torch.float32)
+        assert torch.equal(item["future_state"][: len(stored_state)], stored_state)
+        assert item["future_state"][len(stored_state) :].abs().sum() == 0
+        kinds["future_state"] += state is not None
         if row["ranking_chunks_plus"]:
             plus, minus = row["ranking_chunks_plus"][0], row["ranking_chunks_minus"][0]
             h = len(plus)
@@ -245,6 +251,7 @@ def test_targets_and_masks_equal_the_shard_columns(decoded):
         kinds[item["sample_kind"]] += 1
     # the demo has every kind of sample this test distinguishes
     assert kinds["ranking"] >= 1 and kinds["trajectory"] >= 1 and kinds["rewound"] >= 1
+    assert kinds["future_state"] > 10
     masks = torch.stack([item["masks"] for item, _ in decoded])
     assert masks.sum(0).min() > 0  # every loss supervised by some sample
     assert (masks == 0).any(0).all()  # and masked for some

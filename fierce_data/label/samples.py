@@ -85,8 +85,8 @@ SAMPLE_KINDS = ("window", "trajectory", "rewound", "reversed", "instruction_mism
 DERIVED_KINDS = ("rewound", "reversed", "instruction_mismatch")
 PREFERENCE_FRAMES = 8
 # the sample table's version: the dataset schema's, plus what the label stage added since
-# 2: window_states and past_commands; 3: the window states hold the gripper
-SAMPLE_SCHEMA_VERSION = f"{SCHEMA_VERSION}+samples.3"
+# 2: window_states and past_commands; 3: the window states hold the gripper; 4: future_state
+SAMPLE_SCHEMA_VERSION = f"{SCHEMA_VERSION}+samples.4"
 
 _chunk = pa.list_(pa.list_(pa.float32()))
 SAMPLE_SCHEMA = pa.schema(
@@ -118,6 +118,7 @@ SAMPLE_SCHEMA = pa.schema(
         pa.field("t_max_steps", pa.int32()),
         pa.field("future_step", pa.int32()),
         pa.field("future_frame", pa.binary()),
+        pa.field("future_state", pa.list_(pa.float32())),  # q at future_step (null: unknown)
         pa.field("outcome", pa.int8()),
         pa.field("termination", pa.string()),
         pa.field("policy_id", pa.string()),
@@ -536,6 +537,8 @@ class SampleBuilder:
                 self._mask(row, "dynamics", "no_future_frame")
             else:
                 row["future_step"], row["future_frame"] = future, frame
+                if self._states is not None:
+                    row["future_state"] = self._states[future]
         reason = failure_reason(ep, self.reference)
         if traj.trajectory_id != traj.parent_id:
             # a matched corpus video: the parent's own views carry its outcome and branches
