@@ -10,7 +10,16 @@ import typer
 
 from fierce_data.dataset.shards import read_manifest
 
-from .console import EXIT_OK, EXIT_PROBLEMS, Bars, err_console, progress_bars
+from .console import (
+    ENGINE_HELP,
+    EXIT_OK,
+    EXIT_PROBLEMS,
+    RAY_ADDRESS_HELP,
+    Bars,
+    err_console,
+    make_engine,
+    progress_bars,
+)
 
 
 def audit_command(
@@ -21,6 +30,9 @@ def audit_command(
         Literal["md", "json"],
         typer.Option("--format", help="What to print: md (the readable report) or json."),
     ] = "md",
+    workers: Annotated[int, typer.Option(min=1, help="Processes checking episodes.")] = 1,
+    engine: Annotated[Literal["local", "ray"], typer.Option(help=ENGINE_HELP)] = "local",
+    ray_address: Annotated[str | None, typer.Option(help=RAY_ADDRESS_HELP)] = None,
 ) -> None:
     """Compare each source's declared conventions with its data; write audit/findings.parquet,
     audit/report.json, audit/report.md and plots. Exit 1 if a finding is severe."""
@@ -28,9 +40,10 @@ def audit_command(
     from fierce_data.audit.report import write_report
 
     read_manifest(dataset)  # not a dataset: one line, exit 2 (console.reported)
+    runner = make_engine(engine, workers, ray_address)
     with progress_bars() as progress:
         bars = Bars(progress)
-        findings = audit_dataset(dataset, progress=lambda d, t: bars("audit", d, t))
+        findings = audit_dataset(dataset, progress=lambda d, t: bars("audit", d, t), engine=runner)
     summary = write_report(dataset, findings)
     if output_format == "json":
         print(json.dumps(summary, indent=2, sort_keys=True))

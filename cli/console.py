@@ -133,13 +133,16 @@ RAY_ADDRESS_HELP = (
 
 
 def make_engine(kind: str, workers: int, ray_address: str | None):
-    """The engine of ``--engine``: None for local (the stage builds a pool of --workers)."""
+    """The engine of ``--engine``: for local, a pool of --workers processes (None for one:
+    the stage runs in this process)."""
     import importlib.util
 
     if kind == "local":
         if ray_address:
             fail("--ray-address needs --engine ray", EXIT_USAGE)
-        return None
+        from fierce_data.engine import LocalEngine
+
+        return LocalEngine(workers) if workers > 1 else None
     if importlib.util.find_spec("ray") is None:
         fail("--engine ray needs the [ray] extra: uv sync --extra ray", EXIT_USAGE)
     from fierce_data.engine.ray import RayEngine

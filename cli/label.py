@@ -106,14 +106,17 @@ def label_command(
             "when no task text matches exactly or by word overlap."
         ),
     ] = False,
-    workers: Annotated[int, typer.Option(min=1, help="Processes matching corpus videos.")] = 1,
+    workers: Annotated[
+        int, typer.Option(min=1, help="Processes matching corpus videos and cutting samples.")
+    ] = 1,
     engine: Annotated[Literal["local", "ray"], typer.Option(help=ENGINE_HELP)] = "local",
     ray_address: Annotated[str | None, typer.Option(help=RAY_ADDRESS_HELP)] = None,
     parent_index: Annotated[
         Path | None,
         typer.Option(
-            help="Parquet file of DIR's parent fingerprints: read when it exists, else built "
-            "and written there (building hashes every parent frame)."
+            help="Directory of parent fingerprints on disk, partitioned by source and task: "
+            "DIR is hashed into it unless it holds DIR as it is now; other datasets' "
+            "partitions are kept (default: an index in memory)."
         ),
     ] = None,
 ) -> None:
@@ -151,10 +154,12 @@ def label_command(
         corpus = None
         if robometer is not None:
             corpus = _match_corpus(
-                robometer, dataset, mapping, bars, task_embeddings, workers, runner, parent_index
+                robometer, dataset, mapping, bars, task_embeddings, runner, parent_index
             )
         try:
-            report = label_dataset(dataset, out, config, corpus=corpus, progress=bars)
+            report = label_dataset(
+                dataset, out, config, corpus=corpus, progress=bars, engine=runner
+            )
         except OutputError as err:
             fail(f"{err}", EXIT_USAGE)
     if corpus is not None:
@@ -169,20 +174,19 @@ def _match_corpus(
     mapping: dict[str, str],
     bars,
     embeddings: bool,
-    workers: int,
     engine,
     index_path: Path | None,
 ):
     from fierce_data.ingest.robometer import RobometerError
     from fierce_data.label.corpus import match_for_labels
     from fierce_data.match.candidates import TaskEmbedder
-    from fierce_data.match.index import ParentIndex
+    from fierce_data.match.disk_index import DiskParentIndex, ParentIndexError
 
     index = None
     if index_path is not None:
         try:
-            index = ParentIndex.kept_at(index_path, [dataset])
-        except ValueError as err:
+            index = DiskParentIndex.update(index_path, [dataset])
+        except ParentIndexError as err:
             fail(f"--parent-index {err}", EXIT_USAGE)
 
     embedder = None
@@ -202,7 +206,6 @@ def _match_corpus(
             index=index,
             embedder=embedder,
             progress=lambda done, total: bars("match", done, total),
-            workers=workers,
             engine=engine,
         )
     except RobometerError as err:

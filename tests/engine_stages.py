@@ -12,3 +12,9 @@ def record_pid_and_sleep(directory: str) -> int:
     (Path(directory) / str(os.getpid())).touch()
     time.sleep(120)
     return os.getpid()
+
+
+def sleep_less_for_later(number: int) -> int:
+    """Later items finish first: item n sleeps (5 - n) / 10 s."""
+    time.sleep(max(0, 5 - number) / 10)
+    return number * number

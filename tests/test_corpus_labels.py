@@ -335,7 +335,7 @@ def test_the_cli_labels_with_a_corpus_and_prints_the_matches(dataset, corpus, tm
             "--workers",
             "2",
             "--parent-index",
-            str(tmp_path / "index.parquet"),
+            str(tmp_path / "index"),
         ],
     )
     assert result.exit_code == 0, result.output
@@ -351,7 +351,9 @@ def test_the_cli_labels_with_a_corpus_and_prints_the_matches(dataset, corpus, tm
     assert table.filter(pl.col("trajectory_id") == "elsewhere")["source_mapping"][0] == (
         "unmapped_all_sources"
     )
-    assert (tmp_path / "index.parquet").exists()  # built, written, and reused by a rerun:
+    manifest = tmp_path / "index" / "manifest.json"
+    assert manifest.exists()  # built, written, and reused (not rehashed) by a rerun:
+    written = manifest.stat().st_mtime_ns
     again = CliRunner().invoke(
         app,
         [
@@ -364,11 +366,12 @@ def test_the_cli_labels_with_a_corpus_and_prints_the_matches(dataset, corpus, tm
             "--source-map",
             f"mw={SOURCE}",
             "--parent-index",
-            str(tmp_path / "index.parquet"),
+            str(tmp_path / "index"),
         ],
     )
     assert again.exit_code == 0, again.output
     assert pl.read_parquet(tmp_path / "again" / MATCHES).equals(table)
+    assert manifest.stat().st_mtime_ns == written
     bad = CliRunner().invoke(
         app, ["label", str(dataset), "--out", str(tmp_path / "x"), "--robometer", str(tmp_path)]
     )

@@ -1,4 +1,5 @@
-"""The local engine's workers never outlive the process that started them."""
+"""The local engine's workers never outlive the process that started them; ``map_ordered``
+keeps the input order on any engine."""
 
 from __future__ import annotations
 
@@ -47,3 +48,16 @@ def test_workers_exit_when_the_driver_is_killed(tmp_path):
     while any(_alive(pid) for pid in workers) and time.monotonic() < deadline:
         time.sleep(0.1)
     assert not [pid for pid in workers if _alive(pid)]
+
+
+def test_map_ordered_yields_in_input_order_whatever_finishes_first():
+    from fierce_data.engine import LocalEngine, map_ordered
+
+    from .engine_stages import sleep_less_for_later
+
+    engine = LocalEngine(2)
+    finished = list(engine.map_unordered(sleep_less_for_later, range(6)))
+    assert finished != sorted(finished)  # the pool completes later items first
+    expected = [n * n for n in range(6)]
+    assert list(map_ordered(engine, sleep_less_for_later, range(6), window=4)) == expected
+    assert list(map_ordered(None, sleep_less_for_later, range(6))) == expected

@@ -5,6 +5,7 @@ datasets. The parent and the step each corpus frame shows are known."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -13,6 +14,7 @@ import pytest
 from fierce_data.ingest.robometer import open_robometer
 from fierce_data.match.alignment import MatchSettings
 from fierce_data.match.candidates import candidates
+from fierce_data.match.disk_index import DiskParentIndex, ParentIndexError
 from fierce_data.match.fingerprint import fingerprints, hamming, phash
 from fierce_data.match.index import ParentIndex
 from fierce_data.match.matcher import (
@@ -224,7 +226,7 @@ def test_candidates_follow_the_source_map_and_the_task(sample_index):
         sample_index, "metaworld_sim", "fold the towel", {"metaworld_sim": SAMPLE_SOURCE}
     )
     assert (other.reason, other.task_match, other.entries) == (None, "task_mismatch", [])
-    assert len(other.others) == len(sample_index)
+    assert other.other_tasks == tuple(sample_index.task_keys([SAMPLE_SOURCE]))  # read later
     strict = candidates(
         sample_index,
         "metaworld_sim",
@@ -260,38 +262,93 @@ def test_a_task_mismatch_and_an_unmapped_source_are_recorded(sample_corpus, samp
     assert any("not mapped" in note for note in unmapped.notes)
 
 
-def test_the_index_round_trips_through_parquet(
-    tmp_path,
-    sample_index,
-    sample_corpus,
-    restored_sample,
+def _plain(entry):
+    """An entry without where its arrays are (flat offset, partition)."""
+    return dataclasses.replace(entry, offset=0, partition="")
+
+
+def test_the_disk_index_holds_the_same_fingerprints_and_gives_the_same_matches(
+    tmp_path, sample_index, sample_corpus, sample_matches, restored_sample
 ):
-    path = sample_index.save(tmp_path / "index.parquet")
-    loaded = ParentIndex.load(path)
-    assert loaded.entries == sample_index.entries
-    assert np.array_equal(loaded.hashes, sample_index.hashes)
-    assert np.array_equal(loaded.steps, sample_index.steps)
-    assert np.array_equal(loaded.timestamps_ns, sample_index.timestamps_ns)
-    assert (loaded.crops, loaded.regions) == (sample_index.crops, sample_index.regions)
-    assert loaded.datasets == sample_index.datasets and len(loaded.datasets) == 1
-    assert loaded.fits([restored_sample])
-    stale = ParentIndex(
-        loaded.entries, loaded.steps, loaded.timestamps_ns, loaded.hashes, datasets=("old run",)
-    )
-    assert not stale.fits([restored_sample])
+    disk = DiskParentIndex.update(tmp_path / "index", [restored_sample])
+    assert disk.sources == sample_index.sources and len(disk) == len(sample_index)
+    assert disk.frames == sample_index.hashes.shape[-1] and disk.errors == sample_index.errors
+    sources = sample_index.sources
+    assert disk.task_keys(sources) == sample_index.task_keys(sources)
+    on_disk, in_memory = disk.entries_of(sources), sample_index.entries_of(sources)
+    assert [_plain(e) for e in on_disk] == [_plain(e) for e in in_memory]
+    for a, b in zip(on_disk, in_memory, strict=True):
+        for x, y in zip(disk.entry_arrays(a), sample_index.entry_arrays(b), strict=True):
+            assert np.array_equal(x, y)
+    assert isinstance(disk.entry_arrays(on_disk[0])[0].base, np.memmap)  # mapped, not loaded
     root, _ = sample_corpus
+    records, errors = match_corpus(open_robometer(root), disk, {"metaworld_sim": SAMPLE_SOURCE})
+    assert errors == [] and match_table(records).equals(match_table(sample_matches))
+    reopened = DiskParentIndex(tmp_path / "index")  # what a worker process opens by path
+    assert [_plain(e) for e in reopened.entries_of(sources)] == [_plain(e) for e in in_memory]
+
+
+def test_matching_opens_only_the_partitions_of_the_candidate_tasks(
+    tmp_path, sample_index, sample_corpus
+):
+    """The sample has one task: its parents are given three, so the index has three
+    partitions; a video of one task opens that task's alone."""
+    tasks = {p: f"insert the peg, part {i % 3}" for i, p in enumerate(sample_index.parent_ids)}
+    relabelled = ParentIndex(
+        [dataclasses.replace(e, task=tasks[e.parent_id]) for e in sample_index.entries],
+        sample_index.steps,
+        sample_index.timestamps_ns,
+        sample_index.hashes,
+    )
+    disk = DiskParentIndex.write(tmp_path / "index", relabelled)
+    assert len(disk.partitions) == 3
+    root, truth = sample_corpus
     corpus = open_robometer(root)
-    trajectory = corpus.trajectories[5]
+    trajectory = corpus.trajectories[0]
     frames, times = corpus.frames(trajectory)
-    kwargs = dict(
+    task = tasks[truth[trajectory.id][0]]
+    record = match_frames(
+        trajectory.id,
+        frames,
+        times,
+        disk,
         data_source="metaworld_sim",
-        task=trajectory.task,
+        task=task,
         source_map={"metaworld_sim": SAMPLE_SOURCE},
     )
-    a = match_frames("t", frames, times, sample_index, **kwargs)
-    b = match_frames("t", frames, times, loaded, **kwargs)
-    assert (a.parent_id, a.confidence) == (b.parent_id, b.confidence)
-    assert np.array_equal(a.frame_steps, b.frame_steps)
+    assert record.accepted and record.parent_id == truth[trajectory.id][0]
+    [opened] = disk.opened
+    assert next(p for p in disk.partitions if p["name"] == opened)["task_key"] == task
+
+
+def test_the_disk_index_grows_by_dataset_and_replaces_a_restored_again_one(
+    tmp_path, restored_sample
+):
+    from fierce_data.demo import SAMPLE, SAMPLE_CONFIG
+    from fierce_data.match.index import dataset_key
+
+    logs = sorted(p for p in SAMPLE.iterdir() if p.is_dir())
+    second = tmp_path / "second"
+    restore(logs[:2], load_config(SAMPLE_CONFIG), second)
+    root = tmp_path / "index"
+
+    def files(index):  # partition file -> modification time
+        names = {p["name"] for p in index.partitions}
+        return {f: f.stat().st_mtime_ns for f in root.glob("p-*/*") if f.parent.name in names}
+
+    first = files(DiskParentIndex.update(root, [restored_sample]))
+    both = DiskParentIndex.update(root, [restored_sample, second])
+    assert files(DiskParentIndex(root, [dataset_key(restored_sample)])) == first  # untouched
+    assert both.datasets == (dataset_key(restored_sample), dataset_key(second))
+    assert len(DiskParentIndex(root, [dataset_key(second)])) == 2  # two parents, one view
+    old_partitions = {p["name"] for p in DiskParentIndex(root, [dataset_key(second)]).partitions}
+    restore(logs[2:5], load_config(SAMPLE_CONFIG), second)  # restored again: another run key
+    again = DiskParentIndex.update(root, [second])
+    assert len(again) == 3 and again.datasets == (dataset_key(second),)
+    assert not any((root / name).exists() for name in old_partitions)
+    assert len(DiskParentIndex(root)) == len(ParentIndex.build([restored_sample])) + 3
+    with pytest.raises(ParentIndexError, match="not a parent index"):
+        DiskParentIndex(restored_sample)
 
 
 def test_the_match_table_and_summary_report_rate_and_confidence(sample_matches):

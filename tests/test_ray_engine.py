@@ -1,5 +1,6 @@
-"""The Ray engine on a local Ray instance of 2 CPUs: the same dataset bytes as the local
-engine, and a worker killed mid-run is retried (or, dying on every try, its log quarantined)."""
+"""The Ray engine on a local Ray instance of 2 CPUs: the same dataset, audit and sample bytes
+as the local engine, and a worker killed mid-run is retried (or, dying on every try, its log
+quarantined)."""
 
 from __future__ import annotations
 
@@ -13,8 +14,12 @@ from pathlib import Path
 import pytest
 import ray
 
+from fierce_data.audit.checks import audit_dataset
+from fierce_data.audit.report import write_report
 from fierce_data.demo import SAMPLE, SAMPLE_CONFIG
+from fierce_data.engine import LocalEngine
 from fierce_data.engine.ray import RayEngine
+from fierce_data.label.samples import label_dataset
 from fierce_data.restore.run import restore
 from fierce_data.source_config import load_config
 
@@ -40,20 +45,33 @@ CASES = {
 
 
 @pytest.mark.parametrize("case", sorted(CASES))
-def test_ray_restores_the_same_bytes_as_the_local_engine(local_ray, tmp_path, case):
+def test_ray_restores_audits_and_labels_the_same_bytes_as_the_local_engine(
+    local_ray, tmp_path, case
+):
     inputs, config = CASES[case]
-    restore(inputs(), load_config(config), tmp_path / "local", workers=2)
-    restore(inputs(), load_config(config), tmp_path / "ray", engine=RayEngine())
-    local, on_ray = _files(tmp_path / "local"), _files(tmp_path / "ray")
-    assert len(local) > 3 and local.keys() == on_ray.keys()
-    assert [k for k in local if local[k] != on_ray[k]] == []
+    local, on_ray = tmp_path / "local", tmp_path / "ray"
+    restore(inputs(), load_config(config), local, workers=2)
+    restore(inputs(), load_config(config), on_ray, engine=RayEngine())
+    write_report(local, audit_dataset(local, engine=LocalEngine(2), parents_per_item=2))
+    write_report(on_ray, audit_dataset(on_ray, engine=RayEngine(), parents_per_item=2))
+    datasets = _files(local), _files(on_ray)
+    assert len(datasets[0]) > 3 and datasets[0].keys() == datasets[1].keys()
+    assert any(k.startswith("audit/") for k in datasets[0])
+    assert [k for k in datasets[0] if datasets[0][k] != datasets[1][k]] == []
+    label_dataset(local, tmp_path / "s-local", engine=LocalEngine(2), parents_per_item=2)
+    label_dataset(local, tmp_path / "s-ray", engine=RayEngine(), parents_per_item=2)
+    samples = _files(tmp_path / "s-local"), _files(tmp_path / "s-ray")
+    assert any(k.endswith(".parquet") and "samples-" in k for k in samples[0])
+    assert samples[0] == samples[1]
 
 
 def _dies(markers: str, always: str, stage, task):
-    """Kill this worker the first time it gets a log (every time for the log named
-    ``always``), as an out-of-memory kill would; otherwise run the stage."""
-    marker = Path(markers) / hashlib.sha1(task.path.encode()).hexdigest()
-    if Path(task.path).name == always or not marker.exists():
+    """Kill this worker the first time it gets a work item (a log, or a numbered block of
+    the label stage) and every time for the log named ``always``, as an out-of-memory kill
+    would; otherwise run the stage."""
+    name = task.path if hasattr(task, "path") else ",".join(task[1].block.parents)
+    marker = Path(markers) / hashlib.sha1(name.encode()).hexdigest()
+    if Path(name).name == always or not marker.exists():
         marker.touch()
         os.kill(os.getpid(), signal.SIGKILL)
     return stage(task)
@@ -87,6 +105,15 @@ def test_killed_workers_are_retried_and_a_log_that_always_kills_is_quarantined(l
     assert report.quarantined == 1 and report.episodes == 3
     row = quarantine_of(tmp_path / "lost").row(0, named=True)
     assert logs[1].name in row["input_path"] and "worker died on every try" in row["reason"]
+    # the label stage's blocks likewise: each first try killed, the same sample files
+    (tmp_path / "m3").mkdir()
+    dataset = tmp_path / "local"
+    label_dataset(dataset, tmp_path / "s", parents_per_item=1)
+    label_dataset(
+        dataset, tmp_path / "s-retried", engine=DyingWorkers(tmp_path / "m3"), parents_per_item=1
+    )
+    assert len(list((tmp_path / "m3").iterdir())) == 4  # one block per parent, each killed once
+    assert _files(tmp_path / "s-retried") == _files(tmp_path / "s")
 
 
 def test_the_cli_restores_with_the_ray_engine(local_ray, tmp_path):
@@ -102,6 +129,16 @@ def test_the_cli_restores_with_the_ray_engine(local_ray, tmp_path):
     assert result.exit_code == 0, result.output
     restore([Path(p) for p in logs], load_config(SAMPLE_CONFIG), tmp_path / "local")
     assert _files(tmp_path / "ray") == _files(tmp_path / "local")
+    for options, dataset in ((["--engine", "ray"], "ray"), ([], "local")):
+        audited = CliRunner().invoke(app, ["audit", str(tmp_path / dataset), *options])
+        assert audited.exit_code in (0, 1), audited.output  # 1: a severe finding
+        samples = str(tmp_path / f"s-{dataset}")
+        labelled = CliRunner().invoke(
+            app, ["label", str(tmp_path / "local"), "--out", samples, *options]
+        )
+        assert labelled.exit_code == 0, labelled.output
+    assert _files(tmp_path / "ray") == _files(tmp_path / "local")  # audit/ included
+    assert _files(tmp_path / "s-ray") == _files(tmp_path / "s-local")
     wrong = CliRunner().invoke(
         app, ["restore", *args, "--out", str(tmp_path / "x"), "--ray-address", "auto"]
     )

@@ -34,7 +34,8 @@ import numpy as np
 import polars as pl
 import pyarrow as pa
 
-from ..dataset.shards import episode_steps
+from ..dataset.shards import StepBlock, step_blocks
+from ..engine import Engine, map_ordered
 
 SEVERITIES = ("severe", "warning", "info")
 FINDING_SCHEMA = pa.schema(
@@ -828,21 +829,42 @@ def quarantine_findings(dataset: Path) -> Iterator[Finding]:
 
 
 def audit_dataset(
-    dataset: Path, progress: Callable[[int, int], None] | None = None
+    dataset: Path,
+    progress: Callable[[int, int], None] | None = None,
+    engine: Engine | None = None,
+    parents_per_item: int = 16,
 ) -> list[Finding]:
-    """Run every check on every episode of a restored dataset."""
+    """Run every check on every episode of a restored dataset. Work items are blocks of
+    ``parents_per_item`` episodes (:func:`fierce_data.dataset.shards.step_blocks`), run in
+    this process or on ``engine``; the findings are the same, in the same order, on any."""
     episodes = pl.read_parquet(dataset / "*" / "episodes.parquet")
     rows = {row["parent_id"]: row for row in episodes.iter_rows(named=True)}
-    findings = list(quarantine_findings(dataset))
-    done = 0
-    for split in sorted(set(episodes["split"])):
-        for parent, steps in episode_steps(dataset, split):
-            findings.extend(episode_findings(EpisodeData.of(rows[parent], steps)))
-            done += 1
-            if progress:
-                progress(done, len(rows))
+    jobs = [
+        (block, [rows[p] for p in block.parents if p in rows])
+        for split in sorted(set(episodes["split"]))
+        for block in step_blocks(dataset, split, parents_per_item)
+    ]
+    results = map_ordered(engine, _audit_block, jobs)
+    per_block, done = [], 0
+    for found, count in results:
+        per_block.extend(found)
+        done += count
+        if progress:
+            progress(done, len(rows))
+    findings = list(quarantine_findings(dataset)) + per_block
     findings += list(source_findings(findings))
     return sorted(findings, key=lambda f: (f.source, f.parent_id or "", f.check, f.field))
+
+
+def _audit_block(job: tuple[StepBlock, list[dict]]) -> tuple[list[Finding], int]:
+    """The findings of one block's episodes, and how many it checked."""
+    block, episode_rows = job
+    rows = {row["parent_id"]: row for row in episode_rows}
+    found = []
+    for parent, steps in block.episodes():
+        if parent in rows:
+            found.extend(episode_findings(EpisodeData.of(rows[parent], steps)))
+    return found, len(rows)
 
 
 def source_findings(findings: list[Finding]) -> Iterator[Finding]:

@@ -239,3 +239,62 @@ def episode_steps(dataset: Path, split: str, columns: list[str] | None = None):
         carry = parts[-1] if parts else None
     if carry is not None and len(carry):
         yield carry["parent_id"][0], carry
+
+
+@dataclass(frozen=True)
+class StepBlock:
+    """The step rows of a few consecutive parents of a split: what one work item of a stage
+    that runs per episode (audit, label) reads. ``ranges`` are (shard path, first row, rows)
+    in order; a parent continued into the next shard has a range in each."""
+
+    split: str
+    parents: tuple[str, ...]
+    ranges: tuple[tuple[str, int, int], ...]
+
+    def episodes(self, columns: list[str] | None = None):
+        """(parent_id, steps) of each of its parents, in order, as :func:`episode_steps`
+        gives them."""
+        import polars as pl
+
+        parts = []
+        for path, start, rows in self.ranges:
+            scan = pl.scan_parquet(path)
+            if columns is not None:
+                scan = scan.select(columns)
+            parts.append(scan.slice(start, rows).collect())
+        if not parts:
+            return
+        table = parts[0] if len(parts) == 1 else pl.concat(parts, how="vertical_relaxed")
+        for part in table.partition_by("parent_id", maintain_order=True):
+            yield part["parent_id"][0], part
+
+
+def step_blocks(dataset: Path, split: str, parents_per_block: int = 8) -> list[StepBlock]:
+    """A split's parents, in shard order, cut into blocks of ``parents_per_block``; only
+    the shards' parent_id column is read to find where each parent's rows are."""
+    import polars as pl
+
+    spans: list[tuple[str, str, int, int]] = []  # (parent, shard, first row, rows)
+    for shard in sorted((dataset / split).glob("steps-*.parquet")):
+        ids = pl.read_parquet(shard, columns=["parent_id"])["parent_id"]
+        runs = ids.rle().struct.unnest()
+        start = 0
+        for length, parent in runs.iter_rows():
+            spans.append((parent, str(shard), start, length))
+            start += length
+    blocks: list[StepBlock] = []
+    parents: list[str] = []
+    ranges: list[list] = []
+    for parent, shard, start, rows in spans:
+        if parent not in parents[-1:]:
+            if len(parents) == parents_per_block:
+                blocks.append(StepBlock(split, tuple(parents), tuple(map(tuple, ranges))))
+                parents, ranges = [], []
+            parents.append(parent)
+        if ranges and ranges[-1][0] == shard and ranges[-1][1] + ranges[-1][2] == start:
+            ranges[-1][2] += rows  # contiguous in the same shard
+        else:
+            ranges.append([shard, start, rows])
+    if parents:
+        blocks.append(StepBlock(split, tuple(parents), tuple(map(tuple, ranges))))
+    return blocks

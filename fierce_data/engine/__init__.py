@@ -9,6 +9,8 @@ RayEngine`, the ``[ray]`` extra); no stage knows which.
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass
+from itertools import islice
 from typing import Protocol, TypeVar
 
 from .local import LocalEngine
@@ -30,4 +32,34 @@ class Engine(Protocol):
         ...
 
 
-__all__ = ["Engine", "LocalEngine"]
+@dataclass(frozen=True)
+class _Numbered:
+    """``stage`` of a numbered item, keeping its number (picklable, unlike a closure)."""
+
+    stage: Callable
+
+    def __call__(self, numbered: tuple[int, object]) -> tuple[int, object]:
+        number, item = numbered
+        return number, self.stage(item)
+
+
+def map_ordered[Item, Result](
+    engine: Engine | None,
+    stage: Callable[[Item], Result],
+    items: Iterable[Item],
+    window: int = 64,
+) -> Iterator[Result]:
+    """``stage(item)`` for every item, in input order: in this process when ``engine`` is
+    None, else on the engine ``window`` items at a time, so that at most ``window`` results
+    wait for an earlier one (what a stage whose outputs are written in order needs: the
+    label stage's shards)."""
+    if engine is None:
+        yield from map(stage, items)
+        return
+    numbered, task = enumerate(items), _Numbered(stage)
+    while block := list(islice(numbered, window)):
+        done = dict(engine.map_unordered(task, block))
+        yield from (done[number] for number, _ in block)
+
+
+__all__ = ["Engine", "LocalEngine", "map_ordered"]

@@ -37,7 +37,7 @@ from ..dataset.split import SplitSpec
 from ..ingest.robometer import RobometerTrajectory, open_robometer
 from ..match.alignment import MatchSettings
 from ..match.candidates import TaskEmbedder
-from ..match.index import ParentIndex
+from ..match.index import FingerprintIndex, ParentIndex
 from ..match.matcher import MatchRecord, match_corpus, match_summary
 from .trajectories import Trajectory, TrajectoryInfo
 
@@ -138,7 +138,7 @@ def match_for_labels(
     source_map: dict[str, str | Sequence[str]],
     settings: MatchSettings | None = None,
     *,
-    index: ParentIndex | None = None,
+    index: FingerprintIndex | None = None,
     embedder: TaskEmbedder | None = None,
     progress: Callable[[int, int], None] | None = None,
     workers: int = 1,

@@ -48,14 +48,16 @@ from ..dataset.shards import (
     MANIFEST,
     ShardInfo,
     ShardWriter,
+    StepBlock,
     atomic_write_json,
-    episode_steps,
     read_manifest,
+    step_blocks,
     table_info,
     write_table_atomic,
 )
 from ..dataset.split import normalize_task
 from ..dataset.verify import mark_verified
+from ..engine import Engine, map_ordered
 from ..errors import FierceError
 from ..match.matcher import match_table
 from ..restore.canonical import CommandLayout
@@ -172,6 +174,13 @@ class PairPlan:
     members: set[str] = field(default_factory=set)
     derived: dict[str, dict[str, str | None]] = field(default_factory=dict)  # traj -> kind -> task
     skipped: dict[str, int] = field(default_factory=lambda: defaultdict(int))
+    by_trajectory: dict[str, set[str]] = field(default_factory=lambda: defaultdict(set))
+
+    def for_trajectories(self, ids) -> PairPlan:
+        """What the samples of these trajectories read of the plan (a work item's share)."""
+        members = set().union(*(self.by_trajectory.get(t, ()) for t in ids))
+        derived = {t: self.derived[t] for t in ids if t in self.derived}
+        return PairPlan(members=members, derived=derived)
 
     def add(self, kind: str, split: str, task: str | None, chosen: tuple, rejected: tuple, margin):
         chosen_id, rejected_id = sample_id(*chosen[:4]), sample_id(*rejected[:4])
@@ -189,6 +198,8 @@ class PairPlan:
             }
         )
         self.members.update((chosen_id, rejected_id))
+        self.by_trajectory[chosen[0]].add(chosen_id)
+        self.by_trajectory[rejected[0]].add(rejected_id)
 
 
 def plan_pairs(infos: list[TrajectoryInfo], config: LabelConfig) -> PairPlan:
@@ -330,6 +341,17 @@ class SampleBuilder:
     ):
         self.config, self.audit, self.reference = config, audit, reference
         self.ranking, self.plan = ranking, plan
+
+    def for_item(self, parents: list[str], trajectories: list[str]) -> SampleBuilder:
+        """A builder with only the state these parents' and trajectories' samples read:
+        what one work item of the label stage carries to its worker."""
+        wanted = set(parents)
+        audit = AuditMasks(
+            {k: v for k, v in self.audit.by_parent.items() if k[1] is None or k[1] in wanted}
+        )
+        ranking = {k: v for k, v in self.ranking.items() if k[0] in wanted}
+        plan = self.plan.for_trajectories(trajectories)
+        return SampleBuilder(self.config, audit, self.reference, ranking, plan)
 
     def samples(self, traj: Trajectory) -> list[dict]:
         self._states, self._commands = _step_inputs(traj)
@@ -647,15 +669,59 @@ def label_dataset(
     config: LabelConfig | None = None,
     corpus: MatchedCorpus | None = None,
     progress: Progress | None = None,
+    engine: Engine | None = None,
+    parents_per_item: int = 8,
 ) -> LabelReport:
     """Write the sample shards of a restored (and audited) dataset. ``corpus`` adds the
     action-free videos of a matched corpus (:func:`fierce_data.label.corpus.match_for_labels`):
-    a matched video is labelled right after its parent, with the parent's steps. One run at
-    a time writes into ``out`` (:func:`fierce_data.dataset.output.exclusive`), and never
-    into a directory that holds something else (a dataset, someone's files)."""
+    a matched video is labelled right after its parent, with the parent's steps. Work items
+    are blocks of ``parents_per_item`` parents (with their videos), cut in this process or on
+    ``engine``; their tables are written in order, so the shards are the same bytes on any
+    engine. One run at a time writes into ``out``
+    (:func:`fierce_data.dataset.output.exclusive`), and never into a directory that holds
+    something else (a dataset, someone's files)."""
     check_target(out, "samples")
     with exclusive(out):
-        return _write_samples(dataset, out, config or LabelConfig(), corpus, progress)
+        return _write_samples(
+            dataset, out, config or LabelConfig(), corpus, progress, engine, parents_per_item
+        )
+
+
+@dataclass(frozen=True)
+class _LabelItem:
+    """One work item of the label stage: a block of a split's parents with their matched
+    corpus videos, or a few corpus videos without a parent."""
+
+    builder: SampleBuilder
+    block: StepBlock | None
+    episodes: dict[str, dict]
+    attached: dict[str, list]  # parent id -> its matched videos, labelled right after it
+    lone: tuple = ()  # unmatched videos
+
+
+def _label_item(item: _LabelItem) -> tuple[list[pa.Table], int]:
+    """The sample tables of one work item, one per trajectory in order, and how many
+    trajectories it labelled."""
+    tables, seen = [], 0
+
+    def trajectories():
+        if item.block is not None:
+            for parent_id, steps in item.block.episodes():
+                steps = steps.sort("step")
+                yield from episode_trajectories(item.episodes[parent_id], item.block.split, steps)
+                for video in item.attached.get(parent_id, ()):
+                    yield video.load(item.episodes[parent_id], steps)
+        for video in item.lone:
+            yield video.load()
+
+    last = None
+    for traj in trajectories():
+        rows = item.builder.samples(traj)
+        if rows:
+            tables.append(pa.Table.from_pylist(rows, schema=SAMPLE_SCHEMA))
+        if traj.trajectory_id != last:
+            last, seen = traj.trajectory_id, seen + 1
+    return tables, seen
 
 
 def _write_samples(
@@ -664,6 +730,8 @@ def _write_samples(
     config: LabelConfig,
     corpus: MatchedCorpus | None,
     progress: Progress | None,
+    engine: Engine | None,
+    parents_per_item: int,
 ) -> LabelReport:
     dataset_manifest = read_manifest(dataset)
     episodes = read_episodes(dataset)
@@ -696,31 +764,35 @@ def _write_samples(
             attached[video.matched_parent].append(video)
         else:
             unattached[video.info.split].append(video)
+
+    def items(split: str):
+        for block in step_blocks(dataset, split, parents_per_item):
+            mine = [v for p in block.parents for v in attached.get(p, ())]
+            trajectories = [*block.parents, *(v.info.trajectory_id for v in mine)]
+            yield _LabelItem(
+                builder.for_item(list(block.parents), trajectories),
+                block,
+                {p: episodes[p] for p in block.parents},
+                {p: attached[p] for p in block.parents if p in attached},
+            )
+        lone = unattached[split]
+        for start in range(0, len(lone), parents_per_item):
+            part = lone[start : start + parents_per_item]
+            ids = [v.info.trajectory_id for v in part]
+            yield _LabelItem(builder.for_item([], ids), None, {}, {}, tuple(part))
+
     for split in SPLITS:
         writer = ShardWriter(
             out, split, SAMPLE_SCHEMA, stem="samples", table="sample", on_create=files_out.create
         )
         count = 0
-
-        def trajectories(split=split):
-            for parent_id, steps in episode_steps(dataset, split):
-                steps = steps.sort("step")
-                yield from episode_trajectories(episodes[parent_id], split, steps)
-                for video in attached.get(parent_id, ()):
-                    yield video.load(episodes[parent_id], steps)
-            for video in unattached[split]:
-                yield video.load()
-
-        last = None
-        for traj in trajectories():
-            rows = builder.samples(traj)
-            if rows:
-                writer.write(pa.Table.from_pylist(rows, schema=SAMPLE_SCHEMA))
-                count += len(rows)
-            if traj.trajectory_id != last:
-                last, done = traj.trajectory_id, done + 1
-                if progress:
-                    progress("label", done, total)
+        for tables, trajectories in map_ordered(engine, _label_item, items(split), window=16):
+            for table in tables:
+                writer.write(table)
+                count += table.num_rows
+            done += trajectories
+            if progress:
+                progress("label", done, total)
         shards = writer.close()
         if count:
             counts[split] = count

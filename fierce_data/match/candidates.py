@@ -15,13 +15,13 @@ from __future__ import annotations
 
 import re
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from ..dataset.split import normalize_task
 from .alignment import MatchSettings
-from .index import ParentEntry, ParentIndex
+from .index import FingerprintIndex, ParentEntry
 
 _TOKEN = re.compile(r"[a-z0-9]+")
 
@@ -74,50 +74,50 @@ class Candidates:
     source_mapping: str  # "mapped" | "unmapped_all_sources"
     task_match: str  # exact | token_overlap | embedding | no_task | task_mismatch
     reason: str | None  # no_candidate_parent | task_mismatch | None
-    others: list[ParentEntry] = field(default_factory=list)  # the source's parents left out
+    other_tasks: tuple[str, ...] = ()  # the source's task keys left out (read only if needed)
 
 
 def candidates(
-    index: ParentIndex,
+    index: FingerprintIndex,
     data_source: str | None,
     task: str | None,
     source_map: dict[str, str | Sequence[str]],
     settings: MatchSettings = MatchSettings(),
     embedder: TaskEmbedder | None = None,
 ) -> Candidates:
-    """The index entries a trajectory may come from, filtered by source, then task."""
+    """The index entries a trajectory may come from, filtered by source, then task. Only
+    the chosen tasks' entries are read (``index.task_keys`` and ``index.entries_of``, so an
+    on-disk index opens only their partitions)."""
     if data_source is not None and data_source in source_map:
         mapped = source_map[data_source]
         sources = (mapped,) if isinstance(mapped, str) else tuple(mapped)
         mapping = "mapped"
     else:
         sources, mapping = tuple(index.sources), "unmapped_all_sources"
-    pool = [e for e in index.entries if e.source in sources]
-    if not pool:
+    texts = index.task_keys(sources)
+    if not texts:
         return Candidates([], sources, mapping, "none", "no_candidate_parent")
     if normalize_task(task) == "":
-        return Candidates(pool, sources, mapping, "no_task", None)
+        return Candidates(index.entries_of(sources), sources, mapping, "no_task", None)
     key = normalize_task(task)
 
-    def chosen(entries: list[ParentEntry], kind: str) -> Candidates:
-        others = [e for e in pool if e not in entries]
+    def chosen(tasks: set[str], kind: str) -> Candidates:
+        others = tuple(t for t in texts if t not in tasks)
+        entries = index.entries_of(sources, tasks) if tasks else []
         return Candidates(entries, sources, mapping, kind, None, others)
 
-    exact = [e for e in pool if e.task_key == key]
-    if exact:
-        return chosen(exact, "exact")
-    texts = sorted({e.task_key for e in pool})
+    if key in texts:
+        return chosen({key}, "exact")
     overlaps = {t: token_overlap(key, t) for t in texts}
     best = max(overlaps.values())
     if best >= settings.min_task_overlap:
-        texts_chosen = {t for t, v in overlaps.items() if v == best}
-        return chosen([e for e in pool if e.task_key in texts_chosen], "token_overlap")
+        return chosen({t for t, v in overlaps.items() if v == best}, "token_overlap")
     if embedder is not None:
         similarity = embedder.similarity(key, texts)
         top = float(similarity.max())
         if top >= settings.min_task_similarity:
             near = {t for t, v in zip(texts, similarity, strict=True) if v >= top - 1e-6}
-            return chosen([e for e in pool if e.task_key in near], "embedding")
+            return chosen(near, "embedding")
     if settings.across_tasks:  # the frames decide among the source's parents
-        return chosen([], "task_mismatch")
+        return chosen(set(), "task_mismatch")
     return Candidates([], sources, mapping, "task_mismatch", "task_mismatch")

@@ -1,25 +1,24 @@
 """The parent index: every parent frame's hashes, per view, crop and region.
 
 **Index.** :class:`ParentIndex` holds, per parent and camera view, the hashes (uint64, crops
-x regions x steps), step numbers and step times in flat arrays; built once from the datasets
-(:meth:`ParentIndex.build`), saved to and loaded from one Parquet file.
+x regions x steps), step numbers and step times in flat arrays, in memory; built from the
+datasets (:meth:`ParentIndex.build`) or from decoded videos. Matching reads an index through
+``task_keys``, ``entries_of`` and ``entry_arrays`` only, which the on-disk, partitioned index
+(:class:`fierce_data.match.disk_index.DiskParentIndex`) answers the same way.
 """
 
 from __future__ import annotations
 
-import json
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
-import pyarrow as pa
 import pyarrow.parquet as pq
 
 from ..dataset.split import normalize_task
-from .fingerprint import DEFAULT_CROPS, FINGERPRINT, REGIONS, fingerprints
-
-INDEX_VERSION = "1"
+from .fingerprint import DEFAULT_CROPS, REGIONS, fingerprints
 
 
 @dataclass(frozen=True)
@@ -32,27 +31,31 @@ class ParentEntry:
     task: str | None
     view: str
     num_steps: int  # steps of the episode (hashed ones may be fewer)
-    offset: int  # into the index's flat arrays
+    offset: int  # into the index's flat arrays (of its partition, on disk)
     length: int  # hashed steps
+    partition: str = ""  # on disk: the partition holding its arrays
 
     @property
     def task_key(self) -> str:
         return normalize_task(self.task)
 
 
-INDEX_SCHEMA = pa.schema(
-    [
-        ("parent_id", pa.string(), False),
-        ("split", pa.string(), False),
-        ("source", pa.string(), False),
-        ("task", pa.string()),
-        ("view", pa.string(), False),
-        ("num_steps", pa.int32(), False),
-        ("steps", pa.list_(pa.int32()), False),  # step numbers of the hashed frames
-        ("timestamps_ns", pa.list_(pa.int64()), False),
-        ("hashes", pa.list_(pa.uint64()), False),  # crops x regions x len(steps), C order
-    ]
-)
+class FingerprintIndex(Protocol):
+    """What matching reads of an index (:class:`ParentIndex`, or the on-disk one)."""
+
+    crops: tuple[float, ...]
+    errors: list[dict]
+
+    @property
+    def sources(self) -> list[str]: ...
+
+    def task_keys(self, sources: Sequence[str]) -> list[str]: ...
+
+    def entries_of(
+        self, sources: Sequence[str], task_keys: Iterable[str] | None = None
+    ) -> list[ParentEntry]: ...
+
+    def entry_arrays(self, entry: ParentEntry) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...
 
 
 class ParentIndex:
@@ -98,6 +101,21 @@ class ParentIndex:
         s = slice(entry.offset, entry.offset + entry.length)
         return self.hashes[:, :, s], self.steps[s], self.timestamps_ns[s]
 
+    def task_keys(self, sources: Sequence[str]) -> list[str]:
+        """The normalized tasks of these sources' parents, sorted."""
+        wanted = set(sources)
+        return sorted({e.task_key for e in self.entries if e.source in wanted})
+
+    def entries_of(
+        self, sources: Sequence[str], task_keys: Iterable[str] | None = None
+    ) -> list[ParentEntry]:
+        """The entries of these sources (and of these normalized tasks only, when given), in
+        index order."""
+        wanted, tasks = set(sources), None if task_keys is None else set(task_keys)
+        return [
+            e for e in self.entries if e.source in wanted and (tasks is None or e.task_key in tasks)
+        ]
+
     @classmethod
     def build(
         cls,
@@ -107,77 +125,20 @@ class ParentIndex:
         crops: Sequence[float] = DEFAULT_CROPS,
         exclude: Iterable[str] = (),
     ) -> ParentIndex:
-        """Hash every parent of restored fierce datasets (each split of their manifests).
-        ``views`` limits the camera views; ``exclude`` leaves parents out. A frame that does
-        not decode is an error record (quarantine fields) and its step is left out; so is a
-        frame without contrast."""
-        import cv2
-
-        from ..dataset.shards import episode_steps, read_manifest
-
-        excluded = set(exclude)
-        windows = [(c, 0.0, 0.0) for c in crops]
+        """Hash every parent of restored fierce datasets in memory (:func:`hashed_views`)."""
         entries: list[ParentEntry] = []
         parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
         errors: list[dict] = []
         keys: list[str] = []
         offset = 0
         for dataset in datasets:
-            dataset = Path(dataset)
-            manifest = read_manifest(dataset)
-            keys.append(str(manifest.get("run_key")))
-            for split in _manifest_splits(dataset, manifest):
-                episodes = pq.read_table(
-                    dataset / split / "episodes.parquet",
-                    columns=["parent_id", "source", "task", "camera_views", "num_steps"],
-                ).to_pylist()
-                meta = {e["parent_id"]: e for e in episodes}
-                for parent_id, steps in episode_steps(dataset, split):
-                    if parent_id in excluded or parent_id not in meta:
-                        continue
-                    episode = meta[parent_id]
-                    numbers = steps["step"].to_numpy().astype(np.int32)
-                    stamps = steps["timestamp_ns"].to_numpy().astype(np.int64)
-                    for view in episode["camera_views"]:
-                        if views is not None and view not in views:
-                            continue
-                        column = f"camera_{view}"
-                        images, rows = [], []
-                        for row, data in enumerate(steps[column].to_list()):
-                            if data is None:
-                                continue
-                            image = cv2.imdecode(
-                                np.frombuffer(data, np.uint8), cv2.IMREAD_GRAYSCALE
-                            )
-                            if image is None:
-                                errors.append(
-                                    {
-                                        "input_path": str(dataset / split),
-                                        "episode_key": f"{parent_id} step {int(numbers[row])}",
-                                        "stage": "fingerprint",
-                                        "topic": None,
-                                        "field": column,
-                                        "reason": "frame does not decode",
-                                    }
-                                )
-                                continue
-                            images.append(image)
-                            rows.append(row)
-                        hashes, informative = fingerprints(images, windows)
-                        keep = np.asarray(rows, int)[informative]
-                        entry = ParentEntry(
-                            parent_id,
-                            split,
-                            episode["source"],
-                            episode["task"],
-                            view,
-                            int(episode["num_steps"]),
-                            offset,
-                            len(keep),
-                        )
-                        entries.append(entry)
-                        parts.append((numbers[keep], stamps[keep], hashes[:, :, informative]))
-                        offset += len(keep)
+            keys.append(dataset_key(Path(dataset)))
+            for entry, numbers, stamps, hashes in hashed_views(
+                Path(dataset), errors, views=views, crops=crops, exclude=exclude
+            ):
+                entries.append(replace(entry, offset=offset))
+                parts.append((numbers, stamps, hashes))
+                offset += entry.length
         return cls._of_parts(entries, parts, crops, errors, keys)
 
     @classmethod
@@ -229,108 +190,82 @@ class ParentIndex:
             self.datasets,
         )
 
-    def save(self, path: Path) -> Path:
-        """One Parquet row per (parent, view); crops, regions and fingerprint in the schema
-        metadata. Written to a temporary name, then renamed."""
-        columns: dict[str, list] = {name: [] for name in INDEX_SCHEMA.names}
-        for entry in self.entries:
-            hashes, steps, times = self.entry_arrays(entry)
-            for name in ("parent_id", "split", "source", "task", "view", "num_steps"):
-                columns[name].append(getattr(entry, name))
-            columns["steps"].append(steps)
-            columns["timestamps_ns"].append(times)
-            columns["hashes"].append(np.ascontiguousarray(hashes).reshape(-1))
-        metadata = {
-            "fierce.table": "parent_index",
-            "fierce.index_version": INDEX_VERSION,
-            "fierce.fingerprint": FINGERPRINT,
-            "fierce.crops": json.dumps(self.crops),
-            "fierce.regions": json.dumps(self.regions),
-            "fierce.datasets": json.dumps(self.datasets),
-        }
-        table = pa.table(columns, schema=INDEX_SCHEMA.with_metadata(metadata))
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.tmp")
-        pq.write_table(table, tmp, compression="zstd")
-        tmp.replace(path)
-        return path
 
-    @classmethod
-    def load(cls, path: Path) -> ParentIndex:
-        table = pq.read_table(path)
-        metadata = {k.decode(): v.decode() for k, v in (table.schema.metadata or {}).items()}
-        if metadata.get("fierce.fingerprint") != FINGERPRINT:
-            raise ValueError(
-                f"{path}: fingerprint {metadata.get('fierce.fingerprint')!r} is not "
-                f"{FINGERPRINT!r}; rebuild the index"
-            )
-        crops = tuple(json.loads(metadata["fierce.crops"]))
-        regions = tuple(json.loads(metadata["fierce.regions"]))
-        steps = table.column("steps").combine_chunks()
-        lengths = np.diff(steps.offsets.to_numpy()).astype(int)
-        offsets = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(int)
-        flat = table.column("hashes").combine_chunks().values.to_numpy()
-        blocks, start = [], 0
-        for length in lengths:
-            size = len(crops) * len(regions) * length
-            blocks.append(flat[start : start + size].reshape(len(crops), len(regions), length))
-            start += size
-        hashes = (
-            np.concatenate(blocks, axis=2)
-            if blocks
-            else np.zeros((len(crops), len(regions), 0), np.uint64)
-        )
-        rows = table.select(["parent_id", "split", "source", "task", "view", "num_steps"])
-        entries = [
-            ParentEntry(
-                r["parent_id"],
-                r["split"],
-                r["source"],
-                r["task"],
-                r["view"],
-                r["num_steps"],
-                int(o),
-                int(n),
-            )
-            for r, o, n in zip(rows.to_pylist(), offsets, lengths, strict=True)
-        ]
-        return cls(
-            entries,
-            steps.values.to_numpy(),
-            table.column("timestamps_ns").combine_chunks().values.to_numpy(),
-            hashes,
-            crops,
-            regions,
-            datasets=json.loads(metadata.get("fierce.datasets", "[]")),
-        )
+def dataset_key(dataset: Path) -> str:
+    """What identifies a dataset's contents: its manifest's run key."""
+    from ..dataset.shards import read_manifest
 
-    def fits(self, datasets: Iterable[Path]) -> bool:
-        """Whether the index was built from these datasets as they are now (run keys)."""
-        from ..dataset.shards import read_manifest
+    return str(read_manifest(dataset).get("run_key"))
 
-        return self.datasets == tuple(str(read_manifest(Path(d)).get("run_key")) for d in datasets)
 
-    @classmethod
-    def kept_at(cls, path: Path, datasets: Sequence[Path]) -> ParentIndex:
-        """The index saved at ``path`` when it was built from ``datasets`` as they are now;
-        built and saved there when there is none. A stale or unreadable file raises
-        ValueError naming it (it is never silently rebuilt over)."""
-        path = Path(path)
-        if not path.exists():
-            index = cls.build(datasets)
-            index.save(path)
-            return index
-        try:
-            index = cls.load(path)
-        except (OSError, KeyError, pa.ArrowException) as err:
-            raise ValueError(f"{path}: not a readable parent index: {err}") from None
-        if not index.fits(datasets):
-            raise ValueError(
-                f"{path}: built from another version of {', '.join(map(str, datasets))}; "
-                "remove it to rebuild"
-            )
-        return index
+def hashed_views(
+    dataset: Path,
+    errors: list[dict],
+    *,
+    views: Sequence[str] | None = None,
+    crops: Sequence[float] = DEFAULT_CROPS,
+    exclude: Iterable[str] = (),
+):
+    """(entry, step numbers, timestamps_ns, hashes (crops, regions, n)) of every (parent,
+    camera view) of a restored fierce dataset (each split of its manifest), one episode in
+    memory at a time; the entries' offsets are 0. ``views`` limits the camera views;
+    ``exclude`` leaves parents out. A frame that does not decode is appended to ``errors``
+    (quarantine fields) and its step left out; so is a frame without contrast."""
+    import cv2
+
+    from ..dataset.shards import episode_steps, read_manifest
+
+    excluded = set(exclude)
+    windows = [(c, 0.0, 0.0) for c in crops]
+    manifest = read_manifest(dataset)
+    for split in _manifest_splits(dataset, manifest):
+        episodes = pq.read_table(
+            dataset / split / "episodes.parquet",
+            columns=["parent_id", "source", "task", "camera_views", "num_steps"],
+        ).to_pylist()
+        meta = {e["parent_id"]: e for e in episodes}
+        for parent_id, steps in episode_steps(dataset, split):
+            if parent_id in excluded or parent_id not in meta:
+                continue
+            episode = meta[parent_id]
+            numbers = steps["step"].to_numpy().astype(np.int32)
+            stamps = steps["timestamp_ns"].to_numpy().astype(np.int64)
+            for view in episode["camera_views"]:
+                if views is not None and view not in views:
+                    continue
+                column = f"camera_{view}"
+                images, rows = [], []
+                for row, data in enumerate(steps[column].to_list()):
+                    if data is None:
+                        continue
+                    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_GRAYSCALE)
+                    if image is None:
+                        errors.append(
+                            {
+                                "input_path": str(dataset / split),
+                                "episode_key": f"{parent_id} step {int(numbers[row])}",
+                                "stage": "fingerprint",
+                                "topic": None,
+                                "field": column,
+                                "reason": "frame does not decode",
+                            }
+                        )
+                        continue
+                    images.append(image)
+                    rows.append(row)
+                hashes, informative = fingerprints(images, windows)
+                keep = np.asarray(rows, int)[informative]
+                entry = ParentEntry(
+                    parent_id,
+                    split,
+                    episode["source"],
+                    episode["task"],
+                    view,
+                    int(episode["num_steps"]),
+                    0,
+                    len(keep),
+                )
+                yield entry, numbers[keep], stamps[keep], hashes[:, :, informative]
 
 
 def _manifest_splits(dataset: Path, manifest: dict) -> list[str]:

@@ -42,7 +42,7 @@ from .fingerprint import (
     hash_stacks,
     query_windows,
 )
-from .index import ParentEntry, ParentIndex
+from .index import FingerprintIndex, ParentEntry, ParentIndex
 
 REASONS = (
     "accepted",
@@ -204,7 +204,7 @@ def _fine_search(
 def _search(
     query: QueryFingerprint,
     entries: Sequence[ParentEntry],
-    index: ParentIndex,
+    index: FingerprintIndex,
     settings: MatchSettings,
 ) -> list[_Scored]:
     """The shortlisted candidates aligned, best first: a coarse pre-score of every candidate
@@ -289,7 +289,7 @@ class _Attempt:
 def match_fingerprint(
     trajectory_id: str,
     query: QueryFingerprint,
-    index: ParentIndex,
+    index: FingerprintIndex,
     *,
     data_source: str | None = None,
     task: str | None = None,
@@ -339,9 +339,9 @@ def match_fingerprint(
         return bool(attempts) and attempts[-1].reason == "accepted"
 
     done = bool(pool) and accepted(query)
-    if not done and found.others and settings.across_tasks:
+    if not done and found.other_tasks and settings.across_tasks:
         notes.append("no parent of its task accepted: searched the source's parents of every task")
-        pool += found.others
+        pool = index.entries_of(found.sources)
         done = accepted(query)
     if not done and settings.mirror:
         notes.append("no parent accepted: searched with the frames flipped left-right")
@@ -396,7 +396,7 @@ def match_frames(
     trajectory_id: str,
     frames: Sequence[np.ndarray] | np.ndarray,
     timestamps_s: np.ndarray,
-    index: ParentIndex,
+    index: FingerprintIndex,
     **kwargs,
 ) -> MatchRecord:
     """Match one trajectory from its decoded frames (RGB or grey) and their times (s)."""
@@ -407,7 +407,7 @@ def match_frames(
 
 def match_corpus(
     corpus,
-    index: ParentIndex,
+    index: FingerprintIndex,
     source_map: dict[str, str | Sequence[str]],
     settings: MatchSettings = MatchSettings(),
     *,
@@ -418,14 +418,17 @@ def match_corpus(
     engine=None,
 ) -> tuple[list[MatchRecord], list[dict]]:
     """Match every trajectory of a :class:`~fierce_data.ingest.robometer.RobometerCorpus`,
-    in corpus order. A video that does not decode gives an ``unreadable_video`` record and
-    an error record. With ``workers`` > 1 (a local process pool) or an ``engine``, batches of
-    ``batch`` trajectories are matched as work items, each loading the index (saved to a
-    temporary Parquet file the workers must see) and, when ``embedder`` is given, its own
+    in corpus order, against a :class:`ParentIndex` or a
+    :class:`~fierce_data.match.disk_index.DiskParentIndex`. A video that does not decode gives
+    an ``unreadable_video`` record and an error record. With ``workers`` > 1 (a local process
+    pool) or an ``engine``, batches of ``batch`` trajectories are matched as work items; each
+    worker opens the disk index once (an in-memory one is first written to a temporary
+    directory, which the workers must see) and, when ``embedder`` is given, loads its own
     sentence-embedding model."""
     import tempfile
 
     from ..engine.local import LocalEngine
+    from .disk_index import DiskParentIndex
 
     if engine is None and workers > 1:
         engine = LocalEngine(workers)
@@ -435,10 +438,19 @@ def match_corpus(
     found: dict[int, tuple[MatchRecord, dict | None]] = {}
     with tempfile.TemporaryDirectory(prefix="fierce-index-") as tmp:
         if engine is not None:
-            path = str(index.save(Path(tmp) / "index.parquet"))
+            if not isinstance(index, DiskParentIndex):
+                index = DiskParentIndex.write(Path(tmp) / "index", index)
+            opened = (str(index.root), index.datasets)
             embeddings = embedder is not None  # each worker loads its own model
             jobs = [
-                (path, start, trajectories[start : start + batch], source_map, settings, embeddings)
+                (
+                    opened,
+                    start,
+                    trajectories[start : start + batch],
+                    source_map,
+                    settings,
+                    embeddings,
+                )
                 for start in range(0, total, batch)
             ]
             results = engine.map_unordered(_match_batch, jobs)
@@ -509,13 +521,16 @@ def group_unmatched(
     ]
 
 
-_WORKER: dict[str, object] = {}  # a worker's index (by path) and embedder, loaded once
+_WORKER: dict[str, object] = {}  # a worker's open disk index and embedder, loaded once
 
 
 def _match_batch(job) -> list[tuple[int, MatchRecord, dict | None]]:
-    path, start, trajectories, source_map, settings, embeddings = job
-    if _WORKER.get("path") != path:
-        _WORKER.update(path=path, index=ParentIndex.load(Path(path)))
+    opened, start, trajectories, source_map, settings, embeddings = job
+    if _WORKER.get("opened") != opened:
+        from .disk_index import DiskParentIndex
+
+        root, datasets = opened
+        _WORKER.update(opened=opened, index=DiskParentIndex(Path(root), datasets))
     embedder = None
     if embeddings:
         if "embedder" not in _WORKER:
@@ -529,7 +544,7 @@ def _match_batch(job) -> list[tuple[int, MatchRecord, dict | None]]:
 
 def _match_one(
     trajectory,
-    index: ParentIndex,
+    index: FingerprintIndex,
     source_map: dict[str, str | Sequence[str]],
     settings: MatchSettings,
     embedder: TaskEmbedder | None,
