@@ -56,7 +56,9 @@ class Bars:
         self.progress.update(self.tasks[phase], completed=done, total=total)
 
 
-def progress_bars() -> Progress:
+def progress_bars(enabled: bool = True) -> Progress:
+    """Progress bars on stderr (none drawn when not ``enabled``: a torchrun rank but the
+    first)."""
     return Progress(
         TextColumn("{task.description}"),
         BarColumn(),
@@ -64,6 +66,7 @@ def progress_bars() -> Progress:
         TimeElapsedColumn(),
         console=err_console,
         transient=False,
+        disable=not enabled,
     )
 
 

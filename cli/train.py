@@ -4,6 +4,8 @@
 
 from __future__ import annotations
 
+import os
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Annotated
 
@@ -20,8 +22,30 @@ train_app = typer.Typer(
 
 
 def _epoch_line(entry: dict) -> None:
-    parts = " ".join(f"{k} {v:.4f}" for k, v in entry.items() if k != "epoch")
+    parts = " ".join(
+        f"{k} {v}" if isinstance(v, int) else f"{k} {v:.4f}"
+        for k, v in entry.items()
+        if k != "epoch"
+    )
     err_console.print(f"epoch {entry['epoch']}: {parts}")
+
+
+@contextmanager
+def _torchrun(device: str):
+    """Under ``torchrun`` (WORLD_SIZE > 1 in the environment) the run joins its process group
+    (NCCL on CUDA, gloo on the CPU) and yields whether this rank is the one that prints;
+    otherwise it yields True."""
+    if int(os.environ.get("WORLD_SIZE", "1")) <= 1:
+        yield True
+        return
+    import torch
+
+    on_cuda = device.startswith("cuda") or (device == "auto" and torch.cuda.is_available())
+    torch.distributed.init_process_group("nccl" if on_cuda else "gloo")
+    try:
+        yield torch.distributed.get_rank() == 0
+    finally:
+        torch.distributed.destroy_process_group()
 
 
 def _train_config(epochs: int | None, seed: int, lr: float | None, device: str, defaults=None):
@@ -103,11 +127,17 @@ def train_general_command(
     model_config = model_config_for(
         samples, action_conditioning=not no_action_conditioning, backbone=backbone, **sizes
     )
-    with progress_bars() as progress:
+    with _torchrun(device) as lead, progress_bars(enabled=lead) as progress:
         snapshot = train_general(
-            samples, out, config, model_config, progress=Bars(progress), epoch_log=_epoch_line
+            samples,
+            out,
+            config,
+            model_config,
+            progress=Bars(progress),
+            epoch_log=_epoch_line if lead else None,
         )
-    _print_snapshot(snapshot)
+    if lead:
+        _print_snapshot(snapshot)
 
 
 @train_app.command("adapt")
@@ -124,11 +154,17 @@ def train_adapt_command(
     from fierce_train.stages import TrainConfig, adapt
 
     config = _train_config(epochs, seed, lr, device, TrainConfig(epochs=3, learning_rate=5e-4))
-    with progress_bars() as progress:
+    with _torchrun(device) as lead, progress_bars(enabled=lead) as progress:
         result = adapt(
-            snapshot, samples, out, config, progress=Bars(progress), epoch_log=_epoch_line
+            snapshot,
+            samples,
+            out,
+            config,
+            progress=Bars(progress),
+            epoch_log=_epoch_line if lead else None,
         )
-    _print_snapshot(result)
+    if lead:
+        _print_snapshot(result)
 
 
 @train_app.command("refresh")
@@ -148,7 +184,7 @@ def train_refresh_command(
     from fierce_train.stages import TrainConfig, refresh
 
     config = _train_config(epochs, seed, lr, device, TrainConfig(epochs=3, learning_rate=5e-4))
-    with progress_bars() as progress:
+    with _torchrun(device) as lead, progress_bars(enabled=lead) as progress:
         result = refresh(
             snapshot,
             samples,
@@ -157,9 +193,10 @@ def train_refresh_command(
             round_,
             config,
             progress=Bars(progress),
-            epoch_log=_epoch_line,
+            epoch_log=_epoch_line if lead else None,
         )
-    _print_snapshot(result)
+    if lead:
+        _print_snapshot(result)
 
 
 def calibrate_command(

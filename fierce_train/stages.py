@@ -18,6 +18,7 @@ from __future__ import annotations
 import hashlib
 import itertools
 import json
+import os
 import random
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import asdict, dataclass, field
@@ -182,8 +183,12 @@ def _all_have(batch, device: torch.device) -> bool:
 
 
 def resolve_device(name: str) -> torch.device:
+    """``auto``: CUDA when available (under torchrun, the rank's own GPU, LOCAL_RANK), else
+    the CPU."""
     if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+        if not torch.cuda.is_available():
+            return torch.device("cpu")
+        return torch.device("cuda", int(os.environ.get("LOCAL_RANK", 0)) if _distributed() else 0)
     return torch.device(name)
 
 
@@ -338,7 +343,10 @@ def train(
     does not grow with the data; the model trains on ``config.device`` and is returned on
     the CPU. Under torch.distributed (e.g. ``torchrun``) each rank streams its share of the
     shards, starts from rank 0's weights and averages gradients with the others every step
-    (data parallel; the per-epoch means returned are the rank's own).
+    (data parallel; the per-epoch loss means returned are the rank's own, ``windows`` the
+    decision windows trained on over all ranks). A rank's share is cut by rows, so an
+    execution that straddles two shares is trained as two shorter ones, the second with no
+    history before its first window (at most world size - 1 executions an epoch).
     ``ema=False`` keeps the dynamics target encoder fixed (adaptation: the online encoder
     carries LoRA adapters the target does not have)."""
     _seed(config.seed)
@@ -371,6 +379,7 @@ def train(
     for epoch in range(config.epochs):
         model.train()
         totals: dict[str, float] = {}
+        seen = 0  # decision windows trained on this epoch
         stream = executions(_stream(samples, config.split, model.config))
         run_batches = _batches(
             shuffle_buffered(stream, config.shuffle_buffer, rng), config.executions_per_batch
@@ -383,6 +392,7 @@ def train(
             if not (_all_have(batch, device) if distributed else batch is not None):
                 break
             losses = trainer.execution_losses(batch, failure_filter)
+            seen += sum(len(run) for run in batch)
             pair_batch = next(pair_batches, None)
             if pair_batch:
                 extra = trainer.preference_losses(pair_batch)
@@ -407,7 +417,11 @@ def train(
                     "train", epoch * steps_per_epoch + step + 1, config.epochs * steps_per_epoch
                 )
         means = {k: v / max(1, steps) for k, v in totals.items()}
-        history.append({"epoch": epoch + 1, **means})
+        if distributed:  # over every rank: each trained on its own share of the split
+            count = torch.tensor([seen], device=device)
+            torch.distributed.all_reduce(count)
+            seen = int(count.item())
+        history.append({"epoch": epoch + 1, "windows": seen, **means})
         if epoch_log:
             epoch_log(history[-1])
     model.cpu().eval()
@@ -456,6 +470,7 @@ def train_general(
         None,
         reference_policy=manifest.get("reference_policy"),
         history=history,
+        world_size=torch.distributed.get_world_size() if _distributed() else 1,
     )
     return _save(out, model, Calibrator.identity("not calibrated yet"), card)
 

@@ -300,7 +300,7 @@ def test_matching_opens_only_the_partitions_of_the_candidate_tasks(
         sample_index.timestamps_ns,
         sample_index.hashes,
     )
-    disk = DiskParentIndex.write(tmp_path / "index", relabelled)
+    disk = DiskParentIndex.write(tmp_path / "index", relabelled.views())
     assert len(disk.partitions) == 3
     root, truth = sample_corpus
     corpus = open_robometer(root)

@@ -591,6 +591,40 @@ def test_data_parallel_ranks_train_one_model(samples, tmp_path):
     assert alone.id != ranks[0][0]  # half the data per rank and averaged steps: another model
 
 
+def test_torchrun_launches_the_cli_over_two_ranks_that_share_the_split(samples, general, tmp_path):
+    """``torchrun --nproc-per-node 2 fierce train general``: two CPU ranks over gloo, each
+    streaming its own share of the shards, one snapshot written by rank 0."""
+    import os
+    import subprocess
+    import sys
+
+    from fierce_train.data import sample_files
+
+    out = tmp_path / "torchrun"
+    bin_dir = Path(sys.executable).parent
+    command = [str(bin_dir / "torchrun"), "--standalone", "--nproc-per-node", "2", "--no-python"]
+    command += [str(bin_dir / "fierce"), "train", "general", str(samples), "--out", str(out)]
+    command += ["--epochs", "1", "--image-size", "32", "--device", "cpu"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    done = subprocess.run(command, capture_output=True, text=True, timeout=900, env=env)
+    assert done.returncode == 0, done.stderr[-4000:]
+    assert done.stdout.count("snapshot ") == 1  # rank 0 prints, the other rank is quiet
+    card = json.loads((out / "card.json").read_text())
+    windows = pl.scan_parquet(sample_files(samples, "train")).filter(
+        pl.col("sample_kind") == "window"
+    )
+    total = windows.select(pl.len()).collect().item()
+    longest = windows.group_by("trajectory_id", "view").len().select(pl.max("len")).collect()
+    trained = card["history"][0]["windows"]
+    assert card["world_size"] == 2
+    # over both ranks each window at most once (both reading the whole split would be 2x);
+    # ranks stop together at the shorter share, so a batch of executions may go unused
+    batch = TrainConfig().executions_per_batch
+    assert total - 2 * batch * longest.item() < trained <= total
+    alone = json.loads((general / "card.json").read_text())  # one process: every window
+    assert alone["world_size"] == 1 and alone["history"][0]["windows"] == total
+
+
 def test_evaluation_keeps_the_reference_policy_of_each_source(samples):
     from fierce_data.label.samples import read_sample_manifest
     from fierce_train.evaluate import reference_runs

@@ -11,7 +11,7 @@ candidate tasks alone. Layout of an index directory::
     manifest.json                 format, fingerprint, crops, regions, the datasets (path,
                                   run key) and every partition (source, task, counts)
     <partition>/entries.parquet   one row per (parent, camera view): its slice of the arrays
-    <partition>/hashes.u64        uint64 (frames, crops, regions), C order
+    <partition>/hashes.u64        uint64: each entry's (crops, regions, frames) block in turn
     <partition>/steps.i32         int32 step number of each frame
     <partition>/times.i64         int64 timestamp_ns of each frame
 
@@ -43,7 +43,7 @@ import pyarrow.parquet as pq
 from ..dataset.shards import atomic_write_json
 from ..errors import FierceError
 from .fingerprint import DEFAULT_CROPS, FINGERPRINT, REGIONS
-from .index import ParentEntry, ParentIndex, dataset_key, hashed_views
+from .index import ParentEntry, dataset_key, hashed_views
 
 FORMAT = "fierce-parent-index"
 VERSION = 1
@@ -92,8 +92,8 @@ class _PartitionWriter:
         row = {k: getattr(entry, k) for k in ("parent_id", "split", "source", "task", "view")}
         row.update(order=order, num_steps=entry.num_steps, offset=self.frames, length=len(steps))
         self.rows.append(row)
-        # (crops, regions, n) -> (n, crops, regions): entries append along the first axis
-        values = {"hashes": np.moveaxis(hashes, 2, 0), "steps": steps, "times": times}
+        # each entry's hashes one contiguous (crops, regions, n) block: a view of the file
+        values = {"hashes": hashes, "steps": steps, "times": times}
         for key, (filename, dtype) in ARRAYS.items():
             # opened per entry: a dataset of many tasks would hold too many files open
             with open(self.directory / filename, "ab") as out:
@@ -238,12 +238,15 @@ class DiskParentIndex:
         else:
             self._arrays.move_to_end(entry.partition)
         s = slice(entry.offset, entry.offset + entry.length)
-        return np.moveaxis(arrays["hashes"][s], 0, 2), arrays["steps"][s], arrays["times"][s]
+        size = len(self.crops) * len(self.regions)
+        block = arrays["hashes"][entry.offset * size : (entry.offset + entry.length) * size]
+        hashes = block.reshape(len(self.crops), len(self.regions), entry.length)
+        return hashes, arrays["steps"][s], arrays["times"][s]
 
     def _map(self, name: str) -> dict[str, np.ndarray]:
         self.opened.add(name)
         frames = next(p["frames"] for p in self.partitions if p["name"] == name)
-        shapes = {"hashes": (frames, len(self.crops), len(self.regions))}
+        shapes = {"hashes": (frames * len(self.crops) * len(self.regions),)}
         out = {}
         for key, (filename, dtype) in ARRAYS.items():
             shape = shapes.get(key, (frames,))
@@ -301,18 +304,27 @@ class DiskParentIndex:
         return cls(root, keys)
 
     @classmethod
-    def write(cls, root: Path, index: ParentIndex, run_key: str = "in-memory") -> DiskParentIndex:
-        """An in-memory index written as a one-dataset disk index (how worker processes get
-        an index built in the driver)."""
+    def write(
+        cls,
+        root: Path,
+        views: Iterable[tuple[ParentEntry, np.ndarray, np.ndarray, np.ndarray]],
+        *,
+        run_key: str = "in-memory",
+        crops: Sequence[float] = DEFAULT_CROPS,
+        errors: Sequence[dict] = (),
+    ) -> DiskParentIndex:
+        """A one-dataset index of (entry, step numbers, timestamps_ns, hashes (crops,
+        regions, n)) views, streamed to disk: how worker processes get an index built in
+        memory (:meth:`~fierce_data.match.index.ParentIndex.views`), and how a synthetic one
+        is made."""
         root = Path(root)
-        manifest = _new_manifest(index.crops)
+        manifest = _new_manifest(crops)
         writer = IndexWriter(root, run_key)
-        for entry in index.entries:
-            hashes, steps, times = index.entry_arrays(entry)
+        for entry, steps, times, hashes in views:
             writer.add(entry, steps, times, hashes)
-        manifest["datasets"] = [
-            {"path": "", "run_key": run_key, "errors": index.errors, "partitions": writer.close()}
-        ]
+        record = {"path": "", "run_key": run_key, "errors": list(errors)}
+        record["partitions"] = writer.close()
+        manifest["datasets"] = [record]
         atomic_write_json(root / "manifest.json", manifest)
         return cls(root)
 

@@ -101,6 +101,12 @@ class ParentIndex:
         s = slice(entry.offset, entry.offset + entry.length)
         return self.hashes[:, :, s], self.steps[s], self.timestamps_ns[s]
 
+    def views(self):
+        """(entry, step numbers, timestamps_ns, hashes) of every entry, in order."""
+        for entry in self.entries:
+            hashes, steps, times = self.entry_arrays(entry)
+            yield entry, steps, times, hashes
+
     def task_keys(self, sources: Sequence[str]) -> list[str]:
         """The normalized tasks of these sources' parents, sorted."""
         wanted = set(sources)

@@ -439,7 +439,9 @@ def match_corpus(
     with tempfile.TemporaryDirectory(prefix="fierce-index-") as tmp:
         if engine is not None:
             if not isinstance(index, DiskParentIndex):
-                index = DiskParentIndex.write(Path(tmp) / "index", index)
+                index = DiskParentIndex.write(
+                    Path(tmp) / "index", index.views(), crops=index.crops, errors=index.errors
+                )
             opened = (str(index.root), index.datasets)
             embeddings = embedder is not None  # each worker loads its own model
             jobs = [
