@@ -385,7 +385,7 @@ def bridge(tmp_path_factory):
     return out
 
 
-def test_bridge_videos_find_their_parent_and_frames(tmp_path, bridge):
+def test_bridge_videos_find_their_parent_and_frames(tmp_path, bridge, local_ray):
     parents = [v for _, v in sorted(parent_videos(bridge, "image_0").items())]
     assert len(parents) == 25
     variants = [
@@ -397,6 +397,13 @@ def test_bridge_videos_find_their_parent_and_frames(tmp_path, bridge):
     assert {e.view for e in index.entries} == {"image_0", "image_1", "image_2", "image_3"}
     records, errors = match_corpus(open_robometer(root), index, {"bridge": "bridge"})
     assert errors == []
+    # on Ray (each task opening the index from disk): the same match table
+    from fierce_data.engine.ray import RayEngine
+
+    on_ray, _ = match_corpus(
+        open_robometer(root), index, {"bridge": "bridge"}, batch=7, engine=RayEngine()
+    )
+    assert match_table(on_ray).equals(match_table(records))
     accuracy = match_accuracy(records, truth)
     assert accuracy["parent_accuracy"] == 1.0, accuracy
     assert accuracy["frame_exact"] >= 0.8 and accuracy["mean_step_error"] <= 0.3, accuracy
