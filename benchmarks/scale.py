@@ -204,11 +204,11 @@ def index_part(args, dataset: Path, corpus: Path, truth: dict, workdir: Path) ->
         f"\ndisk / memory: {disk['seconds_per_video'] / memory['seconds_per_video']:.2f}x the "
         f"time per video, {disk['peak_rss'] / memory['peak_rss']:.2f}x the peak RSS"
     )
-    hours = disk["seconds_per_video"] * 1e6 / (100 * args.cores_per_node) / 3600
+    minutes = disk["seconds_per_video"] * 1e6 / (100 * args.cores_per_node) / 60
     print(
         f"projection (not measured): 1 M videos on 100 nodes of {args.cores_per_node} cores, "
         "one video per core at this machine's speed against partitions of this size: "
-        f"{hours:.1f} h, if the cluster's storage serves the partitions as this disk does"
+        f"{minutes:.0f} min, if the cluster's storage serves the partitions as this disk does"
     )
 
 

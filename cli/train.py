@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import os
 from contextlib import contextmanager
+from functools import partial
 from pathlib import Path
 from typing import Annotated
 
@@ -58,6 +59,15 @@ def _train_config(epochs: int | None, seed: int, lr: float | None, device: str, 
     if lr is not None:
         changes["learning_rate"] = lr
     return TrainConfig(**{**base.to_dict(), **changes})
+
+
+def _run_stage(device: str, stage) -> None:
+    """Run a training stage (given ``progress`` and ``epoch_log``), in torchrun's process
+    group when torchrun launched this process; the first rank draws the bars and prints."""
+    with _torchrun(device) as lead, progress_bars(enabled=lead) as progress:
+        snapshot = stage(progress=Bars(progress), epoch_log=_epoch_line if lead else None)
+    if lead:
+        _print_snapshot(snapshot)
 
 
 def _print_snapshot(snapshot) -> None:
@@ -127,17 +137,7 @@ def train_general_command(
     model_config = model_config_for(
         samples, action_conditioning=not no_action_conditioning, backbone=backbone, **sizes
     )
-    with _torchrun(device) as lead, progress_bars(enabled=lead) as progress:
-        snapshot = train_general(
-            samples,
-            out,
-            config,
-            model_config,
-            progress=Bars(progress),
-            epoch_log=_epoch_line if lead else None,
-        )
-    if lead:
-        _print_snapshot(snapshot)
+    _run_stage(device, partial(train_general, samples, out, config, model_config))
 
 
 @train_app.command("adapt")
@@ -154,17 +154,7 @@ def train_adapt_command(
     from fierce_train.stages import TrainConfig, adapt
 
     config = _train_config(epochs, seed, lr, device, TrainConfig(epochs=3, learning_rate=5e-4))
-    with _torchrun(device) as lead, progress_bars(enabled=lead) as progress:
-        result = adapt(
-            snapshot,
-            samples,
-            out,
-            config,
-            progress=Bars(progress),
-            epoch_log=_epoch_line if lead else None,
-        )
-    if lead:
-        _print_snapshot(result)
+    _run_stage(device, partial(adapt, snapshot, samples, out, config))
 
 
 @train_app.command("refresh")
@@ -184,19 +174,7 @@ def train_refresh_command(
     from fierce_train.stages import TrainConfig, refresh
 
     config = _train_config(epochs, seed, lr, device, TrainConfig(epochs=3, learning_rate=5e-4))
-    with _torchrun(device) as lead, progress_bars(enabled=lead) as progress:
-        result = refresh(
-            snapshot,
-            samples,
-            out,
-            policy,
-            round_,
-            config,
-            progress=Bars(progress),
-            epoch_log=_epoch_line if lead else None,
-        )
-    if lead:
-        _print_snapshot(result)
+    _run_stage(device, partial(refresh, snapshot, samples, out, policy, round_, config))
 
 
 def calibrate_command(

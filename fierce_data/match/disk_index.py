@@ -163,11 +163,15 @@ class DiskParentIndex:
         self._dataset_of = {
             p["name"]: rank[d["run_key"]] for d in manifest["datasets"] for p in d["partitions"]
         }
+        self._by_name = {p["name"]: p for p in self.partitions}
+        self._by_source: dict[str, list[dict]] = {}
+        for p in self.partitions:
+            self._by_source.setdefault(p["source"], []).append(p)
         self.errors = [
             e for d in manifest["datasets"] if d["run_key"] in wanted for e in d["errors"]
         ]
         self.open_partitions = open_partitions
-        self._entries: OrderedDict[str, list[ParentEntry]] = OrderedDict()
+        self._entries: OrderedDict[str, list[tuple[int, ParentEntry]]] = OrderedDict()
         self._arrays: OrderedDict[str, dict[str, np.ndarray]] = OrderedDict()
         self.opened: set[str] = set()  # partitions read since this index was opened
 
@@ -183,20 +187,20 @@ class DiskParentIndex:
         return sorted({p["source"] for p in self.partitions})
 
     def task_keys(self, sources: Sequence[str]) -> list[str]:
-        wanted = set(sources)
-        return sorted({p["task_key"] for p in self.partitions if p["source"] in wanted})
+        return sorted({p["task_key"] for s in set(sources) for p in self._by_source.get(s, ())})
 
     def entries_of(
         self, sources: Sequence[str], task_keys: Iterable[str] | None = None
     ) -> list[ParentEntry]:
         """The entries of these sources (and tasks), in build order, as the in-memory
         index of the same datasets lists them."""
-        wanted, tasks = set(sources), None if task_keys is None else set(task_keys)
+        tasks = None if task_keys is None else set(task_keys)
         found = []
-        for p in self.partitions:
-            if p["source"] in wanted and (tasks is None or p["task_key"] in tasks):
-                rank = self._dataset_of[p["name"]]
-                found += [(rank, order, e) for order, e in self._partition_entries(p["name"])]
+        for source in set(sources):
+            for p in self._by_source.get(source, ()):
+                if tasks is None or p["task_key"] in tasks:
+                    rank = self._dataset_of[p["name"]]
+                    found += [(rank, n, e) for n, e in self._partition_entries(p["name"])]
         return [e for _, _, e in sorted(found, key=lambda f: f[:2])]
 
     def _partition_entries(self, name: str) -> list[tuple[int, ParentEntry]]:
@@ -245,7 +249,7 @@ class DiskParentIndex:
 
     def _map(self, name: str) -> dict[str, np.ndarray]:
         self.opened.add(name)
-        frames = next(p["frames"] for p in self.partitions if p["name"] == name)
+        frames = self._by_name[name]["frames"]
         shapes = {"hashes": (frames * len(self.crops) * len(self.regions),)}
         out = {}
         for key, (filename, dtype) in ARRAYS.items():
@@ -280,22 +284,18 @@ class DiskParentIndex:
         for done, dataset in enumerate(datasets, 1):
             dataset, key = Path(dataset), dataset_key(Path(dataset))
             keys.append(key)
-            held = [d for d in manifest["datasets"] if d["path"] == str(dataset)]
-            if held and held[0]["run_key"] == key:
-                continue
-            errors: list[dict] = []
-            writer = IndexWriter(root, key)
-            for entry, steps, times, hashes in hashed_views(dataset, errors, crops=crops):
-                writer.add(entry, steps, times, hashes)
-            record = {"path": str(dataset), "run_key": key, "errors": errors}
-            record["partitions"] = writer.close()
-            stale = held[0] if held else None
-            manifest["datasets"] = [record if d is stale else d for d in manifest["datasets"]] + (
-                [] if stale else [record]
-            )
-            atomic_write_json(root / "manifest.json", manifest)
-            if stale is not None:
-                for p in stale["partitions"]:
+            if not any(d["run_key"] == key for d in manifest["datasets"]):  # else: as it is
+                errors: list[dict] = []
+                writer = IndexWriter(root, key)
+                for entry, steps, times, hashes in hashed_views(dataset, errors, crops=crops):
+                    writer.add(entry, steps, times, hashes)
+                record = {"path": str(dataset), "run_key": key, "errors": errors}
+                record["partitions"] = writer.close()
+                stale = [d for d in manifest["datasets"] if d["path"] == str(dataset)]
+                kept = [d for d in manifest["datasets"] if d not in stale]
+                manifest["datasets"] = [*kept, record]
+                atomic_write_json(root / "manifest.json", manifest)
+                for p in (p for d in stale for p in d["partitions"]):  # restored again since
                     shutil.rmtree(root / p["name"], ignore_errors=True)
             if progress:
                 progress(done, len(datasets))
