@@ -341,17 +341,26 @@ class SampleBuilder:
     ):
         self.config, self.audit, self.reference = config, audit, reference
         self.ranking, self.plan = ranking, plan
+        self._by_parent: tuple[dict, dict] | None = None  # built by the first for_item
 
     def for_item(self, parents: list[str], trajectories: list[str]) -> SampleBuilder:
         """A builder with only the state these parents' and trajectories' samples read:
         what one work item of the label stage carries to its worker."""
-        wanted = set(parents)
-        audit = AuditMasks(
-            {k: v for k, v in self.audit.by_parent.items() if k[1] is None or k[1] in wanted}
-        )
-        ranking = {k: v for k, v in self.ranking.items() if k[0] in wanted}
+        if self._by_parent is None:  # indexed once, so an item costs its own parents only
+            audit: dict = defaultdict(dict)
+            for key, value in self.audit.by_parent.items():
+                audit[key[1]][key] = value  # parent None: the source's findings
+            ranking: dict = defaultdict(dict)
+            for key, value in self.ranking.items():
+                ranking[key[0]][key] = value
+            self._by_parent = (audit, ranking)
+        audit, ranking = self._by_parent
+        masks = dict(audit.get(None, {}))
+        for parent in parents:
+            masks.update(audit.get(parent, {}))
+        pairs = {k: v for parent in parents for k, v in ranking.get(parent, {}).items()}
         plan = self.plan.for_trajectories(trajectories)
-        return SampleBuilder(self.config, audit, self.reference, ranking, plan)
+        return SampleBuilder(self.config, AuditMasks(masks), self.reference, pairs, plan)
 
     def samples(self, traj: Trajectory) -> list[dict]:
         self._states, self._commands = _step_inputs(traj)
