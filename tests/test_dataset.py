@@ -224,3 +224,23 @@ def test_a_bag_and_its_mcap_conversion_are_one_parent(tmp_path, example_config):
     assert row["stage"] == "dedupe" and "recorded.bag" in row["input_path"]
     assert row["reason"].startswith(f"duplicate_of {original}:")
     assert kept["content_sha256"].n_unique() == 2
+
+
+def test_step_blocks_give_each_parent_whole_also_across_shards(tmp_path):
+    """Work items of per-episode stages: a parent continued into the next shard is read
+    from both, and every parent is in exactly one block, in shard order."""
+    from fierce_data.dataset.shards import episode_steps, step_blocks
+
+    split = tmp_path / "train"
+    split.mkdir()
+    rows = [("a", 0), ("a", 1), ("b", 0), ("b", 1), ("b", 2), ("c", 0), ("d", 0), ("d", 1)]
+    cut = 4  # parent b runs on into the second shard
+    for number, part in enumerate((rows[:cut], rows[cut:])):
+        table = pl.DataFrame(part, schema=["parent_id", "step"], orient="row")
+        table.write_parquet(split / f"steps-{number:05d}.parquet")
+    blocks = step_blocks(tmp_path, "train", parents_per_block=2)
+    assert [b.parents for b in blocks] == [("a", "b"), ("c", "d")]
+    assert len(blocks[0].ranges) == 2  # b's rows in both shards
+    read = [(p, steps["step"].to_list()) for b in blocks for p, steps in b.episodes()]
+    expected = [(p, steps["step"].to_list()) for p, steps in episode_steps(tmp_path, "train")]
+    assert read == expected == [("a", [0, 1]), ("b", [0, 1, 2]), ("c", [0]), ("d", [0, 1])]

@@ -251,17 +251,14 @@ class StepBlock:
     parents: tuple[str, ...]
     ranges: tuple[tuple[str, int, int], ...]
 
-    def episodes(self, columns: list[str] | None = None):
+    def episodes(self):
         """(parent_id, steps) of each of its parents, in order, as :func:`episode_steps`
         gives them."""
         import polars as pl
 
-        parts = []
-        for path, start, rows in self.ranges:
-            scan = pl.scan_parquet(path)
-            if columns is not None:
-                scan = scan.select(columns)
-            parts.append(scan.slice(start, rows).collect())
+        parts = [
+            pl.scan_parquet(path).slice(start, rows).collect() for path, start, rows in self.ranges
+        ]
         if not parts:
             return
         table = parts[0] if len(parts) == 1 else pl.concat(parts, how="vertical_relaxed")
