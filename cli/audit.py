@@ -11,11 +11,11 @@ import typer
 from fierce_data.dataset.shards import read_manifest
 
 from .console import (
-    ENGINE_HELP,
     EXIT_OK,
     EXIT_PROBLEMS,
-    RAY_ADDRESS_HELP,
     Bars,
+    EngineKind,
+    RayAddress,
     err_console,
     make_engine,
     progress_bars,
@@ -31,8 +31,8 @@ def audit_command(
         typer.Option("--format", help="What to print: md (the readable report) or json."),
     ] = "md",
     workers: Annotated[int, typer.Option(min=1, help="Processes checking episodes.")] = 1,
-    engine: Annotated[Literal["local", "ray"], typer.Option(help=ENGINE_HELP)] = "local",
-    ray_address: Annotated[str | None, typer.Option(help=RAY_ADDRESS_HELP)] = None,
+    engine: EngineKind = "local",
+    ray_address: RayAddress = None,
 ) -> None:
     """Compare each source's declared conventions with its data; write audit/findings.parquet,
     audit/report.json, audit/report.md and plots. Exit 1 if a finding is severe."""

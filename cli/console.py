@@ -11,6 +11,7 @@ from __future__ import annotations
 import functools
 import sys
 from collections.abc import Callable
+from typing import Annotated, Literal
 
 import typer
 from rich.console import Console
@@ -128,11 +129,18 @@ class OneLineErrors(typer.core.TyperGroup):
         sys.exit(code if isinstance(code, int) else EXIT_OK)
 
 
-ENGINE_HELP = "local: this machine's processes (--workers); ray: Ray tasks."
-RAY_ADDRESS_HELP = (
-    "With --engine ray: auto or HOST:PORT of a running cluster (default: start a local Ray "
-    "with --workers CPUs)."
-)
+# the options of every command that runs a stage on an engine (with its own --workers)
+EngineKind = Annotated[
+    Literal["local", "ray"],
+    typer.Option(help="local: this machine's processes (--workers); ray: Ray tasks."),
+]
+RayAddress = Annotated[
+    str | None,
+    typer.Option(
+        help="With --engine ray: auto or HOST:PORT of a running cluster (default: start a "
+        "local Ray with --workers CPUs)."
+    ),
+]
 
 
 def make_engine(kind: str, workers: int, ray_address: str | None):

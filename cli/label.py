@@ -5,7 +5,7 @@ and ``fierce masks``.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated
 
 import polars as pl
 import typer
@@ -16,10 +16,10 @@ from fierce_data.dataset.schema import SPLITS
 from fierce_data.dataset.shards import read_manifest
 
 from .console import (
-    ENGINE_HELP,
     EXIT_USAGE,
-    RAY_ADDRESS_HELP,
     Bars,
+    EngineKind,
+    RayAddress,
     err_console,
     fail,
     make_engine,
@@ -109,8 +109,8 @@ def label_command(
     workers: Annotated[
         int, typer.Option(min=1, help="Processes matching corpus videos and cutting samples.")
     ] = 1,
-    engine: Annotated[Literal["local", "ray"], typer.Option(help=ENGINE_HELP)] = "local",
-    ray_address: Annotated[str | None, typer.Option(help=RAY_ADDRESS_HELP)] = None,
+    engine: EngineKind = "local",
+    ray_address: RayAddress = None,
     parent_index: Annotated[
         Path | None,
         typer.Option(

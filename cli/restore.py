@@ -22,13 +22,13 @@ from fierce_data.restore.run import RestoreReport, restore
 from fierce_data.source_config import ConfigError, load_config
 
 from .console import (
-    ENGINE_HELP,
     EXIT_OK,
     EXIT_PROBLEMS,
     EXIT_QUARANTINED,
     EXIT_USAGE,
-    RAY_ADDRESS_HELP,
     Bars,
+    EngineKind,
+    RayAddress,
     err_console,
     fail,
     make_engine,
@@ -94,8 +94,8 @@ def restore_command(
     ],
     out: Annotated[Path, typer.Option("--out", "-o", help="Dataset directory to write.")],
     workers: Annotated[int, typer.Option(min=1, help="Processes restoring logs in parallel.")] = 1,
-    engine: Annotated[Literal["local", "ray"], typer.Option(help=ENGINE_HELP)] = "local",
-    ray_address: Annotated[str | None, typer.Option(help=RAY_ADDRESS_HELP)] = None,
+    engine: EngineKind = "local",
+    ray_address: RayAddress = None,
     split_salt: Annotated[str, typer.Option(help="Salt of the parent-id hash.")] = "fierce-v1",
     split_ratios: Annotated[
         str, typer.Option(help="Fractions per split, summing to 1.")

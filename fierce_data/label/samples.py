@@ -776,13 +776,13 @@ def _write_samples(
 
     def items(split: str):
         for block in step_blocks(dataset, split, parents_per_item):
-            mine = [v for p in block.parents for v in attached.get(p, ())]
-            trajectories = [*block.parents, *(v.info.trajectory_id for v in mine)]
+            mine = {p: attached[p] for p in block.parents if p in attached}
+            videos = [v.info.trajectory_id for found in mine.values() for v in found]
             yield _LabelItem(
-                builder.for_item(list(block.parents), trajectories),
+                builder.for_item(list(block.parents), [*block.parents, *videos]),
                 block,
                 {p: episodes[p] for p in block.parents},
-                {p: attached[p] for p in block.parents if p in attached},
+                mine,
             )
         lone = unattached[split]
         for start in range(0, len(lone), parents_per_item):
