@@ -41,6 +41,7 @@ PHASES = {
     "train": "training",
     "match": "matching videos to parents",
     "verify": "verifying files",
+    "relabel": "relabelling splits",
 }
 
 

@@ -13,7 +13,7 @@ import typer
 
 from fierce_data import __version__
 
-from . import audit, demo, export, label, restore, sim, train
+from . import audit, demo, export, label, restore, rl, sim, train
 from .console import OneLineErrors, out_console, reported
 
 app = typer.Typer(
@@ -37,6 +37,7 @@ app.command("label")(label.label_command)
 app.command("masks")(label.masks_command)
 app.command("calibrate")(train.calibrate_command)
 app.command("evaluate")(train.evaluate_command)
+app.command("relabel")(rl.relabel_command)
 GROUPS = (
     app,
     restore.manifest_app,

@@ -535,6 +535,30 @@ def _merge_lora(model: Evaluator) -> None:
 
 
 @torch.no_grad()
+def scored_executions(
+    model: Evaluator, samples: Path, split: str, device: str = "auto"
+) -> Iterator[tuple[list[dict], dict, torch.Tensor, torch.Tensor, torch.Tensor]]:
+    """Each execution of a split in order, run through the model as the causal risk head
+    sees it: (its decision samples, the collated batch on the device, z (T, d), the failure
+    logits (T,), the risk head's hidden states (T, h)). The model runs on ``device`` (auto:
+    CUDA when available) and is left on the CPU."""
+    text = TextEmbedder()
+    target = resolve_device(device)
+    model.to(target).eval()
+    try:
+        for run in executions(_stream(samples, split, model.config)):
+            batch = to_device(collate(run), target)
+            z = model.encode_batch(batch, text(batch["task"]).to(target))
+            predicted = model.predict_latent(z, batch["chunk"], batch["chunk_valid"])
+            logits, states = model.risk_logits(
+                predicted.unsqueeze(0), batch["remaining"].unsqueeze(0)
+            )
+            yield run, batch, z, logits[0], states[0]
+    finally:
+        model.cpu()
+
+
+@torch.no_grad()
 def failure_logits(model: Evaluator, samples: Path, split: str, device: str = "auto") -> list[dict]:
     """Score every execution of a split in order: per decision the failure logit, the
     observed progress, the magnitude of the executed chunk (:func:`chunk_magnitude`) and the
@@ -544,19 +568,11 @@ def failure_logits(model: Evaluator, samples: Path, split: str, device: str = "a
     execution's earlier decisions, as the ranking loss scores them) with the candidates'
     success fractions (``branch_sets``). The model runs on ``device`` (auto: CUDA when
     available) and is left on the CPU."""
-    text = TextEmbedder()
-    target = resolve_device(device)
-    model.to(target).eval()
     scored = []
-    for run in executions(_stream(samples, split, model.config)):
-        batch = to_device(collate(run), target)
-        tasks = text(batch["task"]).to(target)
-        z = model.encode_batch(batch, tasks)
-        predicted = model.predict_latent(z, batch["chunk"], batch["chunk_valid"])
-        logits, states = model.risk_logits(predicted.unsqueeze(0), batch["remaining"].unsqueeze(0))
-        branch_sets = _branch_sets(model, run, batch, z, states[0])
+    for run, batch, z, logits, states in scored_executions(model, samples, split, device):
+        branch_sets = _branch_sets(model, run, batch, z, states)
         logits, progress, masks = (
-            logits[0].cpu().numpy(),
+            logits.cpu().numpy(),
             model.progress(z).cpu().numpy(),
             batch["masks"][:, LOSS_INDEX["failure"]].cpu().numpy(),
         )
@@ -593,7 +609,6 @@ def failure_logits(model: Evaluator, samples: Path, split: str, device: str = "a
                 "branch_sets": branch_sets,
             }
         )
-    model.cpu()
     return scored
 
 

@@ -139,8 +139,8 @@ def manifest_files(root: Path) -> list[str]:
 
 
 def check_target(root: Path, kind: str, source: str | None = None, overwrite: bool = False) -> None:
-    """Refuse to write a fierce ``kind`` ("dataset" or "samples") into ``root`` when it holds
-    something else: a non-empty directory that fierce did not write (no manifest, no
+    """Refuse to write a fierce ``kind`` ("dataset", "samples" or "rewards") into ``root`` when it
+    holds something else: a non-empty directory that fierce did not write (no manifest, no
     ``.work/``), a LeRobot dataset, a fierce directory of the other kind, or, unless
     ``overwrite``, a dataset restored from another source."""
     if not root.exists() or not any(root.iterdir()):
@@ -160,8 +160,8 @@ def check_target(root: Path, kind: str, source: str | None = None, overwrite: bo
         return  # a damaged manifest of ours: it is rewritten
     if not isinstance(manifest, dict):
         manifest = {}
-    if manifest.get("table") == "samples":
-        found = "samples"
+    if manifest.get("table") in ("samples", "rewards"):
+        found = manifest["table"]
     elif manifest.get("format") == "fierce-dataset":
         found = "dataset"
     else:
