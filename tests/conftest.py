@@ -116,6 +116,24 @@ def restored_sample(tmp_path_factory) -> Path:
 
 
 @pytest.fixture(scope="session")
+def scored_sample(tmp_path_factory) -> tuple[Path, Path, Path]:
+    """The demo's labelled sample and two evaluator snapshots trained on it for one epoch with
+    different seeds (the relabel, specialist and refinement tests score with them)."""
+    from fierce_data.demo import run_demo
+    from fierce_train.stages import TrainConfig, model_config_for, train_general
+
+    root = tmp_path_factory.mktemp("scored-sample")
+    samples = run_demo(root / "demo").samples
+    snapshots = []
+    for seed in (0, 1):
+        out = root / f"snapshot-{seed}"
+        config = model_config_for(samples, image_size=32)
+        train_general(samples, out, TrainConfig(epochs=1, seed=seed), config)
+        snapshots.append(out)
+    return samples, *snapshots
+
+
+@pytest.fixture(scope="session")
 def sample_parents(restored_sample) -> list:
     """The restored sample's parents with their decoded corner-camera frames, sorted by id."""
     from .robometer_corpus import parent_videos

@@ -11,11 +11,9 @@ import numpy as np
 import polars as pl
 import pytest
 
-from fierce_data.demo import run_demo
 from fierce_train.calibration import Calibrator
 from fierce_train.relabel import RewardConfig, relabel, rewards, transitions
 from fierce_train.snapshot import load_snapshot
-from fierce_train.stages import TrainConfig, model_config_for, train_general
 
 CONFIG = RewardConfig(eta=2.0, rho=0.5, beta=0.25, alpha=3.0, gamma=0.9)
 PERIOD = 12_500_000  # ns per command
@@ -173,29 +171,14 @@ def test_a_decision_missing_from_the_log_is_not_bootstrapped_across():
     assert by_step[4]["done"]
 
 
-@pytest.fixture(scope="module")
-def labelled(tmp_path_factory) -> tuple[Path, Path, Path]:
-    root = tmp_path_factory.mktemp("relabel")
-    samples = run_demo(root / "demo").samples
-    snapshots = []
-    for seed in (0, 1):
-        out = root / f"snapshot-{seed}"
-        train_general(
-            samples,
-            out,
-            TrainConfig(epochs=1, seed=seed),
-            model_config_for(samples, image_size=32),
-        )
-        snapshots.append(out)
-    return samples, *snapshots
-
-
 def _table(out: Path) -> pl.DataFrame:
     return pl.read_parquet(sorted(out.glob("*/rewards-*.parquet")))
 
 
-def test_relabel_writes_every_decision_of_the_sample_and_reruns_byte_identical(labelled, tmp_path):
-    samples, first, _ = labelled
+def test_relabel_writes_every_decision_of_the_sample_and_reruns_byte_identical(
+    scored_sample, tmp_path
+):
+    samples, first, _ = scored_sample
     snapshot = load_snapshot(first)
     out = tmp_path / "rewards"
     report = relabel(snapshot, [samples], out, CONFIG)
@@ -229,8 +212,8 @@ def test_relabel_writes_every_decision_of_the_sample_and_reruns_byte_identical(l
     assert json.loads((out / "manifest.json").read_text()) == manifest
 
 
-def test_relabelled_rewards_change_with_the_snapshot(labelled, tmp_path):
-    samples, first, second = labelled
+def test_relabelled_rewards_change_with_the_snapshot(scored_sample, tmp_path):
+    samples, first, second = scored_sample
     relabel(load_snapshot(first), [samples], tmp_path / "a", CONFIG)
     relabel(load_snapshot(second), [samples], tmp_path / "b", CONFIG)
     a, b = _table(tmp_path / "a"), _table(tmp_path / "b")
@@ -243,12 +226,12 @@ def test_relabelled_rewards_change_with_the_snapshot(labelled, tmp_path):
     assert a["discount"].to_list() == b["discount"].to_list()
 
 
-def test_the_cli_relabels_with_the_given_coefficients(labelled, tmp_path):
+def test_the_cli_relabels_with_the_given_coefficients(scored_sample, tmp_path):
     from typer.testing import CliRunner
 
     from cli.main import app
 
-    samples, first, _ = labelled
+    samples, first, _ = scored_sample
     out = tmp_path / "cli"
     result = CliRunner().invoke(
         app, ["relabel", str(first), str(samples), "--out", str(out), "--beta", "0"]

@@ -352,18 +352,42 @@ def policy_chunk(
     return chunk
 
 
+# canonical command = scale * native + offset (the source manifest's declarations: one action
+# unit is 1 cm; grip -1 opens, +1 closes, closedness 0 open, 1 closed)
+COMMAND_SCALE = ((0.01, 0.01, 0.01, 0.5), (0.0, 0.0, 0.0, 0.5))
+
+# a learned policy's chunk at a decision: (the latest camera frame as logged, decoded to RGB,
+# the canonical proprio state) -> H native commands
+Planner = Callable[[np.ndarray, np.ndarray], np.ndarray]
+
+
+def observation_state(obs: np.ndarray) -> np.ndarray:
+    """The canonical proprio state restore writes for a step: the end-effector position (m)
+    and the gripper's closedness (1 - the fingers' opening)."""
+    return np.array([obs[0], obs[1], obs[2], 1.0 - obs[3]], np.float32)
+
+
+def _planned(planner: Planner, rollout: Rollout, sim: PegInsertSim, horizon: int) -> np.ndarray:
+    frame = cv2.imdecode(np.frombuffer(rollout.frames[-1][1], np.uint8), cv2.IMREAD_COLOR)
+    chunk = planner(cv2.cvtColor(frame, cv2.COLOR_BGR2RGB), observation_state(sim.obs))
+    return np.clip(np.asarray(chunk, np.float32).reshape(horizon, 4), -1.0, 1.0)
+
+
 def run_rollout(
     sim: PegInsertSim,
     spec: CorpusSpec,
     index: int,
     stop_at: int | None = None,
     branch_states: int = 0,
+    planner: tuple[PolicySpec, Planner] | None = None,
 ) -> Rollout:
     """One rollout of the policy of ``index``'s round; it ends at success, a predefined
     failure (:class:`FailureMonitor`), the deadline or ``stop_at``. With ``branch_states``,
     the simulator is saved at that many decisions once the peg is lifted
-    (``branch_spacing`` apart, at least H steps before the deadline) for :func:`run_branches`."""
-    policy = spec.policies[index % len(spec.policies)]
+    (``branch_spacing`` apart, at least H steps before the deadline) for :func:`run_branches`.
+    ``planner`` (a learned policy's spec and :data:`Planner`) plans the chunks instead, from
+    what the robot logs: the latest frame and the proprio state."""
+    policy = planner[0] if planner else spec.policies[index % len(spec.policies)]
     rng = np.random.default_rng([spec.seed, index])
     rollout = Rollout(f"rollout-{index:03d}", index, policy)
     monitor = FailureMonitor(sim.reset(index))
@@ -382,7 +406,10 @@ def run_rollout(
             room = step + spec.horizon < MAX_STEPS
             if len(rollout.branch_points) < branch_states and monitor.lifted and due and room:
                 rollout.branch_points.append((step, sim.snapshot(), copy.deepcopy(monitor)))
-            chunk = policy_chunk(sim, policy, rollout.speed, spec.horizon, rng)
+            if planner:
+                chunk = _planned(planner[1], rollout, sim, spec.horizon)
+            else:
+                chunk = policy_chunk(sim, policy, rollout.speed, spec.horizon, rng)
             rollout.chunks.append((step, chunk))
         action = rollout.chunks[-1][1][step % spec.horizon]
         rollout.commands.append((step, action))

@@ -1,0 +1,251 @@
+"""Refinement rounds on the bundled simulator (``fierce rl refine``; paper, "Iterative
+refinement").
+
+Round 0 relabels the demonstrations' samples with the initial evaluator snapshot and
+initializes the specialist by BC on the successful ones. Each round k >= 1 then
+
+1. collects rollouts with the current specialist (sampling its actions), written as robot logs
+   with outcome sidecars (:func:`fierce_data.sim.peg_insert.write_rollout`);
+2. restores, audits and labels them through the normal pipeline (its own policy, round k, is
+   the failure reference of the round's labels);
+3. refreshes the evaluator on the round's samples and calibrates it on their calib split,
+   freezing a versioned snapshot (its parent is the previous round's);
+4. relabels the whole replay (the demonstrations and every round's samples) with it;
+5. updates the specialist: RLPD-style SAC on the relabelled replay, demonstrations and online
+   transitions sampled symmetrically, ``updates_per_decision`` learner steps per decision
+   collected.
+
+Every round's artifacts stay in ``ROUND_DIR/round-KKK/`` and are named in ``run.json``, which
+is written after each round: a run that stops resumes after its last finished round.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+import torch
+
+from fierce_data.audit.checks import audit_dataset
+from fierce_data.audit.report import write_report
+from fierce_data.dataset.shards import atomic_write_json
+from fierce_data.dataset.split import SplitSpec
+from fierce_data.label.samples import label_dataset, read_sample_manifest
+from fierce_data.restore.run import restore
+from fierce_data.source_config import load_config
+
+from .relabel import RewardConfig, relabel
+from .snapshot import load_snapshot
+from .specialist import CommandScale, Replay, Specialist, SpecialistConfig, symmetric_batches
+from .stages import TrainConfig, calibrate, refresh
+
+Progress = Callable[[str, int, int], None]
+RUN = "run.json"
+ROUND_SPLIT = SplitSpec(ratios={"train": 0.7, "calib": 0.3})
+
+
+@dataclass(frozen=True)
+class RefineConfig:
+    rounds: int = 3
+    rollouts_per_round: int = 8
+    demos: int = 50  # successful demonstrations for BC and the offline half of every batch
+    updates_per_decision: float = 1.0  # learner steps (each ``utd`` critic updates) per decision
+    evaluator_epochs: int = 1  # of the refresh
+    image_size: int = 64  # the camera's, in the collected logs
+    seed: int = 0
+    reward: RewardConfig = RewardConfig()
+    specialist: SpecialistConfig = field(default_factory=SpecialistConfig)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def _successful_demos(rewards: Path, limit: int) -> list[str]:
+    """The first ``limit`` successful trajectories of a reward table, in table order."""
+    table = pl.read_parquet(
+        sorted(rewards.glob("*/rewards-*.parquet")), columns=["trajectory_id", "outcome"]
+    )
+    ids = table.filter(pl.col("outcome") == 1)["trajectory_id"].unique(maintain_order=True)
+    return ids.head(limit).to_list()
+
+
+def _replays(rewards: Path, demo_ids: list[str], scale: CommandScale, config: SpecialistConfig):
+    demos = Replay.from_rewards([rewards], scale, config, pl.col("trajectory_id").is_in(demo_ids))
+    online = Replay.from_rewards(
+        [rewards], scale, config, pl.col("policy_id").str.starts_with("specialist-")
+    )
+    return demos, online
+
+
+def _decisions(rewards: Path, policy_id: str) -> int:
+    """The decision transitions of one policy in a reward table (excluded ones too)."""
+    files = sorted(rewards.glob("*/rewards-*.parquet"))
+    frame = pl.scan_parquet(files).filter(pl.col("policy_id") == policy_id)
+    return frame.select(pl.len()).collect().item()
+
+
+def _has_split(samples: Path, split: str) -> bool:
+    return bool(read_sample_manifest(samples)["counts"]["samples"].get(split))
+
+
+def _freeze(refreshed: Path, samples: Path, out: Path) -> tuple[Path, str]:
+    """The round's frozen snapshot: the refreshed one calibrated on the round's calib split
+    (or as it is, said, where the round has no calib executions)."""
+    if not _has_split(samples, "calib"):
+        return refreshed, "no calib executions this round: not recalibrated"
+    _, note = calibrate(refreshed, samples, out)
+    return out, note
+
+
+def _collect(directory: Path, specialist: Specialist, config: RefineConfig, k: int) -> dict:
+    """Round k's rollouts of the specialist, written as logs and sidecars."""
+    from fierce_data.sim.peg_insert import (
+        CorpusSpec,
+        PegInsertSim,
+        PolicySpec,
+        run_rollout,
+        write_rollout,
+    )
+
+    directory.mkdir(parents=True, exist_ok=True)
+    spec = CorpusSpec(
+        seed=config.seed * 1000 + k,
+        rollouts=config.rollouts_per_round,
+        image_size=config.image_size,
+        interventions=(),
+        unverified=(),
+    )
+    policy = PolicySpec(f"specialist-seed{config.seed}-round{k}", k, noise=0.0)
+    sim = PegInsertSim(spec.image_size, spec.seed)
+    torch.manual_seed(config.seed * 1000 + k)  # the specialist samples its chunks
+    outcomes = []
+    for index in range(spec.rollouts):
+        rollout = run_rollout(
+            sim,
+            spec,
+            index,
+            planner=(policy, lambda frame, state: specialist.act(frame, state, explore=True)),
+        )
+        write_rollout(directory, rollout, spec, verified=True)
+        outcomes.append(rollout.termination)
+    return {
+        "policy_id": policy.policy_id,
+        "rollouts": len(outcomes),
+        "successes": outcomes.count("success"),
+        "terminations": {t: outcomes.count(t) for t in sorted(set(outcomes))},
+    }
+
+
+def refine(
+    run_dir: Path,
+    demo_samples: Path,
+    snapshot: Path,
+    config: RefineConfig = RefineConfig(),
+    progress: Progress | None = None,
+) -> dict:
+    """Run (or resume) the refinement rounds; returns the run manifest."""
+    from fierce_data.demo import SAMPLE_CONFIG
+    from fierce_data.sim.peg_insert import COMMAND_SCALE
+
+    scale = CommandScale(*COMMAND_SCALE)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    manifest_path = run_dir / RUN
+    as_json = json.loads(json.dumps(config.to_dict()))
+    if manifest_path.exists():
+        manifest = json.loads(manifest_path.read_text())
+        if manifest["config"] != as_json:
+            raise ValueError(f"{manifest_path}: a run with another config; use another directory")
+    else:
+        manifest = {"config": as_json, "demo_samples": str(demo_samples), "rounds": []}
+    rounds = manifest["rounds"]
+    source = load_config(SAMPLE_CONFIG)
+
+    if not rounds:  # round 0: BC from the demonstrations relabelled by the initial snapshot
+        directory = run_dir / "round-000"
+        initial = load_snapshot(snapshot)
+        relabel(initial, [demo_samples], directory / "rewards", config.reward)
+        demo_ids = _successful_demos(directory / "rewards", config.demos)
+        specialist = Specialist(replace(config.specialist, seed=config.seed))
+        demos, _ = _replays(directory / "rewards", demo_ids, scale, specialist.config)
+        losses = specialist.behaviour_clone(demos)
+        specialist.save(directory / "specialist")
+        rounds.append(
+            {
+                "round": 0,
+                "snapshot": str(snapshot),
+                "snapshot_id": initial.id,
+                "rewards": str(directory / "rewards"),
+                "specialist": str(directory / "specialist"),
+                "demo_trajectories": demo_ids,
+                "bc_loss": [losses[0], losses[-1]] if losses else None,
+            }
+        )
+        atomic_write_json(manifest_path, manifest)
+
+    for k in range(len(rounds), config.rounds + 1):
+        previous = rounds[-1]
+        directory = run_dir / f"round-{k:03d}"
+        specialist = Specialist.load(Path(previous["specialist"]))
+        collected = _collect(directory / "logs", specialist, config, k)
+        if progress:
+            progress("rounds", k - 1, config.rounds)
+        dataset, samples = directory / "dataset", directory / "samples"
+        restore([directory / "logs"], source, dataset, split_spec=ROUND_SPLIT)
+        write_report(dataset, audit_dataset(dataset))
+        label_dataset(dataset, samples)
+        refreshed, snap = directory / "snapshot-refresh", directory / "snapshot"
+        if _has_split(samples, "train"):
+            refresh(
+                Path(previous["snapshot"]),
+                samples,
+                refreshed,
+                collected["policy_id"],
+                k,
+                TrainConfig(epochs=config.evaluator_epochs, learning_rate=5e-4, seed=config.seed),
+            )
+            snap, note = _freeze(refreshed, samples, snap)
+        else:  # every rollout of the round fell into the calib split: the evaluator is kept
+            refreshed, snap, note = None, Path(previous["snapshot"]), "no train split: kept"
+        frozen = load_snapshot(snap)
+        replay = [demo_samples, *(Path(r["samples"]) for r in rounds[1:]), samples]
+        relabel(frozen, replay, directory / "rewards", config.reward)
+        demos, online = _replays(
+            directory / "rewards", rounds[0]["demo_trajectories"], scale, specialist.config
+        )
+        generator = np.random.default_rng([config.seed, k, 13])
+        batches = symmetric_batches(
+            demos, online, specialist.config.batch, generator, specialist._augment
+        )
+        decisions = _decisions(directory / "rewards", collected["policy_id"])
+        updates = int(round(config.updates_per_decision * decisions))
+        stats = [specialist.update(batches) for _ in range(updates)]
+        specialist.save(directory / "specialist")
+        rounds.append(
+            {
+                "round": k,
+                **collected,
+                "logs": str(directory / "logs"),
+                "dataset": str(dataset),
+                "samples": str(samples),
+                "snapshot": str(snap),
+                "snapshot_id": frozen.id,
+                "parent_snapshot_id": previous["snapshot_id"],
+                "calibration": note,
+                "rewards": str(directory / "rewards"),
+                "decisions": decisions,
+                "replay": {"demo_transitions": len(demos), "online_transitions": len(online)},
+                "updates": updates,
+                "losses": {key: float(np.mean([s[key] for s in stats])) for key in stats[0]}
+                if stats
+                else {},
+                "specialist": str(directory / "specialist"),
+            }
+        )
+        atomic_write_json(manifest_path, manifest)
+        if progress:
+            progress("rounds", k, config.rounds)
+    return manifest

@@ -1,0 +1,388 @@
+"""The compact specialist: BC initialization from successful demonstrations, then RLPD-style
+SAC on relabelled replay (paper, "Evaluator-Guided Specialist Refinement").
+
+**What comes from lerobot** (the ``[lerobot]`` extra, 0.6): the actor is lerobot's
+``GaussianActorPolicy`` (its small image encoder, nothing downloaded, plus the proprio state,
+an MLP head with LayerNorm, a tanh-squashed Gaussian over the flattened chunk of H commands)
+and the learner is lerobot's ``SACAlgorithm`` (a LayerNorm critic ensemble with a random pair
+for the target, a high update-to-data ratio, entropy tuning; the encoder is trained by the
+critic, the actor reads it detached). lerobot's image shift (``random_shift``) augments both
+observations of every batch, as DrQ does.
+
+**What is written here, and why.**
+
+* *The per-transition discount.* lerobot's SAC has one scalar ``discount``; a transition of
+  l commands is discounted by gamma^l. Its target is r + (1 - done) * discount * Q'; with
+  ``discount = 1`` and the mask ``done = 1 - (1 - d_t) * gamma^l`` that is exactly
+  r + (1 - d_t) * gamma^l * Q', so the stored gamma^l and d_t go in through the mask and no
+  lerobot code is changed (:func:`bellman_mask`).
+* *The replay.* lerobot's ``ReplayBuffer`` stores images as float32 (4x the memory of the
+  frames) and is filled transition by transition; here every round relabels the whole replay
+  with a new snapshot, so :class:`Replay` is rebuilt from the reward tables
+  (:mod:`fierce_train.relabel`) as uint8 frames, keeping only bootstrap-valid transitions
+  (excluded ones never enter the Bellman update). :func:`symmetric_batches` draws half of
+  every batch from the demonstrations and half from online replay (RLPD's symmetric sampling;
+  all from the demonstrations while there is no online data).
+* *BC.* The actor's mean chunk (through tanh) regresses the demonstrations' chunks, through the
+  encoder (:func:`behaviour_clone`).
+
+Commands: the actor acts in the robot's native command space, [-1, 1] per dimension (the
+sim's ``[dx, dy, dz, grip]``); reward tables hold canonical chunks, turned into native units by
+a :class:`CommandScale` (canonical = scale * native + offset). The evaluator never runs in the
+control loop: :meth:`Specialist.act` is image decode, preprocessing, encoder and head.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterator, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+import polars as pl
+import torch
+
+os.environ.setdefault("HF_HUB_OFFLINE", "1")  # the specialist downloads nothing
+
+
+@dataclass(frozen=True)
+class CommandScale:
+    """canonical = scale * native + offset, per command dimension."""
+
+    scale: tuple[float, ...]
+    offset: tuple[float, ...]
+
+    def to_native(self, canonical: np.ndarray) -> np.ndarray:
+        return (canonical - np.asarray(self.offset)) / np.asarray(self.scale)
+
+    def to_canonical(self, native: np.ndarray) -> np.ndarray:
+        return native * np.asarray(self.scale) + np.asarray(self.offset)
+
+
+@dataclass(frozen=True)
+class SpecialistConfig:
+    horizon: int = 8
+    action_dim: int = 4
+    state_dim: int = 4
+    image_size: int = 64
+    hidden: tuple[int, ...] = (256, 256)
+    critics: int = 10
+    target_critics: int = 2  # the random subset of the target (RLPD)
+    utd: int = 4  # critic updates per actor update (update-to-data ratio per env decision)
+    batch: int = 64
+    learning_rate: float = 3e-4
+    temperature_init: float = 0.1
+    bc_steps: int = 500
+    bc_batch: int = 64
+    augment_pad: int = 4
+    seed: int = 0
+
+    @property
+    def chunk_dim(self) -> int:
+        return self.horizon * self.action_dim
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def _require_lerobot():
+    try:
+        from lerobot.configs import FeatureType, PolicyFeature
+        from lerobot.policies.gaussian_actor.configuration_gaussian_actor import (
+            ActorNetworkConfig,
+            CriticNetworkConfig,
+            GaussianActorConfig,
+        )
+        from lerobot.policies.gaussian_actor.modeling_gaussian_actor import GaussianActorPolicy
+        from lerobot.rl.algorithms.sac.sac_algorithm import SACAlgorithm, SACAlgorithmConfig
+        from lerobot.rl.buffer import random_shift
+    except ImportError as err:
+        raise RuntimeError(f"the specialist needs the [lerobot] extra: {err}") from None
+    return (
+        FeatureType,
+        PolicyFeature,
+        ActorNetworkConfig,
+        CriticNetworkConfig,
+        GaussianActorConfig,
+        GaussianActorPolicy,
+        SACAlgorithm,
+        SACAlgorithmConfig,
+        random_shift,
+    )
+
+
+IMAGE, STATE = "observation.image", "observation.state"
+
+
+def preprocess(frames: np.ndarray) -> torch.Tensor:
+    """uint8 frames (B, S, S, 3) RGB -> float (B, 3, S, S) in [-1, 1]."""
+    return torch.from_numpy(frames).permute(0, 3, 1, 2).float().div_(127.5).sub_(1.0)
+
+
+def decode_frame(jpeg: bytes, size: int) -> np.ndarray:
+    """A JPEG frame as uint8 RGB (size, size, 3)."""
+    image = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
+    if image is None:
+        raise ValueError("undecodable frame")
+    if image.shape[:2] != (size, size):
+        image = cv2.resize(image, (size, size), interpolation=cv2.INTER_AREA)
+    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+
+
+def bellman_mask(done: torch.Tensor, discount: torch.Tensor) -> torch.Tensor:
+    """lerobot's ``done`` for a target r + (1 - done) * Q' (its discount set to 1) that is
+    r + (1 - d) * gamma^l * Q'."""
+    return 1.0 - (1.0 - done.float()) * discount.float()
+
+
+class Specialist:
+    """The actor and its SAC learner."""
+
+    def __init__(self, config: SpecialistConfig = SpecialistConfig()):
+        (
+            feature_type,
+            feature,
+            actor_network,
+            critic_network,
+            actor_config,
+            policy_class,
+            sac_class,
+            sac_config,
+            self._shift,
+        ) = _require_lerobot()
+        torch.manual_seed(config.seed)
+        self.config = config
+        size = config.image_size
+        policy_config = actor_config(
+            input_features={
+                IMAGE: feature(type=feature_type.VISUAL, shape=(3, size, size)),
+                STATE: feature(type=feature_type.STATE, shape=(config.state_dim,)),
+            },
+            output_features={
+                "action": feature(type=feature_type.ACTION, shape=(config.chunk_dim,))
+            },
+            device="cpu",
+            vision_encoder_name=None,  # lerobot's small CNN, trained from scratch
+            freeze_vision_encoder=False,
+            shared_encoder=True,
+            actor_network_kwargs=actor_network(hidden_dims=list(config.hidden)),
+        )
+        self.policy = policy_class(policy_config)
+        self.sac = sac_class(
+            policy=self.policy,
+            config=sac_config(
+                policy_config=policy_config,
+                num_critics=config.critics,
+                num_subsample_critics=config.target_critics,
+                critic_network_kwargs=critic_network(hidden_dims=list(config.hidden)),
+                temperature_init=config.temperature_init,
+                utd_ratio=config.utd,
+                discount=1.0,  # the per-transition gamma^l is in the mask (bellman_mask)
+                actor_lr=config.learning_rate,
+                critic_lr=config.learning_rate,
+                temperature_lr=config.learning_rate,
+            ),
+        )
+        self.sac.make_optimizers_and_scheduler()
+
+    # acting ---------------------------------------------------------------------------------
+    def _mean_chunk(self, observation: dict[str, torch.Tensor], detach: bool) -> torch.Tensor:
+        actor = self.policy.actor
+        features = actor.encoder(observation, detach=detach)
+        return torch.tanh(actor.mean_layer(actor.network(features)))
+
+    @torch.no_grad()
+    def act(self, frame: np.ndarray, state: np.ndarray, explore: bool = False) -> np.ndarray:
+        """The deployed specialist: a uint8 RGB frame (any size) and the proprio state -> the
+        mean chunk (H, D) in native command units (``explore``: a chunk sampled from the
+        actor's distribution, as rollouts that collect replay do)."""
+        self.policy.eval()
+        size = self.config.image_size
+        if frame.shape[:2] != (size, size):
+            frame = cv2.resize(frame, (size, size), interpolation=cv2.INTER_AREA)
+        observation = {
+            IMAGE: preprocess(frame[None]),
+            STATE: torch.as_tensor(state, dtype=torch.float32)[None],
+        }
+        if explore:
+            chunk = self.policy.actor(observation)[0][0]
+        else:
+            chunk = self._mean_chunk(observation, detach=True)[0]
+        return chunk.view(self.config.horizon, self.config.action_dim).numpy()
+
+    # learning -------------------------------------------------------------------------------
+    def behaviour_clone(self, demos: Replay, steps: int | None = None) -> list[float]:
+        """BC initialization: the mean chunk regresses the demonstrations' chunks (MSE), the
+        encoder trained with the head; returns the loss of every step."""
+        c = self.config
+        parameters = [*self.policy.encoder_critic.parameters(), *self.policy.actor.parameters()]
+        optimizer = torch.optim.Adam({id(p): p for p in parameters}.values(), lr=c.learning_rate)
+        generator = np.random.default_rng([c.seed, 1])
+        self.policy.train()
+        losses = []
+        for _ in range(c.bc_steps if steps is None else steps):
+            rows = generator.integers(0, len(demos), min(c.bc_batch, len(demos)))
+            batch = demos.batch(rows, self._augment)
+            loss = torch.nn.functional.mse_loss(
+                self._mean_chunk(batch["state"], detach=False), batch["action"]
+            )
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+            losses.append(float(loss.detach()))
+        return losses
+
+    def _augment(self, images: torch.Tensor) -> torch.Tensor:
+        pad = self.config.augment_pad
+        return self._shift(images, pad=pad) if pad else images
+
+    def update(self, batches: Iterator[dict]) -> dict:
+        """One SAC step of lerobot's learner: ``utd`` critic updates, then actor and
+        temperature; returns its losses."""
+        self.policy.train()
+        stats = self.sac.update(batches)
+        return {**stats.losses, "temperature": self.sac.temperature}
+
+    def save(self, path: Path) -> None:
+        path.mkdir(parents=True, exist_ok=True)
+        torch.save(
+            {
+                "config": self.config.to_dict(),
+                "policy": self.policy.state_dict(),
+                "critics": self.sac.critic_ensemble.state_dict(),
+                "target": self.sac.critic_target.state_dict(),
+                "log_alpha": self.sac.log_alpha.detach().clone(),
+            },
+            path / "specialist.pt",
+        )
+
+    @classmethod
+    def load(cls, path: Path) -> Specialist:
+        state = torch.load(path / "specialist.pt", weights_only=False)
+        config = dict(state["config"])
+        config["hidden"] = tuple(config["hidden"])
+        specialist = cls(SpecialistConfig(**config))
+        specialist.policy.load_state_dict(state["policy"])
+        specialist.sac.critic_ensemble.load_state_dict(state["critics"])
+        specialist.sac.critic_target.load_state_dict(state["target"])
+        specialist.sac.log_alpha.data.copy_(state["log_alpha"])
+        return specialist
+
+
+@dataclass
+class Replay:
+    """Bootstrap-valid transitions as tensors: uint8 frames (N, S, S, 3) at t and t + l, states,
+    native chunks (N, H * D), rewards, d_t and gamma^l."""
+
+    frames: np.ndarray
+    next_frames: np.ndarray
+    states: np.ndarray
+    next_states: np.ndarray
+    actions: np.ndarray
+    rewards: np.ndarray
+    done: np.ndarray
+    discount: np.ndarray
+    transition_ids: list[str] = field(default_factory=list)
+
+    def __len__(self) -> int:
+        return len(self.rewards)
+
+    @classmethod
+    def from_rewards(
+        cls,
+        directories: Sequence[Path],
+        scale: CommandScale,
+        config: SpecialistConfig,
+        where: pl.Expr | None = None,
+    ) -> Replay:
+        """The bootstrap-valid transitions of reward tables (``where`` filters their rows, e.g.
+        the demonstrations' trajectories)."""
+        files = sorted(f for d in directories for f in Path(d).glob("*/rewards-*.parquet"))
+        table = pl.read_parquet(files) if files else pl.DataFrame()
+        if table.height:
+            table = table.filter(pl.col("bootstrap_valid"))
+            if where is not None:
+                table = table.filter(where)
+        size, width = config.image_size, config.state_dim
+        frames = np.zeros((table.height, size, size, 3), np.uint8)
+        next_frames = np.zeros_like(frames)
+        states = np.zeros((table.height, width), np.float32)
+        next_states = np.zeros_like(states)
+        actions = np.zeros((table.height, config.chunk_dim), np.float32)
+        for i, row in enumerate(table.iter_rows(named=True)):
+            frames[i] = decode_frame(row["frame"], size)
+            states[i] = _padded(row["state"], width)
+            if not row["done"]:  # a terminal's next observation is masked: zeros
+                next_frames[i] = decode_frame(row["next_frame"], size)
+                next_states[i] = _padded(row["next_state"], width)
+            chunk = np.asarray(row["chunk"], np.float64)[: config.horizon, : config.action_dim]
+            native = np.zeros((config.horizon, config.action_dim))
+            native[: len(chunk)] = np.clip(scale.to_native(chunk), -1.0, 1.0)
+            if len(chunk) < config.horizon:  # a short stored chunk holds its last command
+                native[len(chunk) :] = native[len(chunk) - 1]
+            actions[i] = native.ravel()
+
+        def column(name):
+            return table[name].to_numpy().astype(np.float32) if table.height else np.zeros(0)
+
+        return cls(
+            frames,
+            next_frames,
+            states,
+            next_states,
+            actions,
+            column("reward"),
+            column("done"),
+            column("discount"),
+            table["transition_id"].to_list() if table.height else [],
+        )
+
+    def batch(self, rows: np.ndarray, augment=None) -> dict:
+        """lerobot's SAC batch of ``rows``: observations, chunk, reward and the Bellman mask."""
+
+        def observation(frames, states):
+            images = preprocess(frames[rows])
+            return {
+                IMAGE: augment(images) if augment else images,
+                STATE: torch.from_numpy(states[rows]),
+            }
+
+        return {
+            "state": observation(self.frames, self.states),
+            "next_state": observation(self.next_frames, self.next_states),
+            "action": torch.from_numpy(self.actions[rows]),
+            "reward": torch.from_numpy(self.rewards[rows]),
+            "done": bellman_mask(
+                torch.from_numpy(self.done[rows]), torch.from_numpy(self.discount[rows])
+            ),
+        }
+
+
+def _padded(values, width: int) -> np.ndarray:
+    out = np.zeros(width, np.float32)
+    values = np.asarray(values or [], np.float32)[:width]
+    out[: len(values)] = values
+    return out
+
+
+def symmetric_batches(
+    demos: Replay, online: Replay, size: int, generator: np.random.Generator, augment=None
+) -> Iterator[dict]:
+    """RLPD's symmetric sampling: half of every batch from the demonstrations, half from
+    online replay (all demonstrations while online replay is empty)."""
+    while True:
+        if len(online) == 0:
+            yield demos.batch(generator.integers(0, len(demos), size), augment)
+            continue
+        half = size // 2
+        a = demos.batch(generator.integers(0, len(demos), half), augment)
+        b = online.batch(generator.integers(0, len(online), size - half), augment)
+        yield _concatenate(a, b)
+
+
+def _concatenate(a: dict, b: dict) -> dict:
+    if isinstance(a, dict):
+        return {k: _concatenate(a[k], b[k]) for k in a}
+    return torch.cat([a, b])

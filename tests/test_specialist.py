@@ -1,0 +1,148 @@
+"""The compact specialist (fierce_train.specialist) and one refinement round on the simulator
+(fierce_train.refine): lerobot's SAC target with the per-transition discount, the replay built
+from reward tables, BC against the constant-chunk baseline, and a round end to end (run
+manifest, snapshot chain, rewards that change with the snapshot, resume)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+import pytest
+import torch
+
+from fierce_data.sim.peg_insert import COMMAND_SCALE
+from fierce_train.refine import RefineConfig, refine
+from fierce_train.relabel import relabel
+from fierce_train.snapshot import load_snapshot
+from fierce_train.specialist import (
+    CommandScale,
+    Replay,
+    Specialist,
+    SpecialistConfig,
+    bellman_mask,
+    symmetric_batches,
+)
+
+from .conftest import episodes_of
+
+SCALE = CommandScale(*COMMAND_SCALE)
+SMALL = SpecialistConfig(image_size=48, hidden=(64, 64), critics=4, batch=16, utd=2, bc_steps=150)
+
+
+@pytest.fixture(scope="module")
+def rewards(scored_sample, tmp_path_factory) -> Path:
+    samples, snapshot, _ = scored_sample
+    out = tmp_path_factory.mktemp("specialist") / "rewards"
+    relabel(load_snapshot(snapshot), [samples], out)
+    return out
+
+
+def test_lerobots_target_with_the_bellman_mask_is_discounted_by_gamma_to_the_l():
+    """lerobot's SAC computes r + (1 - done) * discount * Q' with its discount set to 1; the
+    mask makes that r + (1 - d) * gamma^l * Q' for every transition."""
+    specialist = Specialist(SMALL)
+    assert specialist.sac.config.discount == 1.0
+    done = torch.tensor([0.0, 1.0, 0.0])
+    discount = torch.tensor([0.99**8, 0.99**3, 0.99**3])
+    reward, next_q = torch.tensor([0.1, 1.0, -0.2]), torch.tensor([2.0, 5.0, 3.0])
+    target = reward + (1 - bellman_mask(done, discount)) * specialist.sac.config.discount * next_q
+    assert target.tolist() == pytest.approx([0.1 + 0.99**8 * 2.0, 1.0, -0.2 + 0.99**3 * 3.0])
+
+
+def test_the_replay_holds_the_bootstrap_valid_transitions_in_native_commands(rewards):
+    table = pl.read_parquet(sorted(rewards.glob("*/rewards-*.parquet")))
+    replay = Replay.from_rewards([rewards], SCALE, SMALL)
+    valid = table.filter(pl.col("bootstrap_valid"))
+    assert len(replay) == valid.height < table.height  # the sample has excluded transitions
+    assert set(replay.transition_ids) == set(valid["transition_id"])
+    assert np.array_equal(replay.rewards, valid["reward"].to_numpy().astype(np.float32))
+    # the first command of each chunk back in the sim's units: metres / 0.01, closedness * 2 - 1
+    first = np.array([c[0] for c in valid["chunk"].to_list()])
+    expected = np.clip((first - [0, 0, 0, 0.5]) / [0.01, 0.01, 0.01, 0.5], -1, 1)
+    assert np.allclose(replay.actions[:, :4], expected, atol=1e-5)
+    assert replay.frames.dtype == np.uint8 and replay.frames.shape[1:] == (48, 48, 3)
+    # a terminal's next observation is never read (zeros, masked by d = 1)
+    terminal = replay.done > 0
+    assert terminal.any() and not replay.next_frames[terminal].any()
+    assert replay.next_frames[~terminal].any(axis=(1, 2, 3)).all()
+
+
+def test_symmetric_batches_draw_half_from_the_demonstrations(rewards):
+    demos = Replay.from_rewards([rewards], SCALE, SMALL, pl.col("outcome") == 1)
+    online = Replay.from_rewards([rewards], SCALE, SMALL, pl.col("outcome") == 0)
+    batch = next(symmetric_batches(demos, online, 16, np.random.default_rng(0)))
+    demo_rewards = set(demos.rewards.tolist())
+    online_rewards = set(online.rewards.tolist())
+    drawn = batch["reward"].tolist()
+    assert sum(r in demo_rewards for r in drawn[:8]) == 8
+    assert sum(r in online_rewards for r in drawn[8:]) == 8
+    assert batch["state"]["observation.image"].shape == (16, 3, 48, 48)
+
+
+def test_behaviour_cloning_beats_the_constant_chunk_on_held_out_demonstrations(rewards):
+    train = Replay.from_rewards([rewards], SCALE, SMALL, pl.col("split") == "train")
+    held = Replay.from_rewards([rewards], SCALE, SMALL, pl.col("split") == "test")
+    specialist = Specialist(SMALL)
+    losses = specialist.behaviour_clone(train)
+    chunks = np.stack([specialist.act(f, s) for f, s in zip(held.frames, held.states, strict=True)])
+    bc = float(((chunks.reshape(len(held), -1) - held.actions) ** 2).mean())
+    constant = float(((held.actions - train.actions.mean(0)) ** 2).mean())
+    assert losses[-1] < losses[0]
+    assert bc < constant, (bc, constant)
+    # the SAC learner runs on the same replay: losses are finite
+    stats = specialist.update(
+        symmetric_batches(train, held, 16, np.random.default_rng(1), specialist._augment)
+    )
+    assert all(np.isfinite(v) for v in stats.values())
+
+
+@pytest.mark.sim
+def test_one_refinement_round_end_to_end(scored_sample, tmp_path):
+    samples, snapshot, _ = scored_sample
+    config = RefineConfig(
+        rounds=1,
+        rollouts_per_round=3,
+        demos=10,
+        updates_per_decision=0.05,
+        specialist=SpecialistConfig(image_size=48, hidden=(64, 64), critics=4, bc_steps=20),
+    )
+    run = tmp_path / "run"
+    manifest = refine(run, samples, snapshot, config)
+    assert json.loads((run / "run.json").read_text()) == manifest
+    zero, one = manifest["rounds"]
+    assert zero["snapshot_id"] == load_snapshot(snapshot).id
+    assert len(zero["demo_trajectories"]) == 10
+    # the round's logs went through restore and label: 3 rollouts of its own policy
+    episodes = episodes_of(Path(one["dataset"]))
+    assert episodes.height == 3 and set(episodes["policy_id"]) == {one["policy_id"]}
+    assert one["rollouts"] == 3 and sum(one["terminations"].values()) == 3
+    # the snapshot chain: refreshed from round 0's, frozen, versioned
+    frozen = load_snapshot(Path(one["snapshot"]))
+    assert frozen.id == one["snapshot_id"] != zero["snapshot_id"]
+    assert one["parent_snapshot_id"] == zero["snapshot_id"]
+    assert frozen.card["stage"] in ("refresh", "calibrate")
+    chain = frozen.card["parent_snapshot"]
+    if frozen.card["stage"] == "calibrate":
+        chain = load_snapshot(run / "round-001" / "snapshot-refresh").card["parent_snapshot"]
+    assert chain == zero["snapshot_id"]
+    # the whole replay relabelled by the new snapshot: the demonstrations' rewards changed
+    before = pl.read_parquet(sorted(Path(zero["rewards"]).glob("*/rewards-*.parquet")))
+    after = pl.read_parquet(sorted(Path(one["rewards"]).glob("*/rewards-*.parquet")))
+    assert json.loads((Path(one["rewards"]) / "manifest.json").read_text())["snapshot_id"] == (
+        frozen.id
+    )
+    joined = before.join(after, on="transition_id", suffix="_new")
+    assert joined.height == before.height  # every demonstration transition, relabelled
+    assert not np.allclose(
+        joined["reward"].drop_nulls().to_numpy(), joined["reward_new"].drop_nulls().to_numpy()
+    )
+    assert after.height == before.height + one["decisions"]
+    assert one["updates"] == round(0.05 * one["decisions"]) and one["losses"]
+    assert Specialist.load(Path(one["specialist"])).config.image_size == 48
+    # a finished run resumes without redoing a round
+    stamp = (Path(one["specialist"]) / "specialist.pt").stat().st_mtime_ns
+    assert refine(run, samples, snapshot, config) == manifest
+    assert (Path(one["specialist"]) / "specialist.pt").stat().st_mtime_ns == stamp
