@@ -42,6 +42,7 @@ PHASES = {
     "match": "matching videos to parents",
     "verify": "verifying files",
     "relabel": "relabelling splits",
+    "rounds": "refinement rounds",
 }
 
 

@@ -29,6 +29,7 @@ app.add_typer(restore.split_app, name="split")
 app.add_typer(export.export_app, name="export")
 app.add_typer(sim.sim_app, name="sim")
 app.add_typer(train.train_app, name="train")
+app.add_typer(rl.rl_app, name="rl")
 app.command("restore")(restore.restore_command)
 app.command("verify")(restore.verify_command)
 app.command("demo")(demo.demo_command)
@@ -45,6 +46,7 @@ GROUPS = (
     export.export_app,
     sim.sim_app,
     train.train_app,
+    rl.rl_app,
 )
 for command in (command for group in GROUPS for command in group.registered_commands):
     command.callback = reported(command.callback)  # every error one line (cli/console.py)

@@ -1,5 +1,6 @@
-"""``fierce relabel`` (rewards of replay from one frozen evaluator snapshot; the ``[train]``
-extra)."""
+"""``fierce relabel`` (rewards of replay from one frozen evaluator snapshot) and ``fierce rl
+refine`` (refinement rounds of the specialist on the bundled simulator); the ``[train]``,
+``[lerobot]`` and, for refine, ``[sim]`` extras."""
 
 from __future__ import annotations
 
@@ -10,6 +11,17 @@ import typer
 
 from .console import Bars, out_console, progress_bars
 
+rl_app = typer.Typer(
+    help="The specialist: refinement rounds with evaluator-relabelled rewards.",
+    no_args_is_help=True,
+)
+
+Eta = Annotated[float, typer.Option(help="Outcome coefficient (eta).")]
+Rho = Annotated[float, typer.Option(help="Time penalty per second (rho).")]
+Beta = Annotated[float, typer.Option(help="Risk coefficient (beta; 0: no risk penalty).")]
+Alpha = Annotated[float, typer.Option(help="Progress-potential coefficient (alpha).")]
+Gamma = Annotated[float, typer.Option(help="Discount per command (gamma).")]
+
 
 def relabel_command(
     snapshot: Annotated[Path, typer.Argument(help="Frozen evaluator snapshot.", exists=True)],
@@ -18,11 +30,11 @@ def relabel_command(
         typer.Argument(help="Sample directories of the replay (fierce label).", exists=True),
     ],
     out: Annotated[Path, typer.Option("--out", "-o", help="Reward directory to write.")],
-    eta: Annotated[float, typer.Option(help="Outcome coefficient (eta).")] = 1.0,
-    rho: Annotated[float, typer.Option(help="Time penalty per second (rho).")] = 0.0,
-    beta: Annotated[float, typer.Option(help="Risk coefficient (beta).")] = 0.5,
-    alpha: Annotated[float, typer.Option(help="Progress-potential coefficient (alpha).")] = 1.0,
-    gamma: Annotated[float, typer.Option(help="Discount per command (gamma).")] = 0.99,
+    eta: Eta = 1.0,
+    rho: Rho = 0.0,
+    beta: Beta = 0.5,
+    alpha: Alpha = 1.0,
+    gamma: Gamma = 0.99,
 ) -> None:
     """Relabel every decision transition: eta*d*(2y-1) - rho*l*dt - beta*f + alpha*[(1-d)
     gamma^l p(t+l) - p(t)], each term stored beside the sum; transitions without a defined
@@ -40,3 +52,63 @@ def relabel_command(
         f"{out}: {total} transitions ({report.valid} bootstrap-valid; excluded: {excluded}) "
         f"relabelled by snapshot {report.snapshot_id[:16]}"
     )
+
+
+@rl_app.command("refine")
+def refine_command(
+    run: Annotated[Path, typer.Argument(help="Run directory (resumed if it holds run.json).")],
+    demos: Annotated[
+        Path, typer.Option(help="Sample directory of the demonstrations (fierce label).")
+    ],
+    snapshot: Annotated[Path, typer.Option(help="Initial evaluator snapshot.", exists=True)],
+    rounds: Annotated[int, typer.Option(min=1, help="Refinement rounds.")] = 3,
+    rollouts: Annotated[int, typer.Option(min=1, help="Rollouts collected per round.")] = 8,
+    demo_count: Annotated[
+        int, typer.Option("--demo-count", min=1, help="Successful demonstrations for BC.")
+    ] = 50,
+    updates_per_decision: Annotated[
+        float, typer.Option(min=0, help="Learner steps per decision collected.")
+    ] = 1.0,
+    eval_episodes: Annotated[
+        int, typer.Option(min=0, help="Evaluation rollouts after every round (0: none).")
+    ] = 0,
+    frozen_evaluator: Annotated[
+        bool, typer.Option(help="Keep the initial snapshot for every round (no refresh).")
+    ] = False,
+    seed: Annotated[int, typer.Option(help="Seed of the run.")] = 0,
+    eta: Eta = 1.0,
+    rho: Rho = 0.0,
+    beta: Beta = 0.5,
+    alpha: Alpha = 1.0,
+    gamma: Gamma = 0.99,
+) -> None:
+    """BC from the successful demonstrations, then rounds of: collect rollouts, restore and
+    label them, refresh + calibrate the evaluator into a frozen snapshot, relabel the whole
+    replay, update the specialist with RLPD-style SAC. Every artifact is named in run.json."""
+    from fierce_train.refine import RefineConfig, refine
+    from fierce_train.relabel import RewardConfig
+
+    config = RefineConfig(
+        rounds=rounds,
+        rollouts_per_round=rollouts,
+        demos=demo_count,
+        updates_per_decision=updates_per_decision,
+        refresh_evaluator=not frozen_evaluator,
+        eval_episodes=eval_episodes,
+        seed=seed,
+        reward=RewardConfig(eta=eta, rho=rho, beta=beta, alpha=alpha, gamma=gamma),
+    )
+    with progress_bars() as progress:
+        manifest = refine(run, demos, snapshot, config, Bars(progress))
+    for entry in manifest["rounds"]:
+        evaluation = entry.get("evaluation")
+        shown = f", evaluation success {evaluation['success_fraction']:.2f}" if evaluation else ""
+        collected = (
+            f"{entry['successes']}/{entry['rollouts']} collected rollouts succeeded"
+            if entry["round"]
+            else "BC initialization"
+        )
+        out_console.print(
+            f"round {entry['round']}: {collected}{shown}; snapshot {entry['snapshot_id'][:16]}"
+        )
+    out_console.print(f"run manifest: {run / 'run.json'}")

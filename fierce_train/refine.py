@@ -15,8 +15,11 @@ initializes the specialist by BC on the successful ones. Each round k >= 1 then
    transitions sampled symmetrically, ``updates_per_decision`` learner steps per decision
    collected.
 
-Every round's artifacts stay in ``ROUND_DIR/round-KKK/`` and are named in ``run.json``, which
-is written after each round: a run that stops resumes after its last finished round.
+``refresh_evaluator=False`` keeps the initial snapshot for every round (a frozen evaluator,
+the Robometer-style condition); ``eval_episodes`` adds that many rollouts of the mean chunk on
+fixed evaluation tasks (a seed range no round collects on) after every round, round 0's being
+BC alone. Every round's artifacts stay in ``RUN/round-KKK/`` and are named in ``run.json``,
+which is written after each round: a run that stops resumes after its last finished round.
 """
 
 from __future__ import annotations
@@ -55,6 +58,8 @@ class RefineConfig:
     demos: int = 50  # successful demonstrations for BC and the offline half of every batch
     updates_per_decision: float = 1.0  # learner steps (each ``utd`` critic updates) per decision
     evaluator_epochs: int = 1  # of the refresh
+    refresh_evaluator: bool = True  # False: the initial snapshot stays frozen for every round
+    eval_episodes: int = 0  # deterministic evaluation rollouts after every round (0: none)
     image_size: int = 64  # the camera's, in the collected logs
     seed: int = 0
     reward: RewardConfig = RewardConfig()
@@ -101,8 +106,18 @@ def _freeze(refreshed: Path, samples: Path, out: Path) -> tuple[Path, str]:
     return out, note
 
 
-def _collect(directory: Path, specialist: Specialist, config: RefineConfig, k: int) -> dict:
-    """Round k's rollouts of the specialist, written as logs and sidecars."""
+def _rollouts(
+    specialist: Specialist,
+    episodes: int,
+    seed: int,
+    image_size: int,
+    policy_id: str,
+    k: int,
+    logs: Path | None,
+) -> dict:
+    """``episodes`` rollouts of the specialist on the tasks of ``seed``: sampled chunks written
+    as logs and sidecars into ``logs`` (collection), or the mean chunks unlogged (``logs``
+    None: evaluation)."""
     from fierce_data.sim.peg_insert import (
         CorpusSpec,
         PegInsertSim,
@@ -111,33 +126,42 @@ def _collect(directory: Path, specialist: Specialist, config: RefineConfig, k: i
         write_rollout,
     )
 
-    directory.mkdir(parents=True, exist_ok=True)
     spec = CorpusSpec(
-        seed=config.seed * 1000 + k,
-        rollouts=config.rollouts_per_round,
-        image_size=config.image_size,
-        interventions=(),
-        unverified=(),
+        seed=seed, rollouts=episodes, image_size=image_size, interventions=(), unverified=()
     )
-    policy = PolicySpec(f"specialist-seed{config.seed}-round{k}", k, noise=0.0)
+    policy = PolicySpec(policy_id, k, noise=0.0)
     sim = PegInsertSim(spec.image_size, spec.seed)
-    torch.manual_seed(config.seed * 1000 + k)  # the specialist samples its chunks
+    torch.manual_seed(seed)  # the specialist samples its chunks
+    explore = logs is not None
+    if logs is not None:
+        logs.mkdir(parents=True, exist_ok=True)
     outcomes = []
     for index in range(spec.rollouts):
         rollout = run_rollout(
             sim,
             spec,
             index,
-            planner=(policy, lambda frame, state: specialist.act(frame, state, explore=True)),
+            planner=(policy, lambda frame, state: specialist.act(frame, state, explore)),
         )
-        write_rollout(directory, rollout, spec, verified=True)
+        if logs is not None:
+            write_rollout(logs, rollout, spec, verified=True)
         outcomes.append(rollout.termination)
     return {
-        "policy_id": policy.policy_id,
         "rollouts": len(outcomes),
         "successes": outcomes.count("success"),
+        "success_fraction": outcomes.count("success") / max(1, len(outcomes)),
         "terminations": {t: outcomes.count(t) for t in sorted(set(outcomes))},
     }
+
+
+EVAL_SEED = 1_000_000  # evaluation tasks: a seed range no collection round uses
+
+
+def _evaluation(specialist: Specialist, config: RefineConfig, k: int) -> dict | None:
+    if not config.eval_episodes:
+        return None
+    seed = EVAL_SEED + config.seed
+    return _rollouts(specialist, config.eval_episodes, seed, config.image_size, "eval", k, None)
 
 
 def refine(
@@ -182,6 +206,7 @@ def refine(
                 "specialist": str(directory / "specialist"),
                 "demo_trajectories": demo_ids,
                 "bc_loss": [losses[0], losses[-1]] if losses else None,
+                "evaluation": _evaluation(specialist, config, 0),
             }
         )
         atomic_write_json(manifest_path, manifest)
@@ -190,7 +215,19 @@ def refine(
         previous = rounds[-1]
         directory = run_dir / f"round-{k:03d}"
         specialist = Specialist.load(Path(previous["specialist"]))
-        collected = _collect(directory / "logs", specialist, config, k)
+        policy_id = f"specialist-seed{config.seed}-round{k}"
+        collected = {
+            "policy_id": policy_id,
+            **_rollouts(
+                specialist,
+                config.rollouts_per_round,
+                config.seed * 1000 + k,
+                config.image_size,
+                policy_id,
+                k,
+                directory / "logs",
+            ),
+        }
         if progress:
             progress("rounds", k - 1, config.rounds)
         dataset, samples = directory / "dataset", directory / "samples"
@@ -198,7 +235,9 @@ def refine(
         write_report(dataset, audit_dataset(dataset))
         label_dataset(dataset, samples)
         refreshed, snap = directory / "snapshot-refresh", directory / "snapshot"
-        if _has_split(samples, "train"):
+        if not config.refresh_evaluator:
+            refreshed, snap, note = None, Path(previous["snapshot"]), "frozen evaluator: kept"
+        elif _has_split(samples, "train"):
             refresh(
                 Path(previous["snapshot"]),
                 samples,
@@ -243,6 +282,7 @@ def refine(
                 if stats
                 else {},
                 "specialist": str(directory / "specialist"),
+                "evaluation": _evaluation(specialist, config, k),
             }
         )
         atomic_write_json(manifest_path, manifest)

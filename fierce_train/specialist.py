@@ -66,11 +66,11 @@ class SpecialistConfig:
     horizon: int = 8
     action_dim: int = 4
     state_dim: int = 4
-    image_size: int = 64
+    image_size: int = 48  # the encoder's input (48 px: a third of 64 px's learner step on a CPU)
     hidden: tuple[int, ...] = (256, 256)
     critics: int = 10
     target_critics: int = 2  # the random subset of the target (RLPD)
-    utd: int = 4  # critic updates per actor update (update-to-data ratio per env decision)
+    utd: int = 2  # critic updates per actor update
     batch: int = 64
     learning_rate: float = 3e-4
     temperature_init: float = 0.1
@@ -202,15 +202,16 @@ class Specialist:
         size = self.config.image_size
         if frame.shape[:2] != (size, size):
             frame = cv2.resize(frame, (size, size), interpolation=cv2.INTER_AREA)
+        device = next(self.policy.parameters()).device
         observation = {
-            IMAGE: preprocess(frame[None]),
-            STATE: torch.as_tensor(state, dtype=torch.float32)[None],
+            IMAGE: preprocess(frame[None]).to(device),
+            STATE: torch.as_tensor(state, dtype=torch.float32, device=device)[None],
         }
         if explore:
             chunk = self.policy.actor(observation)[0][0]
         else:
             chunk = self._mean_chunk(observation, detach=True)[0]
-        return chunk.view(self.config.horizon, self.config.action_dim).numpy()
+        return chunk.view(self.config.horizon, self.config.action_dim).cpu().numpy()
 
     # learning -------------------------------------------------------------------------------
     def behaviour_clone(self, demos: Replay, steps: int | None = None) -> list[float]:

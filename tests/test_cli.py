@@ -33,6 +33,8 @@ runner = CliRunner()
         ["audit"],
         ["export", "lerobot"],
         ["sim", "generate"],
+        ["relabel"],
+        ["rl", "refine"],
     ],
 )
 def test_every_command_has_help(command):

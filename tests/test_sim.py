@@ -10,8 +10,16 @@ import pytest
 import yaml
 from rosbags.highlevel import AnyReader
 
+from fierce_data.restore.canonical import gripper_closedness
 from fierce_data.restore.run import restore
-from fierce_data.sim.peg_insert import TOPICS, CorpusSpec, PolicySpec, generate_corpus
+from fierce_data.sim.peg_insert import (
+    COMMAND_SCALE,
+    TOPICS,
+    CorpusSpec,
+    PolicySpec,
+    generate_corpus,
+    observation_state,
+)
 from fierce_data.source_config import load_config
 
 from .conftest import ROOT, episodes_of, steps_of
@@ -174,8 +182,19 @@ def test_restored_commands_are_what_the_simulator_received(tiny, tmp_path):
         for chunk, length in zip(rows["chunk"].to_list(), rows["chunk_length"], strict=True):
             executed += [row for row in chunk[:length]]
         executed = np.array(executed, dtype=np.float64)
-        raw = executed.copy()
-        raw[:, :3] /= 0.01  # canonical metres back to MetaWorld action units (1 unit = 1 cm)
-        raw[:, 3] = executed[:, 3] * 2.0 - 1.0  # closedness back to [-1 open, 1 closed]
+        # canonical back to MetaWorld's units (metres / 0.01, closedness * 2 - 1) with the
+        # scale a learned planner's chunks are converted by
+        scale, offset = (np.asarray(v) for v in COMMAND_SCALE)
+        raw = (executed - offset) / scale
         assert raw.shape == sent.shape  # every command sent, once, in order, none invented
         assert np.allclose(raw, sent, atol=1e-5)
+
+
+def test_a_learned_planner_sees_the_state_as_restore_writes_it():
+    """observation_state: the end-effector position and the gripper's closedness in the
+    source manifest's convention (what the restored window states hold)."""
+    convention = load_config(CONFIG).gripper.state.convention
+    obs = np.array([0.1, 0.6, 0.2, 0.3] + [0.0] * 35)
+    state = observation_state(obs)
+    assert np.allclose(state[:3], obs[:3])
+    assert state[3] == pytest.approx(float(gripper_closedness(np.array(obs[3]), convention)))

@@ -36,6 +36,12 @@ end-effector pose (``PoseStamped``) and gripper opening (``JointState``) at 40 H
 jitter, the chunk topic, every command as sent (``Float32MultiArray`` on ``/robot/command``,
 at its own log time), ``/operator/intervention`` for external stops, and an outcome sidecar.
 
+**A learned policy** plans through :func:`run_rollout`'s ``planner``: at each decision it gets
+what the robot logs, the latest camera frame as recorded (JPEG, decoded) and the canonical
+proprio state (:func:`observation_state`), and returns H commands in MetaWorld's units
+(:data:`COMMAND_SCALE` converts canonical chunks to them); its rollouts are logged like the
+scripted policies'.
+
 **Branches**: the simulator is saved at decisions of a rollout once the peg is lifted; from
 each saved state, K candidate chunks are drawn from the corpus's policies in turn (their own
 noise and lapses), each executed and then continued by the reference policy (the latest
