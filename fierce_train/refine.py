@@ -78,10 +78,17 @@ def _successful_demos(rewards: Path, limit: int) -> list[str]:
     return ids.head(limit).to_list()
 
 
-def _replays(rewards: Path, demo_ids: list[str], scale: CommandScale, config: SpecialistConfig):
+def _replays(
+    rewards: Path,
+    demo_ids: list[str],
+    online_policies: list[str],
+    scale: CommandScale,
+    config: SpecialistConfig,
+) -> tuple[Replay, Replay]:
+    """The demonstrations' replay and the online one (the rounds' own rollouts)."""
     demos = Replay.from_rewards([rewards], scale, config, pl.col("trajectory_id").is_in(demo_ids))
     online = Replay.from_rewards(
-        [rewards], scale, config, pl.col("policy_id").str.starts_with("specialist-")
+        [rewards], scale, config, pl.col("policy_id").is_in(online_policies)
     )
     return demos, online
 
@@ -172,7 +179,6 @@ def refine(
     progress: Progress | None = None,
 ) -> dict:
     """Run (or resume) the refinement rounds; returns the run manifest."""
-    from fierce_data.demo import SAMPLE_CONFIG
     from fierce_data.sim.peg_insert import COMMAND_SCALE
 
     scale = CommandScale(*COMMAND_SCALE)
@@ -186,106 +192,116 @@ def refine(
     else:
         manifest = {"config": as_json, "demo_samples": str(demo_samples), "rounds": []}
     rounds = manifest["rounds"]
-    source = load_config(SAMPLE_CONFIG)
 
-    if not rounds:  # round 0: BC from the demonstrations relabelled by the initial snapshot
-        directory = run_dir / "round-000"
-        initial = load_snapshot(snapshot)
-        relabel(initial, [demo_samples], directory / "rewards", config.reward)
-        demo_ids = _successful_demos(directory / "rewards", config.demos)
-        specialist = Specialist(replace(config.specialist, seed=config.seed))
-        demos, _ = _replays(directory / "rewards", demo_ids, scale, specialist.config)
-        losses = specialist.behaviour_clone(demos)
-        specialist.save(directory / "specialist")
-        rounds.append(
-            {
-                "round": 0,
-                "snapshot": str(snapshot),
-                "snapshot_id": initial.id,
-                "rewards": str(directory / "rewards"),
-                "specialist": str(directory / "specialist"),
-                "demo_trajectories": demo_ids,
-                "bc_loss": [losses[0], losses[-1]] if losses else None,
-                "evaluation": _evaluation(specialist, config, 0),
-            }
-        )
+    if not rounds:
+        rounds.append(_initialize(run_dir / "round-000", demo_samples, snapshot, config, scale))
         atomic_write_json(manifest_path, manifest)
-
     for k in range(len(rounds), config.rounds + 1):
-        previous = rounds[-1]
-        directory = run_dir / f"round-{k:03d}"
-        specialist = Specialist.load(Path(previous["specialist"]))
-        policy_id = f"specialist-seed{config.seed}-round{k}"
-        collected = {
-            "policy_id": policy_id,
-            **_rollouts(
-                specialist,
-                config.rollouts_per_round,
-                config.seed * 1000 + k,
-                config.image_size,
-                policy_id,
-                k,
-                directory / "logs",
-            ),
-        }
-        if progress:
-            progress("rounds", k - 1, config.rounds)
-        dataset, samples = directory / "dataset", directory / "samples"
-        restore([directory / "logs"], source, dataset, split_spec=ROUND_SPLIT)
-        write_report(dataset, audit_dataset(dataset))
-        label_dataset(dataset, samples)
-        refreshed, snap = directory / "snapshot-refresh", directory / "snapshot"
-        if not config.refresh_evaluator:
-            refreshed, snap, note = None, Path(previous["snapshot"]), "frozen evaluator: kept"
-        elif _has_split(samples, "train"):
-            refresh(
-                Path(previous["snapshot"]),
-                samples,
-                refreshed,
-                collected["policy_id"],
-                k,
-                TrainConfig(epochs=config.evaluator_epochs, learning_rate=5e-4, seed=config.seed),
-            )
-            snap, note = _freeze(refreshed, samples, snap)
-        else:  # every rollout of the round fell into the calib split: the evaluator is kept
-            refreshed, snap, note = None, Path(previous["snapshot"]), "no train split: kept"
-        frozen = load_snapshot(snap)
-        replay = [demo_samples, *(Path(r["samples"]) for r in rounds[1:]), samples]
-        relabel(frozen, replay, directory / "rewards", config.reward)
-        demos, online = _replays(
-            directory / "rewards", rounds[0]["demo_trajectories"], scale, specialist.config
-        )
-        generator = np.random.default_rng([config.seed, k, 13])
-        batches = symmetric_batches(
-            demos, online, specialist.config.batch, generator, specialist._augment
-        )
-        decisions = _decisions(directory / "rewards", collected["policy_id"])
-        updates = int(round(config.updates_per_decision * decisions))
-        stats = [specialist.update(batches) for _ in range(updates)]
-        specialist.save(directory / "specialist")
-        rounds.append(
-            {
-                "round": k,
-                **collected,
-                "logs": str(directory / "logs"),
-                "dataset": str(dataset),
-                "samples": str(samples),
-                "snapshot": str(snap),
-                "snapshot_id": frozen.id,
-                "parent_snapshot_id": previous["snapshot_id"],
-                "calibration": note,
-                "rewards": str(directory / "rewards"),
-                "decisions": decisions,
-                "replay": {"demo_transitions": len(demos), "online_transitions": len(online)},
-                "updates": updates,
-                "losses": {key: float(np.mean([s[key] for s in stats])) for key in stats[0]}
-                if stats
-                else {},
-                "specialist": str(directory / "specialist"),
-                "evaluation": _evaluation(specialist, config, k),
-            }
-        )
+        rounds.append(_round(run_dir / f"round-{k:03d}", k, rounds, demo_samples, config, scale))
         atomic_write_json(manifest_path, manifest)
         if progress:
             progress("rounds", k, config.rounds)
     return manifest
+
+
+def _initialize(
+    directory: Path, demo_samples: Path, snapshot: Path, config: RefineConfig, scale
+) -> dict:
+    """Round 0: the demonstrations relabelled by the initial snapshot, BC on the successful
+    ones."""
+    initial = load_snapshot(snapshot)
+    relabel(initial, [demo_samples], directory / "rewards", config.reward)
+    demo_ids = _successful_demos(directory / "rewards", config.demos)
+    specialist = Specialist(replace(config.specialist, seed=config.seed))
+    demos, _ = _replays(directory / "rewards", demo_ids, [], scale, specialist.config)
+    losses = specialist.behaviour_clone(demos)
+    specialist.save(directory / "specialist")
+    return {
+        "round": 0,
+        "snapshot": str(snapshot),
+        "snapshot_id": initial.id,
+        "rewards": str(directory / "rewards"),
+        "specialist": str(directory / "specialist"),
+        "demo_trajectories": demo_ids,
+        "bc_loss": [losses[0], losses[-1]] if losses else None,
+        "evaluation": _evaluation(specialist, config, 0),
+    }
+
+
+def _round_snapshot(
+    directory: Path, samples: Path, previous: dict, policy_id: str, k: int, config: RefineConfig
+) -> tuple[Path, str]:
+    """The round's frozen snapshot and how it was made: the previous one refreshed on the
+    round's samples and calibrated on their calib split, or the previous one kept."""
+    if not config.refresh_evaluator:
+        return Path(previous["snapshot"]), "frozen evaluator: kept"
+    if not _has_split(samples, "train"):  # every rollout fell into the calib split
+        return Path(previous["snapshot"]), "no train executions this round: kept"
+    refreshed = directory / "snapshot-refresh"
+    train = TrainConfig(epochs=config.evaluator_epochs, learning_rate=5e-4, seed=config.seed)
+    refresh(Path(previous["snapshot"]), samples, refreshed, policy_id, k, train)
+    return _freeze(refreshed, samples, directory / "snapshot")
+
+
+def _round(
+    directory: Path,
+    k: int,
+    rounds: list[dict],
+    demo_samples: Path,
+    config: RefineConfig,
+    scale: CommandScale,
+) -> dict:
+    """Round k: collect, restore, audit, label, refresh + calibrate, relabel, update."""
+    from fierce_data.demo import SAMPLE_CONFIG
+
+    previous = rounds[-1]
+    specialist = Specialist.load(Path(previous["specialist"]))
+    policy_id = f"specialist-seed{config.seed}-round{k}"
+    logs, dataset, samples = (directory / n for n in ("logs", "dataset", "samples"))
+    seed = config.seed * 1000 + k
+    collected = _rollouts(
+        specialist, config.rollouts_per_round, seed, config.image_size, policy_id, k, logs
+    )
+    restore([logs], load_config(SAMPLE_CONFIG), dataset, split_spec=ROUND_SPLIT)
+    write_report(dataset, audit_dataset(dataset))
+    label_dataset(dataset, samples)
+    snapshot, note = _round_snapshot(directory, samples, previous, policy_id, k, config)
+    frozen = load_snapshot(snapshot)
+    replay = [demo_samples, *(Path(r["samples"]) for r in rounds[1:]), samples]
+    relabel(frozen, replay, directory / "rewards", config.reward)
+    demos, online = _replays(
+        directory / "rewards",
+        rounds[0]["demo_trajectories"],
+        [r["policy_id"] for r in rounds[1:]] + [policy_id],
+        scale,
+        specialist.config,
+    )
+    generator = np.random.default_rng([config.seed, k, 13])
+    batches = symmetric_batches(
+        demos, online, specialist.config.batch, generator, specialist.augment
+    )
+    decisions = _decisions(directory / "rewards", policy_id)
+    updates = int(round(config.updates_per_decision * decisions))
+    stats = [specialist.update(batches) for _ in range(updates)]
+    specialist.save(directory / "specialist")
+    return {
+        "round": k,
+        "policy_id": policy_id,
+        **collected,
+        "logs": str(logs),
+        "dataset": str(dataset),
+        "samples": str(samples),
+        "snapshot": str(snapshot),
+        "snapshot_id": frozen.id,
+        "parent_snapshot_id": previous["snapshot_id"],
+        "calibration": note,
+        "rewards": str(directory / "rewards"),
+        "decisions": decisions,
+        "replay": {"demo_transitions": len(demos), "online_transitions": len(online)},
+        "updates": updates,
+        "losses": {key: float(np.mean([s[key] for s in stats])) for key in stats[0]}
+        if stats
+        else {},
+        "specialist": str(directory / "specialist"),
+        "evaluation": _evaluation(specialist, config, k),
+    }

@@ -225,7 +225,7 @@ class Specialist:
         losses = []
         for _ in range(c.bc_steps if steps is None else steps):
             rows = generator.integers(0, len(demos), min(c.bc_batch, len(demos)))
-            batch = demos.batch(rows, self._augment)
+            batch = demos.batch(rows, self.augment)
             loss = torch.nn.functional.mse_loss(
                 self._mean_chunk(batch["state"], detach=False), batch["action"]
             )
@@ -235,7 +235,8 @@ class Specialist:
             losses.append(float(loss.detach()))
         return losses
 
-    def _augment(self, images: torch.Tensor) -> torch.Tensor:
+    def augment(self, images: torch.Tensor) -> torch.Tensor:
+        """lerobot's random shift (DrQ) of a batch of images by up to ``augment_pad`` pixels."""
         pad = self.config.augment_pad
         return self._shift(images, pad=pad) if pad else images
 

@@ -94,7 +94,7 @@ def test_behaviour_cloning_beats_the_constant_chunk_on_held_out_demonstrations(r
     assert bc < constant, (bc, constant)
     # the SAC learner runs on the same replay: losses are finite
     stats = specialist.update(
-        symmetric_batches(train, held, 16, np.random.default_rng(1), specialist._augment)
+        symmetric_batches(train, held, 16, np.random.default_rng(1), specialist.augment)
     )
     assert all(np.isfinite(v) for v in stats.values())
 
