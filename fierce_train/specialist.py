@@ -23,8 +23,14 @@ observations of every batch, as DrQ does.
   (excluded ones never enter the Bellman update). :func:`symmetric_batches` draws half of
   every batch from the demonstrations and half from online replay (RLPD's symmetric sampling;
   all from the demonstrations while there is no online data).
-* *BC.* The actor's mean chunk (through tanh) regresses the demonstrations' chunks, through the
-  encoder (:func:`behaviour_clone`).
+* *BC, and demonstrations that keep regularizing.* BC fits the actor's mean chunk to the
+  demonstrations' chunks and its spread to what the mean leaves (:func:`bc_loss`), through
+  the encoder: the chunks a round samples are then as varied as the demonstrations, not those
+  of an untrained std. During RL the same loss on the demonstration half of every batch is
+  added to lerobot's actor loss with weight ``bc_weight`` (``_RegularizedSAC``, a subclass of
+  ``SACAlgorithm`` overriding its actor loss), so that a critic that has seen a few hundred
+  transitions does not drag the actor away from what worked: measured, without it the first
+  round's updates took BC's 2 of 10 evaluation successes to 0 of 10.
 
 Commands: the actor acts in the robot's native command space, [-1, 1] per dimension (the
 sim's ``[dx, dy, dz, grip]``); reward tables hold canonical chunks, turned into native units by
@@ -76,6 +82,7 @@ class SpecialistConfig:
     temperature_init: float = 0.1
     bc_steps: int = 500
     bc_batch: int = 64
+    bc_weight: float = 1.0  # the demonstrations' NLL added to the actor loss during RL
     augment_pad: int = 4
     seed: int = 0
 
@@ -114,6 +121,57 @@ def _require_lerobot():
 
 
 IMAGE, STATE = "observation.image", "observation.state"
+DEMO = "demo"  # the batch key marking the demonstrations' rows (symmetric_batches)
+SQUASHED = 0.97  # |a| clip before atanh: demonstrations' saturated commands keep a finite NLL
+
+
+def chunk_nll(mean: torch.Tensor, std: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+    """Per row, the negative log-likelihood of ``actions`` under the tanh Gaussian (mean, std),
+    up to the tanh Jacobian, which does not depend on the parameters: a Gaussian's in the
+    pre-tanh space, averaged over the chunk's dimensions."""
+    u = torch.atanh(actions.clamp(-SQUASHED, SQUASHED))
+    return (0.5 * ((u - mean) / std) ** 2 + torch.log(std)).mean(-1)
+
+
+def bc_loss(mean: torch.Tensor, std: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+    """Per row: the mean chunk (through tanh) regresses the demonstrated chunk (MSE), and the
+    spread fits what the mean leaves (:func:`chunk_nll` with the mean held). The likelihood
+    alone pulls the mean towards the saturated commands' atanh; measured on the simulator's
+    demonstrations, BC by the likelihood alone succeeded 0 of 10 times where the MSE mean
+    succeeded 1-2 of 10."""
+    regression = ((torch.tanh(mean) - actions) ** 2).mean(-1)
+    return regression + chunk_nll(mean.detach(), std, actions)
+
+
+def _sac_subclass(base):
+    class _RegularizedSAC(base):
+        """lerobot's SAC with the demonstrations' likelihood in the actor loss: the actor loss
+        is computed on the last batch ``update`` pulled, whose demonstration rows
+        :meth:`Specialist.update` recorded in ``demo_rows``."""
+
+        bc_weight = 0.0
+        demo_rows: torch.Tensor | None = None
+
+        def _compute_loss_actor(self, batch):
+            loss = super()._compute_loss_actor(batch)
+            if not self.bc_weight or self.demo_rows is None or not self.demo_rows.any():
+                return loss
+            rows = self.demo_rows
+            features = batch.get("observation_feature")
+            observation = {k: v[rows] for k, v in batch["state"].items()}
+            cached = None if features is None else features[rows]
+            mean, std = _distribution(self.policy.actor, observation, cached, detach=True)
+            return loss + self.bc_weight * bc_loss(mean, std, batch["action"][rows]).mean()
+
+    return _RegularizedSAC
+
+
+def _distribution(actor, observation, cached=None, detach=True):
+    """The actor's pre-tanh mean and std (as lerobot's ``Policy.forward`` computes them)."""
+    features = actor.encoder(observation, cache=cached, detach=detach)
+    outputs = actor.network(features)
+    std = torch.exp(actor.std_layer(outputs)).clamp(actor.std_min, actor.std_max)
+    return actor.mean_layer(outputs), std
 
 
 def preprocess(frames: np.ndarray) -> torch.Tensor:
@@ -170,7 +228,7 @@ class Specialist:
             actor_network_kwargs=actor_network(hidden_dims=list(config.hidden)),
         )
         self.policy = policy_class(policy_config)
-        self.sac = sac_class(
+        self.sac = _sac_subclass(sac_class)(
             policy=self.policy,
             config=sac_config(
                 policy_config=policy_config,
@@ -185,13 +243,12 @@ class Specialist:
                 temperature_lr=config.learning_rate,
             ),
         )
+        self.sac.bc_weight = config.bc_weight
         self.sac.make_optimizers_and_scheduler()
 
     # acting ---------------------------------------------------------------------------------
-    def _mean_chunk(self, observation: dict[str, torch.Tensor], detach: bool) -> torch.Tensor:
-        actor = self.policy.actor
-        features = actor.encoder(observation, detach=detach)
-        return torch.tanh(actor.mean_layer(actor.network(features)))
+    def _mean_chunk(self, observation: dict[str, torch.Tensor]) -> torch.Tensor:
+        return torch.tanh(_distribution(self.policy.actor, observation)[0])
 
     @torch.no_grad()
     def act(self, frame: np.ndarray, state: np.ndarray, explore: bool = False) -> np.ndarray:
@@ -210,13 +267,13 @@ class Specialist:
         if explore:
             chunk = self.policy.actor(observation)[0][0]
         else:
-            chunk = self._mean_chunk(observation, detach=True)[0]
+            chunk = self._mean_chunk(observation)[0]
         return chunk.view(self.config.horizon, self.config.action_dim).cpu().numpy()
 
     # learning -------------------------------------------------------------------------------
     def behaviour_clone(self, demos: Replay, steps: int | None = None) -> list[float]:
-        """BC initialization: the mean chunk regresses the demonstrations' chunks (MSE), the
-        encoder trained with the head; returns the loss of every step."""
+        """BC initialization (:func:`bc_loss`), the encoder trained with the head; returns the
+        loss of every step."""
         c = self.config
         parameters = [*self.policy.encoder_critic.parameters(), *self.policy.actor.parameters()]
         optimizer = torch.optim.Adam({id(p): p for p in parameters}.values(), lr=c.learning_rate)
@@ -226,9 +283,8 @@ class Specialist:
         for _ in range(c.bc_steps if steps is None else steps):
             rows = generator.integers(0, len(demos), min(c.bc_batch, len(demos)))
             batch = demos.batch(rows, self.augment)
-            loss = torch.nn.functional.mse_loss(
-                self._mean_chunk(batch["state"], detach=False), batch["action"]
-            )
+            mean, std = _distribution(self.policy.actor, batch["state"], detach=False)
+            loss = bc_loss(mean, std, batch["action"]).mean()
             optimizer.zero_grad()
             loss.backward()
             optimizer.step()
@@ -244,7 +300,13 @@ class Specialist:
         """One SAC step of lerobot's learner: ``utd`` critic updates, then actor and
         temperature; returns its losses."""
         self.policy.train()
-        stats = self.sac.update(batches)
+
+        def marked():
+            for batch in batches:
+                self.sac.demo_rows = batch.pop(DEMO, None)
+                yield batch
+
+        stats = self.sac.update(marked())
         return {**stats.losses, "temperature": self.sac.temperature}
 
     def save(self, path: Path) -> None:
@@ -373,15 +435,16 @@ def symmetric_batches(
     demos: Replay, online: Replay, size: int, generator: np.random.Generator, augment=None
 ) -> Iterator[dict]:
     """RLPD's symmetric sampling: half of every batch from the demonstrations, half from
-    online replay (all demonstrations while online replay is empty)."""
+    online replay (all demonstrations while online replay is empty); ``batch["demo"]`` marks
+    the demonstrations' rows."""
+    half = size // 2 if len(online) else size
+    mark = torch.arange(size) < half
     while True:
-        if len(online) == 0:
-            yield demos.batch(generator.integers(0, len(demos), size), augment)
-            continue
-        half = size // 2
-        a = demos.batch(generator.integers(0, len(demos), half), augment)
-        b = online.batch(generator.integers(0, len(online), size - half), augment)
-        yield _concatenate(a, b)
+        batch = demos.batch(generator.integers(0, len(demos), half), augment)
+        if half < size:
+            rest = online.batch(generator.integers(0, len(online), size - half), augment)
+            batch = _concatenate(batch, rest)
+        yield {**batch, DEMO: mark}
 
 
 def _concatenate(a: dict, b: dict) -> dict:

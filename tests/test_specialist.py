@@ -6,6 +6,7 @@ manifest, snapshot chain, rewards that change with the snapshot, resume)."""
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +23,8 @@ from fierce_train.specialist import (
     Replay,
     Specialist,
     SpecialistConfig,
+    _distribution,
+    bc_loss,
     bellman_mask,
     symmetric_batches,
 )
@@ -80,6 +83,27 @@ def test_symmetric_batches_draw_half_from_the_demonstrations(rewards):
     assert sum(r in demo_rewards for r in drawn[:8]) == 8
     assert sum(r in online_rewards for r in drawn[8:]) == 8
     assert batch["state"]["observation.image"].shape == (16, 3, 48, 48)
+
+
+def test_the_actor_loss_adds_the_bc_loss_on_the_demonstrations_rows(rewards):
+    """During RL, lerobot's actor loss plus bc_weight times the BC loss, on the rows
+    symmetric_batches marked as demonstrations only."""
+    replay = Replay.from_rewards([rewards], SCALE, SMALL)
+    specialist = Specialist(replace(SMALL, bc_weight=2.0))
+    specialist.policy.eval()  # no encoder dropout: the same features in both calls
+    batch = next(symmetric_batches(replay, replay, 16, np.random.default_rng(0)))
+    rows = batch.pop("demo")
+    assert rows.tolist() == [True] * 8 + [False] * 8
+    forward = specialist.sac._prepare_forward_batch(batch)
+    losses = []
+    for marked in (None, rows):
+        specialist.sac.demo_rows = marked
+        torch.manual_seed(0)
+        losses.append(float(specialist.sac._compute_loss_actor(forward).detach()))
+    observation = {k: v[rows] for k, v in forward["state"].items()}
+    mean, std = _distribution(specialist.policy.actor, observation)
+    bc = float(bc_loss(mean, std, forward["action"][rows]).mean())
+    assert losses[1] - losses[0] == pytest.approx(2.0 * bc, rel=1e-4)
 
 
 def test_behaviour_cloning_beats_the_constant_chunk_on_held_out_demonstrations(rewards):
