@@ -219,6 +219,9 @@ def main() -> None:
     parser.add_argument("--bc-steps", type=int, default=2000)
     parser.add_argument("--image-size", type=int, default=64, help="the camera's")
     parser.add_argument("--actor-image-size", type=int, default=48)
+    parser.add_argument(
+        "--report-only", action="store_true", help="summarize the runs finished so far"
+    )
     args = parser.parse_args()
     from fierce_data.engine import LocalEngine
 
@@ -242,9 +245,16 @@ def main() -> None:
         for c in args.conditions.split(",")
     ]
     runs = []
-    for run in LocalEngine(args.workers).map_unordered(run_one, items):
-        runs.append(run)
-        print(f"{run['condition']} seed {run['seed']}: {run['seconds']:.0f} s", flush=True)
+    if args.report_only:  # every run whose run.json has all its rounds
+        for item in items:
+            path = workdir / "runs" / f"{item[3]}-seed{item[4]}" / "run.json"
+            manifest = json.loads(path.read_text()) if path.exists() else {"rounds": []}
+            if len(manifest["rounds"]) == args.rounds + 1:
+                runs.append({"condition": item[3], "seed": item[4], "manifest": manifest})
+    else:
+        for run in LocalEngine(args.workers).map_unordered(run_one, items):
+            runs.append(run)
+            print(f"{run['condition']} seed {run['seed']}: {run['seconds']:.0f} s", flush=True)
     results = summarize(runs, budget)
     report(results, workdir / "curves.png")
     total = time.perf_counter() - started
@@ -256,7 +266,9 @@ def main() -> None:
                 "setup_s": setup_s,
                 "total_s": total,
                 "results": results,
-                "run_seconds": {f"{r['condition']}-seed{r['seed']}": r["seconds"] for r in runs},
+                "run_seconds": {
+                    f"{r['condition']}-seed{r['seed']}": r.get("seconds") for r in runs
+                },
             },
             indent=2,
         )

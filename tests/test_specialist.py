@@ -102,7 +102,7 @@ def test_the_actor_loss_adds_the_bc_loss_on_the_demonstrations_rows(rewards):
         losses.append(float(specialist.sac._compute_loss_actor(forward).detach()))
     observation = {k: v[rows] for k, v in forward["state"].items()}
     mean, std = _distribution(specialist.policy.actor, observation)
-    bc = float(bc_loss(mean, std, forward["action"][rows]).mean())
+    bc = float(bc_loss(mean, std, forward["action"][rows]).mean().detach())
     assert losses[1] - losses[0] == pytest.approx(2.0 * bc, rel=1e-4)
 
 
