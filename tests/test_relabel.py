@@ -12,7 +12,7 @@ import polars as pl
 import pytest
 
 from fierce_train.calibration import Calibrator
-from fierce_train.relabel import RewardConfig, relabel, rewards, transitions
+from fierce_train.relabel import EXCLUSIONS, RewardConfig, relabel, rewards, transitions
 from fierce_train.snapshot import load_snapshot
 
 CONFIG = RewardConfig(eta=2.0, rho=0.5, beta=0.25, alpha=3.0, gamma=0.9)
@@ -193,6 +193,7 @@ def test_relabel_writes_every_decision_of_the_sample_and_reruns_byte_identical(
     assert table["transition_id"].sort().to_list() == windows["sample_id"].sort().to_list()
     # the sample's operator stops and unverified outcomes are left out, by reason
     assert report.excluded["intervention"] >= 1 and report.excluded["unknown_outcome"] >= 1
+    assert set(table["excluded"].drop_nulls()) <= set(EXCLUSIONS)
     excluded = table.filter(~pl.col("bootstrap_valid"))
     assert excluded["reward"].null_count() == excluded.height
     valid = table.filter(pl.col("bootstrap_valid"))
