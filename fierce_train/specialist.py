@@ -63,9 +63,6 @@ class CommandScale:
     def to_native(self, canonical: np.ndarray) -> np.ndarray:
         return (canonical - np.asarray(self.offset)) / np.asarray(self.scale)
 
-    def to_canonical(self, native: np.ndarray) -> np.ndarray:
-        return native * np.asarray(self.scale) + np.asarray(self.offset)
-
 
 @dataclass(frozen=True)
 class SpecialistConfig:
@@ -82,7 +79,7 @@ class SpecialistConfig:
     temperature_init: float = 0.1
     bc_steps: int = 500
     bc_batch: int = 64
-    bc_weight: float = 1.0  # the demonstrations' NLL added to the actor loss during RL
+    bc_weight: float = 1.0  # bc_loss on the demonstrations' rows, added to the actor loss in RL
     augment_pad: int = 4
     seed: int = 0
 
