@@ -43,7 +43,14 @@ from fierce_data.source_config import load_config
 
 from .relabel import RewardConfig, relabel
 from .snapshot import load_snapshot
-from .specialist import CommandScale, Replay, Specialist, SpecialistConfig, symmetric_batches
+from .specialist import (
+    CommandScale,
+    Replay,
+    Specialist,
+    SpecialistConfig,
+    read_rewards,
+    symmetric_batches,
+)
 from .stages import TrainConfig, calibrate, refresh
 
 Progress = Callable[[str, int, int], None]
@@ -85,11 +92,11 @@ def _replays(
     scale: CommandScale,
     config: SpecialistConfig,
 ) -> tuple[Replay, Replay]:
-    """The demonstrations' replay and the online one (the rounds' own rollouts)."""
-    demos = Replay.from_rewards([rewards], scale, config, pl.col("trajectory_id").is_in(demo_ids))
-    online = Replay.from_rewards(
-        [rewards], scale, config, pl.col("policy_id").is_in(online_policies)
-    )
+    """The demonstrations' replay and the online one (the rounds' own rollouts), from one
+    read of the reward table."""
+    table = read_rewards([rewards])
+    demos = Replay.from_table(table, scale, config, pl.col("trajectory_id").is_in(demo_ids))
+    online = Replay.from_table(table, scale, config, pl.col("policy_id").is_in(online_policies))
     return demos, online
 
 

@@ -61,7 +61,7 @@ from fierce_data.label.samples import read_sample_manifest
 
 from .data import sample_files
 from .snapshot import Snapshot
-from .stages import scored_executions
+from .stages import executions, scored_executions
 
 Progress = Callable[[str, int, int], None]
 TERMINAL = ("success", "deadline", "failure")  # task terminations: d_t = 1
@@ -207,19 +207,8 @@ def _windows(samples: Path, split: str) -> Iterator[pa.Table]:
 
 
 def _executions(samples: Path, split: str) -> Iterator[list[dict]]:
-    """Consecutive window rows of one (trajectory, view), the label stage's anchor order."""
-    current: list[dict] = []
-    for table in _windows(samples, split):
-        for row in table.to_pylist():
-            if current and (current[0]["trajectory_id"], current[0]["view"]) != (
-                row["trajectory_id"],
-                row["view"],
-            ):
-                yield current
-                current = []
-            current.append(row)
-    if current:
-        yield current
+    """The raw window rows of each execution, in the label stage's anchor order."""
+    return executions(row for table in _windows(samples, split) for row in table.to_pylist())
 
 
 def _values(rows: list[dict], key: str) -> np.ndarray:

@@ -360,8 +360,17 @@ class Replay:
     ) -> Replay:
         """The bootstrap-valid transitions of reward tables (``where`` filters their rows, e.g.
         the demonstrations' trajectories)."""
-        files = sorted(f for d in directories for f in Path(d).glob("*/rewards-*.parquet"))
-        table = pl.read_parquet(files) if files else pl.DataFrame()
+        return cls.from_table(read_rewards(directories), scale, config, where)
+
+    @classmethod
+    def from_table(
+        cls,
+        table: pl.DataFrame,
+        scale: CommandScale,
+        config: SpecialistConfig,
+        where: pl.Expr | None = None,
+    ) -> Replay:
+        """:meth:`from_rewards` of reward rows already read (:func:`read_rewards`)."""
         if table.height:
             table = table.filter(pl.col("bootstrap_valid"))
             if where is not None:
@@ -419,6 +428,12 @@ class Replay:
                 torch.from_numpy(self.done[rows]), torch.from_numpy(self.discount[rows])
             ),
         }
+
+
+def read_rewards(directories: Sequence[Path]) -> pl.DataFrame:
+    """Every row of the reward tables of ``directories`` (fierce_train.relabel)."""
+    files = sorted(f for d in directories for f in Path(d).glob("*/rewards-*.parquet"))
+    return pl.read_parquet(files) if files else pl.DataFrame()
 
 
 def _padded(values, width: int) -> np.ndarray:
