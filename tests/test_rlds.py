@@ -12,7 +12,7 @@ import pytest
 import yaml
 
 from fierce_data.ingest.rlds import RldsDataset, RldsEpisode, RldsError
-from fierce_data.ingest.tf_example import parse_example
+from fierce_data.ingest.tf_example import ExampleError, parse_example, parse_example_reference
 from fierce_data.ingest.tfrecord import Record, read_records
 from fierce_data.restore.rotations import euler_to_rotvec
 from fierce_data.restore.run import restore
@@ -130,7 +130,8 @@ def _len_field(number: int, payload: bytes) -> bytes:
     return _varint(number << 3 | 2) + _varint(len(payload)) + payload
 
 
-def test_unpacked_and_negative_numbers_follow_the_protobuf_spec():
+@pytest.mark.parametrize("parse", [parse_example, parse_example_reference])
+def test_unpacked_and_negative_numbers_follow_the_protobuf_spec(parse):
     unpacked_floats = b"".join(_varint(1 << 3 | 5) + struct.pack("<f", v) for v in (1.5, -2.0))
     unpacked_ints = b"".join(_varint(1 << 3 | 0) + _varint(v) for v in (-3, 7))
     packed_ints = _len_field(1, _varint(-1) + _varint(300))
@@ -143,11 +144,33 @@ def test_unpacked_and_negative_numbers_follow_the_protobuf_spec():
             (b"b", 1, _len_field(1, b"x") + _len_field(1, b"")),
         )
     )
-    parsed = parse_example(_len_field(1, features))
+    parsed = parse(_len_field(1, features))
     assert parsed["f"].tolist() == [1.5, -2.0]
     assert parsed["i"].tolist() == [-3, 7]
     assert parsed["p"].tolist() == [-1, 300]
     assert parsed["b"] == [b"x", b""]
+
+
+def test_upb_and_the_reference_reader_decode_every_record_alike():
+    """The fast path (protobuf's upb runtime) against the pure-Python reader, record by
+    record of the Bridge shard: same keys, same types, dtypes and values."""
+    records = list(read_records(BRIDGE / SHARD))
+    assert len(records) == 25
+    for record in records:
+        fast, reference = parse_example(record.data), parse_example_reference(record.data)
+        assert fast.keys() == reference.keys()
+        for key, value in reference.items():
+            assert type(fast[key]) is type(value), key
+            if isinstance(value, list):
+                assert fast[key] == value, key
+            else:
+                assert fast[key].dtype == value.dtype and np.array_equal(fast[key], value), key
+
+
+def test_a_malformed_example_is_reported_by_the_reference_reader():
+    record = next(iter(read_records(BRIDGE / SHARD))).data
+    with pytest.raises(ExampleError, match="truncated message|runs past"):
+        parse_example(record[:-7])
 
 
 def test_bridge_restores_through_the_common_pipeline(tmp_path, episodes):

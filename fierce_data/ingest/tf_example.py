@@ -12,11 +12,26 @@ The message is small and fixed (tensorflow/core/example/{example,feature}.proto)
 
 Every element of a bytes list is kept (one encoded image per step, for example); packed and
 unpacked repeated numbers are both accepted, as the protobuf spec requires.
+
+Two decoders give the same features. :func:`parse_example` is the ``protobuf`` package's upb
+runtime (C) on message classes built at import from a descriptor written here (no generated
+code, no TensorFlow); :func:`parse_example_reference` is a small pure-Python wire-format reader,
+kept as the reference the fast one is tested against and as the source of precise errors:
+where upb rejects a record, the reference reader is run on it to say which field is wrong.
+
+Profile (``benchmarks/rlds_read.py``, the Bridge fixture: 20 features a record, a 5 120-float
+language embedding, 40 JPEGs): the pure-Python reader spent about 75 % of the reader's time
+walking fields in ``_fields`` / ``_varint``; upb parses a record in about a tenth of that, and
+what it leaves is converting repeated numbers. Iterating a repeated-float container into numpy
+costs more than the parse itself, so packed numbers are re-serialized by upb (a C memcpy) and
+read with ``np.frombuffer``.
 """
 
 from __future__ import annotations
 
 import numpy as np
+from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+from google.protobuf.message import DecodeError
 
 from ..errors import FierceError
 
@@ -122,8 +137,8 @@ def _int64s(data: bytes, start: int, end: int) -> np.ndarray:
     return np.array(out, dtype=np.int64)
 
 
-def parse_example(data: bytes) -> dict[str, FeatureValue]:
-    """Feature name -> list of bytes, float32 array or int64 array."""
+def parse_example_reference(data: bytes) -> dict[str, FeatureValue]:
+    """Feature name -> list of bytes, float32 array or int64 array (pure Python)."""
     try:
         return _parse_example(data)
     except IndexError:
@@ -147,4 +162,86 @@ def _parse_example(data: bytes) -> dict[str, FeatureValue]:
             if key is None:
                 raise ExampleError("feature map entry without a key")
             features[key] = _feature(data, *value) if value is not None else []
+    return features
+
+
+def _example_class():
+    """The tf.train.Example message class, from a descriptor of the proto above (its package
+    renamed, in a pool of its own, so that it cannot clash with TensorFlow's if loaded)."""
+    field = descriptor_pb2.FieldDescriptorProto
+    proto = descriptor_pb2.FileDescriptorProto(
+        name="fierce/tf_example.proto", package="fierce.tf", syntax="proto3"
+    )
+
+    def message(name: str, *fields: tuple[str, int, int, str]):
+        described = proto.message_type.add(name=name)
+        for field_name, number, kind, type_name in fields:
+            label = field.LABEL_REPEATED if kind != field.TYPE_MESSAGE else field.LABEL_OPTIONAL
+            added = described.field.add(name=field_name, number=number, type=kind, label=label)
+            if type_name:
+                added.type_name = f".fierce.tf.{type_name}"
+        return described
+
+    for name, kind in (("BytesList", field.TYPE_BYTES), ("FloatList", field.TYPE_FLOAT)):
+        message(name, ("value", 1, kind, ""))
+    message("Int64List", ("value", 1, field.TYPE_INT64, ""))
+    feature = message(
+        "Feature",
+        ("bytes_list", 1, field.TYPE_MESSAGE, "BytesList"),
+        ("float_list", 2, field.TYPE_MESSAGE, "FloatList"),
+        ("int64_list", 3, field.TYPE_MESSAGE, "Int64List"),
+    )
+    feature.oneof_decl.add(name="kind")
+    for member in feature.field:
+        member.oneof_index = 0
+    features = message("Features", ("feature", 1, field.TYPE_MESSAGE, "Features.FeatureEntry"))
+    features.field[0].label = field.LABEL_REPEATED
+    entry = features.nested_type.add(name="FeatureEntry")
+    entry.field.add(name="key", number=1, type=field.TYPE_STRING, label=field.LABEL_OPTIONAL)
+    entry.field.add(
+        name="value",
+        number=2,
+        type=field.TYPE_MESSAGE,
+        label=field.LABEL_OPTIONAL,
+        type_name=".fierce.tf.Feature",
+    )
+    entry.options.map_entry = True
+    message("Example", ("features", 1, field.TYPE_MESSAGE, "Features"))
+    pool = descriptor_pool.DescriptorPool()
+    pool.Add(proto)
+    return message_factory.GetMessageClass(pool.FindMessageTypeByName("fierce.tf.Example"))
+
+
+_Example = _example_class()
+
+
+def _packed(values, dtype: str) -> np.ndarray:
+    """A repeated fixed-width number list as an array: upb serializes it packed (field 1,
+    wire type 2, a varint length, the little-endian values), read without a Python loop."""
+    data = values.SerializeToString()
+    if not data:
+        return np.zeros(0, dtype)
+    _, pos = _varint(data, 1)  # the packed payload's length; the tag is one byte
+    return np.frombuffer(data, dtype, offset=pos)
+
+
+def parse_example(data: bytes) -> dict[str, FeatureValue]:
+    """Feature name -> list of bytes, float32 array or int64 array (upb)."""
+    try:
+        example = _Example.FromString(data)
+    except DecodeError as err:
+        parse_example_reference(data)  # raises the precise error where it sees one
+        raise ExampleError(f"not a well-formed tf.train.Example: {err}") from None
+    features: dict[str, FeatureValue] = {}
+    for key, feature in example.features.feature.items():
+        kind = feature.WhichOneof("kind")
+        if kind == "bytes_list":
+            features[key] = list(feature.bytes_list.value)
+        elif kind == "float_list":
+            features[key] = _packed(feature.float_list, "<f4")
+        elif kind == "int64_list":
+            values = feature.int64_list.value
+            features[key] = np.fromiter(values, np.int64, len(values))
+        else:
+            features[key] = []
     return features
