@@ -8,6 +8,7 @@ from __future__ import annotations
 import dataclasses
 import json
 
+import cv2
 import numpy as np
 import pytest
 
@@ -376,6 +377,87 @@ def test_fingerprints_are_stable_under_reencoding_and_tell_frames_apart(sample_p
     assert distances[0, 1] <= 4 < distances[0, 2]
     blank, informative = fingerprints([np.full((64, 64, 3), 128, np.uint8)])
     assert not informative[0] and blank[0, 0, 0] == 0
+
+
+def _reference_hash(small: np.ndarray) -> np.ndarray:
+    """The hash as its definition states it: the full 32 x 32 DCT-II, the 64 lowest AC
+    coefficients in zig-zag order, a bit per coefficient above their median."""
+    n = small.shape[-1]
+    k = np.arange(n)
+    dct = np.sqrt(2.0 / n) * np.cos(np.pi * (2 * k[None, :] + 1) * k[:, None] / (2 * n))
+    dct[0] /= np.sqrt(2.0)
+    order = sorted(((u, v) for u in range(n) for v in range(n)), key=lambda p: (sum(p), p[0]))
+    rows, cols = np.array(order[1:65]).T
+    coefficients = (dct @ small.astype(np.float64) @ dct.T)[:, rows, cols]
+    bits = coefficients > np.median(coefficients, axis=1, keepdims=True)
+    return (bits.astype(np.uint64) << np.arange(64, dtype=np.uint64)).sum(1, dtype=np.uint64)
+
+
+def test_the_fast_hash_is_the_reference_dct_hash_bit_for_bit(sample_parents):
+    from fierce_data.match.fingerprint import _bits
+
+    frames = np.stack([f for p in sample_parents[:3] for f in p.frames]).mean(-1)
+    small = np.stack([cv2.resize(f.astype(np.float32), (32, 32)) for f in frames])
+    assert len(small) > 50
+    assert np.array_equal(_bits(small), _reference_hash(small))
+
+
+def _reference_align(cost: np.ndarray, steps: np.ndarray, directions, settings: MatchSettings):
+    """The alignment's dynamic program one jump at a time (the vectorized one's reference):
+    positions, total cost and changes of direction."""
+    n, m = cost.shape
+    total = np.stack([cost[0]] * len(directions))
+    if len(directions) == 2:
+        total[1] += settings.reverse_penalty
+    back = np.zeros((n, len(directions), m), int)
+    came = np.zeros((n, len(directions), m), int)
+    for i in range(1, n):
+        delta = max(0.0, float(steps[i]))
+        best = np.full((len(directions), m), np.inf)
+        for k, sign in enumerate(directions):
+            for d in range(min(m - 1, int(np.ceil(3 * delta + 3))) + 1):
+                penalty = settings.pace_weight * abs(d - delta) / (1.0 + delta)
+                for source in range(len(directions)):
+                    candidate = np.full(m, np.inf)
+                    switch = settings.reverse_penalty if source != k else 0.0
+                    if sign > 0:
+                        candidate[d:] = total[source, : m - d] + penalty + switch
+                    else:
+                        candidate[: m - d] = total[source, d:] + penalty + switch
+                    better = candidate < best[k]
+                    best[k, better], back[i, k, better] = candidate[better], d * sign
+                    came[i, k, better] = source
+        total = best + cost[i]
+    k, j = np.unravel_index(int(np.argmin(total)), total.shape)
+    final, positions, reversals = float(total[k, j]), [j], 0
+    for i in range(n - 1, 0, -1):
+        j, reversals, k = j - back[i, k, j], reversals + (came[i, k, j] != k), came[i, k, j]
+        positions.append(j)
+    return positions[::-1], final, reversals
+
+
+@pytest.mark.parametrize("monotone", [True, False])
+def test_the_vectorized_alignment_is_the_reference_program(monotone):
+    from fierce_data.match.alignment import align
+
+    rng = np.random.default_rng(3)
+    settings = MatchSettings(coverage="partial")  # no drift prior: the cost is the distance
+    for trial in range(40):
+        n, m = int(rng.integers(1, 40)), int(rng.integers(1, 60))
+        distances = rng.integers(0, 30, (n, m)).astype(np.float32)
+        if trial % 4 == 0:
+            distances[:] = 6.0  # ties everywhere: the first (jump, direction) must win
+        times = np.sort(rng.uniform(0, 6, n))
+        parent_times = np.arange(m) * 0.1
+        got = align(distances, times, parent_times, settings, None, 2.0, monotone)
+        period = float(np.median(np.diff(parent_times))) if m > 1 else 1.0
+        steps = np.diff(times, prepend=times[0]) * got.time_ratio / period
+        directions = (1,) if monotone else (1, -1)
+        positions, cost, reversals = _reference_align(
+            distances.astype(np.float64) / 2.0, steps, directions, settings
+        )
+        assert got.positions.tolist() == positions, trial
+        assert got.cost == cost and got.reversals == reversals, trial
 
 
 @pytest.fixture(scope="module")

@@ -24,6 +24,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.lib.stride_tricks import as_strided
 
 from .fingerprint import DEFAULT_NOISE_BITS, HASH_BITS
 
@@ -122,24 +123,30 @@ def align(
         total[1] += settings.reverse_penalty  # an episode starts forward unless shown otherwise
     back = np.zeros((n, len(directions), m), np.int32)  # signed jump into (frame, dir, step)
     came = np.zeros((n, len(directions), m), np.int8)  # the direction it came from
+    sources = len(directions)
+    switch = np.where(np.eye(sources, dtype=bool), 0.0, settings.reverse_penalty)  # [source, k]
     for i in range(1, n):
         delta = max(0.0, float(steps_per_frame[i]))
         widest = min(m - 1, int(math.ceil(3 * delta + 3)))
-        best = np.full((len(directions), m), np.inf)
+        jumps = np.arange(widest + 1)
+        penalty = settings.pace_weight * np.abs(jumps - delta) / (1.0 + delta)
+        gap = np.full((sources, widest), np.inf)
+        best = np.empty((sources, m))
         for k, sign in enumerate(directions):
-            for d in range(widest + 1):
-                penalty = settings.pace_weight * abs(d - delta) / (1.0 + delta)
-                for source in range(len(directions)):
-                    switch = settings.reverse_penalty if source != k else 0.0
-                    candidate = np.full(m, np.inf)
-                    if sign > 0:
-                        candidate[d:] = total[source, : m - d] + penalty + switch
-                    else:
-                        candidate[: m - d] = total[source, d:] + penalty + switch
-                    better = candidate < best[k]
-                    best[k, better] = candidate[better]
-                    back[i, k, better] = d * sign
-                    came[i, k, better] = source
+            # shifted[source, j, d]: the total of the step a jump of d in direction k came from
+            padded = np.concatenate([gap, total] if sign > 0 else [total, gap], axis=1)
+            shifted = as_strided(  # [source, j, w] = padded[source, j + w], a view
+                padded, (sources, m, widest + 1), (*padded.strides, padded.strides[1]), writeable=False
+            )
+            if sign > 0:
+                shifted = shifted[:, :, ::-1]  # w = widest - d
+            candidate = shifted + penalty + switch[:, k, None, None]
+            # (j, d, source) flattened: the first minimum in (jump, source) order
+            flat = candidate.transpose(1, 2, 0).reshape(m, -1)
+            choice = np.argmin(flat, axis=1)
+            best[k] = flat[np.arange(m), choice]
+            back[i, k] = (choice // sources) * sign
+            came[i, k] = choice % sources
         total = best + cost[i]
     k, j = np.unravel_index(int(np.argmin(total)), total.shape)
     final = float(total[k, j])

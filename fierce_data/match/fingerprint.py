@@ -51,7 +51,8 @@ _ZIGZAG = sorted(
 )[1 : HASH_BITS + 1]
 _ROWS = np.array([p[0] for p in _ZIGZAG])
 _COLS = np.array([p[1] for p in _ZIGZAG])
-_BIT_VALUES = np.left_shift(np.uint64(1), np.arange(HASH_BITS, dtype=np.uint64))
+# the zig-zag's 64 coefficients lie in the first 11 DCT rows and columns: only those are taken
+_DCT_LOW = np.ascontiguousarray(_DCT[: max(_ROWS.max(), _COLS.max()) + 1])
 
 
 def grey(frame: np.ndarray) -> np.ndarray:
@@ -116,9 +117,14 @@ def _blurred(stack: np.ndarray, region: float) -> np.ndarray:
 
 
 def _bits(small: np.ndarray) -> np.ndarray:
-    coefficients = (_DCT @ small.astype(np.float64) @ _DCT.T)[:, _ROWS, _COLS]
-    bits = coefficients > np.median(coefficients, axis=1, keepdims=True)
-    return (bits.astype(np.uint64) * _BIT_VALUES).sum(axis=1, dtype=np.uint64)
+    """(T, HASH_SIZE, HASH_SIZE) images -> (T,) uint64 hashes: bit b set when zig-zag
+    coefficient b is above the 64 coefficients' median."""
+    coefficients = (_DCT_LOW @ small.astype(np.float64) @ _DCT_LOW.T)[:, _ROWS, _COLS]
+    middle = np.partition(coefficients, (HASH_BITS // 2 - 1, HASH_BITS // 2), axis=1)
+    median = (middle[:, HASH_BITS // 2 - 1] + middle[:, HASH_BITS // 2]) / 2
+    bits = coefficients > median[:, None]
+    packed = np.packbits(bits, axis=1, bitorder="little")  # bit b of byte b // 8
+    return np.ascontiguousarray(packed).view("<u8")[:, 0].astype(np.uint64)
 
 
 def fingerprints(
@@ -159,9 +165,9 @@ def hash_stacks(
     out = np.zeros((len(windows), len(regions), count), np.uint64)
     if count == 0:
         return out
-    for r, region in enumerate(regions):
-        for v, (keep, dx, dy) in enumerate(windows):
-            out[v, r] = _bits(_sample(stacks[r], keep * region, dx, dy))
+    for r, region in enumerate(regions):  # one DCT for every window's samples
+        samples = [_sample(stacks[r], keep * region, dx, dy) for keep, dx, dy in windows]
+        out[:, r] = _bits(np.concatenate(samples)).reshape(len(windows), count)
     out[:, :, ~informative] = 0
     return out
 

@@ -175,6 +175,22 @@ def _nearest_score(query: np.ndarray, parent: np.ndarray) -> float:
     return float(frame_distances(query, parent).min(axis=1).mean())
 
 
+def _nearest_scores(query: np.ndarray, parent: np.ndarray) -> list[float]:
+    """:func:`_nearest_score` of ``query`` (regions, N) against every crop of ``parent``
+    (crops, regions, M), vectorized over crops in blocks that bound the memory."""
+    crops, regions = parent.shape[:2]
+    block = max(1, int(4e7 // max(1, query.shape[-1] * parent.shape[-1])))
+    scores: list[float] = []
+    for start in range(0, crops, block):
+        part = parent[start : start + block]
+        total = np.zeros((len(part), query.shape[-1], parent.shape[-1]), np.float32)
+        for r in range(regions):
+            total += np.bitwise_count(query[r][None, :, None] ^ part[:, r][:, None, :])
+        nearest = np.ascontiguousarray((total / regions).min(axis=2))
+        scores += [float(row.mean()) for row in nearest]
+    return scores
+
+
 def _fine_search(
     query: QueryFingerprint, parent: np.ndarray, crop_order: list[int], keep: int = 3
 ) -> tuple[int, int]:
@@ -220,7 +236,7 @@ def _search(
         if entry.length == 0:
             continue
         parent, _, _ = index.entry_arrays(entry)
-        scores = [_nearest_score(query.base[:, rows], parent[c]) for c in range(len(parent))]
+        scores = _nearest_scores(query.base[:, rows], parent)
         crop = int(np.argmin(scores))
         coarse.append((scores[crop], entry.parent_id, entry.view, entry, crop))
     coarse.sort(key=lambda p: (p[0], p[1], p[2]))
