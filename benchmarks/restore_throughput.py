@@ -12,6 +12,16 @@ Records logs with the real writers (all three formats), then, in the same run an
 Prints steps/s and MB/s of both and their ratio (restore / baseline; 1.0 means restore costs no
 more than reading the bags). Then peak RSS of a restore of 1x and 4x as many logs, each in its
 own process: memory must not grow with the number of logs.
+
+Profile (cProfile of one restore of 6 logs x 10 s, 2026-12-17; not yet acted on): about two
+thirds of restore is what the baseline does too - rosbags' generated deserializers (~40 %) and
+its message iteration (~15 %) -, ~23 % is opening the logs (``open_log``: the typestore built
+from each log's embedded definitions, per log, where logs of one robot share them), ~13 % is
+picking the configured fields out of the deserialized messages, and alignment, encoding and
+writing the shards are below 5 % together. Restore can only beat the baseline by deserializing
+less than it: parse only the configured fields of the configured topics (fixed offsets of
+CDR / ROS1 layouts, image payloads as memoryviews) and build one typestore per distinct set of
+definitions.
 """
 
 from __future__ import annotations

@@ -7,6 +7,14 @@ times (TFRecord records are self-delimiting, so the bytes concatenate into a val
 alternates, in one run: reading the shard in 4 MiB blocks and doing nothing else, and
 ``RldsDataset.episodes`` (both CRC32C checks, tf.train.Example decoding, steps rebuilt as
 arrays; images stay encoded). Reports episodes/s and MB/s and the ratio reader / floor.
+
+Profile (cProfile, 250 episodes, 2026-12-17): the pure-Python protobuf reader took ~75 % of
+the reader (``_fields`` / ``_varint`` walking every field), so tf.train.Example now goes
+through protobuf's upb runtime (``fierce_data.ingest.tf_example``): 1.06 s -> 0.15 s profiled.
+What is left per episode is upb's lazy creation of Python wrappers for the 20 features and
+the per-leaf reshaping (about 0.3 ms an episode against a floor that copies the episode's
+140 kB from the page cache in about 0.03 ms): the floor is a memory copy, so a ratio near
+0.5 would need the episode's arrays built without Python objects per feature.
 """
 
 from __future__ import annotations

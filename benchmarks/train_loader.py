@@ -26,6 +26,16 @@ do: on a small or shared machine torch's thread pool makes the in-memory floor's
 Rates are samples per second over whole epochs, each epoch timed from creating the loader's
 iterator (worker start-up included) to its last batch; the first epoch is reported apart from
 the mean of the others.
+
+Profile (cProfile of one SampleStream epoch in one process, 740 window samples of the demo
+corpus at 64 px, 2026-12-17; not yet acted on): JPEG decode is ~30 % (2 941 decodes, four per
+sample, though consecutive windows of an execution share three of their frames), building
+each sample's ~40 small tensors with their checks one sample at a time is ~60 %
+(``torch.tensor`` / ``torch.zeros`` alone 26 000 calls; ``_states``, ``_chunk``,
+``_past_commands``), reading and slicing the row group ~10 %. The floor batches tensors that
+already exist, so 0.5 of it needs both levers: frames decoded once (a decoded-frame cache
+beside the shards, or once per row group) and the numeric columns of a row group turned into
+arrays column-wise, each sample a slice of them.
 """
 
 from __future__ import annotations

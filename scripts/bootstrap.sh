@@ -46,5 +46,8 @@ if [ -z "$uv" ]; then
 fi
 
 [ "$#" -gt 0 ] || set -- --inexact
-UV_PYTHON="$python" "$uv" sync --locked --quiet "$@" >&2
+# --compile-bytecode: uv installs sources only, and where PYTHONDONTWRITEBYTECODE is set (CI
+# images often do) every process would compile torch and lerobot from source on import
+# (measured: `import lerobot.datasets` 42 s before, 19 s after; a worker process pays it too)
+UV_PYTHON="$python" "$uv" sync --locked --quiet --compile-bytecode "$@" >&2
 echo "$root/.venv/bin"

@@ -13,6 +13,7 @@ other episodes are still read.
 from __future__ import annotations
 
 import json
+import math
 import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -252,7 +253,7 @@ def _decode(leaf: Leaf, value) -> tuple[object, int]:
         return list(value), len(value)
     if leaf.kind == "text" or leaf.dtype == "string":
         return [v.decode("utf-8") for v in value], len(value)
-    size = int(np.prod(leaf.shape)) if leaf.shape else 1
+    size = math.prod(leaf.shape)
     dtype = _DTYPES.get(leaf.dtype)
     if dtype is None:
         raise RldsError("features.json", f"unsupported dtype {leaf.dtype}", key=leaf.key)
