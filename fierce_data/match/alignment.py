@@ -135,9 +135,8 @@ def align(
         for k, sign in enumerate(directions):
             # shifted[source, j, d]: the total of the step a jump of d in direction k came from
             padded = np.concatenate([gap, total] if sign > 0 else [total, gap], axis=1)
-            shifted = as_strided(  # [source, j, w] = padded[source, j + w], a view
-                padded, (sources, m, widest + 1), (*padded.strides, padded.strides[1]), writeable=False
-            )
+            strides = (*padded.strides, padded.strides[1])  # [source, j, w] = padded[source, j + w]
+            shifted = as_strided(padded, (sources, m, widest + 1), strides, writeable=False)
             if sign > 0:
                 shifted = shifted[:, :, ::-1]  # w = widest - d
             candidate = shifted + penalty + switch[:, k, None, None]
