@@ -18,3 +18,10 @@ def sleep_less_for_later(number: int) -> int:
     """Later items finish first: item n sleeps (5 - n) / 10 s."""
     time.sleep(max(0, 5 - number) / 10)
     return number * number
+
+
+def worker_pid(number: int) -> int:
+    """The pid of the process that ran item ``number`` (after a short sleep, so that both
+    workers of a pool get items)."""
+    time.sleep(0.05)
+    return os.getpid()

@@ -61,3 +61,21 @@ def test_map_ordered_yields_in_input_order_whatever_finishes_first():
     expected = [n * n for n in range(6)]
     assert list(map_ordered(engine, sleep_less_for_later, range(6), window=4)) == expected
     assert list(map_ordered(None, sleep_less_for_later, range(6))) == expected
+
+
+def test_one_pool_serves_every_call_until_the_engine_is_closed():
+    """map_ordered calls map_unordered once a window: starting a pool per window (each start
+    paying the workers' imports) made the label stage slower with workers than without."""
+    from fierce_data.engine import LocalEngine, map_ordered
+
+    from .engine_stages import worker_pid
+
+    with LocalEngine(2) as engine:
+        first = set(map_ordered(engine, worker_pid, range(8), window=2))
+        second = set(engine.map_unordered(worker_pid, range(8)))
+        assert first == second and len(first) == 2 and os.getpid() not in first
+    assert engine._pool is None
+    # a closed engine starts a new pool when called again
+    third = set(engine.map_unordered(worker_pid, range(8)))
+    engine.close()
+    assert not third & first
