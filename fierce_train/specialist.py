@@ -30,7 +30,8 @@ observations of every batch, as DrQ does.
   added to lerobot's actor loss with weight ``bc_weight`` (``_RegularizedSAC``, a subclass of
   ``SACAlgorithm`` overriding its actor loss), so that a critic that has seen a few hundred
   transitions does not drag the actor away from what worked: measured, without it the first
-  round's updates took BC's 2 of 10 evaluation successes to 0 of 10.
+  round's updates took BC's 2 of 10 evaluation successes to 0 of 10 (a 10-task evaluation
+  of this BC is noise-level, though: 70 further BC steps alone also went from 3 of 10 to 0).
 
 Commands: the actor acts in the robot's native command space, [-1, 1] per dimension (the
 sim's ``[dx, dy, dz, grip]``); reward tables hold canonical chunks, turned into native units by
@@ -135,7 +136,8 @@ def bc_loss(mean: torch.Tensor, std: torch.Tensor, actions: torch.Tensor) -> tor
     spread fits what the mean leaves (:func:`chunk_nll` with the mean held). The likelihood
     alone pulls the mean towards the saturated commands' atanh; measured on the simulator's
     demonstrations, BC by the likelihood alone succeeded 0 of 10 times where the MSE mean
-    succeeded 1-2 of 10."""
+    succeeded 1-2 of 10 (both at the noise level of 10 tasks; an absolute-error mean did no
+    better on 20)."""
     regression = ((torch.tanh(mean) - actions) ** 2).mean(-1)
     return regression + chunk_nll(mean.detach(), std, actions)
 
