@@ -75,6 +75,7 @@ def refine_command(
     frozen_evaluator: Annotated[
         bool, typer.Option(help="Keep the initial snapshot for every round (no refresh).")
     ] = False,
+    bc_steps: Annotated[int, typer.Option(min=0, help="BC steps of the initialization.")] = 500,
     seed: Annotated[int, typer.Option(help="Seed of the run.")] = 0,
     eta: Eta = 1.0,
     rho: Rho = 0.0,
@@ -87,6 +88,7 @@ def refine_command(
     replay, update the specialist with RLPD-style SAC. Every artifact is named in run.json."""
     from fierce_train.refine import RefineConfig, refine
     from fierce_train.relabel import RewardConfig
+    from fierce_train.specialist import SpecialistConfig
 
     config = RefineConfig(
         rounds=rounds,
@@ -97,6 +99,7 @@ def refine_command(
         eval_episodes=eval_episodes,
         seed=seed,
         reward=RewardConfig(eta=eta, rho=rho, beta=beta, alpha=alpha, gamma=gamma),
+        specialist=SpecialistConfig(bc_steps=bc_steps),
     )
     with progress_bars() as progress:
         manifest = refine(run, demos, snapshot, config, Bars(progress))

@@ -124,6 +124,29 @@ def test_behaviour_cloning_beats_the_constant_chunk_on_held_out_demonstrations(r
 
 
 @pytest.mark.sim
+def test_the_cli_runs_a_round_with_the_options_given(scored_sample, tmp_path):
+    from typer.testing import CliRunner
+
+    from cli.main import app
+
+    samples, snapshot, _ = scored_sample
+    run = tmp_path / "run"
+    options = ["--demos", str(samples), "--snapshot", str(snapshot), "--rounds", "1"]
+    options += ["--rollouts", "2", "--demo-count", "5", "--updates-per-decision", "0.05"]
+    options += ["--bc-steps", "10", "--beta", "0.25", "--frozen-evaluator"]
+    result = CliRunner().invoke(app, ["rl", "refine", str(run), *options])
+    assert result.exit_code == 0, result.output
+    manifest = json.loads((run / "run.json").read_text())
+    config = manifest["config"]
+    assert (config["rollouts_per_round"], config["demos"], config["rounds"]) == (2, 5, 1)
+    assert config["specialist"]["bc_steps"] == 10 and config["reward"]["beta"] == 0.25
+    zero, one = manifest["rounds"]
+    assert len(zero["demo_trajectories"]) == 5 and one["rollouts"] == 2
+    assert one["snapshot_id"] == zero["snapshot_id"] == load_snapshot(snapshot).id  # frozen
+    assert "round 1: " in result.output and str(run / "run.json") in result.output
+
+
+@pytest.mark.sim
 def test_one_refinement_round_end_to_end(scored_sample, tmp_path):
     samples, snapshot, _ = scored_sample
     config = RefineConfig(
