@@ -18,6 +18,9 @@ runtime (C) on message classes built at import from a descriptor written here (n
 code, no TensorFlow); :func:`parse_example_reference` is a small pure-Python wire-format reader,
 kept as the reference the fast one is tested against and as the source of precise errors:
 where upb rejects a record, the reference reader is run on it to say which field is wrong.
+upb, as TensorFlow's own parser, skips fields the proto does not declare (protobuf's rule
+for unknown fields); the reference reader refuses them. A damaged record is caught before
+either, by its TFRecord CRC32C.
 
 Profile (``benchmarks/rlds_read.py``, the Bridge fixture: 20 features a record, a 5 120-float
 language embedding, 40 JPEGs): the pure-Python reader spent about 75 % of the reader's time

@@ -65,6 +65,7 @@ def grey(frame: np.ndarray) -> np.ndarray:
 
 
 CHANNELS = 512  # OpenCV's most channels per image: frames are warped and blurred this many at once
+BATCH_FRAMES = 8192  # resampled frames per DCT call (8 KB each in float64): about 64 MB
 
 
 def _sample(stack: np.ndarray, keep: float, dx: float = 0.0, dy: float = 0.0) -> np.ndarray:
@@ -165,9 +166,14 @@ def hash_stacks(
     out = np.zeros((len(windows), len(regions), count), np.uint64)
     if count == 0:
         return out
-    for r, region in enumerate(regions):  # one DCT for every window's samples
-        samples = [_sample(stacks[r], keep * region, dx, dy) for keep, dx, dy in windows]
-        out[:, r] = _bits(np.concatenate(samples)).reshape(len(windows), count)
+    group = max(1, BATCH_FRAMES // count)  # windows hashed by one DCT call
+    for r, region in enumerate(regions):
+        for start in range(0, len(windows), group):
+            part = windows[start : start + group]
+            samples = [_sample(stacks[r], keep * region, dx, dy) for keep, dx, dy in part]
+            out[start : start + len(part), r] = _bits(np.concatenate(samples)).reshape(
+                len(part), count
+            )
     out[:, :, ~informative] = 0
     return out
 
