@@ -60,9 +60,11 @@ def test_ray_restores_audits_and_labels_the_same_bytes_as_the_local_engine(
     assert [k for k in datasets[0] if datasets[0][k] != datasets[1][k]] == []
     label_dataset(local, tmp_path / "s-local", engine=LocalEngine(2), parents_per_item=2)
     label_dataset(local, tmp_path / "s-ray", engine=RayEngine(), parents_per_item=2)
-    samples = _files(tmp_path / "s-local"), _files(tmp_path / "s-ray")
+    label_dataset(local, tmp_path / "s-one", parents_per_item=2)  # in process, nothing spooled
+    samples = [_files(tmp_path / name) for name in ("s-local", "s-ray", "s-one")]
     assert any(k.endswith(".parquet") and "samples-" in k for k in samples[0])
-    assert samples[0] == samples[1]
+    assert samples[0] == samples[1] == samples[2]
+    assert not (tmp_path / "s-local" / ".work" / "spool").exists()
 
 
 def _dies(markers: str, always: str, stage, task):

@@ -30,6 +30,8 @@ from __future__ import annotations
 
 import json
 import random
+import shutil
+import uuid
 from collections import defaultdict
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -706,11 +708,36 @@ class _LabelItem:
     episodes: dict[str, dict]
     attached: dict[str, list]  # parent id -> its matched videos, labelled right after it
     lone: tuple = ()  # unmatched videos
+    spool: str | None = None  # a directory: the tables come back as an Arrow IPC file there
 
 
-def _label_item(item: _LabelItem) -> tuple[list[pa.Table], int]:
+def _label_item(item: _LabelItem) -> tuple[list[pa.Table] | tuple[str, list[int]], int]:
     """The sample tables of one work item, one per trajectory in order, and how many
-    trajectories it labelled."""
+    trajectories it labelled. With ``item.spool`` (a worker process) the tables are written to
+    an Arrow IPC file there and (its path, their row counts) come back instead: measured on a
+    400-execution corpus, unpickling the returned tables was half the driver's time, where
+    memory-mapping the file costs next to nothing."""
+    tables, seen = _label_tables(item)
+    if item.spool is None:
+        return tables, seen
+    path = Path(item.spool) / f"{uuid.uuid4().hex}.arrow"
+    with pa.OSFile(str(path), "wb") as sink, pa.ipc.new_file(sink, SAMPLE_SCHEMA) as writer:
+        for table in tables:
+            writer.write_table(table)
+    return (str(path), [t.num_rows for t in tables]), seen
+
+
+def _unspooled(result: list[pa.Table] | tuple[str, list[int]]) -> list[pa.Table]:
+    """The tables of :func:`_label_item`'s result (views of the spooled file, memory-mapped)."""
+    if isinstance(result, list):
+        return result
+    path, rows = result
+    merged = pa.ipc.open_file(pa.memory_map(path)).read_all()
+    starts = np.cumsum([0, *rows])
+    return [merged.slice(int(a), int(b - a)) for a, b in zip(starts, starts[1:], strict=False)]
+
+
+def _label_tables(item: _LabelItem) -> tuple[list[pa.Table], int]:
     tables, seen = [], 0
 
     def trajectories():
@@ -774,6 +801,12 @@ def _write_samples(
         else:
             unattached[video.info.split].append(video)
 
+    spool = None
+    if engine is not None:  # workers hand their tables back through files (_label_item)
+        spool = out / ".work" / "spool"
+        shutil.rmtree(spool, ignore_errors=True)
+        spool.mkdir(parents=True)
+
     def items(split: str):
         for block in step_blocks(dataset, split, parents_per_item):
             mine = {p: attached[p] for p in block.parents if p in attached}
@@ -783,26 +816,37 @@ def _write_samples(
                 block,
                 {p: episodes[p] for p in block.parents},
                 mine,
+                spool=None if spool is None else str(spool),
             )
         lone = unattached[split]
         for start in range(0, len(lone), parents_per_item):
             part = lone[start : start + parents_per_item]
             ids = [v.info.trajectory_id for v in part]
-            yield _LabelItem(builder.for_item([], ids), None, {}, {}, tuple(part))
+            yield _LabelItem(
+                builder.for_item([], ids),
+                None,
+                {},
+                {},
+                tuple(part),
+                None if spool is None else str(spool),
+            )
 
     for split in SPLITS:
         writer = ShardWriter(
             out, split, SAMPLE_SCHEMA, stem="samples", table="sample", on_create=files_out.create
         )
         count = 0
-        for tables, trajectories in map_ordered(engine, _label_item, items(split), window=16):
-            for table in tables:
+        for result, trajectories in map_ordered(engine, _label_item, items(split), window=16):
+            for table in _unspooled(result):
                 writer.write(table)
                 count += table.num_rows
             done += trajectories
             if progress:
                 progress("label", done, total)
-        shards = writer.close()
+        shards = writer.close()  # the last views of spooled files are written
+        if spool is not None:
+            for spooled in spool.iterdir():
+                spooled.unlink()
         if count:
             counts[split] = count
             written += shards
@@ -816,6 +860,8 @@ def _write_samples(
     written.append(
         table_info(out, out / "preferences.parquet", "preferences", "all", pairs.num_rows)
     )
+    if spool is not None:
+        shutil.rmtree(spool)
     files_out.remove_stale()
     by_kind: dict[str, int] = defaultdict(int)
     for p in plan.pairs:
