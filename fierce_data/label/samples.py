@@ -59,7 +59,7 @@ from ..dataset.shards import (
 )
 from ..dataset.split import normalize_task
 from ..dataset.verify import mark_verified
-from ..engine import Engine, map_ordered
+from ..engine import Engine, LocalEngine, map_ordered
 from ..errors import FierceError
 from ..match.matcher import match_table
 from ..restore.canonical import CommandLayout
@@ -709,6 +709,7 @@ class _LabelItem:
     attached: dict[str, list]  # parent id -> its matched videos, labelled right after it
     lone: tuple = ()  # unmatched videos
     spool: str | None = None  # a directory: the tables come back as an Arrow IPC file there
+    # (local worker processes only: a Ray task may run on a node without this disk)
 
 
 def _label_item(item: _LabelItem) -> tuple[list[pa.Table] | tuple[str, list[int]], int]:
@@ -802,7 +803,7 @@ def _write_samples(
             unattached[video.info.split].append(video)
 
     spool = None
-    if engine is not None:  # workers hand their tables back through files (_label_item)
+    if isinstance(engine, LocalEngine):  # its workers share this disk: tables come as files
         spool = out / ".work" / "spool"
         shutil.rmtree(spool, ignore_errors=True)
         spool.mkdir(parents=True)
