@@ -35,6 +35,7 @@ import uuid
 from collections import defaultdict
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from itertools import pairwise
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -734,8 +735,8 @@ def _unspooled(result: list[pa.Table] | tuple[str, list[int]]) -> list[pa.Table]
         return result
     path, rows = result
     merged = pa.ipc.open_file(pa.memory_map(path)).read_all()
-    starts = np.cumsum([0, *rows])
-    return [merged.slice(int(a), int(b - a)) for a, b in zip(starts, starts[1:], strict=False)]
+    starts = np.cumsum([0, *rows]).tolist()
+    return [merged.slice(a, b - a) for a, b in pairwise(starts)]
 
 
 def _label_tables(item: _LabelItem) -> tuple[list[pa.Table], int]:
@@ -807,6 +808,7 @@ def _write_samples(
         spool = out / ".work" / "spool"
         shutil.rmtree(spool, ignore_errors=True)
         spool.mkdir(parents=True)
+    spool_name = None if spool is None else str(spool)
 
     def items(split: str):
         for block in step_blocks(dataset, split, parents_per_item):
@@ -817,20 +819,13 @@ def _write_samples(
                 block,
                 {p: episodes[p] for p in block.parents},
                 mine,
-                spool=None if spool is None else str(spool),
+                spool=spool_name,
             )
         lone = unattached[split]
         for start in range(0, len(lone), parents_per_item):
             part = lone[start : start + parents_per_item]
             ids = [v.info.trajectory_id for v in part]
-            yield _LabelItem(
-                builder.for_item([], ids),
-                None,
-                {},
-                {},
-                tuple(part),
-                None if spool is None else str(spool),
-            )
+            yield _LabelItem(builder.for_item([], ids), None, {}, {}, tuple(part), spool_name)
 
     for split in SPLITS:
         writer = ShardWriter(
