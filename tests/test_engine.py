@@ -28,7 +28,7 @@ def _alive(pid: int) -> bool:
     try:  # a zombie has exited; only its entry is left for its parent to reap
         with open(f"/proc/{pid}/stat") as stat:
             return stat.read().rsplit(")", 1)[1].split()[0] != "Z"
-    except FileNotFoundError:
+    except (FileNotFoundError, ProcessLookupError):  # it exited between the two looks
         return False
 
 
