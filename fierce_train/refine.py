@@ -76,35 +76,23 @@ class RefineConfig:
         return asdict(self)
 
 
-def _successful_demos(rewards: Path, limit: int) -> list[str]:
+def _successful_demos(table: pl.DataFrame, limit: int) -> list[str]:
     """The first ``limit`` successful trajectories of a reward table, in table order."""
-    table = pl.read_parquet(
-        sorted(rewards.glob("*/rewards-*.parquet")), columns=["trajectory_id", "outcome"]
-    )
     ids = table.filter(pl.col("outcome") == 1)["trajectory_id"].unique(maintain_order=True)
     return ids.head(limit).to_list()
 
 
 def _replays(
-    rewards: Path,
+    table: pl.DataFrame,
     demo_ids: list[str],
     online_policies: list[str],
     scale: CommandScale,
     config: SpecialistConfig,
 ) -> tuple[Replay, Replay]:
-    """The demonstrations' replay and the online one (the rounds' own rollouts), from one
-    read of the reward table."""
-    table = read_rewards([rewards])
+    """The demonstrations' replay and the online one (the rounds' own rollouts)."""
     demos = Replay.from_table(table, scale, config, pl.col("trajectory_id").is_in(demo_ids))
     online = Replay.from_table(table, scale, config, pl.col("policy_id").is_in(online_policies))
     return demos, online
-
-
-def _decisions(rewards: Path, policy_id: str) -> int:
-    """The decision transitions of one policy in a reward table (excluded ones too)."""
-    files = sorted(rewards.glob("*/rewards-*.parquet"))
-    frame = pl.scan_parquet(files).filter(pl.col("policy_id") == policy_id)
-    return frame.select(pl.len()).collect().item()
 
 
 def _has_split(samples: Path, split: str) -> bool:
@@ -218,9 +206,10 @@ def _initialize(
     ones."""
     initial = load_snapshot(snapshot)
     relabel(initial, [demo_samples], directory / "rewards", config.reward)
-    demo_ids = _successful_demos(directory / "rewards", config.demos)
+    table = read_rewards([directory / "rewards"])
+    demo_ids = _successful_demos(table, config.demos)
     specialist = Specialist(replace(config.specialist, seed=config.seed))
-    demos, _ = _replays(directory / "rewards", demo_ids, [], scale, specialist.config)
+    demos, _ = _replays(table, demo_ids, [], scale, specialist.config)
     losses = specialist.behaviour_clone(demos)
     specialist.save(directory / "specialist")
     return {
@@ -276,8 +265,9 @@ def _round(
     frozen = load_snapshot(snapshot)
     replay = [demo_samples, *(Path(r["samples"]) for r in rounds[1:]), samples]
     relabel(frozen, replay, directory / "rewards", config.reward)
+    table = read_rewards([directory / "rewards"])  # read once: both replays, the decisions
     demos, online = _replays(
-        directory / "rewards",
+        table,
         rounds[0]["demo_trajectories"],
         [r["policy_id"] for r in rounds[1:]] + [policy_id],
         scale,
@@ -287,7 +277,7 @@ def _round(
     batches = symmetric_batches(
         demos, online, specialist.config.batch, generator, specialist.augment
     )
-    decisions = _decisions(directory / "rewards", policy_id)
+    decisions = table.filter(pl.col("policy_id") == policy_id).height  # excluded ones too
     updates = int(round(config.updates_per_decision * decisions))
     stats = [specialist.update(batches) for _ in range(updates)]
     specialist.save(directory / "specialist")

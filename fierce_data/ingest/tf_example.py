@@ -218,14 +218,14 @@ def _example_class():
 _Example = _example_class()
 
 
-def _packed(values, dtype: str) -> np.ndarray:
-    """A repeated fixed-width number list as an array: upb serializes it packed (field 1,
-    wire type 2, a varint length, the little-endian values), read without a Python loop."""
+def _packed_floats(values) -> np.ndarray:
+    """A FloatList as an array: upb serializes it packed (field 1, wire type 2, a varint
+    length, the little-endian float32 values), read without a Python loop."""
     data = values.SerializeToString()
     if not data:
-        return np.zeros(0, dtype)
+        return np.zeros(0, "<f4")
     _, pos = _varint(data, 1)  # the packed payload's length; the tag is one byte
-    return np.frombuffer(data, dtype, offset=pos)
+    return np.frombuffer(data, "<f4", offset=pos)
 
 
 def parse_example(data: bytes) -> dict[str, FeatureValue]:
@@ -241,7 +241,7 @@ def parse_example(data: bytes) -> dict[str, FeatureValue]:
         if kind == "bytes_list":
             features[key] = list(feature.bytes_list.value)
         elif kind == "float_list":
-            features[key] = _packed(feature.float_list, "<f4")
+            features[key] = _packed_floats(feature.float_list)
         elif kind == "int64_list":
             values = feature.int64_list.value
             features[key] = np.fromiter(values, np.int64, len(values))

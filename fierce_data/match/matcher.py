@@ -170,14 +170,10 @@ class _Scored:
     alignment: Alignment
 
 
-def _nearest_score(query: np.ndarray, parent: np.ndarray) -> float:
-    """Mean over frames of the distance to the nearest parent step (a cheap pre-score)."""
-    return float(frame_distances(query, parent).min(axis=1).mean())
-
-
 def _nearest_scores(query: np.ndarray, parent: np.ndarray) -> list[float]:
-    """:func:`_nearest_score` of ``query`` (regions, N) against every crop of ``parent``
-    (crops, regions, M), vectorized over crops in blocks that bound the memory."""
+    """Per crop of ``parent`` (crops, regions, M), the mean over the frames of ``query``
+    (regions, N) of the distance to the nearest parent step (a cheap pre-score); vectorized
+    over crops in blocks that bound the memory."""
     crops, regions = parent.shape[:2]
     block = max(1, int(4e7 // max(1, query.shape[-1] * parent.shape[-1])))
     scores: list[float] = []
@@ -211,7 +207,8 @@ def _fine_search(
     found.sort()
     rows = query.informative
     rescored = [
-        (_nearest_score(query.hashes_at(w)[:, rows], parent[c]), w, c) for _, w, c in found[:keep]
+        (_nearest_scores(query.hashes_at(w)[:, rows], parent[c : c + 1])[0], w, c)
+        for _, w, c in found[:keep]
     ]
     _, window, crop = min(rescored)
     return window, crop
