@@ -84,11 +84,20 @@ def epochs(make_iterator, count: int) -> tuple[list[float], int]:
     return times, samples
 
 
-def fierce_loader(samples: Path, frame_size: int, workers: int, batch_size: int):
+def fierce_loader(samples: Path, frame_size: int, workers: int, batch_size: int, batched: bool):
     stream = SampleStream(
-        samples, "train", sample_kinds="window", frame_size=frame_size, shuffle=True, seed=0
+        samples,
+        "train",
+        sample_kinds="window",
+        frame_size=frame_size,
+        shuffle=True,
+        seed=0,
+        batch_size=batch_size if batched else None,
     )
-    loader = DataLoader(stream, batch_size=batch_size, num_workers=workers, collate_fn=collate)
+    if batched:  # the stream collates its batches itself
+        loader = DataLoader(stream, batch_size=None, num_workers=workers)
+    else:
+        loader = DataLoader(stream, batch_size=batch_size, num_workers=workers, collate_fn=collate)
 
     def run(epoch: int):
         stream.set_epoch(epoch)
@@ -163,9 +172,12 @@ def main() -> None:
 
         w, b = args.workers, args.batch_size
         for size in (64, 128):
-            measure("fierce", size, w, fierce_loader(demo.samples, size, w, b), args.epochs)
+            for name, batched in (("fierce", False), ("batched", True)):
+                run = fierce_loader(demo.samples, size, w, b, batched)
+                measure(name, size, w, run, args.epochs)
             measure("floor", size, 0, floor_loader(demo.samples, size, b), args.epochs)
-        measure("fierce", 64, 0, fierce_loader(demo.samples, 64, 0, b), args.epochs)
+        for name, batched in (("fierce", False), ("batched", True)):
+            measure(name, 64, 0, fierce_loader(demo.samples, 64, 0, b, batched), args.epochs)
         start = time.perf_counter()
         run, image_shape, action_shape = lerobot_loader(
             demo.dataset, Path(tmp) / "lerobot", w, b, horizon
@@ -184,9 +196,10 @@ def main() -> None:
     for name, size, workers, first, rest, n in rows:
         print(f"{name:<8} {size:>4}px {workers:>7} {n:>7} {n / first:>11.0f} {n / rest:>8.0f}")
     print()
-    for size in (64, 128):
-        ratio = rate[("fierce", size, w)] / rate[("floor", size, 0)]
-        print(f"fierce / floor at {size}px ({w} workers): {ratio:.2f}")
+    for name in ("fierce", "batched"):
+        for size in (64, 128):
+            ratio = rate[(name, size, w)] / rate[("floor", size, 0)]
+            print(f"{name} / floor at {size}px ({w} workers): {ratio:.2f}")
     lerobot = next(v for k, v in rate.items() if k[0] == "lerobot")
     print(f"fierce / lerobot at 128px ({w} workers): {rate[('fierce', 128, w)] / lerobot:.2f}")
     print(

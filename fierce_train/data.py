@@ -87,6 +87,7 @@ per-sample loss weights: the losses of ``fierce_train.losses`` take
 from __future__ import annotations
 
 import bisect
+import itertools
 import random
 from collections import OrderedDict, defaultdict
 from collections.abc import Iterable, Iterator, Sequence
@@ -111,7 +112,7 @@ FRAME_SIZE = 64
 SHUFFLE_BUFFER = 512
 PAIR_BLOCK = 256
 PREFERENCES = "preferences.parquet"
-_PYTHON_ROWS = 64  # rows of a row group turned into Python objects at a time
+BLOCK_ROWS = 2048  # rows decoded column by column at a time (their distinct frames held)
 
 STRING_FIELDS = ("sample_id", "parent_id", "trajectory_id", "split", "source", "sample_kind")
 # passed through as Python values (None when null): what scoring and round filters need
@@ -484,6 +485,11 @@ class SampleDecoder:
         item["masks"] = torch.tensor([float(row[f"mask_{loss}"]) for loss in LOSSES])
         return item
 
+    def block(self, table: pa.Table, where: str) -> _Block:
+        """The rows of a shard table (``COLUMNS`` and what it has of ``OPTIONAL_COLUMNS``)
+        decoded column by column; ``block.item(i)`` equals ``self(row i, where)``."""
+        return _Block(self, table, where)
+
     def _candidates(self, row: dict, where: str) -> list[tuple[torch.Tensor, torch.Tensor, float]]:
         """The distinct candidate chunks of the branch set at t with their success fractions
         y-bar, from its clearly ordered pairs (a candidate ordered against no other is not
@@ -501,6 +507,315 @@ class SampleDecoder:
                     tensor, valid, _ = self._chunk(chunk, where, name)
                     found[key] = (tensor, valid, _float(rate, where, f"ranking_success_{side}"))
         return list(found.values())
+
+
+# -- column-wise decoding -----------------------------------------------------------------
+
+
+def _lengths(array: pa.Array) -> tuple[np.ndarray, np.ndarray]:
+    """Per entry of a list array: its length (0 when null) and whether it is null."""
+    lengths = pc.list_value_length(array)
+    null = lengths.is_null().to_numpy(zero_copy_only=False)
+    return lengths.fill_null(0).to_numpy(zero_copy_only=False).astype(np.int64), null
+
+
+def _floats(array: pa.Array) -> tuple[np.ndarray, np.ndarray]:
+    """A float array as float32 values (0 where null) and the null mask."""
+    null = array.is_null().to_numpy(zero_copy_only=False)
+    values = array.fill_null(0).to_numpy(zero_copy_only=False).astype(np.float32)
+    return values, null
+
+
+def _starts(lengths: np.ndarray) -> np.ndarray:
+    """Where each of consecutive runs of ``lengths`` starts."""
+    return np.cumsum(lengths, dtype=np.int64) - lengths
+
+
+@dataclass
+class _Vectors:
+    """A list<list<float>> column: every inner list (one per row of its outer list, outer
+    lists in row order) padded to ``width``; ``bad`` marks the rows of the column with an
+    inner list wider than ``width`` or holding NaN, infinity or null."""
+
+    values: np.ndarray  # (inner lists, width)
+    lengths: np.ndarray  # per inner list
+    null: np.ndarray  # per inner list
+    outer: np.ndarray  # per row: how many inner lists
+    outer_null: np.ndarray  # per row
+    starts: np.ndarray  # per row: index of its first inner list
+    bad: np.ndarray  # per row
+
+    @classmethod
+    def of(cls, column: pa.Array, width: int) -> _Vectors:
+        outer, outer_null = _lengths(column)
+        inner = pc.list_flatten(column)
+        lengths, null = _lengths(inner)
+        flat, flat_null = _floats(pc.list_flatten(inner))
+        owner = np.repeat(np.arange(len(inner)), lengths)
+        position = np.arange(len(flat)) - np.repeat(_starts(lengths), lengths)
+        broken = np.zeros(len(inner), bool)
+        np.logical_or.at(broken, owner, flat_null | ~np.isfinite(flat))
+        broken |= lengths > width
+        keep = position < width
+        values = np.zeros((len(inner), max(width, 1)), np.float32)
+        values[owner[keep], position[keep]] = flat[keep]
+        rows = np.repeat(np.arange(len(column)), outer)
+        bad = np.zeros(len(column), bool)
+        np.logical_or.at(bad, rows, broken)
+        return cls(values, lengths, null, outer, outer_null, _starts(outer), bad)
+
+
+class _Block:
+    """Rows of a shard table decoded column by column (:meth:`SampleDecoder.block`): every
+    distinct frame decoded once (consecutive windows share most of theirs), every other field
+    as one tensor for all rows; :meth:`item` is then a frame conversion and views of those
+    tensors, equal to :meth:`SampleDecoder.__call__` of its row. Rows the columns do not
+    decode as that would (a null field a mask needs, NaN, a shape larger than asked, an
+    undecodable frame) and rows with ranking chunks (rare: branch-set samples) are kept as
+    Python rows and go through :meth:`SampleDecoder.__call__` itself, which raises its error
+    naming the field when the sample is reached."""
+
+    def __init__(self, decoder: SampleDecoder, table: pa.Table, where: str):
+        self.decoder, self.where, self.n = decoder, where, table.num_rows
+        size, (horizon, dims), width = decoder.frame_size, decoder.chunk_shape, decoder.state_dim
+        n = self.n
+        column = {name: table.column(name).combine_chunks() for name in table.column_names}
+        slow = np.zeros(n, bool)
+
+        def null(name):
+            return column[name].is_null().to_numpy(zero_copy_only=False)
+
+        def empty(name):
+            return _lengths(column[name])[0] == 0
+
+        masks = np.stack(
+            [column[f"mask_{loss}"].to_numpy(zero_copy_only=False) for loss in LOSSES], 1
+        )
+        for k, fields in enumerate(REQUIRED_BY_MASK.values()):
+            for name in fields:
+                missing = empty(name) if name.startswith("ranking") else null(name)
+                slow |= (masks[:, k] != 0) & missing
+        for name in ("ranking_chunks_plus", "ranking_chunks_minus"):
+            slow |= ~empty(name)
+        for name in ("ranking_success_plus", "ranking_success_minus"):
+            slow |= ~empty(name)
+
+        # frames: the windows' and the future ones, each distinct one decoded once
+        counts, _ = _lengths(column["frames"])
+        frame_row = np.repeat(np.arange(n), counts)
+        window = pc.list_flatten(column["frames"])
+        encoded = pc.dictionary_encode(pa.concat_arrays([window, column["future_frame"]]))
+        images = np.zeros((len(encoded.dictionary) + 1, size, size, 3), np.uint8)
+        undecodable = np.zeros(len(images), bool)
+        for k, data in enumerate(encoded.dictionary.to_pylist()):
+            image = decode_image(data, size)
+            if image is None:
+                undecodable[k] = True
+            else:
+                images[k] = image
+        self.images = np.ascontiguousarray(images.transpose(0, 3, 1, 2))  # the last: zeros
+        index = encoded.indices.fill_null(len(images) - 1).to_numpy(zero_copy_only=False)
+        self.frame_index, self.future_index = index[: len(window)], index[len(window) :]
+        stored = ~encoded.indices.is_null().to_numpy(zero_copy_only=False)
+        np.logical_or.at(slow, frame_row, undecodable[self.frame_index])
+        slow |= undecodable[self.future_index]
+        self.frame_starts, self.frame_counts = _starts(counts), counts
+
+        # per frame: stored, progress target, proprio state
+        per_frame = {"frames_valid": stored[: len(window)]}
+        targets = column["progress_targets"]
+        lengths, missing = _lengths(targets)
+        slow |= ~missing & (lengths != counts)
+        values, value_null = _floats(pc.list_flatten(targets))
+        slow[np.repeat(np.arange(n), lengths)[~value_null & ~np.isfinite(values)]] = True
+        progress = np.zeros(len(window), np.float32)
+        known = np.zeros(len(window), bool)
+        fits = ~missing & (lengths == counts)
+        at = np.repeat(fits, lengths)  # target values of rows whose count fits their frames
+        progress[np.repeat(fits, counts)], known[np.repeat(fits, counts)] = (
+            values[at],
+            ~value_null[at],
+        )
+        per_frame["progress_targets"], per_frame["progress_known"] = progress, known
+        states = np.zeros((len(window), width), np.float32)
+        states_valid = np.zeros(len(window), bool)
+        if "window_states" in column:
+            vectors = _Vectors.of(column["window_states"], width)
+            fits = ~vectors.outer_null & (vectors.outer == counts)
+            slow |= vectors.bad | (~vectors.outer_null & ~fits)
+            at = np.repeat(fits, vectors.outer)
+            states[np.repeat(fits, counts)] = vectors.values[at]
+            states_valid[np.repeat(fits, counts)] = ~vectors.null[at]
+        per_frame["window_states"], per_frame["window_states_valid"] = states, states_valid
+        # a last entry of zeros pads the windows of a batch (:meth:`batch`)
+        self.frame_index = np.append(self.frame_index, len(images) - 1)
+        self.per_frame = {
+            k: torch.from_numpy(np.concatenate([v, np.zeros_like(v[:1], shape=(1, *v.shape[1:]))]))
+            for k, v in per_frame.items()
+        }
+
+        # per row
+        rows: dict[str, np.ndarray] = {}
+        rows["has_future"] = stored[len(window) :]
+        future_state = np.zeros((n, width), np.float32)
+        has_future_state = np.zeros(n, bool)
+        if "future_state" in column:
+            vectors = _Vectors.of(
+                pa.ListArray.from_arrays(np.arange(n + 1, dtype=np.int32), column["future_state"]),
+                width,
+            )
+            slow |= vectors.bad
+            future_state, has_future_state = vectors.values, ~vectors.null
+        rows["future_state"], rows["has_future_state"] = future_state, has_future_state
+        remaining, no_remaining = _floats(column["remaining_steps"].cast(pa.float64()))
+        t_max, no_t_max = _floats(column["t_max_steps"].cast(pa.float64()))
+        known = ~no_remaining & ~no_t_max & (t_max > 0)
+        numerator = column["remaining_steps"].fill_null(0).to_numpy(zero_copy_only=False)
+        denominator = column["t_max_steps"].fill_null(1).to_numpy(zero_copy_only=False)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            rows["remaining"] = np.where(known, numerator / denominator, 0.0).astype(np.float32)
+        rows["remaining_steps"], rows["t_max_steps"], rows["has_remaining"] = (
+            remaining,
+            t_max,
+            known,
+        )
+
+        # the chunk: a matrix of at most chunk_shape, every row as wide
+        vectors = _Vectors.of(column["chunk"], dims)
+        chunk_rows = np.repeat(np.arange(n), vectors.outer)
+        first = np.zeros(n, np.int64)
+        has = vectors.outer > 0
+        first[has] = vectors.lengths[vectors.starts[has]]
+        ragged = np.zeros(n, bool)
+        np.logical_or.at(ragged, chunk_rows, vectors.null | (vectors.lengths != first[chunk_rows]))
+        slow |= vectors.bad | ragged | (vectors.outer > horizon)
+        position = np.arange(len(vectors.lengths)) - np.repeat(vectors.starts, vectors.outer)
+        chunk = np.zeros((n, horizon, dims), np.float32)
+        keep = position < horizon
+        chunk[chunk_rows[keep], position[keep]] = vectors.values[keep, :dims]
+        length = column["chunk_length"].fill_null(0).to_numpy(zero_copy_only=False)
+        length = np.where(vectors.outer_null, 0, length).astype(np.int64)
+        rows["chunk"] = chunk
+        rows["chunk_valid"] = np.arange(horizon) < vectors.outer[:, None]
+        rows["chunk_dims"] = np.arange(dims) < first[:, None]
+        rows["chunk_executed"] = np.arange(horizon) < length[:, None]
+        rows["chunk_length"] = length
+        rows["horizon"] = column["horizon"].fill_null(0).to_numpy(zero_copy_only=False)
+        rows["horizon"] = rows["horizon"].astype(np.int64)
+
+        for name in ("progress_target", "failure_target", "failure_weight"):
+            values, _ = _floats(column[name])
+            slow |= ~np.isfinite(values)
+            rows[name] = values
+        for side in ("plus", "minus"):  # rows with ranking chunks are decoded as Python rows
+            rows[f"rank_{side}"] = np.zeros((n, horizon, dims), np.float32)
+            rows[f"rank_{side}_valid"] = np.zeros((n, horizon), bool)
+        rows["rank_dims"], rows["has_rank"] = np.zeros((n, dims), bool), np.zeros(n, bool)
+        rows["rank_success_plus"] = rows["rank_success_minus"] = np.zeros(n, np.float32)
+
+        # past commands: a matrix (null rows as zeros) right-aligned in (H, D)
+        past = np.zeros((n, horizon, dims), np.float32)
+        past_valid = np.zeros((n, horizon), bool)
+        if "past_commands" in column:
+            vectors = _Vectors.of(column["past_commands"], dims)
+            known = ~vectors.null
+            owner = np.repeat(np.arange(n), vectors.outer)
+            widths = np.full(n, -1)  # of each sample's first known row
+            found, firsts = np.unique(owner[known], return_index=True)
+            widths[found] = vectors.lengths[np.flatnonzero(known)[firsts]]
+            ragged = np.zeros(n, bool)
+            np.logical_or.at(ragged, owner, known & (vectors.lengths != widths[owner]))
+            slow |= vectors.bad | ragged | (vectors.outer > horizon)
+            stored_length = column.get("past_commands_length")
+            length = np.zeros(n, np.int64)
+            if stored_length is not None:
+                length = stored_length.fill_null(0).to_numpy(zero_copy_only=False)
+            h = vectors.outer[owner]
+            position = np.arange(len(owner)) - np.repeat(vectors.starts, vectors.outer)
+            keep = h <= horizon
+            slot = horizon - h + position
+            past[owner[keep], slot[keep]] = vectors.values[keep, :dims]
+            recent = position >= h - length[owner]
+            past_valid[owner[keep], slot[keep]] = (recent & known)[keep]
+        rows["past_commands"], rows["past_commands_valid"] = past, past_valid
+        rows["masks"] = masks.astype(np.float32)
+        self.rows = {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in rows.items()}
+
+        self.python = {
+            name: column[name].to_pylist() for name in (*STRING_FIELDS, "view", *META_FIELDS)
+        }
+        self.python["task"] = [t or "" for t in column["task"].to_pylist()]
+        rows_slow = np.flatnonzero(slow)
+        slow_rows = table.take(pa.array(rows_slow)).to_pylist()
+        self.slow = dict(zip(rows_slow.tolist(), slow_rows, strict=True))
+
+    def item(self, i: int) -> dict:
+        if i in self.slow:
+            return self.decoder(self.slow[i], self.where)
+        item: dict = {name: values[i] for name, values in self.python.items()}
+        start = self.frame_starts[i]
+        frames = slice(start, start + self.frame_counts[i])
+        item["frames"] = _unit_float(self.images[self.frame_index[frames]])
+        item["future_frame"] = _unit_float(self.images[self.future_index[i]])
+        item.update({name: values[i] for name, values in self.rows.items()})
+        item.update({name: values[frames] for name, values in self.per_frame.items()})
+        item["rank_candidates"] = []
+        return item
+
+    def batch(self, rows: np.ndarray) -> dict:
+        """:func:`collate` of ``item(i)`` for ``rows`` (none of them in ``slow``), gathered
+        from the columns at once."""
+        counts = self.frame_counts[rows]
+        width = np.arange(int(counts.max()) if len(rows) else 0)
+        pad = len(self.frame_index) - 1  # the padding entry
+        frames = np.where(width < counts[:, None], self.frame_starts[rows][:, None] + width, pad)
+        batch: dict = {name: [values[i] for i in rows] for name, values in self.python.items()}
+        batch["frames"] = _unit_float(self.images[self.frame_index[frames]])
+        batch["future_frame"] = _unit_float(self.images[self.future_index[rows]])
+        selected, per_frame = torch.from_numpy(rows), torch.from_numpy(frames)
+        batch.update({name: values[selected] for name, values in self.rows.items()})
+        batch.update({name: values[per_frame] for name, values in self.per_frame.items()})
+        batch["rank_candidates"] = [[] for _ in rows]
+        return batch
+
+
+def _batch_of(handles: Sequence[tuple[_Block, int]]) -> dict:
+    """:func:`collate` of the samples ``block.item(i)`` of ``handles``: each block's rows
+    gathered at once (:meth:`_Block.batch`), the rows it keeps as Python rows decoded one by
+    one, the parts merged in the order of ``handles``."""
+    groups: dict[int, tuple[_Block, list[int], list[int]]] = {}
+    python: list[int] = []
+    for position, (block, i) in enumerate(handles):
+        if i in block.slow:
+            python.append(position)
+        else:
+            _, rows, positions = groups.setdefault(id(block), (block, [], []))
+            rows.append(i)
+            positions.append(position)
+    parts = [
+        (block.batch(np.asarray(rows)), positions) for block, rows, positions in groups.values()
+    ]
+    if python:
+        items = [handles[p][0].item(handles[p][1]) for p in python]
+        parts.append((collate(items), python))
+    if len(parts) == 1:
+        return parts[0][0]
+    order = torch.from_numpy(np.argsort(np.concatenate([p for _, p in parts])))
+    merged = {}
+    for key, first in parts[0][0].items():
+        values = [batch[key] for batch, _ in parts]
+        if isinstance(first, torch.Tensor):
+            if key in WINDOW_KEYS:
+                longest = max(v.shape[1] for v in values)
+                values = [
+                    torch.nn.functional.pad(v, (0, 0) * (v.dim() - 2) + (0, longest - v.shape[1]))
+                    for v in values
+                ]
+            merged[key] = torch.cat(values)[order]
+        else:
+            flat = [v for part in values for v in part]
+            merged[key] = [flat[k] for k in order.tolist()]
+    return merged
 
 
 def _stack(key: str, values: list[torch.Tensor]) -> torch.Tensor:
@@ -631,9 +946,13 @@ class SampleStream(IterableDataset):
         shuffle_buffer: int = SHUFFLE_BUFFER,
         rank: int | None = None,
         world_size: int | None = None,
+        batch_size: int | None = None,
     ):
         super().__init__()
         self.rank, self.world_size = _resolve_rank(rank, world_size)
+        if batch_size is not None and batch_size < 1:
+            raise ValueError(f"batch_size must be positive, got {batch_size}")
+        self.batch_size = batch_size
         self.samples = Path(samples)
         self.splits = _as_tuple(split)
         self.sample_kinds = _as_tuple(sample_kinds)
@@ -695,8 +1014,10 @@ class SampleStream(IterableDataset):
             for g in (self.row_groups[i] for i in order)
         ]
 
-    def _rows(self, consumer: int, consumers: int) -> Iterator[tuple[dict, str]]:
-        """(row, where) of this consumer's run, one row group read at a time."""
+    def _rows(self, consumer: int, consumers: int) -> Iterator[tuple[_Block, int]]:
+        """(block, row) of this consumer's run: each row group's rows of the run decoded
+        column by column as one block (:meth:`SampleDecoder.block`, at most ``BLOCK_ROWS``
+        rows), read one row group at a time."""
         groups = self._epoch_order()
         ends = np.cumsum([len(g.rows) for g in groups]).tolist()
         start, stop = _run(self.num_samples, consumer, consumers)
@@ -711,9 +1032,10 @@ class SampleStream(IterableDataset):
                 rows = g.rows[max(0, start - offset) : stop - offset]
                 table = shards.read(g.file, g.group).take(pa.array(rows))
                 where = f"{self.files[g.file]} (row group {g.group})"
-                for batch in table.to_batches(max_chunksize=_PYTHON_ROWS):
-                    for row in batch.to_pylist():
-                        yield row, where
+                for piece in range(0, table.num_rows, BLOCK_ROWS):
+                    block = self.decoder.block(table.slice(piece, BLOCK_ROWS), where)
+                    for i in range(block.n):
+                        yield block, i
         finally:
             shards.close()
 
@@ -723,8 +1045,12 @@ class SampleStream(IterableDataset):
         if self.shuffle:
             rng = random.Random(f"{self.seed}:{self.epoch}:{consumer}:{consumers}")
             rows = shuffle_buffered(rows, self.shuffle_buffer, rng)
-        for row, where in rows:
-            yield self.decoder(row, where)
+        if self.batch_size is None:
+            for block, i in rows:
+                yield block.item(i)
+        else:
+            for handles in itertools.batched(rows, self.batch_size):
+                yield _batch_of(handles)
 
 
 # -- preference pairs ----------------------------------------------------------------------

@@ -20,7 +20,7 @@ import itertools
 import json
 import os
 import random
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -103,17 +103,6 @@ def executions(stream: SampleStream) -> Iterator[list[dict]]:
         current.append(sample)
     if current:
         yield current
-
-
-def _batches(items: Iterable, size: int) -> Iterator[list]:
-    batch: list = []
-    for item in items:
-        batch.append(item)
-        if len(batch) == size:
-            yield batch
-            batch = []
-    if batch:
-        yield batch
 
 
 def count_executions(samples: Path, split: str) -> int:
@@ -381,11 +370,11 @@ def train(
         totals: dict[str, float] = {}
         seen = 0  # decision windows trained on this epoch
         stream = executions(_stream(samples, config.split, model.config))
-        run_batches = _batches(
+        run_batches = itertools.batched(
             shuffle_buffered(stream, config.shuffle_buffer, rng), config.executions_per_batch
         )
         pairs.set_epoch(epoch)
-        pair_batches = _batches(iter(pairs), config.pairs_per_batch)
+        pair_batches = itertools.batched(pairs, config.pairs_per_batch)
         steps = 0
         for step in itertools.count():
             batch = next(run_batches, None)

@@ -374,8 +374,9 @@ def test_bad_rows_raise_errors_naming_file_and_field(samples, tmp_path):
         rows[0]["frames"][1] = b"not a jpeg"
 
     bad = _edited(samples, tmp_path / "frame", corrupt_frame)
-    with pytest.raises(SampleDataError, match=r"val/samples-00000\.parquet.*'frames\[1\]'"):
-        list(SampleStream(bad, "val", frame_size=8))
+    for batch_size in (None, 4):
+        with pytest.raises(SampleDataError, match=r"val/samples-00000\.parquet.*'frames\[1\]'"):
+            list(SampleStream(bad, "val", frame_size=8, batch_size=batch_size))
 
     def null_failure_target(rows):
         row = next(r for r in rows if r["chunk"] is not None and r["failure_target"] is None)
@@ -401,6 +402,100 @@ def test_bad_rows_raise_errors_naming_file_and_field(samples, tmp_path):
     restamp(tmp_path / "nocolumn")
     with pytest.raises(SampleDataError, match=r"val/samples-00000\.parquet.*'mask_ranking'"):
         SampleStream(tmp_path / "nocolumn", "val", chunk_shape=(8, 4))
+
+
+def _same(a, b, where: str) -> None:
+    """Equal decoded values: tensors of the same dtype, shape and elements, lists alike."""
+    if isinstance(a, torch.Tensor):
+        assert isinstance(b, torch.Tensor), where
+        assert (a.dtype, a.shape) == (b.dtype, b.shape), where
+        assert torch.equal(a, b), where
+    elif isinstance(a, list | tuple):
+        assert len(a) == len(b), where
+        for k, (x, y) in enumerate(zip(a, b, strict=True)):
+            _same(x, y, f"{where}[{k}]")
+    else:
+        assert a == b, where
+
+
+def _same_samples(a: dict, b: dict, where: str) -> None:
+    assert sorted(a) == sorted(b), where
+    for key in a:
+        _same(a[key], b[key], f"{where}: {key}")
+
+
+def _edge_cases(rows):
+    """Rows with what the label stage writes only now and then: no frame at a window
+    position, no future frame, unknown progress, states and past commands partly unknown, an
+    empty or no chunk, unknown remaining time."""
+    windows = [
+        r
+        for r in rows
+        if r["sample_kind"] == "window" and r["chunk"] and r["progress_targets"]
+        if r["window_states"] and r["past_commands"]
+    ]
+    assert len(windows) >= 12
+    for k, row in enumerate(windows[:12]):
+        if k % 6 == 0:
+            row["frames"][0] = None
+            row["future_frame"], row["mask_dynamics"] = None, 0
+        if k % 6 == 1:
+            row["progress_targets"] = None
+            row["window_states"] = None
+        if k % 6 == 2:
+            row["progress_targets"][1] = None
+            row["window_states"][0] = None
+            row["remaining_steps"] = None
+        if k % 6 == 3:
+            row["past_commands"][0] = None
+            row["past_commands_length"] = 2
+        if k % 6 == 4:
+            row["chunk"] = [] if k < 6 else None
+            row["t_max_steps"] = 0
+            for loss in ("dynamics", "failure", "ranking"):
+                row[f"mask_{loss}"] = 0
+        if k % 6 == 5:
+            row["past_commands"] = [None] * len(row["past_commands"])
+            row["future_state"] = None
+
+
+def test_the_column_wise_decoder_is_the_row_decoder(samples, tmp_path):
+    """SampleDecoder.block (the fast path SampleStream uses) against SampleDecoder.__call__
+    (the row-by-row reference) on every row of every split, edge cases included, at the
+    stored size and resized; rows with ranking chunks are the reference's own."""
+    edited = _edited(samples, tmp_path / "edges", _edge_cases)
+    fast = 0
+    for size in (128, 24):
+        decoder = SampleStream(edited, "val", frame_size=size).decoder
+        for split in ALL_SPLITS:
+            for shard in sorted((edited / split).glob("samples-*.parquet")):
+                table = pq.read_table(shard)
+                block = decoder.block(table, f"{shard}")
+                for i, row in enumerate(table.to_pylist()):
+                    expected = decoder(row, f"{shard}")
+                    _same_samples(block.item(i), expected, f"{shard} row {i}")
+                fast += block.n - len(block.slow)
+                ranked = [bool(r["ranking_chunks_plus"]) for r in table.to_pylist()]
+                assert sorted(block.slow) == [i for i, r in enumerate(ranked) if r]
+    assert fast > 1000
+
+
+@pytest.mark.parametrize("shuffle", [False, True])
+def test_batches_of_the_stream_are_collated_samples(chunked, shuffle):
+    """batch_size: the stream's batches equal collate of its samples in the same order,
+    batches that span row groups and that mix rows with ranking chunks in included."""
+    options = dict(sample_kinds=None, shuffle=shuffle, seed=3, shuffle_buffer=50)
+    items = list(SampleStream(chunked, "train", **options))
+    batches = list(SampleStream(chunked, "train", batch_size=16, **options))
+    assert len(batches) == -(-len(items) // 16)
+    for k, batch in enumerate(batches):
+        _same_samples(batch, collate(items[16 * k : 16 * k + 16]), f"batch {k}")
+    assert any(len(set(b["trajectory_id"])) > 1 and any(b["has_rank"]) for b in batches)
+    stream = SampleStream(chunked, "train", batch_size=16, **options)
+    workers = DataLoader(stream, batch_size=None, num_workers=2)
+    assert Counter(i for b in workers for i in b["sample_id"]) == Counter(
+        i["sample_id"] for i in items
+    )
 
 
 def _distributed_worker(rank: int, world_size: int, samples: str, init: str, out: str) -> None:
