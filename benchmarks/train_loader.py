@@ -27,15 +27,21 @@ Rates are samples per second over whole epochs, each epoch timed from creating t
 iterator (worker start-up included) to its last batch; the first epoch is reported apart from
 the mean of the others.
 
+``batched`` - the same stream with ``batch_size`` (it yields collated batches gathered from
+its column-wise decoded row groups) through a DataLoader with ``batch_size=None``.
+
 Profile (cProfile of one SampleStream epoch in one process, 740 window samples of the demo
-corpus at 64 px, 2026-12-17; not yet acted on): JPEG decode is ~30 % (2 941 decodes, four per
-sample, though consecutive windows of an execution share three of their frames), building
-each sample's ~40 small tensors with their checks one sample at a time is ~60 %
-(``torch.tensor`` / ``torch.zeros`` alone 26 000 calls; ``_states``, ``_chunk``,
-``_past_commands``), reading and slicing the row group ~10 %. The floor batches tensors that
-already exist, so 0.5 of it needs both levers: frames decoded once (a decoded-frame cache
-beside the shards, or once per row group) and the numeric columns of a row group turned into
-arrays column-wise, each sample a slice of them.
+corpus at 64 px, 2026-12-17), before the column-wise decoding: JPEG decode ~30 % (2 941
+decodes, four per sample, though consecutive windows of an execution share three of their
+frames), building each sample's ~40 small tensors one sample at a time ~60 %, reading and
+slicing the row group ~10 %. Acted on (``SampleDecoder.block``): each distinct frame of a row
+group decoded once (782 decodes an epoch), every other field one array per row group, a
+sample views of them: in one process 3.6x (5.0x batched). What is left, measured: with 2
+DataLoader workers an epoch takes ~1.2 s against ~0.4 s in one process, because a shuffled
+row group is cut into random halves, so each worker decodes ~92 % of its frames (703 and 682
+of 758 here) — consumers cut in storage order and shuffled inside would decode each frame
+once — and float32 frames cross the worker boundary (4x the bytes of uint8); persistent
+workers changed little (1.2 s -> 1.1 s an epoch).
 """
 
 from __future__ import annotations
