@@ -2,7 +2,8 @@
 
 * :class:`SampleStream` streams the samples of one or more splits, one row group of one shard
   at a time, optionally filtered by ``sample_kind``, and yields each sample decoded into
-  tensors (:class:`SampleDecoder`).
+  tensors (:class:`SampleDecoder`; a row group is decoded column by column, each distinct
+  frame once), or with ``batch_size`` the collated batches of those samples.
 * :class:`PreferencePairs` yields the pairs of ``preferences.parquet`` of a split, each with
   its chosen and rejected samples decoded the same way.
 * :func:`collate` batches either (tensors stacked, strings as lists, windows of different
@@ -21,10 +22,11 @@ cut by rows rather than by whole row groups because the label stage writes row g
 32 MiB (``fierce_data.dataset.shards.ROW_GROUP_BYTES``): a small split is a single row group, which
 whole-row-group assignment would hand to one worker while the others idle. A consumer then
 passes its rows through a shuffle buffer of ``shuffle_buffer`` rows (seeded with seed, epoch
-and the consumer), so memory stays bounded by one row group plus the buffer. The order is
-deterministic for a fixed (seed, epoch, world_size, num_workers); call ``set_epoch`` before
-each epoch. With ``persistent_workers=True`` the workers keep the epoch they were started
-with, so use persistent workers only without shuffling.
+and the consumer), so memory stays bounded by the decoded row groups (their distinct
+frames at ``frame_size``, at most ``BLOCK_ROWS`` rows each) that rows of the buffer belong
+to. The order is deterministic for a fixed (seed, epoch, world_size, num_workers); call
+``set_epoch`` before each epoch. With ``persistent_workers=True`` the workers keep the epoch
+they were started with, so use persistent workers only without shuffling.
 
 Decoded sample (tensors are float32 unless noted; W frames, S = ``frame_size``,
 (H, D) = ``chunk_shape``):
