@@ -132,10 +132,9 @@ def main() -> None:
     parser.add_argument("--act-steps", type=int, default=200)
     parser.add_argument("--act-image-size", type=int, default=96)
     args = parser.parse_args()
-    from fierce_data.sim.peg_insert import COMMAND_SCALE
     from fierce_train.relabel import relabel
     from fierce_train.snapshot import load_snapshot
-    from fierce_train.specialist import CommandScale, Replay, Specialist, SpecialistConfig
+    from fierce_train.specialist import Replay, Specialist, SpecialistConfig, command_scale_of
     from fierce_train.stages import TrainConfig, model_config_for, train_general
 
     device = args.device
@@ -152,7 +151,7 @@ def main() -> None:
         samples, work / "snapshot", TrainConfig(epochs=1), model_config_for(samples, image_size=32)
     )
     relabel(load_snapshot(work / "snapshot"), [samples], work / "rewards")
-    scale = CommandScale(*COMMAND_SCALE)
+    scale = command_scale_of(samples)
     specialist = Specialist(SpecialistConfig(bc_steps=args.bc_steps))
     size = specialist.config.image_size
     demos = Replay.from_rewards(

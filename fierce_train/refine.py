@@ -48,6 +48,7 @@ from .specialist import (
     Replay,
     Specialist,
     SpecialistConfig,
+    command_scale_of,
     read_rewards,
     symmetric_batches,
 )
@@ -173,10 +174,10 @@ def refine(
     config: RefineConfig = RefineConfig(),
     progress: Progress | None = None,
 ) -> dict:
-    """Run (or resume) the refinement rounds; returns the run manifest."""
-    from fierce_data.sim.peg_insert import COMMAND_SCALE
-
-    scale = CommandScale(*COMMAND_SCALE)
+    """Run (or resume) the refinement rounds; returns the run manifest. The specialist's
+    native command units are those the demonstrations' dataset recorded
+    (:func:`command_scale_of`); every round's restored rollouts must record the same."""
+    scale = command_scale_of(demo_samples)
     run_dir.mkdir(parents=True, exist_ok=True)
     manifest_path = run_dir / RUN
     as_json = json.loads(json.dumps(config.to_dict()))
@@ -259,6 +260,10 @@ def _round(
         specialist, config.rollouts_per_round, seed, config.image_size, policy_id, k, logs
     )
     restore([logs], load_config(SAMPLE_CONFIG), dataset, split_spec=ROUND_SPLIT)
+    if command_scale_of(dataset) != scale:
+        raise ValueError(
+            f"{dataset}: its commands' units differ from the demonstrations' ({scale})"
+        )
     write_report(dataset, audit_dataset(dataset))
     label_dataset(dataset, samples)
     snapshot, note = _round_snapshot(directory, samples, previous, policy_id, k, config)

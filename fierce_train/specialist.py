@@ -41,6 +41,7 @@ control loop: :meth:`Specialist.act` is image decode, preprocessing, encoder and
 
 from __future__ import annotations
 
+import json
 import os
 from collections.abc import Iterator, Sequence
 from dataclasses import asdict, dataclass, field
@@ -63,6 +64,56 @@ class CommandScale:
 
     def to_native(self, canonical: np.ndarray) -> np.ndarray:
         return (canonical - np.asarray(self.offset)) / np.asarray(self.scale)
+
+    @classmethod
+    def from_layout(cls, layout) -> CommandScale:
+        """The map a restored dataset's command layout
+        (:class:`fierce_data.restore.canonical.CommandLayout`: units, gripper convention)
+        applies to native commands, read off it at -1, 0, 0.5 and 1; a layout that is not
+        affine and unmixed per dimension (a rotation converted to a rotation vector) raises."""
+        width = len(layout.raw_names)
+        probe = np.array([0.0, 1.0, -1.0, 0.5])[:, None].repeat(width, 1)
+        out = layout.to_canonical(probe)
+        offset, scale = out[0], out[1] - out[0]
+        affine = out.shape[1] == width and np.allclose(out[2:], offset + probe[2:] * scale)
+        if not affine or not scale.all():
+            raise ValueError(
+                f"the command layout {list(layout.kinds)} is not a per-dimension affine map; "
+                "the specialist acts in native units through one"
+            )
+        return cls(tuple(scale.tolist()), tuple(offset.tolist()))
+
+
+def command_scale_of(directory: Path) -> CommandScale:
+    """The :class:`CommandScale` of a restored dataset, or of the dataset a sample directory
+    was labelled from: the command convention its episodes recorded, which must be one."""
+    from fierce_data.label.samples import read_sample_manifest
+    from fierce_data.restore.canonical import CommandLayout
+
+    dataset = Path(directory)
+    if (dataset / "manifest.json").exists() and not any(dataset.glob("*/episodes.parquet")):
+        manifest = read_sample_manifest(dataset)
+        dataset = Path(manifest["dataset"])
+        if not dataset.is_dir():
+            raise FileNotFoundError(
+                f"{directory / 'manifest.json'}: field 'dataset' names {dataset}, which is "
+                "gone; the command units are read from the episodes of that dataset"
+            )
+    files = sorted(dataset.glob("*/episodes.parquet"))
+    if not files:
+        raise FileNotFoundError(f"{dataset}: no episodes.parquet; not a restored dataset")
+    conventions = (
+        pl.read_parquet(files, columns=["command_convention"])["command_convention"]
+        .drop_nulls()
+        .unique()
+        .to_list()
+    )
+    if len(conventions) != 1:
+        raise ValueError(
+            f"{dataset}: field 'command_convention' of its episodes holds {len(conventions)} "
+            "conventions; the specialist needs exactly one"
+        )
+    return CommandScale.from_layout(CommandLayout.from_convention(json.loads(conventions[0])))
 
 
 @dataclass(frozen=True)

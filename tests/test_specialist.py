@@ -14,6 +14,7 @@ import polars as pl
 import pytest
 import torch
 
+from fierce_data.restore.canonical import CommandLayout
 from fierce_data.sim.peg_insert import COMMAND_SCALE
 from fierce_train.refine import RefineConfig, refine
 from fierce_train.relabel import relabel
@@ -26,6 +27,7 @@ from fierce_train.specialist import (
     _distribution,
     bc_loss,
     bellman_mask,
+    command_scale_of,
     symmetric_batches,
 )
 
@@ -41,6 +43,40 @@ def rewards(scored_sample, tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("specialist") / "rewards"
     relabel(load_snapshot(snapshot), [samples], out)
     return out
+
+
+def test_the_command_scale_is_what_the_dataset_recorded(scored_sample, tmp_path):
+    """The specialist's native units come from the episodes' recorded command convention (cm
+    and a -1 open / +1 closed gripper in the sample's source config), equal to what the
+    simulator documents; a convention that is not affine per dimension, or two of them in one
+    dataset, raise."""
+    samples = scored_sample[0]
+    assert (
+        command_scale_of(samples)
+        == SCALE
+        == CommandScale((0.01,) * 3 + (0.5,), (0.0,) * 3 + (0.5,))
+    )
+    dataset = Path(json.loads((samples / "manifest.json").read_text())["dataset"])
+    assert command_scale_of(dataset) == SCALE
+    convention = json.loads(episodes_of(dataset)["command_convention"][0])
+    rotating = {
+        **convention,
+        "raw_names": ["x", "y", "z", "rx", "ry", "rz", "grip"],
+        "raw_dim_kinds": ["position"] * 3 + ["angle"] * 3 + ["gripper"],
+        "space": "eef_pose_absolute",
+        "rotation": "euler_xyz",
+    }
+    with pytest.raises(ValueError, match="not a per-dimension affine map"):
+        CommandScale.from_layout(CommandLayout.from_convention(rotating))
+    mixed = tmp_path / "mixed"
+    for split, unit in (("train", "cm"), ("val", "m")):
+        (mixed / split).mkdir(parents=True)
+        row = {**convention, "position_unit": unit}
+        pl.DataFrame({"command_convention": [json.dumps(row)]}).write_parquet(
+            mixed / split / "episodes.parquet"
+        )
+    with pytest.raises(ValueError, match="'command_convention' of its episodes holds 2"):
+        command_scale_of(mixed)
 
 
 def test_lerobots_target_with_the_bellman_mask_is_discounted_by_gamma_to_the_l():
