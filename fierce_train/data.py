@@ -90,6 +90,7 @@ from __future__ import annotations
 
 import bisect
 import itertools
+import math
 import random
 from collections import OrderedDict, defaultdict
 from collections.abc import Iterable, Iterator, Sequence
@@ -764,14 +765,14 @@ class _Block:
         item["rank_candidates"] = []
         return item
 
-    def batch(self, rows: np.ndarray) -> dict:
+    def batch(self, rows: np.ndarray) -> Batch:
         """:func:`collate` of ``item(i)`` for ``rows`` (none of them in ``slow``), gathered
         from the columns at once."""
         counts = self.frame_counts[rows]
         width = np.arange(int(counts.max()) if len(rows) else 0)
         pad = len(self.frame_index) - 1  # the padding entry
         frames = np.where(width < counts[:, None], self.frame_starts[rows][:, None] + width, pad)
-        batch: dict = {name: [values[i] for i in rows] for name, values in self.python.items()}
+        batch = Batch({name: [values[i] for i in rows] for name, values in self.python.items()})
         batch["frames"] = _unit_float(self.images[self.frame_index[frames]])
         batch["future_frame"] = _unit_float(self.images[self.future_index[rows]])
         selected, per_frame = torch.from_numpy(rows), torch.from_numpy(frames)
@@ -781,7 +782,7 @@ class _Block:
         return batch
 
 
-def _batch_of(handles: Sequence[tuple[_Block, int]]) -> dict:
+def _batch_of(handles: Sequence[tuple[_Block, int]]) -> Batch:
     """:func:`collate` of the samples ``block.item(i)`` of ``handles``: each block's rows
     gathered at once (:meth:`_Block.batch`), the rows it keeps as Python rows decoded one by
     one, the parts merged in the order of ``handles``."""
@@ -803,7 +804,7 @@ def _batch_of(handles: Sequence[tuple[_Block, int]]) -> dict:
     if len(parts) == 1:
         return parts[0][0]
     order = torch.from_numpy(np.argsort(np.concatenate([p for _, p in parts])))
-    merged = {}
+    merged = Batch()
     for key, first in parts[0][0].items():
         values = [batch[key] for batch, _ in parts]
         if isinstance(first, torch.Tensor):
@@ -830,13 +831,48 @@ def _stack(key: str, values: list[torch.Tensor]) -> torch.Tensor:
     return torch.stack(values)
 
 
-def collate(items: list[dict]) -> dict:
+class Batch(dict):
+    """A collated batch: a dict that crosses a process boundary (a DataLoader worker's queue)
+    as one tensor per dtype, unpacked into views on the other side. torch shares every tensor
+    it sends through a shared-memory segment and a file descriptor of its own; measured on
+    2 cores, that is ~0.5 ms a tensor, and a sample batch holds ~40 (22 ms a batch, against
+    ~6 ms for its two frame tensors alone)."""
+
+    def __reduce__(self):
+        tensors = {k: v for k, v in self.items() if isinstance(v, torch.Tensor)}
+        dtypes = sorted({v.dtype for v in tensors.values()}, key=str)
+        flats, layout = [], {}
+        for index, dtype in enumerate(dtypes):
+            parts, offset = [], 0
+            for key, value in tensors.items():
+                if value.dtype == dtype:
+                    layout[key] = (index, offset, tuple(value.shape))
+                    parts.append(value.reshape(-1))
+                    offset += value.numel()
+            flats.append(torch.cat(parts))
+        rest = {k: v for k, v in self.items() if k not in tensors}
+        return _unpack_batch, (list(self), flats, layout, rest)
+
+
+def _unpack_batch(keys: list, flats: list, layout: dict, rest: dict) -> Batch:
+    batch = Batch()
+    for key in keys:
+        if key in layout:
+            index, offset, shape = layout[key]
+            numel = math.prod(shape)
+            batch[key] = flats[index][offset : offset + numel].view(shape)
+        else:
+            batch[key] = rest[key]
+    return batch
+
+
+def collate(items: list[dict]) -> Batch:
     """Batch decoded samples or pairs: tensors stacked on a new first dimension (the per-frame
     ones zero-padded to the longest window, their masks false there), strings (and anything
     else) as lists, nested dicts (a pair's chosen / rejected) batched alike."""
     if not items:
         raise ValueError("collate of an empty batch")
-    batch = {}
+    batch = Batch()
     for key, first in items[0].items():
         values = [item[key] for item in items]
         if isinstance(first, dict):

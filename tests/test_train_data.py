@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pickle
 import shutil
 from collections import Counter
 from pathlib import Path
@@ -496,6 +497,19 @@ def test_batches_of_the_stream_are_collated_samples(chunked, shuffle):
     assert Counter(i for b in workers for i in b["sample_id"]) == Counter(
         i["sample_id"] for i in items
     )
+
+
+def test_a_batch_crosses_processes_as_one_tensor_per_dtype(samples):
+    """collate's Batch pickles (as a DataLoader worker's queue does) into one tensor per
+    dtype and unpickles into views equal to what was sent."""
+    from multiprocessing.reduction import ForkingPickler
+
+    batch = collate(list(SampleStream(samples, "val", frame_size=16))[:8])
+    received = pickle.loads(ForkingPickler.dumps(batch))
+    _same_samples(received, batch, "received")
+    tensors = [v for v in received.values() if isinstance(v, torch.Tensor)]
+    storages = {t.untyped_storage().data_ptr() for t in tensors}
+    assert len(tensors) > 30 and len(storages) == len({t.dtype for t in tensors})
 
 
 def _distributed_worker(rank: int, world_size: int, samples: str, init: str, out: str) -> None:
