@@ -36,12 +36,16 @@ decodes, four per sample, though consecutive windows of an execution share three
 frames), building each sample's ~40 small tensors one sample at a time ~60 %, reading and
 slicing the row group ~10 %. Acted on (``SampleDecoder.block``): each distinct frame of a row
 group decoded once (782 decodes an epoch), every other field one array per row group, a
-sample views of them: in one process 3.6x (5.0x batched). What is left, measured: with 2
-DataLoader workers an epoch takes ~1.2 s against ~0.4 s in one process, because a shuffled
-row group is cut into random halves, so each worker decodes ~92 % of its frames (703 and 682
-of 758 here) — consumers cut in storage order and shuffled inside would decode each frame
-once — and float32 frames cross the worker boundary (4x the bytes of uint8); persistent
-workers changed little (1.2 s -> 1.1 s an epoch).
+sample views of them: in one process 3.6x (5.0x batched). Then, measured with a dummy
+dataset: torch shares every tensor a DataLoader worker sends through a shared-memory segment
+and a file descriptor of its own, ~0.5 ms each on this machine, and a batch holds ~40 (29 ms
+a batch against 6 ms for its two frame tensors alone); collate's ``Batch`` now crosses as one
+tensor per dtype: 2 workers 614 -> 930 samples/s at 64 px. What is left: with 2 workers an
+epoch takes ~0.8 s against ~0.5 s in one process; each worker of a shuffled row group
+decodes ~92 % of its frames (703 and 682 of 758 here: a shuffled row group is cut into random
+halves and every frame is in about four windows), but an unshuffled stream (contiguous
+halves) was only ~8 % faster, so that is not the main cost; float32 frames (4x the bytes of
+uint8) still cross, and on 2 cores the main process competes with both workers.
 """
 
 from __future__ import annotations
