@@ -703,8 +703,8 @@ class _Block:
         rows["chunk_dims"] = np.arange(dims) < first[:, None]
         rows["chunk_executed"] = np.arange(horizon) < length[:, None]
         rows["chunk_length"] = length
-        rows["horizon"] = column["horizon"].fill_null(0).to_numpy(zero_copy_only=False)
-        rows["horizon"] = rows["horizon"].astype(np.int64)
+        horizons = column["horizon"].fill_null(0).to_numpy(zero_copy_only=False)
+        rows["horizon"] = horizons.astype(np.int64)
 
         for name in ("progress_target", "failure_target", "failure_weight"):
             values, _ = _floats(column[name])
