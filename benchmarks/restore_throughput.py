@@ -13,15 +13,26 @@ Prints steps/s and MB/s of both and their ratio (restore / baseline; 1.0 means r
 more than reading the bags). Then peak RSS of a restore of 1x and 4x as many logs, each in its
 own process: memory must not grow with the number of logs.
 
-Profile (cProfile of one restore of 6 logs x 10 s, 2026-12-17; not yet acted on): about two
-thirds of restore is what the baseline does too - rosbags' generated deserializers (~40 %) and
-its message iteration (~15 %) -, ~23 % is opening the logs (``open_log``: the typestore built
-from each log's embedded definitions, per log, where logs of one robot share them), ~13 % is
-picking the configured fields out of the deserialized messages, and alignment, encoding and
-writing the shards are below 5 % together. Restore can only beat the baseline by deserializing
-less than it: parse only the configured fields of the configured topics (fixed offsets of
-CDR / ROS1 layouts, image payloads as memoryviews) and build one typestore per distinct set of
-definitions.
+Profile (cProfile of one restore of 6 logs x 10 s, 2026-12-17): about two thirds of restore
+was what the baseline does too - rosbags' generated deserializers (~40 %) and its message
+iteration (~15 %) -, ~23 % was opening the logs (a typestore built from each log's embedded
+definitions, and rosbags generating 13 (de)serializer functions per message type on first
+use, per log), ~13 % picking the configured fields out of the deserialized messages;
+alignment, encoding and writing the shards below 5 % together. Acted on (2026-12-18):
+
+* logs that embed the same definitions share one typestore and its generated functions
+  (``ros_log._bag_typestore``, built once per distinct set; digests still checked);
+* messages are decoded field by field (``fierce_data.ingest.field_decoder``): only the paths
+  the configured roles read become values, every other field is stepped over (a
+  JointTrajectory's velocities, accelerations and efforts, a JointState's velocities and
+  efforts).
+
+Each repeat clears the typestore cache, so it measures what a fresh process pays. Measured
+(3 runs alternating with the code before, medians of 5 repeats each): 0.67-0.70 -> 1.16-1.23
+(median of runs 0.69 -> 1.19); peak RSS 4x / 1x 1.03-1.04. What is left (profile after):
+rosbags' readers themselves (message iteration, ~0.23 s of 0.87 s profiled; the ROS 2
+``metadata.yaml`` parsed by ruamel, ~25 ms a bag), the handlers (~0.16 s) and the decoders
+(~0.14 s).
 """
 
 from __future__ import annotations
@@ -42,7 +53,7 @@ from rosbags.highlevel import AnyReader
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from fierce_data.ingest.ros_log import discover_logs, log_files  # noqa: E402
+from fierce_data.ingest.ros_log import _bag_typestore, discover_logs, log_files  # noqa: E402
 from fierce_data.restore.run import restore  # noqa: E402
 from fierce_data.sim.reaching import ReachingEpisode, write_reaching_log  # noqa: E402
 from fierce_data.source_config import SourceConfig, load_config  # noqa: E402
@@ -131,6 +142,7 @@ def main() -> None:
             wall["baseline"].append(time.perf_counter() - started)
             cpu["baseline"].append(time.process_time() - started_cpu)
             out = work / f"out-{repeat}"
+            _bag_typestore.cache_clear()  # each repeat a fresh process's restore
             started, started_cpu = time.perf_counter(), time.process_time()
             report = restore([work / "logs"], config, out)
             wall["restore"].append(time.perf_counter() - started)

@@ -31,7 +31,8 @@ class FieldError(FierceError, ValueError):
 
 
 @functools.lru_cache(maxsize=1024)
-def _parse(path: str) -> tuple[str | int, ...]:
+def path_steps(path: str) -> tuple[str | int, ...]:
+    """The steps of a field path: attribute names and element indices."""
     steps: list[str | int] = []
     for part in path.split("."):
         match = _STEP.fullmatch(part)
@@ -45,7 +46,7 @@ def _parse(path: str) -> tuple[str | int, ...]:
 def resolve(message: object, path: str) -> object:
     """Follow ``path`` into ``message``; raise FieldError naming the missing step."""
     value = message
-    for step in _parse(path) if path else ():
+    for step in path_steps(path) if path else ():
         try:
             value = value[step] if isinstance(step, int) else getattr(value, step)
         except (AttributeError, IndexError, TypeError):
@@ -100,7 +101,7 @@ def field_getter(path: str) -> Callable[[object], object]:
     """A fast accessor for ``path`` (C-level attrgetter for plain dotted paths)."""
     if not path:
         return lambda msg: msg
-    if all(isinstance(step, str) for step in _parse(path)):
+    if all(isinstance(step, str) for step in path_steps(path)):
         return operator.attrgetter(path)
     return lambda msg: resolve(msg, path)
 

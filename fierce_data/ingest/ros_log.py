@@ -1,5 +1,5 @@
 """Opening robot logs: ROS1 ``.bag``, ROS2 bag directories (sqlite3 ``.db3`` or MCAP storage)
-through ``rosbags.highlevel.AnyReader``, and bare ``.mcap`` files through the ``mcap`` reader.
+through rosbags' readers, and bare ``.mcap`` files through the ``mcap`` reader.
 
 Messages are deserialized with a rosbags typestore built from the definitions embedded in the
 log; standard ROS 2 types and the source config's ``msg_definitions`` fill in what a log lacks.
@@ -16,12 +16,23 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
-from rosbags.highlevel import AnyReader, AnyReaderError
-from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+from rosbags.interfaces import MessageDefinitionFormat
+from rosbags.rosbag1 import Reader as BagReader
+from rosbags.rosbag1 import ReaderError as BagError
+from rosbags.rosbag2 import Reader as Bag2Reader
+from rosbags.rosbag2 import ReaderError as Bag2Error
+from rosbags.typesys import (
+    Stores,
+    TypesysError,
+    get_types_from_idl,
+    get_types_from_msg,
+    get_typestore,
+)
 from rosbags.typesys.store import Typestore
 
 from ..errors import FierceError
 from ..hashing import sha256_file
+from .field_decoder import field_decoder
 
 LOG_SUFFIXES = (".bag", ".mcap")
 
@@ -101,8 +112,23 @@ class RosLog:
     """An open log: ``topics`` maps topic to message type; ``messages`` yields
     ``(topic, log_time_ns, message)`` in log-time order."""
 
+    ros2 = True  # CDR messages
+
     def __init__(self, path: Path, topics: dict[str, str], store: Typestore, fallback: Typestore):
         self.path, self.topics, self._store, self._fallback = path, topics, store, fallback
+
+    def _decoders(self, topics: list[str], fields: dict[str, tuple[str, ...]] | None) -> dict:
+        """A decoder per topic: only ``fields[topic]`` of its messages where
+        :func:`field_decoder` can (see there), else rosbags' whole message."""
+        full = self._store.deserialize_cdr if self.ros2 else self._store.deserialize_ros1
+        decoders = {}
+        for topic in topics:
+            msgtype = self.topics[topic]
+            fast = None
+            if fields is not None and topic in fields:
+                fast = field_decoder(self._store, msgtype, fields[topic], self.ros2)
+            decoders[topic] = fast or functools.partial(_deserialize, full, msgtype)
+        return decoders
 
     def ensure_types(self, topics: list[str]) -> None:
         """Check every needed type is known; register what the fallback store knows."""
@@ -120,13 +146,17 @@ class RosLog:
                     topic=topic,
                 ) from None
 
-    def messages(self, topics: list[str]) -> Iterator[tuple[str, int, object]]:
+    def messages(
+        self, topics: list[str], fields: dict[str, tuple[str, ...]] | None = None
+    ) -> Iterator[tuple[str, int, object]]:
+        """Messages of ``topics``; with ``fields``, messages of a topic there may hold only
+        those field paths (:mod:`.field_decoder`)."""
         raise NotImplementedError
 
     def _read(
         self,
-        raw: Iterator[tuple[str, int, object]],
-        decode: Callable[[str, object], object],
+        raw: Iterator[tuple[str, int, bytes]],
+        decoders: dict[str, Callable[[bytes], object]],
         declared: dict[str, int],
     ) -> Iterator[tuple[str, int, object]]:
         """``(topic, log time, payload)`` of a reader, decoded. Any failure names the file and
@@ -137,7 +167,7 @@ class RosLog:
         try:
             for topic, stamp, payload in raw:
                 read[topic] += 1
-                yield topic, stamp, decode(topic, payload)
+                yield topic, stamp, decoders[topic](payload)
         except LogError:
             raise
         except Exception as err:  # noqa: BLE001 - any decode/IO failure names the file
@@ -150,6 +180,10 @@ class RosLog:
                     "be read: damaged or truncated",
                     topic=topic,
                 )
+
+
+def _deserialize(full: Callable[[bytes, str], object], msgtype: str, rawdata: bytes) -> object:
+    return full(rawdata, msgtype)
 
 
 def _closure(msgtype: str, store: Typestore) -> dict:
@@ -178,24 +212,75 @@ def _referenced(kind: int, detail: object) -> list[str]:
     return []
 
 
-class _AnyReaderLog(RosLog):
-    def __init__(self, path: Path, reader: AnyReader, fallback: Typestore):
-        topics = {c.topic: c.msgtype for c in reader.connections}
-        super().__init__(path, topics, reader.typestore, fallback)
-        self._reader = reader
+class _BagLog(RosLog):
+    """A ROS1 bag or a ROS2 bag directory (sqlite3 or MCAP storage), read with rosbags'
+    readers; the typestore comes from :func:`_bag_typestore`."""
 
-    def messages(self, topics: list[str]) -> Iterator[tuple[str, int, object]]:
+    def __init__(self, path: Path, reader, fallback: Typestore):
+        self._reader, self.ros2 = reader, path.suffix != ".bag"
+        connections = reader.connections
+        definitions = tuple(
+            sorted(
+                (c.msgtype, c.msgdef.format.name, c.msgdef.data, c.digest or "")
+                for c in connections
+                if c.msgdef.format != MessageDefinitionFormat.NONE
+            )
+        )
+        store = _bag_typestore(self.ros2, tuple(dict.fromkeys(definitions)), fallback)
+        super().__init__(path, {c.topic: c.msgtype for c in connections}, store, fallback)
+
+    def messages(self, topics, fields=None):
         wanted = set(topics)
         connections = [c for c in self._reader.connections if c.topic in wanted]
         declared: Counter[str] = Counter()
         for connection in connections:  # ROS1 index records, ROS2 metadata.yaml
             declared[connection.topic] += connection.msgcount
         raw = (
-            (c.topic, stamp, (data, c.msgtype))
+            (c.topic, stamp, data)
             for c, stamp, data in self._reader.messages(connections=connections)
         )
-        deserialize = self._reader.deserialize
-        return self._read(raw, lambda _topic, payload: deserialize(*payload), declared)
+        return self._read(raw, self._decoders(topics, fields), declared)
+
+
+@functools.lru_cache(maxsize=64)
+def _bag_typestore(
+    ros2: bool, definitions: tuple[tuple[str, str, str, str], ...], fallback: Typestore
+) -> Typestore:
+    """The typestore of a bag's embedded definitions ``(msgtype, format, text, digest)``, each
+    digest checked against its definition; without any, the fallback's types. Logs of one robot
+    embed the same definitions, so they share one store and its generated deserializers, which
+    cost more to build than reading a short log. ``fallback`` is part of the key because
+    :meth:`RosLog.ensure_types` registers its types into the store."""
+    types: dict = {}
+    for msgtype, kind, text, _ in definitions:
+        try:
+            if kind == MessageDefinitionFormat.MSG.name:
+                types.update(get_types_from_msg(text, msgtype))
+            elif text.startswith(_IDL_SEPARATOR + "IDL: "):
+                for part in text.split(_IDL_SEPARATOR)[1:]:
+                    types.update(get_types_from_idl(part.split("\n", 1)[1]))
+            else:
+                types.update(get_types_from_idl(text))
+        except Exception as err:  # noqa: BLE001 - rosbags' parsers raise assorted errors
+            raise DefinitionError(msgtype, f"bad embedded definition of {msgtype}: {err}") from None
+    store = get_typestore(Stores.EMPTY)
+    store.register(types if definitions else fallback.fielddefs)
+    for msgtype, _, _, digest in definitions:
+        have = store.hash_rihs01(msgtype) if ros2 else store.generate_msgdef(msgtype)[1]
+        if digest and have != digest:
+            raise DefinitionError(msgtype, f"type {msgtype}: hash mismatch {have} != {digest}")
+    return store
+
+
+class DefinitionError(ValueError):
+    """A log's embedded message definition that does not parse or match its digest."""
+
+    def __init__(self, msgtype: str, message: str):
+        super().__init__(message)
+        self.msgtype = msgtype
+
+
+_IDL_SEPARATOR = "=" * 80 + "\n"
 
 
 class _McapLog(RosLog):
@@ -206,8 +291,8 @@ class _McapLog(RosLog):
         summary = self._reader.get_summary()
         if summary is None:
             raise LogError(path, "MCAP file has no summary section (not finalized?)")
-        store = get_typestore(Stores.EMPTY)
         topics: dict[str, str] = {}
+        definitions: set[tuple[str, str, str, str]] = set()
         for channel in summary.channels.values():
             schema = summary.schemas.get(channel.schema_id)
             if channel.message_encoding != "cdr":
@@ -220,13 +305,14 @@ class _McapLog(RosLog):
                 raise LogError(path, "channel has no schema", topic=channel.topic)
             msgtype = schema.name if "/msg/" in schema.name else schema.name.replace("/", "/msg/")
             topics[channel.topic] = msgtype
-            if schema.encoding == "ros2msg" and schema.data and msgtype not in store.fielddefs:
-                try:
-                    store.register(get_types_from_msg(schema.data.decode(), msgtype))
-                except Exception as err:  # noqa: BLE001
-                    raise LogError(
-                        path, f"bad embedded definition of {msgtype}: {err}", topic=channel.topic
-                    ) from None
+            if schema.encoding == "ros2msg" and schema.data:
+                text = schema.data.decode(errors="replace")
+                definitions.add((msgtype, MessageDefinitionFormat.MSG.name, text, ""))
+        try:
+            store = _bag_typestore(True, tuple(sorted(definitions)), fallback)
+        except DefinitionError as err:
+            topic = next(t for t, m in topics.items() if m == err.msgtype)
+            raise LogError(path, str(err), topic=topic) from None
         super().__init__(path, topics, store, fallback)
         self._declared: Counter[str] = Counter()  # the summary's statistics, when written
         counts = summary.statistics.channel_message_counts if summary.statistics else {}
@@ -234,17 +320,14 @@ class _McapLog(RosLog):
             if channel_id in summary.channels:
                 self._declared[summary.channels[channel_id].topic] += count
 
-    def messages(self, topics: list[str]) -> Iterator[tuple[str, int, object]]:
+    def messages(self, topics, fields=None):
         raw = (
             (channel.topic, message.log_time, message.data)
             for _schema, channel, message in self._reader.iter_messages(topics=topics)
         )
         wanted = set(topics)
-        return self._read(
-            raw,
-            lambda topic, data: self._store.deserialize_cdr(data, self.topics[topic]),
-            {t: n for t, n in self._declared.items() if t in wanted},
-        )
+        declared = {t: n for t, n in self._declared.items() if t in wanted}
+        return self._read(raw, self._decoders(topics, fields), declared)
 
 
 @contextmanager
@@ -268,13 +351,17 @@ def open_log(path: Path, msg_definitions: dict[str, str] | None = None) -> Itera
             yield log
         return
     try:
-        reader = AnyReader([path], default_typestore=fallback)
+        reader = BagReader(path) if path.suffix == ".bag" else Bag2Reader(path)
         reader.open()
-    except (AnyReaderError, FileNotFoundError, OSError) as err:
+    except (BagError, Bag2Error, FileNotFoundError, OSError) as err:
         raise LogError(path, f"not a readable bag: {err}") from None
     except Exception as err:  # noqa: BLE001 - rosbags raises assorted errors on corrupt files
         raise LogError(path, f"not a readable bag: {type(err).__name__}: {err}") from None
     try:
-        yield _AnyReaderLog(path, reader, fallback)
+        try:
+            log = _BagLog(path, reader, fallback)
+        except (DefinitionError, TypesysError) as err:
+            raise LogError(path, f"not a readable bag: {err}") from None
+        yield log
     finally:
         reader.close()

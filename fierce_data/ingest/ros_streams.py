@@ -70,6 +70,10 @@ class _Handler:
     def error(self, message: str, field_name: str = "") -> LogError:
         return LogError(self.path, message, topic=self.topic, field=field_name)
 
+    def paths(self) -> list[str]:
+        """The field paths this handler reads from a message (a path "" is all of it)."""
+        return ["header.stamp"]
+
     def add(self, log_ns: int, message: object) -> None:
         try:
             header = stamp_ns(message)
@@ -123,6 +127,11 @@ class _ImageHandler(_Handler):
         if self.msgtype not in IMAGE_TYPES:
             raise self.error(f"camera topic has type {self.msgtype}, expected one of {IMAGE_TYPES}")
 
+    def paths(self):
+        if self.msgtype.endswith("CompressedImage"):
+            return [*super().paths(), "format", "data"]
+        return [*super().paths(), "height", "width", "encoding", "step", "data"]
+
     def value(self, message):
         if self.msgtype.endswith("CompressedImage"):
             return CompressedFrame(message.format, message.data.tobytes())
@@ -138,6 +147,13 @@ class _VectorHandler(_Handler):
         self.declared_names, self.names_field = names, names_field
         self.select = select
         self.first_names: list[str] | None = list(select) if select else None
+
+    def paths(self):
+        return [
+            *super().paths(),
+            *self.reader.paths,
+            *([self.names_field] * bool(self.names_field)),
+        ]
 
     def read(self, message) -> np.ndarray:
         try:
@@ -223,6 +239,15 @@ class _TrajectoryHandler(_VectorHandler):
             field_getter(config.time_from_start_field) if config.time_from_start_field else None
         )
 
+    def paths(self):
+        inside = [*self.reader.paths, self.config.time_from_start_field or ""]
+        points = self.config.points_field
+        return [
+            *_Handler.paths(self),
+            *(f"{points}.{path}" if path else points for path in inside),
+            *([self.names_field] * bool(self.names_field)),
+        ]
+
     def value(self, message):
         try:
             points = resolve(message, self.config.points_field)
@@ -283,6 +308,9 @@ class _TextHandler(_Handler):
     def __init__(self, role, topic, stamp, log, field_path):
         super().__init__(role, topic, stamp, log)
         self.field_path = field_path
+
+    def paths(self):
+        return [*super().paths(), self.field_path]
 
     def value(self, message):
         try:
@@ -346,8 +374,12 @@ def _handlers(config: SourceConfig, log: RosLog) -> tuple[list[_Handler], list[s
     return handlers, missing
 
 
-def read_streams(log: RosLog, config: SourceConfig) -> dict[str, Stream]:
-    """Read every configured role from an open log in one pass."""
+def read_streams(
+    log: RosLog, config: SourceConfig, *, every_field: bool = False
+) -> dict[str, Stream]:
+    """Read every configured role from an open log in one pass, decoding only the fields the
+    roles read (``every_field``: whole messages, the reference the fast path is tested
+    against)."""
     handlers, missing = _handlers(config, log)
     if missing:
         raise LogError(
@@ -360,7 +392,10 @@ def read_streams(log: RosLog, config: SourceConfig) -> dict[str, Stream]:
     by_topic: dict[str, list[_Handler]] = {}
     for handler in handlers:
         by_topic.setdefault(handler.topic, []).append(handler)
-    for topic, log_ns, message in log.messages(topics):
+    fields = None
+    if not every_field:
+        fields = {t: tuple(sorted({p for h in by_topic[t] for p in h.paths()})) for t in topics}
+    for topic, log_ns, message in log.messages(topics, fields):
         for handler in by_topic[topic]:
             handler.add(log_ns, message)
     return {h.role: h.finish() for h in handlers}
