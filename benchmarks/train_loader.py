@@ -67,7 +67,9 @@ sys.path.insert(0, str(ROOT))
 from fierce_data.demo import run_demo  # noqa: E402
 from fierce_data.export.lerobot import export_lerobot  # noqa: E402
 from fierce_train.data import SampleStream, collate  # noqa: E402
+from fierce_train.frame_cache import build_frame_cache  # noqa: E402
 
+LOADERS = (("fierce", False, False), ("batched", True, False), ("cached", True, True))
 FLOOR_KEYS = (
     "frames",
     "future_frame",
@@ -94,7 +96,9 @@ def epochs(make_iterator, count: int) -> tuple[list[float], int]:
     return times, samples
 
 
-def fierce_loader(samples: Path, frame_size: int, workers: int, batch_size: int, batched: bool):
+def fierce_loader(
+    samples: Path, frame_size: int, workers: int, batch_size: int, batched: bool, cached=False
+):
     stream = SampleStream(
         samples,
         "train",
@@ -103,6 +107,7 @@ def fierce_loader(samples: Path, frame_size: int, workers: int, batch_size: int,
         shuffle=True,
         seed=0,
         batch_size=batch_size if batched else None,
+        frame_cache=cached,
     )
     if batched:  # the stream collates its batches itself
         loader = DataLoader(stream, batch_size=None, num_workers=workers)
@@ -182,12 +187,17 @@ def main() -> None:
 
         w, b = args.workers, args.batch_size
         for size in (64, 128):
-            for name, batched in (("fierce", False), ("batched", True)):
-                run = fierce_loader(demo.samples, size, w, b, batched)
+            start = time.perf_counter()
+            build_frame_cache(demo.samples, size)
+            print(f"  frame cache of {size}px built in {time.perf_counter() - start:.2f} s")
+        for size in (64, 128):
+            for name, batched, cached in LOADERS:
+                run = fierce_loader(demo.samples, size, w, b, batched, cached)
                 measure(name, size, w, run, args.epochs)
             measure("floor", size, 0, floor_loader(demo.samples, size, b), args.epochs)
-        for name, batched in (("fierce", False), ("batched", True)):
-            measure(name, 64, 0, fierce_loader(demo.samples, 64, 0, b, batched), args.epochs)
+        for name, batched, cached in LOADERS:
+            run = fierce_loader(demo.samples, 64, 0, b, batched, cached)
+            measure(name, 64, 0, run, args.epochs)
         start = time.perf_counter()
         run, image_shape, action_shape = lerobot_loader(
             demo.dataset, Path(tmp) / "lerobot", w, b, horizon
@@ -206,7 +216,7 @@ def main() -> None:
     for name, size, workers, first, rest, n in rows:
         print(f"{name:<8} {size:>4}px {workers:>7} {n:>7} {n / first:>11.0f} {n / rest:>8.0f}")
     print()
-    for name in ("fierce", "batched"):
+    for name, _, _ in LOADERS:
         for size in (64, 128):
             ratio = rate[(name, size, w)] / rate[("floor", size, 0)]
             print(f"{name} / floor at {size}px ({w} workers): {ratio:.2f}")

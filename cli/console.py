@@ -39,6 +39,7 @@ PHASES = {
     "export": "exporting episodes",
     "label": "labelling trajectories",
     "train": "training",
+    "cache": "decoding frames",
     "match": "matching videos to parents",
     "verify": "verifying files",
     "relabel": "relabelling splits",

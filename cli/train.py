@@ -177,6 +177,25 @@ def train_refresh_command(
     _run_stage(device, partial(refresh, snapshot, samples, out, policy, round_, config))
 
 
+@train_app.command("cache")
+def train_cache_command(
+    samples: Annotated[Path, typer.Argument(help="Sample directory (fierce label).", exists=True)],
+    frame_size: Annotated[
+        int, typer.Option(min=1, help="Frame side the loader decodes to (the encoder's, 64).")
+    ] = 64,
+) -> None:
+    """Decode every frame of the sample shards once, at one frame size, into
+    SAMPLES/frame_cache/: the training loader then reads decoded frames instead of decoding
+    them every epoch (same samples; a cache older than the shards is not used)."""
+    from fierce_train.frame_cache import build_frame_cache
+
+    with progress_bars() as progress:
+        bars = Bars(progress)
+        root = build_frame_cache(samples, frame_size, lambda d, t: bars("cache", d, t))
+    size = sum(f.stat().st_size for f in root.rglob("*") if f.is_file())
+    out_console.print(f"frame cache {root} ({size / 1e6:.1f} MB at {frame_size} px)")
+
+
 def calibrate_command(
     snapshot: Annotated[Path, typer.Argument(help="Snapshot to calibrate.", exists=True)],
     samples: Annotated[Path, typer.Argument(help="Sample directory.", exists=True)],

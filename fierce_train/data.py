@@ -97,7 +97,6 @@ from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
@@ -110,6 +109,16 @@ from fierce_data.dataset.verify import ensure_verified
 from fierce_data.errors import FierceError
 from fierce_data.label.rules import LOSSES
 from fierce_data.label.samples import PREFERENCE_SCHEMA, SAMPLE_KINDS, read_sample_manifest
+
+from .frame_cache import (
+    FrameCache,
+    FrameCacheError,
+    RowFrames,
+    decode_frames,
+    decode_image,
+    list_lengths,
+    starts_of,
+)
 
 FRAME_SIZE = 64
 SHUFFLE_BUFFER = 512
@@ -277,20 +286,6 @@ def sample_state_dim(samples: Path) -> int:
 
 
 # -- decoding -----------------------------------------------------------------------------
-
-
-def decode_image(data: bytes, size: int | None = FRAME_SIZE) -> np.ndarray | None:
-    """An encoded frame (JPEG / PNG) as RGB uint8 (size, size, 3); ``size`` None keeps the
-    stored size. None when the bytes do not decode."""
-    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
-    if image is None:
-        return None
-    image = cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
-    if size is not None and image.shape[:2] != (size, size):
-        shrink = image.shape[0] > size and image.shape[1] > size
-        interpolation = cv2.INTER_AREA if shrink else cv2.INTER_LINEAR
-        image = cv2.resize(image, (size, size), interpolation=interpolation)
-    return image
 
 
 def _unit_float(image: np.ndarray) -> torch.Tensor:
@@ -488,10 +483,11 @@ class SampleDecoder:
         item["masks"] = torch.tensor([float(row[f"mask_{loss}"]) for loss in LOSSES])
         return item
 
-    def block(self, table: pa.Table, where: str) -> _Block:
+    def block(self, table: pa.Table, where: str, frames: RowFrames | None = None) -> _Block:
         """The rows of a shard table (``COLUMNS`` and what it has of ``OPTIONAL_COLUMNS``)
-        decoded column by column; ``block.item(i)`` equals ``self(row i, where)``."""
-        return _Block(self, table, where)
+        decoded column by column; ``block.item(i)`` equals ``self(row i, where)``. ``frames``:
+        the rows' frames decoded already (the frame cache's)."""
+        return _Block(self, table, where, frames)
 
     def _candidates(self, row: dict, where: str) -> list[tuple[torch.Tensor, torch.Tensor, float]]:
         """The distinct candidate chunks of the branch set at t with their success fractions
@@ -515,23 +511,11 @@ class SampleDecoder:
 # -- column-wise decoding -----------------------------------------------------------------
 
 
-def _lengths(array: pa.Array) -> tuple[np.ndarray, np.ndarray]:
-    """Per entry of a list array: its length (0 when null) and whether it is null."""
-    lengths = pc.list_value_length(array)
-    null = lengths.is_null().to_numpy(zero_copy_only=False)
-    return lengths.fill_null(0).to_numpy(zero_copy_only=False).astype(np.int64), null
-
-
 def _floats(array: pa.Array) -> tuple[np.ndarray, np.ndarray]:
     """A float array as float32 values (0 where null) and the null mask."""
     null = array.is_null().to_numpy(zero_copy_only=False)
     values = array.fill_null(0).to_numpy(zero_copy_only=False).astype(np.float32)
     return values, null
-
-
-def _starts(lengths: np.ndarray) -> np.ndarray:
-    """Where each of consecutive runs of ``lengths`` starts."""
-    return np.cumsum(lengths, dtype=np.int64) - lengths
 
 
 @dataclass
@@ -550,12 +534,12 @@ class _Vectors:
 
     @classmethod
     def of(cls, column: pa.Array, width: int) -> _Vectors:
-        outer, outer_null = _lengths(column)
+        outer, outer_null = list_lengths(column)
         inner = pc.list_flatten(column)
-        lengths, null = _lengths(inner)
+        lengths, null = list_lengths(inner)
         flat, flat_null = _floats(pc.list_flatten(inner))
         owner = np.repeat(np.arange(len(inner)), lengths)
-        position = np.arange(len(flat)) - np.repeat(_starts(lengths), lengths)
+        position = np.arange(len(flat)) - np.repeat(starts_of(lengths), lengths)
         broken = np.zeros(len(inner), bool)
         np.logical_or.at(broken, owner, flat_null | ~np.isfinite(flat))
         broken |= lengths > width
@@ -565,7 +549,7 @@ class _Vectors:
         rows = np.repeat(np.arange(len(column)), outer)
         bad = np.zeros(len(column), bool)
         np.logical_or.at(bad, rows, broken)
-        return cls(values, lengths, null, outer, outer_null, _starts(outer), bad)
+        return cls(values, lengths, null, outer, outer_null, starts_of(outer), bad)
 
 
 class _Block:
@@ -578,7 +562,9 @@ class _Block:
     Python rows and go through :meth:`SampleDecoder.__call__` itself, which raises its error
     naming the field when the sample is reached."""
 
-    def __init__(self, decoder: SampleDecoder, table: pa.Table, where: str):
+    def __init__(
+        self, decoder: SampleDecoder, table: pa.Table, where: str, frames: RowFrames | None = None
+    ):
         self.decoder, self.where, self.n = decoder, where, table.num_rows
         size, (horizon, dims), width = decoder.frame_size, decoder.chunk_shape, decoder.state_dim
         n = self.n
@@ -589,7 +575,7 @@ class _Block:
             return column[name].is_null().to_numpy(zero_copy_only=False)
 
         def empty(name):
-            return _lengths(column[name])[0] == 0
+            return list_lengths(column[name])[0] == 0
 
         masks = np.stack(
             [column[f"mask_{loss}"].to_numpy(zero_copy_only=False) for loss in LOSSES], 1
@@ -603,36 +589,29 @@ class _Block:
         for name in ("ranking_success_plus", "ranking_success_minus"):
             slow |= ~empty(name)
 
-        # frames: the windows' and the future ones, each distinct one decoded once
-        counts, _ = _lengths(column["frames"])
-        frame_row = np.repeat(np.arange(n), counts)
-        window = pc.list_flatten(column["frames"])
-        encoded = pc.dictionary_encode(pa.concat_arrays([window, column["future_frame"]]))
-        images = np.zeros((len(encoded.dictionary) + 1, size, size, 3), np.uint8)
-        undecodable = np.zeros(len(images), bool)
-        for k, data in enumerate(encoded.dictionary.to_pylist()):
-            image = decode_image(data, size)
-            if image is None:
-                undecodable[k] = True
-            else:
-                images[k] = image
-        self.images = np.ascontiguousarray(images.transpose(0, 3, 1, 2))  # the last: zeros
-        index = encoded.indices.fill_null(len(images) - 1).to_numpy(zero_copy_only=False)
-        self.frame_index, self.future_index = index[: len(window)], index[len(window) :]
-        stored = ~encoded.indices.is_null().to_numpy(zero_copy_only=False)
-        np.logical_or.at(slow, frame_row, undecodable[self.frame_index])
-        slow |= undecodable[self.future_index]
-        self.frame_starts, self.frame_counts = _starts(counts), counts
+        # frames: the windows' and the future ones, each distinct one decoded once (or
+        # taken from the frame cache)
+        if frames is None:
+            frames = decode_frames(column["frames"], column["future_frame"], size)
+        counts, total = frames.counts, len(frames.window)
+        if not np.array_equal(counts, list_lengths(column["frames"])[0]):
+            raise SampleDataError(f"{where}: the frame cache's windows differ from the shard's")
+        self.images = frames.images  # the last: zeros
+        self.frame_index, self.future_index = frames.window, frames.future
+        stored = frames.stored
+        np.logical_or.at(slow, np.repeat(np.arange(n), counts), frames.bad[:total])
+        slow |= frames.bad[total:]
+        self.frame_starts, self.frame_counts = starts_of(counts), counts
 
         # per frame: stored, progress target, proprio state
-        per_frame = {"frames_valid": stored[: len(window)]}
+        per_frame = {"frames_valid": stored[:total]}
         targets = column["progress_targets"]
-        lengths, missing = _lengths(targets)
+        lengths, missing = list_lengths(targets)
         slow |= ~missing & (lengths != counts)
         values, value_null = _floats(pc.list_flatten(targets))
         slow[np.repeat(np.arange(n), lengths)[~value_null & ~np.isfinite(values)]] = True
-        progress = np.zeros(len(window), np.float32)
-        known = np.zeros(len(window), bool)
+        progress = np.zeros(total, np.float32)
+        known = np.zeros(total, bool)
         fits = ~missing & (lengths == counts)
         at = np.repeat(fits, lengths)  # target values of rows whose count fits their frames
         progress[np.repeat(fits, counts)], known[np.repeat(fits, counts)] = (
@@ -640,8 +619,8 @@ class _Block:
             ~value_null[at],
         )
         per_frame["progress_targets"], per_frame["progress_known"] = progress, known
-        states = np.zeros((len(window), width), np.float32)
-        states_valid = np.zeros(len(window), bool)
+        states = np.zeros((total, width), np.float32)
+        states_valid = np.zeros(total, bool)
         if "window_states" in column:
             vectors = _Vectors.of(column["window_states"], width)
             fits = ~vectors.outer_null & (vectors.outer == counts)
@@ -651,7 +630,7 @@ class _Block:
             states_valid[np.repeat(fits, counts)] = ~vectors.null[at]
         per_frame["window_states"], per_frame["window_states_valid"] = states, states_valid
         # a last entry of zeros pads the windows of a batch (:meth:`batch`)
-        self.frame_index = np.append(self.frame_index, len(images) - 1)
+        self.frame_index = np.append(self.frame_index, len(self.images) - 1)
         self.per_frame = {
             k: torch.from_numpy(np.concatenate([v, np.zeros_like(v[:1], shape=(1, *v.shape[1:]))]))
             for k, v in per_frame.items()
@@ -659,7 +638,7 @@ class _Block:
 
         # per row
         rows: dict[str, np.ndarray] = {}
-        rows["has_future"] = stored[len(window) :]
+        rows["has_future"] = stored[total:]
         future_state = np.zeros((n, width), np.float32)
         has_future_state = np.zeros(n, bool)
         if "future_state" in column:
@@ -985,6 +964,7 @@ class SampleStream(IterableDataset):
         rank: int | None = None,
         world_size: int | None = None,
         batch_size: int | None = None,
+        frame_cache: bool | None = None,
     ):
         super().__init__()
         self.rank, self.world_size = _resolve_rank(rank, world_size)
@@ -1010,6 +990,15 @@ class SampleStream(IterableDataset):
         _load_arrow_conversions()
         self.row_groups = self._index()
         self.num_samples = sum(len(g.rows) for g in self.row_groups)
+        self.frame_cache, self.frame_cache_status = None, "not used"
+        if frame_cache is not False:
+            try:
+                self.frame_cache = FrameCache.open(self.samples, frame_size, self.files)
+                self.frame_cache_status = f"frames from {self.frame_cache.root}"
+            except FrameCacheError as err:
+                if frame_cache:
+                    raise
+                self.frame_cache_status = f"frames decoded: {err}"
 
     @property
     def chunk_shape(self) -> tuple[int, int]:
@@ -1070,8 +1059,10 @@ class SampleStream(IterableDataset):
                 rows = g.rows[max(0, start - offset) : stop - offset]
                 table = shards.read(g.file, g.group).take(pa.array(rows))
                 where = f"{self.files[g.file]} (row group {g.group})"
+                cached = self.frame_cache and self.frame_cache.frames(self.files[g.file], g.group)
                 for piece in range(0, table.num_rows, BLOCK_ROWS):
-                    block = self.decoder.block(table.slice(piece, BLOCK_ROWS), where)
+                    frames = cached and cached.take(rows[piece : piece + BLOCK_ROWS])
+                    block = self.decoder.block(table.slice(piece, BLOCK_ROWS), where, frames)
                     for i in range(block.n):
                         yield block, i
         finally:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import pickle
 import shutil
 from collections import Counter
+from itertools import islice
 from pathlib import Path
 
 import cv2
@@ -27,6 +28,7 @@ from fierce_train.data import (
     collate,
     sample_chunk_shape,
 )
+from fierce_train.frame_cache import CACHE_DIR, FrameCacheError, build_frame_cache
 
 from .conftest import restamp
 
@@ -549,3 +551,82 @@ def test_the_loader_refuses_shards_that_differ_from_the_manifest(samples, tmp_pa
     shard.write_bytes(bytes(data[: len(data) // 2]))
     with pytest.raises(VerifyError, match="bytes, the manifest says"):
         SampleStream(copy, "val", frame_size=8)
+
+
+def _streams_equal(samples: Path, split: str, **options) -> int:
+    """The stream with the frame cache yields what it yields without; returns the count."""
+    cached = SampleStream(samples, split, frame_cache=True, **options)
+    decoded = SampleStream(samples, split, frame_cache=False, **options)
+    count = 0
+    for count, (a, b) in enumerate(zip(cached, decoded, strict=True), 1):
+        _same_samples(a, b, f"{split} item {count}")
+    return count
+
+
+def test_the_frame_cache_gives_the_samples_the_decoder_gives(chunked, tmp_path):
+    """Built once (fierce train cache), the cache serves every split, row groups and shuffled
+    row subsets, batched or not, in DataLoader workers too, edge cases (missing frames) and
+    an undecodable frame included, which still raises its error when reached."""
+    root = build_frame_cache(chunked, 24)
+    assert (root / "manifest.json").exists()
+    for split in ALL_SPLITS:
+        for batch_size in (None, 16):
+            options = dict(frame_size=24, shuffle=True, seed=5, batch_size=batch_size)
+            assert _streams_equal(chunked, split, **options) > 0
+    stream = SampleStream(chunked, "train", frame_size=24, batch_size=16)
+    assert stream.frame_cache_status.startswith("frames from")
+    workers = DataLoader(stream, batch_size=None, num_workers=2)
+    assert Counter(i for b in workers for i in b["sample_id"]) == Counter(
+        i["sample_id"] for i in SampleStream(chunked, "train", frame_size=24, frame_cache=False)
+    )
+
+    def edges_and_a_bad_frame(rows):
+        _edge_cases(rows)
+        rows[-1]["frames"][1] = b"not a jpeg"
+
+    edited = _edited(chunked, tmp_path / "edges", edges_and_a_bad_frame)
+    build_frame_cache(edited, 24)
+    with pytest.raises(SampleDataError, match=r"'frames\[1\]'"):
+        list(SampleStream(edited, "val", frame_size=24, frame_cache=True))
+    cached, decoded = (
+        SampleStream(edited, "val", frame_size=24, frame_cache=use) for use in (True, False)
+    )
+    good = len(decoded) - 1  # every row before the bad one (the last)
+    for k, (a, b) in enumerate(zip(islice(cached, good), islice(decoded, good), strict=True)):
+        _same_samples(a, b, f"edited val item {k}")
+    assert good > 12
+
+
+def test_a_stale_or_damaged_frame_cache_is_not_used(samples, tmp_path):
+    copy = tmp_path / "copy"
+    shutil.copytree(samples, copy)
+    build_frame_cache(copy, 16)
+    with pytest.raises(FrameCacheError, match="no frame cache of 20 px"):
+        SampleStream(copy, "val", frame_size=20, frame_cache=True)
+    assert "no frame cache" in SampleStream(copy, "val", frame_size=20).frame_cache_status
+
+    cached = next((copy / CACHE_DIR / "16px" / "val").glob("*.npy"))
+    data = bytearray(cached.read_bytes())
+    data[-5] ^= 0x01
+    cached.write_bytes(bytes(data))
+    with pytest.raises(FrameCacheError, match=r"val/samples-00000\.npy: sha256 differs"):
+        SampleStream(copy, "val", frame_size=16, frame_cache=True)
+    assert _streams_equal_without_cache(copy)
+
+    build_frame_cache(copy, 16)  # rebuilt, then the samples written again
+    shard = copy / "val" / "samples-00000.parquet"
+    pq.write_table(pq.read_table(shard).slice(1), shard)
+    restamp(copy)
+    with pytest.raises(FrameCacheError, match="stale"):
+        SampleStream(copy, "val", frame_size=16, frame_cache=True)
+    assert _streams_equal_without_cache(copy)
+
+
+def _streams_equal_without_cache(samples: Path) -> bool:
+    """The default stream, whose cache is unusable, decodes: the same as one told not to."""
+    auto = SampleStream(samples, "val", frame_size=16)
+    assert auto.frame_cache is None and auto.frame_cache_status.startswith("frames decoded")
+    plain = SampleStream(samples, "val", frame_size=16, frame_cache=False)
+    for k, (a, b) in enumerate(zip(auto, plain, strict=True)):
+        _same_samples(a, b, f"item {k}")
+    return True
