@@ -30,6 +30,9 @@ the mean of the others.
 ``batched`` - the same stream with ``batch_size`` (it yields collated batches gathered from
 its column-wise decoded row groups) through a DataLoader with ``batch_size=None``.
 
+``cached`` - ``batched`` reading decoded frames from the frame cache (``fierce train cache``,
+built at both sizes first, its build time printed); the other fierce rows are told not to.
+
 Profile (cProfile of one SampleStream epoch in one process, 740 window samples of the demo
 corpus at 64 px, 2026-12-17), before the column-wise decoding: JPEG decode ~30 % (2 941
 decodes, four per sample, though consecutive windows of an execution share three of their
@@ -46,6 +49,18 @@ decodes ~92 % of its frames (703 and 682 of 758 here: a shuffled row group is cu
 halves and every frame is in about four windows), but an unshuffled stream (contiguous
 halves) was only ~8 % faster, so that is not the main cost; float32 frames (4x the bytes of
 uint8) still cross, and on 2 cores the main process competes with both workers.
+
+Then (2026-12-18) the decoded-frame cache: in one process an epoch at 64 px fell from
+~0.19 s to ~0.08 s (JPEG decode was ~40 % of it, the frames' transpose another ~7 %). Three
+runs (rates of later epochs; this machine ran the floor 2-3x faster than on 2026-12-17):
+one process 5 181-5 579 samples/s against 2 854-3 022 batched without the cache (1.8x), 0.22-0.27
+of the floor; 2 workers 1 507-1 668 against 1 188-1 466 (64 px), 624-764 against 597-662 (128
+px): 0.06-0.09 of the floor. With 2 workers on 2 cores the loader is slower than one process:
+an epoch spends ~0.1 s starting the workers (~0.05 s with ``persistent_workers``) and then
+~10 ms a batch against ~3 ms in one process - each 6 MB batch copied into a shared-memory
+segment by a worker and received by a main process that shares the two cores with them.
+Sending the frames as uint8 and converting in the main process was measured slower (the
+conversion moved, not removed). The goal of 0.5 is not reached with workers on this machine.
 """
 
 from __future__ import annotations
