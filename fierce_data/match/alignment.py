@@ -20,7 +20,6 @@ marks the result.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -94,11 +93,106 @@ def align(
     :func:`frame_distances`), monotone or (``monotone=False``) with backward runs; frames
     without a hash (``informative`` False) cost the same at every step, so the priors place
     them."""
-    n, m = distances.shape
-    if n == 0 or m == 0:
-        raise ValueError("alignment needs at least one frame and one parent step")
+    return align_many(
+        [(distances, parent_times_s)], frame_times_s, settings, informative, noise_bits, monotone
+    )[0]
+
+
+def align_many(
+    parents: list[tuple[np.ndarray, np.ndarray]],
+    frame_times_s: np.ndarray,
+    settings: MatchSettings = MatchSettings(),
+    informative: np.ndarray | None = None,
+    noise_bits: float = DEFAULT_NOISE_BITS,
+    monotone: bool = True,
+) -> list[Alignment]:
+    """:func:`align` of one trajectory to each of several parents, ``(distances, parent
+    times)`` each: one dynamic program over the frames for all of them (their steps padded to
+    the longest with infinite cost, their jumps to the widest with infinite penalty, which
+    no choice takes), the same alignments as one by one."""
     frame_times_s = np.asarray(frame_times_s, np.float64)
-    parent_times_s = np.asarray(parent_times_s, np.float64)
+    costs, ratios, steps = [], [], []
+    for distances, parent_times_s in parents:
+        n, m = distances.shape
+        if n == 0 or m == 0:
+            raise ValueError("alignment needs at least one frame and one parent step")
+        cost, ratio, per_frame = _costs(
+            distances,
+            frame_times_s,
+            np.asarray(parent_times_s, np.float64),
+            settings,
+            informative,
+            noise_bits,
+            monotone,
+        )
+        costs.append(cost)
+        ratios.append(ratio)
+        steps.append(per_frame)
+    n, count = len(frame_times_s), len(parents)
+    sizes = np.array([c.shape[1] for c in costs])
+    m = int(sizes.max())
+    cost = np.full((count, n, m), np.inf)
+    for c, part in enumerate(costs):
+        cost[c, :, : part.shape[1]] = part
+    directions = (1,) if monotone else (1, -1)
+    sources = len(directions)
+    total = np.repeat(cost[:, None, 0], sources, axis=1)  # (parents, directions, M)
+    if not monotone:
+        total[:, 1] += settings.reverse_penalty  # an episode starts forward unless shown so
+    back = np.zeros((n, count, sources, m), np.int32)  # signed jump into (frame, dir, step)
+    came = np.zeros((n, count, sources, m), np.int8)  # the direction it came from
+    switch = np.where(np.eye(sources, dtype=bool), 0.0, settings.reverse_penalty)  # [source, k]
+    delta = np.maximum(0.0, np.stack(steps))  # (parents, N) expected jump per frame
+    for i in range(1, n):
+        widest = np.minimum(sizes - 1, np.ceil(3 * delta[:, i] + 3).astype(int))
+        wide = int(widest.max())
+        jumps = np.arange(wide + 1)
+        penalty = (
+            settings.pace_weight * np.abs(jumps - delta[:, i, None]) / (1.0 + delta[:, i, None])
+        )
+        penalty[jumps > widest[:, None]] = np.inf  # beyond a parent's own widest jump
+        gap = np.full((count, sources, wide), np.inf)
+        best = np.empty((count, sources, m))
+        for k, sign in enumerate(directions):
+            # shifted[p, source, j, d]: the total of the step a jump of d in direction k came from
+            padded = np.concatenate([gap, total] if sign > 0 else [total, gap], axis=2)
+            strides = (*padded.strides, padded.strides[2])  # [p, s, j, w] = padded[p, s, j + w]
+            shifted = as_strided(padded, (count, sources, m, wide + 1), strides, writeable=False)
+            if sign > 0:
+                shifted = shifted[..., ::-1]  # w = wide - d
+            candidate = shifted + penalty[:, None, None, :] + switch[None, :, k, None, None]
+            # (j, d, source) flattened: the first minimum in (jump, source) order
+            flat = candidate.transpose(0, 2, 3, 1).reshape(count, m, -1)
+            choice = np.argmin(flat, axis=2)
+            best[:, k] = np.take_along_axis(flat, choice[..., None], axis=2)[..., 0]
+            back[i, :, k] = (choice // sources) * sign
+            came[i, :, k] = choice % sources
+        total = best + cost[:, i, None, :]
+    alignments = []
+    for c, (distances, _) in enumerate(parents):
+        k, j = np.unravel_index(int(np.argmin(total[c, :, : sizes[c]])), (sources, sizes[c]))
+        final = float(total[c, k, j])
+        positions = np.zeros(n, np.int32)
+        positions[-1] = j
+        reversals = 0
+        for i in range(n - 1, 0, -1):
+            jump, source = int(back[i, c, k, j]), int(came[i, c, k, j])
+            j -= jump
+            reversals += source != k
+            k = source
+            positions[i - 1] = j
+        chosen = distances[np.arange(n), positions].astype(np.float32)
+        if informative is not None:
+            chosen = np.where(informative, chosen, np.float32(HASH_BITS))
+        confidence = frame_confidence(chosen, noise_bits, settings)
+        alignments.append(Alignment(positions, chosen, confidence, final, ratios[c], reversals))
+    return alignments
+
+
+def _costs(distances, frame_times_s, parent_times_s, settings, informative, noise_bits, monotone):
+    """A parent's (N, M) frame costs in noise scales (drift prior included), the time ratio
+    and the expected parent steps per frame."""
+    m = distances.shape[1]
     period = float(np.median(np.diff(parent_times_s))) if m > 1 else 1.0
     period = period if period > 0 else 1.0
     if settings.time_ratio is not None:
@@ -117,49 +211,4 @@ def align(
         drift = np.abs(parent_times_s[None, :] - expected[:, None]) / period
         cost = cost + settings.drift_weight * drift
     steps_per_frame = np.diff(frame_times_s, prepend=frame_times_s[0]) * ratio / period
-    directions = (1,) if monotone else (1, -1)
-    total = np.stack([cost[0]] * len(directions))  # (directions, M)
-    if not monotone:
-        total[1] += settings.reverse_penalty  # an episode starts forward unless shown otherwise
-    back = np.zeros((n, len(directions), m), np.int32)  # signed jump into (frame, dir, step)
-    came = np.zeros((n, len(directions), m), np.int8)  # the direction it came from
-    sources = len(directions)
-    switch = np.where(np.eye(sources, dtype=bool), 0.0, settings.reverse_penalty)  # [source, k]
-    for i in range(1, n):
-        delta = max(0.0, float(steps_per_frame[i]))
-        widest = min(m - 1, int(math.ceil(3 * delta + 3)))
-        jumps = np.arange(widest + 1)
-        penalty = settings.pace_weight * np.abs(jumps - delta) / (1.0 + delta)
-        gap = np.full((sources, widest), np.inf)
-        best = np.empty((sources, m))
-        for k, sign in enumerate(directions):
-            # shifted[source, j, d]: the total of the step a jump of d in direction k came from
-            padded = np.concatenate([gap, total] if sign > 0 else [total, gap], axis=1)
-            strides = (*padded.strides, padded.strides[1])  # [source, j, w] = padded[source, j + w]
-            shifted = as_strided(padded, (sources, m, widest + 1), strides, writeable=False)
-            if sign > 0:
-                shifted = shifted[:, :, ::-1]  # w = widest - d
-            candidate = shifted + penalty + switch[:, k, None, None]
-            # (j, d, source) flattened: the first minimum in (jump, source) order
-            flat = candidate.transpose(1, 2, 0).reshape(m, -1)
-            choice = np.argmin(flat, axis=1)
-            best[k] = flat[np.arange(m), choice]
-            back[i, k] = (choice // sources) * sign
-            came[i, k] = choice % sources
-        total = best + cost[i]
-    k, j = np.unravel_index(int(np.argmin(total)), total.shape)
-    final = float(total[k, j])
-    positions = np.zeros(n, np.int32)
-    positions[-1] = j
-    reversals = 0
-    for i in range(n - 1, 0, -1):
-        jump, source = int(back[i, k, j]), int(came[i, k, j])
-        j -= jump
-        reversals += source != k
-        k = source
-        positions[i - 1] = j
-    chosen = distances[np.arange(n), positions].astype(np.float32)
-    if informative is not None:
-        chosen = np.where(informative, chosen, np.float32(HASH_BITS))
-    confidence = frame_confidence(chosen, noise_bits, settings)
-    return Alignment(positions, chosen, confidence, final, ratio, reversals)
+    return cost, ratio, steps_per_frame

@@ -121,7 +121,7 @@ def _bits(small: np.ndarray) -> np.ndarray:
     """(T, HASH_SIZE, HASH_SIZE) images -> (T,) uint64 hashes: bit b set when zig-zag
     coefficient b is above the 64 coefficients' median."""
     coefficients = (_DCT_LOW @ small.astype(np.float64) @ _DCT_LOW.T)[:, _ROWS, _COLS]
-    middle = np.partition(coefficients, (HASH_BITS // 2 - 1, HASH_BITS // 2), axis=1)
+    middle = np.sort(coefficients, axis=1)  # faster than partition for 64 values
     median = (middle[:, HASH_BITS // 2 - 1] + middle[:, HASH_BITS // 2]) / 2
     bits = coefficients > median[:, None]
     packed = np.packbits(bits, axis=1, bitorder="little")  # bit b of byte b // 8
@@ -192,10 +192,16 @@ def hamming(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def frame_distances(query: np.ndarray, parent: np.ndarray) -> np.ndarray:
     """(N, M) distances of N query frames to M parent steps, each (regions, T) uint64: the
     mean over regions of the Hamming distance, in bits of 64."""
-    total = np.zeros((query.shape[-1], parent.shape[-1]), np.float32)
-    for r in range(query.shape[0]):
-        total += hamming(query[r], parent[r])
-    return total / query.shape[0]
+    return summed_bits(query[:, :, None], parent[:, None, :]).astype(np.float32) / query.shape[0]
+
+
+def summed_bits(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The Hamming distances of hashes ``a`` and ``b`` (broadcast, regions first) summed over
+    the regions: small integers, exact in any dtype (uint16)."""
+    total = np.bitwise_count(a[0] ^ b[0]).astype(np.uint16)
+    for r in range(1, a.shape[0]):
+        total += np.bitwise_count(a[r] ^ b[r])
+    return total
 
 
 def query_windows(

@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 
-from .alignment import Alignment, MatchSettings, align
+from .alignment import Alignment, MatchSettings, align_many
 from .candidates import TaskEmbedder, candidates
 from .fingerprint import (
     DEFAULT_NOISE_BITS,
@@ -41,6 +41,7 @@ from .fingerprint import (
     frame_distances,
     hash_stacks,
     query_windows,
+    summed_bits,
 )
 from .index import FingerprintIndex, ParentEntry, ParentIndex
 
@@ -178,11 +179,9 @@ def _nearest_scores(query: np.ndarray, parent: np.ndarray) -> list[float]:
     block = max(1, int(4e7 // max(1, query.shape[-1] * parent.shape[-1])))
     scores: list[float] = []
     for start in range(0, crops, block):
-        part = parent[start : start + block]
-        total = np.zeros((len(part), query.shape[-1], parent.shape[-1]), np.float32)
-        for r in range(regions):
-            total += np.bitwise_count(query[r][None, :, None] ^ part[:, r][:, None, :])
-        nearest = np.ascontiguousarray((total / regions).min(axis=2))
+        part = parent[start : start + block].transpose(1, 0, 2)  # (regions, crops, M)
+        total = summed_bits(query[:, None, :, None], part[:, :, None, :])
+        nearest = total.min(axis=2).astype(np.float32) / regions
         scores += [float(row.mean()) for row in nearest]
     return scores
 
@@ -198,11 +197,9 @@ def _fine_search(
     found: list[tuple[float, int, int]] = []
     for c in crop_order:
         for start in range(0, len(hashes), chunk):
-            block = hashes[start : start + chunk]
-            total = np.zeros((len(block), block.shape[-1], parent.shape[-1]), np.float32)
-            for r in range(block.shape[1]):
-                total += np.bitwise_count(block[:, r, :, None] ^ parent[c, r][None, None, :])
-            scores = total.min(axis=2).mean(axis=1) / block.shape[1]
+            block = hashes[start : start + chunk].transpose(1, 0, 2)  # (regions, windows, P)
+            total = summed_bits(block[:, :, :, None], parent[c][:, None, None, :])
+            scores = total.min(axis=2).astype(np.float32).mean(axis=1) / block.shape[0]
             found += [(float(v), start + w, c) for w, v in enumerate(scores)]
     found.sort()
     rows = query.informative
@@ -247,18 +244,20 @@ def _search(
         shortlisted.append((entry, crop_estimate, distances, times_ns / 1e9))
 
     def aligned(monotone: bool, chosen=shortlisted) -> list[_Scored]:
-        scored = []
-        for entry, crop, distances, times in chosen:
-            alignment = align(
-                distances,
-                query.timestamps_s,
-                times,
-                settings,
-                rows,
-                query.noise_bits,
-                monotone=monotone,
-            )
-            scored.append(_Scored(entry, crop, alignment))
+        if not chosen:
+            return []
+        alignments = align_many(
+            [(distances, times) for _, _, distances, times in chosen],
+            query.timestamps_s,
+            settings,
+            rows,
+            query.noise_bits,
+            monotone=monotone,
+        )
+        scored = [
+            _Scored(entry, crop, alignment)
+            for (entry, crop, _, _), alignment in zip(chosen, alignments, strict=True)
+        ]
         return sorted(scored, key=_rank)
 
     forward = aligned(monotone=True)
