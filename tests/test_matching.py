@@ -460,6 +460,42 @@ def test_the_vectorized_alignment_is_the_reference_program(monotone):
         assert got.cost == cost and got.reversals == reversals, trial
 
 
+@pytest.mark.parametrize("monotone", [True, False])
+@pytest.mark.parametrize("coverage", ["full", "partial"])
+def test_aligning_several_parents_at_once_is_aligning_each(monotone, coverage):
+    """align_many (one program for the shortlisted parents: different lengths, periods and
+    so jump widths, padded) gives each parent exactly its own alignment."""
+    from fierce_data.match.alignment import align, align_many
+
+    rng = np.random.default_rng(11)
+    settings = MatchSettings(coverage=coverage)
+    for trial in range(30):
+        n = int(rng.integers(1, 30))
+        times = np.sort(rng.uniform(0, 5, n))
+        parents = []
+        for _ in range(int(rng.integers(1, 6))):
+            m = int(rng.integers(1, 50))
+            distances = rng.integers(0, 30, (n, m)).astype(np.float32)
+            if trial % 3 == 0:
+                distances[:] = 6.0  # ties everywhere
+            if trial % 3 == 1:  # cheap only along a path of long jumps: the band decides
+                distances[:] = 60.0
+                path = np.minimum(np.cumsum(rng.integers(0, 12, n)), m - 1)
+                distances[np.arange(n), path] = 0.0
+            parents.append((distances, np.arange(m) * rng.uniform(0.05, 0.3)))
+        informative = rng.random(n) > 0.2
+        together = align_many(parents, times, settings, informative, 2.5, monotone)
+        for (distances, parent_times), got in zip(parents, together, strict=True):
+            alone = align(distances, times, parent_times, settings, informative, 2.5, monotone)
+            assert got.positions.tolist() == alone.positions.tolist(), trial
+            assert (got.cost, got.reversals, got.time_ratio) == (
+                alone.cost,
+                alone.reversals,
+                alone.time_ratio,
+            ), trial
+            assert np.array_equal(got.frame_confidence, alone.frame_confidence), trial
+
+
 @pytest.fixture(scope="module")
 def bridge(tmp_path_factory):
     out = tmp_path_factory.mktemp("bridge") / "dataset"
