@@ -18,6 +18,16 @@ there a foreign one), and mirrored. Speed: trajectories per
 second of matching (decode + fingerprint + search + alignment; ``--workers`` processes)
 against the floor of decoding the same videos in one process and nothing else, in the same
 run; and the index build time.
+
+Profile (cProfile over every variant of both cases, the same decoded frames, 2026-12-18):
+of 77 s, the query fingerprint ~38 % (the DCT hashes ``fingerprint._bits`` ~26 %: 99 windows
+x 24 probe frames x 2 regions per video; the warps ~14 %), the fine search and coarse
+pre-scores ~35 % (their region bit counts ~10 %), the alignment ~17 %. Acted on: one
+alignment program for all shortlisted parents (``alignment.align_many``), bit counts summed
+as integers, the hash median by sort: 72.6 s -> 59.7 s, records identical. Not taken: the
+DCT as one matrix product per batch (28 % faster on large batches) rounds differently
+(~1e-12), which could flip a bit at a median tie. What would reach half the rate of decoding
+changes the records: fewer search windows or probe frames.
 """
 
 from __future__ import annotations
