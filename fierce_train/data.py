@@ -3,7 +3,9 @@
 * :class:`SampleStream` streams the samples of one or more splits, one row group of one shard
   at a time, optionally filtered by ``sample_kind``, and yields each sample decoded into
   tensors (:class:`SampleDecoder`; a row group is decoded column by column, each distinct
-  frame once), or with ``batch_size`` the collated batches of those samples.
+  frame once, or its frames read decoded from the frame cache where one matches:
+  :mod:`fierce_train.frame_cache`), or with ``batch_size`` the collated batches of those
+  samples.
 * :class:`PreferencePairs` yields the pairs of ``preferences.parquet`` of a split, each with
   its chosen and rejected samples decoded the same way.
 * :func:`collate` batches either (tensors stacked, strings as lists, windows of different

@@ -13,8 +13,9 @@ it does on the full message. A path that ends at a message keeps that message wh
 Serialization rules followed: ROS 2 CDR (XCDR1, little endian) aligns every primitive to its
 size from the start of the body after the 4-byte encapsulation header, strings carry a uint32
 length counting their NUL, sequences a uint32 count; ROS 1 has no alignment and no NUL.
-Types outside these rules (float128, wstring, messages without fields, big-endian data) and
-the whole message asked for return no decoder: the caller deserializes with rosbags.
+Types outside these rules (float128, wstring, messages without fields) and the whole message
+asked for get no decoder: the caller deserializes with rosbags, as the decoder itself does
+with a big-endian CDR message.
 """
 
 from __future__ import annotations
@@ -26,12 +27,12 @@ import struct
 import sys
 
 import numpy as np
+from rosbags.interfaces import Nodetype
 from rosbags.typesys.store import Typestore
 
 from .message_fields import path_steps
 
-# rosbags.interfaces.Nodetype
-BASE, NAME, ARRAY, SEQUENCE = 1, 2, 3, 4
+BASE, NAME, ARRAY, SEQUENCE = Nodetype.BASE, Nodetype.NAME, Nodetype.ARRAY, Nodetype.SEQUENCE
 _FORMATS = {
     "bool": "?",
     "byte": "b",
@@ -104,10 +105,9 @@ def _compiled(store: Typestore, msgtype: str, tree: tuple, ros2: bool):
         body = writer.message(msgtype, _thaw(tree), "  ")
     except _Unsupported:
         return None
-    header = "import numpy\n"
     if ros2:
         source = (
-            f"{header}def decode(rawdata):\n"
+            "def decode(rawdata):\n"
             "  if len(rawdata) < 4 or rawdata[0] != 0 or rawdata[1] != 1:\n"
             "    return FULL(rawdata, MSGTYPE)\n"  # not little-endian CDR
             "  buf = memoryview(rawdata)[4:]\n"
@@ -119,7 +119,7 @@ def _compiled(store: Typestore, msgtype: str, tree: tuple, ros2: bool):
         )
     else:
         source = (
-            f"{header}def decode(rawdata):\n"
+            "def decode(rawdata):\n"
             "  buf = memoryview(rawdata)\n"
             "  pos = 0\n"
             f"{body.code}"
@@ -129,6 +129,7 @@ def _compiled(store: Typestore, msgtype: str, tree: tuple, ros2: bool):
         )
     mismatch = f"{'CDR' if ros2 else 'ROS1'} message size mismatch for {msgtype!r}"
     scope = {
+        "numpy": np,
         "DecodeError": DecodeError,
         "MISMATCH": mismatch,
         "FULL": store.deserialize_cdr,
@@ -141,9 +142,9 @@ def _compiled(store: Typestore, msgtype: str, tree: tuple, ros2: bool):
     def checked(rawdata):
         try:
             return decode(rawdata)
+        except DecodeError:
+            raise
         except (struct.error, ValueError, UnicodeDecodeError, IndexError) as err:
-            if isinstance(err, DecodeError):
-                raise
             raise DecodeError(f"could not deserialize {msgtype!r}: {err}") from None
 
     return checked

@@ -219,14 +219,12 @@ class _BagLog(RosLog):
     def __init__(self, path: Path, reader, fallback: Typestore):
         self._reader, self.ros2 = reader, path.suffix != ".bag"
         connections = reader.connections
-        definitions = tuple(
-            sorted(
-                (c.msgtype, c.msgdef.format.name, c.msgdef.data, c.digest or "")
-                for c in connections
-                if c.msgdef.format != MessageDefinitionFormat.NONE
-            )
-        )
-        store = _bag_typestore(self.ros2, tuple(dict.fromkeys(definitions)), fallback)
+        definitions = {
+            (c.msgtype, c.msgdef.format.name, c.msgdef.data, c.digest or "")
+            for c in connections
+            if c.msgdef.format != MessageDefinitionFormat.NONE
+        }
+        store = _bag_typestore(self.ros2, tuple(sorted(definitions)), fallback)
         super().__init__(path, {c.topic: c.msgtype for c in connections}, store, fallback)
 
     def messages(self, topics, fields=None):

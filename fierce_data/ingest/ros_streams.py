@@ -240,7 +240,8 @@ class _TrajectoryHandler(_VectorHandler):
         )
 
     def paths(self):
-        inside = [*self.reader.paths, self.config.time_from_start_field or ""]
+        durations = self.config.time_from_start_field
+        inside = [*self.reader.paths, *([durations] if durations else [])]
         points = self.config.points_field
         return [
             *_Handler.paths(self),
