@@ -53,7 +53,7 @@ uint8) still cross, and on 2 cores the main process competes with both workers.
 Then (2026-12-18) the decoded-frame cache: in one process an epoch at 64 px fell from
 ~0.19 s to ~0.08 s (JPEG decode was ~40 % of it, the frames' transpose another ~7 %). Three
 runs (rates of later epochs; this machine ran the floor 2-3x faster than on 2026-12-17):
-one process 5 181-5 579 samples/s against 2 854-3 022 batched without the cache (1.8x), 0.22-0.27
+one process 5 181-5 579 samples/s against 2 854-3 022 batched without the cache (1.8x), 0.18-0.27
 of the floor; 2 workers 1 507-1 668 against 1 188-1 466 (64 px), 624-764 against 597-662 (128
 px): 0.06-0.09 of the floor. With 2 workers on 2 cores the loader is slower than one process:
 an epoch spends ~0.1 s starting the workers (~0.05 s with ``persistent_workers``) and then
