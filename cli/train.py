@@ -4,6 +4,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 from contextlib import contextmanager
 from functools import partial
@@ -59,6 +60,34 @@ def _train_config(epochs: int | None, seed: int, lr: float | None, device: str, 
     if lr is not None:
         changes["learning_rate"] = lr
     return TrainConfig(**{**base.to_dict(), **changes})
+
+
+def _say_frames(samples: Path, image_size: int) -> None:
+    """Say whether the stage reads its frames from the frame cache or decodes them (first
+    rank only); a directory the stage cannot read is left to the stage to report."""
+    from fierce_train.data import sample_files
+    from fierce_train.frame_cache import FrameCache, FrameCacheError
+
+    if int(os.environ.get("RANK", "0")) != 0:
+        return
+    try:
+        cache = FrameCache.open(samples, image_size, sample_files(samples, "train"))
+    except FrameCacheError as why:
+        err_console.print(
+            f"frames: decoded every epoch ({why}; fierce train cache {samples} --frame-size "
+            f"{image_size} decodes them once)",
+            soft_wrap=True,
+        )
+    except (OSError, ValueError):
+        return
+    else:
+        err_console.print(f"frames: read from the frame cache {cache.root}", soft_wrap=True)
+
+
+def _snapshot_image_size(snapshot: Path) -> int:
+    from fierce_train.snapshot import CARD
+
+    return json.loads((snapshot / CARD).read_text())["model_config"]["image_size"]
 
 
 def _run_stage(device: str, stage) -> None:
@@ -137,6 +166,7 @@ def train_general_command(
     model_config = model_config_for(
         samples, action_conditioning=not no_action_conditioning, backbone=backbone, **sizes
     )
+    _say_frames(samples, model_config.image_size)
     _run_stage(device, partial(train_general, samples, out, config, model_config))
 
 
@@ -154,6 +184,7 @@ def train_adapt_command(
     from fierce_train.stages import TrainConfig, adapt
 
     config = _train_config(epochs, seed, lr, device, TrainConfig(epochs=3, learning_rate=5e-4))
+    _say_frames(samples, _snapshot_image_size(snapshot))
     _run_stage(device, partial(adapt, snapshot, samples, out, config))
 
 
@@ -174,6 +205,7 @@ def train_refresh_command(
     from fierce_train.stages import TrainConfig, refresh
 
     config = _train_config(epochs, seed, lr, device, TrainConfig(epochs=3, learning_rate=5e-4))
+    _say_frames(samples, _snapshot_image_size(snapshot))
     _run_stage(device, partial(refresh, snapshot, samples, out, policy, round_, config))
 
 

@@ -8,6 +8,7 @@ import dataclasses
 import hashlib
 import json
 import re
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -499,6 +500,14 @@ def test_the_cli_trains_calibrates_and_evaluates(samples, tmp_path):
     )
     assert "epoch 1" in trained and "snapshot" in trained
     assert (snapshot / "weights.safetensors").exists() and (snapshot / "card.json").exists()
+    assert "frames: decoded every epoch (" in " ".join(trained.split())
+    cached = tmp_path / "cached"
+    shutil.copytree(samples, cached)
+    assert "frame cache" in fierce("train", "cache", cached, "--frame-size", 32)
+    adapted = fierce(
+        "train", "adapt", snapshot, cached, "--out", tmp_path / "adapted", "--epochs", 1
+    )
+    assert f"frames: read from the frame cache {cached}" in " ".join(adapted.split())
     calibrated = fierce("calibrate", snapshot, samples, "--out", tmp_path / "cal")
     assert "previous calibrator kept" in calibrated  # the sample's calib split is small
     lowered = fierce(
