@@ -17,9 +17,11 @@ the refinement loop's evaluation seed range with mean chunks. Baselines on the s
 demonstrator itself and a policy that sends zeros (a constant). Prints successes per condition
 and budget, and the final BC loss.
 
-Measured with one-off versions of this probe (2026-12-17, 100 demonstrations, 20 tasks):
-image BC 0/20 at 2 000 steps and 1/20 at 10 000; with the positions in the state 1/20 and
-7/20; the demonstrator 9/20 (README "The learning curves").
+Measured (2026-12-18, defaults and ``--privileged``, 2 cores, ~20 min): 100 successes in 193
+rollouts (2 218 decisions); the demonstrator 7/20, zeros 0/20; BC from the frame 1/20 at 2 000
+steps and 3/20 at 10 000; with the positions 2/20 and 4/20 (~40 BC steps/s). One-off versions
+of the day before had 0 and 1 from the frame, 1 and 7 with the positions, the demonstrator
+9/20: with 20 tasks a count's standard deviation is about 2 (README "The learning curves").
 """
 
 from __future__ import annotations
