@@ -62,13 +62,13 @@ def _train_config(epochs: int | None, seed: int, lr: float | None, device: str, 
     return TrainConfig(**{**base.to_dict(), **changes})
 
 
-def _say_frames(samples: Path, image_size: int) -> None:
+def _say_frames(samples: Path, image_size: int | None) -> None:
     """Say whether the stage reads its frames from the frame cache or decodes them (first
     rank only); a directory the stage cannot read is left to the stage to report."""
     from fierce_train.data import sample_files
     from fierce_train.frame_cache import FrameCache, FrameCacheError
 
-    if int(os.environ.get("RANK", "0")) != 0:
+    if image_size is None or int(os.environ.get("RANK", "0")) != 0:
         return
     try:
         cache = FrameCache.open(samples, image_size, sample_files(samples, "train"))
@@ -84,10 +84,15 @@ def _say_frames(samples: Path, image_size: int) -> None:
         err_console.print(f"frames: read from the frame cache {cache.root}", soft_wrap=True)
 
 
-def _snapshot_image_size(snapshot: Path) -> int:
+def _snapshot_image_size(snapshot: Path) -> int | None:
+    """The frame size of a snapshot's model (None when its card does not say: the stage
+    reports what is wrong with the snapshot)."""
     from fierce_train.snapshot import CARD
 
-    return json.loads((snapshot / CARD).read_text())["model_config"]["image_size"]
+    try:
+        return int(json.loads((snapshot / CARD).read_text())["model_config"]["image_size"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
 
 
 def _run_stage(device: str, stage) -> None:
