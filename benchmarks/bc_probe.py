@@ -10,18 +10,21 @@ Demonstrations: rollouts of the corpus's reference policy (the scripted plan wit
 noise, at a speed drawn per rollout as the corpus does) on the tasks of ``--seed``, recorded
 at every decision exactly as a learned policy would see it (the latest 64 px camera frame as
 logged, the canonical proprio state) with the native chunk it sent; the first ``--demos``
-successful ones are kept. Each condition is a fresh :class:`~fierce_train.specialist.Specialist`
-(``image_size``, the grid's actor) fitted with ``behaviour_clone`` for each ``--steps`` budget
-(cumulative: the fit continues from the previous budget) and evaluated on ``--eval`` tasks of
+successful ones are kept. Each condition and ``--steps`` budget is a fresh
+:class:`~fierce_train.specialist.Specialist` (``image_size``, the grid's actor) fitted with
+``behaviour_clone`` and evaluated on ``--eval`` tasks of
 the refinement loop's evaluation seed range with mean chunks. Baselines on the same tasks: the
 demonstrator itself and a policy that sends zeros (a constant). Prints successes per condition
 and budget, and the final BC loss.
 
-Measured (2026-12-18, defaults and ``--privileged``, 2 cores, ~20 min): 100 successes in 193
-rollouts (2 218 decisions); the demonstrator 7/20, zeros 0/20; BC from the frame 1/20 at 2 000
-steps and 3/20 at 10 000; with the positions 2/20 and 4/20 (~40 BC steps/s). One-off versions
-of the day before had 0 and 1 from the frame, 1 and 7 with the positions, the demonstrator
-9/20: with 20 tasks a count's standard deviation is about 2 (README "The learning curves").
+Measured (2026-12-18, 2 cores, ~40 BC steps/s; 100 successes in 193 rollouts, 2 218
+decisions; the demonstrator 7/20, zeros 0/20). With budgets then fitted cumulatively (2 000,
+then 8 000 more with Adam and the batch order restarted): from the frame 1/20 and 3/20, with
+the positions 2/20 and 4/20. A fresh 10 000-step fit from the frame: **8/20**, the
+demonstrator's rate; continued to 30 000 steps (restarted the same way) 3/20, its loss
+(a Gaussian NLL) down to -0.26: the spread shrinks and it overfits. So the count varies by
+several tasks with the fit's details, as 20 tasks vary by about 2; one fit per budget is what
+the probe now does.
 """
 
 from __future__ import annotations
@@ -121,7 +124,7 @@ def replace_policies(spec: CorpusSpec) -> CorpusSpec:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--demos", type=int, default=100)
-    parser.add_argument("--steps", default="2000,10000", help="cumulative BC budgets")
+    parser.add_argument("--steps", default="2000,10000", help="BC budgets, each fitted afresh")
     parser.add_argument("--eval", type=int, default=20)
     parser.add_argument("--image-size", type=int, default=48)
     parser.add_argument("--privileged", action="store_true", help="also with the positions")
@@ -141,11 +144,10 @@ def main() -> None:
         config = SpecialistConfig(
             image_size=args.image_size, state_dim=demos.states.shape[1], seed=args.seed
         )
-        specialist, done = Specialist(config), 0
-        for budget in budgets:
+        for budget in budgets:  # a fresh fit per budget (behaviour_clone restarts Adam)
             start = time.perf_counter()
-            losses = specialist.behaviour_clone(demos, budget - done)
-            done = budget
+            specialist = Specialist(config)
+            losses = specialist.behaviour_clone(demos, budget)
             wins = evaluate(specialist.act, args.eval, args.seed, with_positions)
             rows.append((name, budget, wins, f"{losses[-1]:.3f}"))
             print(f"  {budget} steps: {wins}/{args.eval} ({time.perf_counter() - start:.0f} s)")
