@@ -32,6 +32,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -116,8 +117,6 @@ def evaluate(act, episodes: int, seed: int, with_positions: bool = False) -> int
 
 def replace_policies(spec: CorpusSpec) -> CorpusSpec:
     """The spec with every rollout run by its reference policy."""
-    from dataclasses import replace
-
     return replace(spec, policies=(reference_policy(spec),))
 
 
