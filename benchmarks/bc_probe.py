@@ -103,7 +103,7 @@ def evaluate(act, episodes: int, seed: int, with_positions: bool = False) -> int
     successes = 0
     for index in range(episodes):
         if act is None:  # the demonstrator, as the corpus runs it
-            rollout = run_rollout(sim, replace_policies(spec), index)
+            rollout = run_rollout(sim, replace(spec, policies=(reference_policy(spec),)), index)
         else:
 
             def planner(frame, state):
@@ -113,11 +113,6 @@ def evaluate(act, episodes: int, seed: int, with_positions: bool = False) -> int
             rollout = run_rollout(sim, spec, index, planner=(PolicySpec("probe", 0, 0.0), planner))
         successes += rollout.success
     return successes
-
-
-def replace_policies(spec: CorpusSpec) -> CorpusSpec:
-    """The spec with every rollout run by its reference policy."""
-    return replace(spec, policies=(reference_policy(spec),))
 
 
 def main() -> None:

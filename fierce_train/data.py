@@ -595,9 +595,9 @@ class _Block:
         # taken from the frame cache)
         if frames is None:
             frames = decode_frames(column["frames"], column["future_frame"], size)
-        counts, total = frames.counts, len(frames.window)
-        if not np.array_equal(counts, list_lengths(column["frames"])[0]):
+        elif not np.array_equal(frames.counts, list_lengths(column["frames"])[0]):
             raise SampleDataError(f"{where}: the frame cache's windows differ from the shard's")
+        counts, total = frames.counts, len(frames.window)
         self.images = frames.images  # the last: zeros
         self.frame_index, self.future_index = frames.window, frames.future
         stored = frames.stored
@@ -1061,9 +1061,13 @@ class SampleStream(IterableDataset):
                 rows = g.rows[max(0, start - offset) : stop - offset]
                 table = shards.read(g.file, g.group).take(pa.array(rows))
                 where = f"{self.files[g.file]} (row group {g.group})"
-                cached = self.frame_cache and self.frame_cache.frames(self.files[g.file], g.group)
+                cached = None
+                if self.frame_cache is not None:
+                    cached = self.frame_cache.frames(self.files[g.file], g.group)
                 for piece in range(0, table.num_rows, BLOCK_ROWS):
-                    frames = cached and cached.take(rows[piece : piece + BLOCK_ROWS])
+                    frames = (
+                        None if cached is None else cached.take(rows[piece : piece + BLOCK_ROWS])
+                    )
                     block = self.decoder.block(table.slice(piece, BLOCK_ROWS), where, frames)
                     for i in range(block.n):
                         yield block, i
