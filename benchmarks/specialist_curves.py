@@ -15,8 +15,9 @@ Setup (cached in ``--workdir``): a demonstration corpus of the reference scripte
 trained on it. Each (condition, seed) run is :func:`fierce_train.refine.refine`: BC from
 ``--demos`` successful demonstrations, then ``--rounds`` rounds of ``--rollouts`` collected
 rollouts, each evaluated after the round on ``--eval-episodes`` fixed evaluation tasks with the
-mean chunk. A run resumes after its last finished round (``run.json``), so the grid can span
-sessions: run the same command again.
+mean chunk. The conditions of a seed share its BC fit (``WORKDIR/bc``, :func:`refine`'s
+``bc_cache``): it is fitted once, by the first condition's run. A run resumes after its last
+finished round (``run.json``), so the grid can span sessions: run the same command again.
 
 Metrics per run (from the evaluation curve over collected rollouts, x = 0 after BC): final
 success, normalized AUC (trapezoidal area under the curve divided by the rollout budget, not
@@ -124,6 +125,7 @@ def run_one(item: tuple) -> dict:
         Path(samples),
         Path(evaluators[spec["evaluator"]]),
         config,
+        bc_cache=Path(workdir) / "bc",
     )
     return {
         "condition": condition,
@@ -214,9 +216,9 @@ def main() -> None:
     parser.add_argument("--demos", type=int, default=50)
     parser.add_argument("--rounds", type=int, default=4)
     parser.add_argument("--rollouts", type=int, default=8, help="collected per round")
-    parser.add_argument("--eval-episodes", type=int, default=10)
+    parser.add_argument("--eval-episodes", type=int, default=20)
     parser.add_argument("--updates-per-decision", type=float, default=0.25)
-    parser.add_argument("--bc-steps", type=int, default=2000)
+    parser.add_argument("--bc-steps", type=int, default=10000)
     parser.add_argument("--image-size", type=int, default=64, help="the camera's")
     parser.add_argument("--actor-image-size", type=int, default=48)
     parser.add_argument(
@@ -241,8 +243,8 @@ def main() -> None:
     }
     items = [
         (str(workdir), str(samples), {k: str(v) for k, v in evaluators.items()}, c, seed, budget)
-        for seed in range(args.seeds)
-        for c in args.conditions.split(",")
+        for c in args.conditions.split(",")  # condition-major: the first condition's runs fit
+        for seed in range(args.seeds)  # each seed's BC, the later conditions load it
     ]
     runs = []
     if args.report_only:  # every run whose run.json has all its rounds

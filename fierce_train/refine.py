@@ -18,13 +18,19 @@ initializes the specialist by BC on the successful ones. Each round k >= 1 then
 ``refresh_evaluator=False`` keeps the initial snapshot for every round (a frozen evaluator,
 the Robometer-style condition); ``eval_episodes`` adds that many rollouts of the mean chunk on
 fixed evaluation tasks (a seed range no round collects on) after every round, round 0's being
-BC alone. Every round's artifacts stay in ``RUN/round-KKK/`` and are named in ``run.json``,
+BC alone. ``bc_cache`` names a directory of BC initializations shared by runs (the conditions
+of a benchmark grid start from the same one): a fit of the same demonstration frames, states
+and chunks with the same actor config is loaded instead of fitted again, which changes no
+result. Every round's artifacts stay in ``RUN/round-KKK/`` and are named in ``run.json``,
 which is written after each round: a run that stops resumes after its last finished round.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
+import os
+import shutil
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -173,6 +179,7 @@ def refine(
     snapshot: Path,
     config: RefineConfig = RefineConfig(),
     progress: Progress | None = None,
+    bc_cache: Path | None = None,
 ) -> dict:
     """Run (or resume) the refinement rounds; returns the run manifest. The specialist's
     native command units are those the demonstrations' dataset recorded
@@ -190,7 +197,9 @@ def refine(
     rounds = manifest["rounds"]
 
     if not rounds:
-        rounds.append(_initialize(run_dir / "round-000", demo_samples, snapshot, config, scale))
+        rounds.append(
+            _initialize(run_dir / "round-000", demo_samples, snapshot, config, scale, bc_cache)
+        )
         atomic_write_json(manifest_path, manifest)
     for k in range(len(rounds), config.rounds + 1):
         rounds.append(_round(run_dir / f"round-{k:03d}", k, rounds, demo_samples, config, scale))
@@ -200,8 +209,47 @@ def refine(
     return manifest
 
 
+def _bc_key(demos: Replay, config: SpecialistConfig) -> str:
+    """What a BC fit depends on: the demonstrations' frames, states and chunks, the actor's
+    config and lerobot's version."""
+    from importlib.metadata import version
+
+    digest = hashlib.sha256(json.dumps([config.to_dict(), version("lerobot")]).encode())
+    for array in (demos.frames, demos.states, demos.actions):
+        digest.update(np.ascontiguousarray(array).data)
+    return digest.hexdigest()
+
+
+def _behaviour_cloned(
+    demos: Replay, config: SpecialistConfig, cache: Path | None
+) -> tuple[Specialist, list[float], bool]:
+    """BC on ``demos`` (:meth:`Specialist.behaviour_clone`), or its fit loaded from ``cache``;
+    the specialist, its first and last BC losses and whether it came from the cache."""
+    entry = None if cache is None else cache / _bc_key(demos, config)
+    if entry is not None and (entry / "bc.json").exists():
+        losses = json.loads((entry / "bc.json").read_text())["bc_loss"]
+        return Specialist.load(entry), losses, True
+    specialist = Specialist(config)
+    losses = specialist.behaviour_clone(demos)
+    losses = [losses[0], losses[-1]] if losses else []
+    if entry is not None:  # written aside, then renamed: a run beside this one may race it
+        partial = entry.with_name(f"{entry.name}.{os.getpid()}.partial")
+        specialist.save(partial)
+        atomic_write_json(partial / "bc.json", {"bc_loss": losses, "transitions": len(demos)})
+        try:
+            partial.rename(entry)
+        except OSError:  # the other run's identical fit landed first
+            shutil.rmtree(partial)
+    return specialist, losses, False
+
+
 def _initialize(
-    directory: Path, demo_samples: Path, snapshot: Path, config: RefineConfig, scale
+    directory: Path,
+    demo_samples: Path,
+    snapshot: Path,
+    config: RefineConfig,
+    scale: CommandScale,
+    bc_cache: Path | None,
 ) -> dict:
     """Round 0: the demonstrations relabelled by the initial snapshot, BC on the successful
     ones."""
@@ -209,9 +257,9 @@ def _initialize(
     relabel(initial, [demo_samples], directory / "rewards", config.reward)
     table = read_rewards([directory / "rewards"])
     demo_ids = _successful_demos(table, config.demos)
-    specialist = Specialist(replace(config.specialist, seed=config.seed))
-    demos, _ = _replays(table, demo_ids, [], scale, specialist.config)
-    losses = specialist.behaviour_clone(demos)
+    specialist_config = replace(config.specialist, seed=config.seed)
+    demos, _ = _replays(table, demo_ids, [], scale, specialist_config)
+    specialist, losses, cached = _behaviour_cloned(demos, specialist_config, bc_cache)
     specialist.save(directory / "specialist")
     return {
         "round": 0,
@@ -220,7 +268,8 @@ def _initialize(
         "rewards": str(directory / "rewards"),
         "specialist": str(directory / "specialist"),
         "demo_trajectories": demo_ids,
-        "bc_loss": [losses[0], losses[-1]] if losses else None,
+        "bc_loss": losses or None,
+        "bc_from_cache": cached,
         "evaluation": _evaluation(specialist, config, 0),
     }
 

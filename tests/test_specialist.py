@@ -17,7 +17,7 @@ import torch
 from fierce_data.restore.canonical import CommandLayout
 from fierce_data.sim.peg_insert import COMMAND_SCALE
 from fierce_train.refine import RefineConfig, refine
-from fierce_train.relabel import relabel
+from fierce_train.relabel import RewardConfig, relabel
 from fierce_train.snapshot import load_snapshot
 from fierce_train.specialist import (
     CommandScale,
@@ -229,3 +229,26 @@ def test_one_refinement_round_end_to_end(scored_sample, tmp_path):
     stamp = (Path(one["specialist"]) / "specialist.pt").stat().st_mtime_ns
     assert refine(run, samples, snapshot, config) == manifest
     assert (Path(one["specialist"]) / "specialist.pt").stat().st_mtime_ns == stamp
+
+
+@pytest.mark.sim
+def test_runs_sharing_a_bc_cache_start_from_the_same_fit(scored_sample, tmp_path):
+    """The first run fits BC and stores it; a run of another reward condition loads it, with
+    the same weights, losses and evaluation; another seed is another fit."""
+    samples, snapshot, _ = scored_sample
+    config = RefineConfig(
+        rounds=0, demos=10, eval_episodes=2, specialist=replace(SMALL, bc_steps=20)
+    )
+    cache = tmp_path / "bc"
+    fitted = refine(tmp_path / "a", samples, snapshot, config, bc_cache=cache)["rounds"][0]
+    other_reward = replace(config, reward=RewardConfig(beta=0.0, alpha=0.0))
+    loaded = refine(tmp_path / "b", samples, snapshot, other_reward, bc_cache=cache)["rounds"][0]
+    assert (fitted["bc_from_cache"], loaded["bc_from_cache"]) == (False, True)
+    assert fitted["rewards"] != loaded["rewards"] and len(list(cache.iterdir())) == 1
+    weights = [torch.load(Path(r["specialist"]) / "specialist.pt") for r in (fitted, loaded)]
+    for part in ("policy", "critics", "target"):
+        assert weights[0][part].keys() == weights[1][part].keys()
+        assert all(torch.equal(weights[0][part][k], weights[1][part][k]) for k in weights[0][part])
+    assert fitted["bc_loss"] == loaded["bc_loss"] and fitted["evaluation"] == loaded["evaluation"]
+    reseeded = refine(tmp_path / "c", samples, snapshot, replace(config, seed=1), bc_cache=cache)
+    assert not reseeded["rounds"][0]["bc_from_cache"] and len(list(cache.iterdir())) == 2
