@@ -19,11 +19,19 @@ mean chunk. The conditions of a seed share its BC fit (``WORKDIR/bc``, :func:`re
 ``bc_cache``): it is fitted once, by the first condition's run. A run resumes after its last
 finished round (``run.json``), so the grid can span sessions: run the same command again.
 
-Metrics per run (from the evaluation curve over collected rollouts, x = 0 after BC): final
-success, normalized AUC (trapezoidal area under the curve divided by the rollout budget, not
-a detection AUROC) and N80 (the first checkpoint reaching 80 % success, without interpolation;
-"NR" when never reached); the table shows mean (min-max) over seeds, with BC alone (x = 0)
-as the baseline every condition starts from. Plot: ``curves.png``; figures: ``results.json``.
+Metrics per run (:mod:`fierce_train.metrics`, from the evaluation curve over collected
+rollouts, x = 0 after BC): final success, normalized AUC (trapezoidal area under the curve
+divided by the rollout budget, not a detection AUROC) and N80 (the first checkpoint reaching
+80 % success, without interpolation; "NR" when never reached); the table shows mean (min-max)
+over seeds, with BC alone (x = 0) as the baseline every condition starts from.
+
+Whether the feedback could have helped, per condition: the collected rollouts' successes per
+round (the only outcomes the learner's replay gains) and, pooled over seeds and rounds, how
+well the round's snapshot tells the collected successes from failures on the calib split
+(which no refresh trains on; AUROC is rank-based, so calibration on it changes nothing): the
+rollout AUROC of the risk (an execution's maximum, failure positive) and the AUROC of a
+trajectory's summed shaping terms (risk + potential, what the reward adds to the outcome) for
+success; 0.5 is chance. Plot: ``curves.png``; figures: ``results.json``.
 
     .venv/bin/python benchmarks/specialist_curves.py --workdir DIR [--seeds 3] [--workers 2]
 """
@@ -136,12 +144,56 @@ def run_one(item: tuple) -> dict:
 
 
 def curve_metrics(rollouts: list[int], success: list[float], budget: int) -> dict:
-    """Final success, normalized AUC (trapezoid / budget) and N80 of one evaluation curve."""
-    import numpy as np
+    """Final success, normalized AUC over [0, budget] and N80 of one evaluation curve
+    (:mod:`fierce_train.metrics`)."""
+    from fierce_train.metrics import learning_curve_auc, n80
 
-    auc = float(np.trapezoid(success, rollouts)) / budget if budget else float("nan")
-    n80 = next((x for x, y in zip(rollouts, success, strict=True) if y >= 0.8), None)
-    return {"final_success": success[-1], "normalized_auc": auc, "n80": n80}
+    return {
+        "final_success": success[-1],
+        "normalized_auc": learning_curve_auc(rollouts, success, (0, budget)),
+        "n80": n80(rollouts, success).budget,
+    }
+
+
+def feedback_separation(manifest: dict) -> list[dict]:
+    """The run's collected rollouts of the calib split (the refresh never trains on them) as
+    the snapshot that relabelled their round scored them: outcome, calibrated risk per
+    decision, summed shaping terms (risk + potential: what the reward adds to the outcome)."""
+    import polars as pl
+
+    found = []
+    for entry in manifest["rounds"][1:]:
+        files = sorted(Path(entry["rewards"]).glob("calib/*.parquet"))
+        if not files:  # no rollout of the round fell into the calib split
+            continue
+        table = pl.read_parquet(files).filter(
+            (pl.col("policy_id") == entry["policy_id"]) & pl.col("outcome").is_not_null()
+        )
+        for _, rows in table.sort("timestamp_ns").group_by("trajectory_id", maintain_order=True):
+            shaping = rows["risk_term"].fill_null(0) + rows["potential_term"].fill_null(0)
+            found.append(
+                {
+                    "success": bool(rows["outcome"][0]),
+                    "risk": rows["risk"].to_list(),
+                    "shaping": float(shaping.sum()),
+                }
+            )
+    return found
+
+
+def separation_metrics(rollouts: list[dict]) -> dict:
+    """Rollout AUROC of the risk (failure positive) and AUROC of the summed shaping for
+    success; None where the rollouts hold one outcome only."""
+    from fierce_train.metrics import auroc, rollout_auroc
+
+    success = [r["success"] for r in rollouts]
+    both = 0 < sum(success) < len(success)
+    return {
+        "rollouts": len(rollouts),
+        "successes": sum(success),
+        "risk_auroc": rollout_auroc([r["risk"] for r in rollouts], success) if both else None,
+        "shaping_auroc": auroc([r["shaping"] for r in rollouts], success) if both else None,
+    }
 
 
 def summarize(runs: list[dict], budget: dict) -> dict:
@@ -160,10 +212,12 @@ def summarize(runs: list[dict], budget: dict) -> dict:
                     "rollouts": xs,
                     "success": ys,
                     "bc_success": ys[0],
+                    "collected_successes": [r["successes"] for r in rounds[1:]],
                     **curve_metrics(xs, ys, total),
                 }
             )
-        results[condition] = per_seed
+        pooled = [r for run in mine for r in feedback_separation(run["manifest"])]
+        results[condition] = {"seeds": per_seed, "feedback": separation_metrics(pooled)}
     return results
 
 
@@ -174,6 +228,10 @@ def _spread(values: list[float]) -> str:
     return f"{mean:.3f} ({min(values):.3f}-{max(values):.3f})"
 
 
+def _auroc(value: float | None) -> str:
+    return "-" if value is None else f"{value:.2f}"
+
+
 def report(results: dict, path: Path) -> None:
     import matplotlib
 
@@ -181,16 +239,31 @@ def report(results: dict, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     print(f"{'condition':<12} {'BC (x=0)':<22} {'final success':<22} {'norm. AUC':<22} N80")
-    for condition, seeds in results.items():
+    for condition, found in results.items():
+        seeds = found["seeds"]
         n80 = [s["n80"] for s in seeds]
         print(
             f"{condition:<12} {_spread([s['bc_success'] for s in seeds]):<22} "
             f"{_spread([s['final_success'] for s in seeds]):<22} "
             f"{_spread([s['normalized_auc'] for s in seeds]):<22} "
-            + ", ".join("NR" if n is None else str(n) for n in n80)
+            + ", ".join("NR" if n is None else f"{n:g}" for n in n80)
+        )
+    print(
+        "\nfeedback on the collected rollouts (calib split, pooled over seeds and rounds):\n"
+        f"{'condition':<12} {'collected successes per round, per seed':<44} "
+        f"{'calib rollouts':<16} {'risk AUROC':<12} shaping AUROC"
+    )
+    for condition, found in results.items():
+        collected = "; ".join(",".join(map(str, s["collected_successes"])) for s in found["seeds"])
+        feedback = found["feedback"]
+        print(
+            f"{condition:<12} {collected:<44} "
+            f"{feedback['successes']}/{feedback['rollouts']} succeeded{'':<3} "
+            f"{_auroc(feedback['risk_auroc']):<12} {_auroc(feedback['shaping_auroc'])}"
         )
     figure, axis = plt.subplots(figsize=(6, 4))
-    for condition, seeds in results.items():
+    for condition, found in results.items():
+        seeds = found["seeds"]
         if not seeds:
             continue
         xs = seeds[0]["rollouts"]
