@@ -75,7 +75,16 @@ def refine_command(
     frozen_evaluator: Annotated[
         bool, typer.Option(help="Keep the initial snapshot for every round (no refresh).")
     ] = False,
-    bc_steps: Annotated[int, typer.Option(min=0, help="BC steps of the initialization.")] = 500,
+    bc_steps: Annotated[
+        int, typer.Option(min=0, help="BC steps of the initialization (see bc_probe.py).")
+    ] = 10_000,
+    bc_cache: Annotated[
+        Path | None,
+        typer.Option(
+            help="Directory of BC fits shared by runs: a fit of the same demonstrations and "
+            "actor config is loaded, not fitted again (e.g. across reward conditions)."
+        ),
+    ] = None,
     seed: Annotated[int, typer.Option(help="Seed of the run.")] = 0,
     eta: Eta = 1.0,
     rho: Rho = 0.0,
@@ -102,7 +111,7 @@ def refine_command(
         specialist=SpecialistConfig(bc_steps=bc_steps),
     )
     with progress_bars() as progress:
-        manifest = refine(run, demos, snapshot, config, Bars(progress))
+        manifest = refine(run, demos, snapshot, config, Bars(progress), bc_cache)
     for entry in manifest["rounds"]:
         evaluation = entry.get("evaluation")
         shown = f", evaluation success {evaluation['success_fraction']:.2f}" if evaluation else ""

@@ -129,7 +129,7 @@ class SpecialistConfig:
     batch: int = 64
     learning_rate: float = 3e-4
     temperature_init: float = 0.1
-    bc_steps: int = 500
+    bc_steps: int = 10_000  # 2 000 imitate far worse (benchmarks/bc_probe.py)
     bc_batch: int = 64
     bc_weight: float = 1.0  # bc_loss on the demonstrations' rows, added to the actor loss in RL
     augment_pad: int = 4

@@ -170,6 +170,7 @@ def test_the_cli_runs_a_round_with_the_options_given(scored_sample, tmp_path):
     options = ["--demos", str(samples), "--snapshot", str(snapshot), "--rounds", "1"]
     options += ["--rollouts", "2", "--demo-count", "5", "--updates-per-decision", "0.05"]
     options += ["--bc-steps", "10", "--beta", "0.25", "--frozen-evaluator"]
+    options += ["--bc-cache", str(tmp_path / "bc")]
     result = CliRunner().invoke(app, ["rl", "refine", str(run), *options])
     assert result.exit_code == 0, result.output
     manifest = json.loads((run / "run.json").read_text())
@@ -178,6 +179,7 @@ def test_the_cli_runs_a_round_with_the_options_given(scored_sample, tmp_path):
     assert config["specialist"]["bc_steps"] == 10 and config["reward"]["beta"] == 0.25
     zero, one = manifest["rounds"]
     assert len(zero["demo_trajectories"]) == 5 and one["rollouts"] == 2
+    assert not zero["bc_from_cache"] and len(list((tmp_path / "bc").iterdir())) == 1
     assert one["snapshot_id"] == zero["snapshot_id"] == load_snapshot(snapshot).id  # frozen
     assert "round 1: " in result.output and str(run / "run.json") in result.output
 
