@@ -13,7 +13,9 @@ Conditions, all with the same actor, BC initialization, demonstrations and budge
 Setup (cached in ``--workdir``): a demonstration corpus of the reference scripted policy
 (``--demo-rollouts``, no branches), restored, audited and labelled; the two initial evaluators
 trained on it. Each (condition, seed) run is :func:`fierce_train.refine.refine`: BC from
-``--demos`` successful demonstrations, then ``--rounds`` rounds of ``--rollouts`` collected
+``--demos`` successful demonstrations (100 by default, not the issue's 50: fitted 10 000 steps,
+50 overfit to 1-2 of 20 evaluation successes where 100 reached the demonstrator's rate in
+``bc_probe.py``), then ``--rounds`` rounds of ``--rollouts`` collected
 rollouts, each evaluated after the round on ``--eval-episodes`` fixed evaluation tasks with the
 mean chunk. The conditions of a seed share its BC fit (``WORKDIR/bc``, :func:`refine`'s
 ``bc_cache``): it is fitted once, by the first condition's run. A run resumes after its last
@@ -284,9 +286,9 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--workers", type=int, default=2, help="runs side by side")
     parser.add_argument("--conditions", default=",".join(CONDITIONS))
-    parser.add_argument("--demo-rollouts", type=int, default=120)
+    parser.add_argument("--demo-rollouts", type=int, default=220)
     parser.add_argument("--evaluator-epochs", type=int, default=8)
-    parser.add_argument("--demos", type=int, default=50)
+    parser.add_argument("--demos", type=int, default=100)
     parser.add_argument("--rounds", type=int, default=4)
     parser.add_argument("--rollouts", type=int, default=8, help="collected per round")
     parser.add_argument("--eval-episodes", type=int, default=20)
