@@ -5,9 +5,10 @@ SAC on relabelled replay (paper, "Evaluator-Guided Specialist Refinement").
 ``GaussianActorPolicy`` (its small image encoder, nothing downloaded, plus the proprio state,
 an MLP head with LayerNorm, a tanh-squashed Gaussian over the flattened chunk of H commands)
 and the learner is lerobot's ``SACAlgorithm`` (a LayerNorm critic ensemble with a random pair
-for the target, a high update-to-data ratio, entropy tuning; the encoder is trained by the
-critic, the actor reads it detached). lerobot's image shift (``random_shift``) augments both
-observations of every batch, as DrQ does.
+for the target, a high update-to-data ratio, entropy tuning). The actor and the critic have an
+encoder each (lerobot's ``shared_encoder=False``): the critic's starts as a copy of the one BC
+fitted. lerobot's image shift (``random_shift``) augments both observations of every batch,
+as DrQ does.
 
 **What is written here, and why.**
 
@@ -29,9 +30,12 @@ observations of every batch, as DrQ does.
   of an untrained std. During RL the same loss on the demonstration half of every batch is
   added to lerobot's actor loss with weight ``bc_weight`` (``_RegularizedSAC``, a subclass of
   ``SACAlgorithm`` overriding its actor loss), so that a critic that has seen a few hundred
-  transitions does not drag the actor away from what worked: measured, without it the first
-  round's updates took BC's 2 of 10 evaluation successes to 0 of 10 (a 10-task evaluation
-  of this BC is noise-level, though: 70 further BC steps alone also went from 3 of 10 to 0).
+  transitions does not drag the actor away from what worked.
+* *Why two encoders and a weight of 10* (``benchmarks/rl_drift.py``: the BC actor's mean-chunk
+  error on the demonstrations after 60 learner steps, BC 0.11, a constant chunk 0.39): with
+  lerobot's shared encoder and weight 1 it rose to 0.28 — the critic's updates of the encoder
+  the actor reads moved it to 0.17-0.24 with the actor never updated —, with two encoders and
+  weight 1 to 0.22, weight 3 0.15, weight 10 0.12.
 
 Commands: the actor acts in the robot's native command space, [-1, 1] per dimension (the
 sim's ``[dx, dy, dz, grip]``); reward tables hold canonical chunks, turned into native units by
@@ -131,8 +135,9 @@ class SpecialistConfig:
     temperature_init: float = 0.1
     bc_steps: int = 10_000  # 2 000 imitate far worse (benchmarks/bc_probe.py)
     bc_batch: int = 64
-    bc_weight: float = 1.0  # bc_loss on the demonstrations' rows, added to the actor loss in RL
+    bc_weight: float = 10.0  # bc_loss on the demonstrations' rows, added to the actor loss in RL
     augment_pad: int = 4
+    shared_encoder: bool = False  # True: the critic trains the encoder the actor reads
     seed: int = 0
 
     @property
@@ -210,7 +215,8 @@ def _sac_subclass(base):
             features = batch.get("observation_feature")
             observation = {k: v[rows] for k, v in batch["state"].items()}
             cached = None if features is None else features[rows]
-            mean, std = _distribution(self.policy.actor, observation, cached, detach=True)
+            shared = self.policy.shared_encoder  # a shared encoder is the critic's to train
+            mean, std = _distribution(self.policy.actor, observation, cached, detach=shared)
             return loss + self.bc_weight * bc_loss(mean, std, batch["action"][rows]).mean()
 
     return _RegularizedSAC
@@ -274,7 +280,7 @@ class Specialist:
             device="cpu",
             vision_encoder_name=None,  # lerobot's small CNN, trained from scratch
             freeze_vision_encoder=False,
-            shared_encoder=True,
+            shared_encoder=config.shared_encoder,
             actor_network_kwargs=actor_network(hidden_dims=list(config.hidden)),
         )
         self.policy = policy_class(policy_config)
@@ -325,8 +331,7 @@ class Specialist:
         """BC initialization (:func:`bc_loss`), the encoder trained with the head; returns the
         loss of every step."""
         c = self.config
-        parameters = [*self.policy.encoder_critic.parameters(), *self.policy.actor.parameters()]
-        optimizer = torch.optim.Adam({id(p): p for p in parameters}.values(), lr=c.learning_rate)
+        optimizer = torch.optim.Adam(self.policy.actor.parameters(), lr=c.learning_rate)
         generator = np.random.default_rng([c.seed, 1])
         self.policy.train()
         losses = []
@@ -339,6 +344,8 @@ class Specialist:
             loss.backward()
             optimizer.step()
             losses.append(float(loss.detach()))
+        if not c.shared_encoder:  # the critic's own encoder starts from the fitted features
+            self.policy.encoder_critic.load_state_dict(self.policy.actor.encoder.state_dict())
         return losses
 
     def augment(self, images: torch.Tensor) -> torch.Tensor:
