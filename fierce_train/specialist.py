@@ -380,9 +380,11 @@ class Specialist:
         )
 
     @classmethod
-    def load(cls, path: Path) -> Specialist:
+    def load(cls, path: Path, **overrides) -> Specialist:
+        """A saved specialist; ``overrides`` replace config fields that leave the weights'
+        shapes alone (a learner variant of the same weights, e.g. ``bc_weight``)."""
         state = torch.load(path / "specialist.pt", weights_only=False)
-        config = dict(state["config"])
+        config = {**state["config"], **overrides}
         config["hidden"] = tuple(config["hidden"])
         specialist = cls(SpecialistConfig(**config))
         specialist.policy.load_state_dict(state["policy"])

@@ -142,6 +142,29 @@ def test_the_actor_loss_adds_the_bc_loss_on_the_demonstrations_rows(rewards):
     assert losses[1] - losses[0] == pytest.approx(2.0 * bc, rel=1e-4)
 
 
+def test_the_critics_updates_leave_the_bc_actor_as_it_was(rewards):
+    """Two encoders: BC's fitted features are copied into the critic's encoder, and critic
+    updates move nothing the actor reads; with lerobot's shared encoder they do (the critic
+    trains it), which is what undid BC (benchmarks/rl_drift.py)."""
+    replay = Replay.from_rewards([rewards], SCALE, SMALL)
+    for shared in (False, True):
+        specialist = Specialist(replace(SMALL, shared_encoder=shared))
+        specialist.behaviour_clone(replay, 5)
+        actor = {k: v.clone() for k, v in specialist.policy.actor.state_dict().items()}
+        critic_encoder = specialist.policy.encoder_critic.state_dict()
+        assert all(torch.equal(v, actor[f"encoder.{k}"]) for k, v in critic_encoder.items())
+        sac, generator = specialist.sac, np.random.default_rng(0)
+        batches = symmetric_batches(replay, replay, 16, generator, specialist.augment)
+        for batch in (next(batches) for _ in range(3)):
+            batch.pop("demo")
+            loss = sac._compute_loss_critic(sac._prepare_forward_batch(batch))
+            sac.optimizers["critic"].zero_grad()
+            loss.backward()
+            sac.optimizers["critic"].step()
+        after = specialist.policy.actor.state_dict()
+        assert any(not torch.equal(after[k], actor[k]) for k in actor) == shared
+
+
 def test_behaviour_cloning_beats_the_constant_chunk_on_held_out_demonstrations(rewards):
     train = Replay.from_rewards([rewards], SCALE, SMALL, pl.col("split") == "train")
     held = Replay.from_rewards([rewards], SCALE, SMALL, pl.col("split") == "test")
