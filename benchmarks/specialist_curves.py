@@ -14,12 +14,12 @@ Setup (cached in ``--workdir``): a demonstration corpus of the reference scripte
 (``--demo-rollouts``, no branches), restored, audited and labelled; the two initial evaluators
 trained on it. Each (condition, seed) run is :func:`fierce_train.refine.refine`: BC from
 ``--demos`` successful demonstrations (100 by default, not the issue's 50: fitted 10 000 steps,
-50 overfit to 1-2 of 20 evaluation successes where 100 reached the demonstrator's rate in
-``bc_probe.py``), then ``--rounds`` rounds of ``--rollouts`` collected
-rollouts, each evaluated after the round on ``--eval-episodes`` fixed evaluation tasks with the
-mean chunk. The conditions of a seed share its BC fit (``WORKDIR/bc``, :func:`refine`'s
-``bc_cache``): it is fitted once, by the first condition's run. A run resumes after its last
-finished round (``run.json``), so the grid can span sessions: run the same command again.
+50 overfit, their Gaussian NLL below zero and 1-2 of 20 evaluation successes), then
+``--rounds`` rounds of ``--rollouts`` collected rollouts, each evaluated after the round on
+``--eval-episodes`` fixed evaluation tasks with the mean chunk. The conditions of a seed share
+its BC fit (``WORKDIR/bc``, :func:`refine`'s ``bc_cache``): it is fitted once, by the first
+condition's run. A run resumes after its last finished round (``run.json``), so the grid can
+span sessions: run the same command again.
 
 Metrics per run (:mod:`fierce_train.metrics`, from the evaluation curve over collected
 rollouts, x = 0 after BC): final success, normalized AUC (trapezoidal area under the curve
