@@ -28,12 +28,13 @@ divided by the rollout budget, not a detection AUROC) and N80 (the first checkpo
 over seeds, with BC alone (x = 0) as the baseline every condition starts from.
 
 Whether the feedback could have helped, per condition: the collected rollouts' successes per
-round (the only outcomes the learner's replay gains) and, pooled over seeds and rounds, how
-well the round's snapshot tells the collected successes from failures on the calib split
-(which no refresh trains on; AUROC is rank-based, so calibration on it changes nothing): the
-rollout AUROC of the risk (an execution's maximum, failure positive) and the AUROC of a
-trajectory's summed shaping terms (risk + potential, what the reward adds to the outcome) for
-success; 0.5 is chance. Plot: ``curves.png``; figures: ``results.json``.
+round (the only outcomes the learner's replay gains); how well each round's snapshot tells the
+collected successes from failures on the calib split, pooled over seeds and rounds; and on the
+demonstration corpus's held-out test split, by the initial and the final snapshot: the rollout
+AUROC of the risk (an execution's maximum, failure positive), the AUROC of a trajectory's
+summed shaping terms (risk + potential, what the reward adds to the outcome) for success (0.5
+is chance), and the mean summed shaping of successes, failures and the collected rollouts.
+Plot: ``curves.png``; figures: ``results.json``.
 
     .venv/bin/python benchmarks/specialist_curves.py --workdir DIR [--seeds 3] [--workers 2]
 """
@@ -157,44 +158,78 @@ def curve_metrics(rollouts: list[int], success: list[float], budget: int) -> dic
     }
 
 
-def feedback_separation(manifest: dict) -> list[dict]:
-    """The run's collected rollouts of the calib split (the refresh never trains on them) as
-    the snapshot that relabelled their round scored them: outcome, calibrated risk per
-    decision, summed shaping terms (risk + potential: what the reward adds to the outcome)."""
+def scored_trajectories(rewards: str, split: str, rows: object) -> list[dict]:
+    """The trajectories with a known outcome among a reward table's ``rows`` (a polars
+    expression) of ``split`` (a glob: ``*`` for every split), as its snapshot scored them: the
+    outcome, the calibrated risk per decision and the summed shaping terms (risk + potential:
+    what the reward adds to the outcome)."""
     import polars as pl
 
+    files = sorted(Path(rewards).glob(f"{split}/*.parquet"))
+    if not files:  # e.g. no rollout of a round fell into the calib split
+        return []
+    table = pl.read_parquet(files).filter(rows & pl.col("outcome").is_not_null())
     found = []
-    for entry in manifest["rounds"][1:]:
-        files = sorted(Path(entry["rewards"]).glob("calib/*.parquet"))
-        if not files:  # no rollout of the round fell into the calib split
-            continue
-        table = pl.read_parquet(files).filter(
-            (pl.col("policy_id") == entry["policy_id"]) & pl.col("outcome").is_not_null()
+    for _, group in table.sort("timestamp_ns").group_by("trajectory_id", maintain_order=True):
+        shaping = group["risk_term"].fill_null(0) + group["potential_term"].fill_null(0)
+        found.append(
+            {
+                "success": bool(group["outcome"][0]),
+                "risk": group["risk"].to_list(),
+                "shaping": float(shaping.sum()),
+            }
         )
-        for _, rows in table.sort("timestamp_ns").group_by("trajectory_id", maintain_order=True):
-            shaping = rows["risk_term"].fill_null(0) + rows["potential_term"].fill_null(0)
-            found.append(
-                {
-                    "success": bool(rows["outcome"][0]),
-                    "risk": rows["risk"].to_list(),
-                    "shaping": float(shaping.sum()),
-                }
-            )
     return found
 
 
-def separation_metrics(rollouts: list[dict]) -> dict:
-    """Rollout AUROC of the risk (failure positive) and AUROC of the summed shaping for
-    success; None where the rollouts hold one outcome only."""
+def feedback(manifest: dict) -> dict[str, list[dict]]:
+    """A run's scored trajectories: its collected rollouts of the calib split, each by its
+    round's snapshot (no refresh trains on calib; AUROC is rank-based, so calibrating on it
+    changes nothing), every collected rollout by the final snapshot, and the demonstration
+    corpus's test split (never trained on) by the initial and the final snapshot."""
+    import polars as pl
+
+    rounds = manifest["rounds"]
+    online = [r["policy_id"] for r in rounds[1:]]
+    demos = ~pl.col("policy_id").is_in(online)
+    return {
+        "collected": [
+            t
+            for r in rounds[1:]
+            for t in scored_trajectories(
+                r["rewards"], "calib", pl.col("policy_id") == r["policy_id"]
+            )
+        ],
+        "collected_final": scored_trajectories(
+            rounds[-1]["rewards"], "*", pl.col("policy_id").is_in(online)
+        ),
+        "demo_test_initial": scored_trajectories(rounds[0]["rewards"], "test", demos),
+        "demo_test_final": scored_trajectories(rounds[-1]["rewards"], "test", demos),
+    }
+
+
+def separation_metrics(trajectories: list[dict]) -> dict:
+    """Rollout AUROC of the risk (an execution's maximum, failure positive), AUROC of the
+    summed shaping for success (None where one outcome only) and the mean shaping of the
+    successes and of the failures."""
+    import numpy as np
+
     from fierce_train.metrics import auroc, rollout_auroc
 
-    success = [r["success"] for r in rollouts]
+    success = [t["success"] for t in trajectories]
     both = 0 < sum(success) < len(success)
+
+    def mean_shaping(outcome: bool) -> float | None:
+        values = [t["shaping"] for t in trajectories if t["success"] == outcome]
+        return float(np.mean(values)) if values else None
+
     return {
-        "rollouts": len(rollouts),
+        "trajectories": len(trajectories),
         "successes": sum(success),
-        "risk_auroc": rollout_auroc([r["risk"] for r in rollouts], success) if both else None,
-        "shaping_auroc": auroc([r["shaping"] for r in rollouts], success) if both else None,
+        "risk_auroc": rollout_auroc([t["risk"] for t in trajectories], success) if both else None,
+        "shaping_auroc": auroc([t["shaping"] for t in trajectories], success) if both else None,
+        "shaping_success": mean_shaping(True),
+        "shaping_failure": mean_shaping(False),
     }
 
 
@@ -218,8 +253,20 @@ def summarize(runs: list[dict], budget: dict) -> dict:
                     **curve_metrics(xs, ys, total),
                 }
             )
-        pooled = [r for run in mine for r in feedback_separation(run["manifest"])]
-        results[condition] = {"seeds": per_seed, "feedback": separation_metrics(pooled)}
+        scored = [feedback(run["manifest"]) for run in mine]
+        results[condition] = {
+            "seeds": per_seed,
+            "feedback": {  # the collected rollouts pooled over seeds, the corpus per seed
+                "collected": separation_metrics([t for f in scored for t in f["collected"]]),
+                "collected_final": separation_metrics(
+                    [t for f in scored for t in f["collected_final"]]
+                ),
+                **{
+                    key: [separation_metrics(f[key]) for f in scored]
+                    for key in ("demo_test_initial", "demo_test_final")
+                },
+            },
+        }
     return results
 
 
@@ -251,17 +298,43 @@ def report(results: dict, path: Path) -> None:
             + ", ".join("NR" if n is None else f"{n:g}" for n in n80)
         )
     print(
-        "\nfeedback on the collected rollouts (calib split, pooled over seeds and rounds):\n"
-        f"{'condition':<12} {'collected successes per round, per seed':<44} "
-        f"{'calib rollouts':<16} {'risk AUROC':<12} shaping AUROC"
+        "\ncollected rollouts (successes per round, per seed) and, on the calib split pooled "
+        "over seeds and rounds, the round snapshot's separation:\n"
+        f"{'condition':<12} {'successes per round':<34} {'calib':<10} "
+        f"{'risk AUROC':<12} shaping AUROC"
     )
     for condition, found in results.items():
         collected = "; ".join(",".join(map(str, s["collected_successes"])) for s in found["seeds"])
-        feedback = found["feedback"]
+        pooled = found["feedback"]["collected"]
         print(
-            f"{condition:<12} {collected:<44} "
-            f"{feedback['successes']}/{feedback['rollouts']} succeeded{'':<3} "
-            f"{_auroc(feedback['risk_auroc']):<12} {_auroc(feedback['shaping_auroc'])}"
+            f"{condition:<12} {collected:<34} "
+            f"{pooled['successes']}/{pooled['trajectories']:<8} "
+            f"{_auroc(pooled['risk_auroc']):<12} {_auroc(pooled['shaping_auroc'])}"
+        )
+    print(
+        "\nthe demonstration corpus's test split (held out), initial -> final snapshot, mean "
+        "over seeds; summed shaping per trajectory under the final snapshot:\n"
+        f"{'condition':<12} {'risk AUROC':<14} {'shaping AUROC':<15} "
+        f"{'shaping: successes':<20} {'failures':<10} collected rollouts"
+    )
+    for condition, found in results.items():
+        initial, final = (found["feedback"][k] for k in ("demo_test_initial", "demo_test_final"))
+        if not final:
+            continue
+
+        def mean(values, key):
+            known = [v[key] for v in values if v[key] is not None]
+            return sum(known) / len(known) if known else None
+
+        collected = found["feedback"]["collected_final"]["shaping_failure"]
+        print(
+            f"{condition:<12} "
+            f"{_auroc(mean(initial, 'risk_auroc'))} -> {_auroc(mean(final, 'risk_auroc')):<6} "
+            f"{_auroc(mean(initial, 'shaping_auroc'))} -> "
+            f"{_auroc(mean(final, 'shaping_auroc')):<7} "
+            f"{_auroc(mean(final, 'shaping_success')):<20} "
+            f"{_auroc(mean(final, 'shaping_failure')):<10} "
+            f"{_auroc(collected)} (failures)"
         )
     figure, axis = plt.subplots(figsize=(6, 4))
     for condition, found in results.items():
@@ -335,21 +408,18 @@ def main() -> None:
     results = summarize(runs, budget)
     report(results, workdir / "curves.png")
     total = time.perf_counter() - started
-    print(f"setup {setup_s:.0f} s; whole grid {total:.0f} s ({args.workers} workers)")
-    (workdir / "results.json").write_text(
-        json.dumps(
-            {
-                "budget": budget,
-                "setup_s": setup_s,
-                "total_s": total,
-                "results": results,
-                "run_seconds": {
-                    f"{r['condition']}-seed{r['seed']}": r.get("seconds") for r in runs
-                },
-            },
-            indent=2,
-        )
-    )
+    path = workdir / "results.json"
+    timings = {
+        "setup_s": setup_s,
+        "total_s": total,
+        "run_seconds": {f"{r['condition']}-seed{r['seed']}": r.get("seconds") for r in runs},
+    }
+    if args.report_only:  # the grid's own timings stay
+        previous = json.loads(path.read_text()) if path.exists() else {}
+        timings = {key: previous.get(key) for key in timings}
+    else:
+        print(f"setup {setup_s:.0f} s; whole grid {total:.0f} s ({args.workers} workers)")
+    path.write_text(json.dumps({"budget": budget, "results": results, **timings}, indent=2))
 
 
 if __name__ == "__main__":
