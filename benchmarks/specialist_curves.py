@@ -277,8 +277,14 @@ def _spread(values: list[float]) -> str:
     return f"{mean:.3f} ({min(values):.3f}-{max(values):.3f})"
 
 
-def _auroc(value: float | None) -> str:
+def _figure(value: float | None) -> str:
     return "-" if value is None else f"{value:.2f}"
+
+
+def _mean_of(metrics: list[dict], key: str) -> float | None:
+    """The mean of one figure over seeds, of the seeds where it is defined."""
+    known = [m[key] for m in metrics if m[key] is not None]
+    return sum(known) / len(known) if known else None
 
 
 def report(results: dict, path: Path) -> None:
@@ -309,7 +315,7 @@ def report(results: dict, path: Path) -> None:
         print(
             f"{condition:<12} {collected:<34} "
             f"{pooled['successes']}/{pooled['trajectories']:<8} "
-            f"{_auroc(pooled['risk_auroc']):<12} {_auroc(pooled['shaping_auroc'])}"
+            f"{_figure(pooled['risk_auroc']):<12} {_figure(pooled['shaping_auroc'])}"
         )
     print(
         "\nthe demonstration corpus's test split (held out), initial -> final snapshot, mean "
@@ -321,20 +327,16 @@ def report(results: dict, path: Path) -> None:
         initial, final = (found["feedback"][k] for k in ("demo_test_initial", "demo_test_final"))
         if not final:
             continue
-
-        def mean(values, key):
-            known = [v[key] for v in values if v[key] is not None]
-            return sum(known) / len(known) if known else None
-
         collected = found["feedback"]["collected_final"]["shaping_failure"]
         print(
             f"{condition:<12} "
-            f"{_auroc(mean(initial, 'risk_auroc'))} -> {_auroc(mean(final, 'risk_auroc')):<6} "
-            f"{_auroc(mean(initial, 'shaping_auroc'))} -> "
-            f"{_auroc(mean(final, 'shaping_auroc')):<7} "
-            f"{_auroc(mean(final, 'shaping_success')):<20} "
-            f"{_auroc(mean(final, 'shaping_failure')):<10} "
-            f"{_auroc(collected)} (failures)"
+            f"{_figure(_mean_of(initial, 'risk_auroc'))} -> "
+            f"{_figure(_mean_of(final, 'risk_auroc')):<6} "
+            f"{_figure(_mean_of(initial, 'shaping_auroc'))} -> "
+            f"{_figure(_mean_of(final, 'shaping_auroc')):<7} "
+            f"{_figure(_mean_of(final, 'shaping_success')):<20} "
+            f"{_figure(_mean_of(final, 'shaping_failure')):<10} "
+            f"{_figure(collected)} (failures)"
         )
     figure, axis = plt.subplots(figsize=(6, 4))
     for condition, found in results.items():
