@@ -124,6 +124,7 @@ def run_one(item: tuple) -> dict:
         image_size=budget["image_size"],
         refresh_evaluator=spec["refresh"],
         eval_episodes=budget["eval_episodes"],
+        collect_noise=budget["collect_noise"],
         seed=seed,
         reward=RewardConfig(**spec["reward"]),
         specialist=SpecialistConfig(
@@ -369,6 +370,9 @@ def main() -> None:
     parser.add_argument("--eval-episodes", type=int, default=20)
     parser.add_argument("--updates-per-decision", type=float, default=0.25)
     parser.add_argument("--bc-steps", type=int, default=10000)
+    parser.add_argument(
+        "--collect-noise", type=float, default=1.0, help="std scale of collected chunks"
+    )
     parser.add_argument("--image-size", type=int, default=64, help="the camera's")
     parser.add_argument("--actor-image-size", type=int, default=48)
     parser.add_argument(
@@ -390,6 +394,7 @@ def main() -> None:
         "actor_image_size": args.actor_image_size,
         "eval_episodes": args.eval_episodes,
         "bc_steps": args.bc_steps,
+        "collect_noise": args.collect_noise,
     }
     items = [
         (str(workdir), str(samples), {k: str(v) for k, v in evaluators.items()}, c, seed, budget)

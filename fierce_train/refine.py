@@ -74,6 +74,7 @@ class RefineConfig:
     evaluator_epochs: int = 1  # of the refresh
     refresh_evaluator: bool = True  # False: the initial snapshot stays frozen for every round
     eval_episodes: int = 0  # deterministic evaluation rollouts after every round (0: none)
+    collect_noise: float = 1.0  # the std scale of collected chunks (1: the fitted spread)
     image_size: int = 64  # the camera's, in the collected logs
     seed: int = 0
     reward: RewardConfig = RewardConfig()
@@ -123,10 +124,11 @@ def _rollouts(
     policy_id: str,
     k: int,
     logs: Path | None,
+    noise: float = 0.0,
 ) -> dict:
-    """``episodes`` rollouts of the specialist on the tasks of ``seed``: sampled chunks written
-    as logs and sidecars into ``logs`` (collection), or the mean chunks unlogged (``logs``
-    None: evaluation)."""
+    """``episodes`` rollouts of the specialist on the tasks of ``seed``: chunks sampled with
+    ``noise`` (:meth:`Specialist.act`) written as logs and sidecars into ``logs``
+    (collection), or the mean chunks unlogged (``logs`` None: evaluation)."""
     from fierce_data.sim.peg_insert import (
         CorpusSpec,
         PegInsertSim,
@@ -141,7 +143,7 @@ def _rollouts(
     policy = PolicySpec(policy_id, k, noise=0.0)
     sim = PegInsertSim(spec.image_size, spec.seed)
     torch.manual_seed(seed)  # the specialist samples its chunks
-    explore = logs is not None
+    noise = noise if logs is not None else 0.0
     if logs is not None:
         logs.mkdir(parents=True, exist_ok=True)
     outcomes = []
@@ -150,7 +152,7 @@ def _rollouts(
             sim,
             spec,
             index,
-            planner=(policy, lambda frame, state: specialist.act(frame, state, explore)),
+            planner=(policy, lambda frame, state: specialist.act(frame, state, noise)),
         )
         if logs is not None:
             write_rollout(logs, rollout, spec, verified=True)
@@ -306,7 +308,14 @@ def _round(
     logs, dataset, samples = (directory / n for n in ("logs", "dataset", "samples"))
     seed = config.seed * 1000 + k
     collected = _rollouts(
-        specialist, config.rollouts_per_round, seed, config.image_size, policy_id, k, logs
+        specialist,
+        config.rollouts_per_round,
+        seed,
+        config.image_size,
+        policy_id,
+        k,
+        logs,
+        config.collect_noise,
     )
     restore([logs], load_config(SAMPLE_CONFIG), dataset, split_spec=ROUND_SPLIT)
     if command_scale_of(dataset) != scale:

@@ -307,10 +307,11 @@ class Specialist:
         return torch.tanh(_distribution(self.policy.actor, observation)[0])
 
     @torch.no_grad()
-    def act(self, frame: np.ndarray, state: np.ndarray, explore: bool = False) -> np.ndarray:
+    def act(self, frame: np.ndarray, state: np.ndarray, noise: float = 0.0) -> np.ndarray:
         """The deployed specialist: a uint8 RGB frame (any size) and the proprio state -> the
-        mean chunk (H, D) in native command units (``explore``: a chunk sampled from the
-        actor's distribution, as rollouts that collect replay do)."""
+        mean chunk (H, D) in native command units. ``noise`` > 0 samples, as rollouts that
+        collect replay do: 1 from the actor's fitted distribution (lerobot's sampler), another
+        value tanh(mean + noise * std * N(0, 1)), its spread scaled."""
         self.policy.eval()
         size = self.config.image_size
         if frame.shape[:2] != (size, size):
@@ -320,8 +321,11 @@ class Specialist:
             IMAGE: preprocess(frame[None]).to(device),
             STATE: torch.as_tensor(state, dtype=torch.float32, device=device)[None],
         }
-        if explore:
+        if noise == 1.0:
             chunk = self.policy.actor(observation)[0][0]
+        elif noise:
+            mean, std = _distribution(self.policy.actor, observation)
+            chunk = torch.tanh(mean + noise * std * torch.randn_like(std))[0]
         else:
             chunk = self._mean_chunk(observation)[0]
         return chunk.view(self.config.horizon, self.config.action_dim).cpu().numpy()

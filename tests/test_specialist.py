@@ -165,6 +165,24 @@ def test_the_critics_updates_leave_the_bc_actor_as_it_was(rewards):
         assert any(not torch.equal(after[k], actor[k]) for k in actor) == shared
 
 
+def test_collection_noise_scales_the_actors_spread(rewards):
+    """act's noise: 0 is the mean chunk; 1 samples lerobot's distribution; 0.3 spreads the
+    chunks around the mean (before tanh) 0.3 times as far."""
+    replay = Replay.from_rewards([rewards], SCALE, SMALL)
+    specialist = Specialist(SMALL)
+    frame, state = replay.frames[0], replay.states[0]
+    mean = specialist.act(frame, state)
+    assert np.array_equal(specialist.act(frame, state, 0.0), mean)
+    torch.manual_seed(0)
+
+    def spread(noise: float) -> float:
+        chunks = np.stack([specialist.act(frame, state, noise) for _ in range(200)])
+        pre_tanh = np.arctanh(np.clip(chunks, -1 + 1e-6, 1 - 1e-6))
+        return float((pre_tanh - np.arctanh(mean)).std())
+
+    assert spread(0.3) / spread(1.0) == pytest.approx(0.3, rel=0.15)
+
+
 def test_behaviour_cloning_beats_the_constant_chunk_on_held_out_demonstrations(rewards):
     train = Replay.from_rewards([rewards], SCALE, SMALL, pl.col("split") == "train")
     held = Replay.from_rewards([rewards], SCALE, SMALL, pl.col("split") == "test")
