@@ -75,6 +75,12 @@ def refine_command(
     frozen_evaluator: Annotated[
         bool, typer.Option(help="Keep the initial snapshot for every round (no refresh).")
     ] = False,
+    collect_noise: Annotated[
+        float,
+        typer.Option(
+            min=0, help="Std scale of the collected chunks (1: the actor's fitted spread)."
+        ),
+    ] = 1.0,
     bc_steps: Annotated[
         int, typer.Option(min=0, help="BC steps of the initialization (see bc_probe.py).")
     ] = 10_000,
@@ -106,6 +112,7 @@ def refine_command(
         updates_per_decision=updates_per_decision,
         refresh_evaluator=not frozen_evaluator,
         eval_episodes=eval_episodes,
+        collect_noise=collect_noise,
         seed=seed,
         reward=RewardConfig(eta=eta, rho=rho, beta=beta, alpha=alpha, gamma=gamma),
         specialist=SpecialistConfig(bc_steps=bc_steps),
