@@ -126,9 +126,9 @@ def _rollouts(
     logs: Path | None,
     noise: float = 0.0,
 ) -> dict:
-    """``episodes`` rollouts of the specialist on the tasks of ``seed``: chunks sampled with
-    ``noise`` (:meth:`Specialist.act`) written as logs and sidecars into ``logs``
-    (collection), or the mean chunks unlogged (``logs`` None: evaluation)."""
+    """``episodes`` rollouts of the specialist on the tasks of ``seed`` with chunks of
+    ``noise`` (:meth:`Specialist.act`; 0: the mean chunk), written as logs and sidecars into
+    ``logs`` (collection) or unlogged (``logs`` None: evaluation)."""
     from fierce_data.sim.peg_insert import (
         CorpusSpec,
         PegInsertSim,
@@ -143,7 +143,6 @@ def _rollouts(
     policy = PolicySpec(policy_id, k, noise=0.0)
     sim = PegInsertSim(spec.image_size, spec.seed)
     torch.manual_seed(seed)  # the specialist samples its chunks
-    noise = noise if logs is not None else 0.0
     if logs is not None:
         logs.mkdir(parents=True, exist_ok=True)
     outcomes = []
