@@ -41,7 +41,7 @@ import torch
 
 from fierce_data.audit.checks import audit_dataset
 from fierce_data.audit.report import write_report
-from fierce_data.dataset.shards import atomic_write_json
+from fierce_data.dataset.shards import atomic_write_json, removed_on_failure
 from fierce_data.dataset.split import SplitSpec
 from fierce_data.label.samples import label_dataset, read_sample_manifest
 from fierce_data.restore.run import restore
@@ -50,6 +50,7 @@ from fierce_data.source_config import load_config
 from .relabel import RewardConfig, relabel
 from .snapshot import load_snapshot
 from .specialist import (
+    CHECKPOINT_VERSION,
     CommandScale,
     Replay,
     Specialist,
@@ -212,10 +213,11 @@ def refine(
 
 def _bc_key(demos: Replay, config: SpecialistConfig) -> str:
     """What a BC fit depends on: the demonstrations' frames, states and chunks, the actor's
-    config and lerobot's version."""
+    config, lerobot's version and the checkpoint format it is stored in."""
     from importlib.metadata import version
 
-    digest = hashlib.sha256(json.dumps([config.to_dict(), version("lerobot")]).encode())
+    key = [config.to_dict(), version("lerobot"), CHECKPOINT_VERSION]
+    digest = hashlib.sha256(json.dumps(key).encode())
     for array in (demos.frames, demos.states, demos.actions):
         digest.update(np.ascontiguousarray(array).data)
     return digest.hexdigest()
@@ -235,8 +237,9 @@ def _behaviour_cloned(
     losses = [losses[0], losses[-1]] if losses else []
     if entry is not None:  # written aside, then renamed: a run beside this one may race it
         partial = entry.with_name(f"{entry.name}.{os.getpid()}.partial")
-        specialist.save(partial)
-        atomic_write_json(partial / "bc.json", {"bc_loss": losses, "transitions": len(demos)})
+        with removed_on_failure(entry, partial):
+            specialist.save(partial)
+            atomic_write_json(partial / "bc.json", {"bc_loss": losses, "transitions": len(demos)})
         try:
             partial.rename(entry)
         except OSError:  # the other run's identical fit landed first

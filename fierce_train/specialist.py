@@ -55,8 +55,93 @@ import cv2
 import numpy as np
 import polars as pl
 import torch
+from safetensors.torch import load_file, save_file
+
+from fierce_data.dataset.shards import atomic_path, atomic_write_bytes
+from fierce_data.errors import FierceError
+from fierce_data.hashing import sha256_file
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")  # the specialist downloads nothing
+
+
+WEIGHTS, CARD = "specialist.safetensors", "specialist.json"
+LEGACY = "specialist.pt"  # an earlier version's pickle: never loaded
+LOG_ALPHA = "log_alpha"
+CHECKPOINT_FORMAT, CHECKPOINT_VERSION = "fierce-specialist", 1
+
+
+class NotASpecialistError(FierceError):
+    """A path that holds no specialist checkpoint of this version, or one whose files do not
+    make one (a tensor missing, of another shape, a config that is not this version's)."""
+
+
+def _not_a_checkpoint(path: Path, why: str) -> NotASpecialistError:
+    return NotASpecialistError(
+        f"{path}: not a specialist checkpoint of this version (version {CHECKPOINT_VERSION}: "
+        f"{WEIGHTS} and {CARD}); {why}"
+    )
+
+
+def _read_card(path: Path) -> dict:
+    """The stored config of the checkpoint in ``path``, from ``specialist.json``, checked
+    against this version and the weights file beside it."""
+    card_path, weights = path / CARD, path / WEIGHTS
+    if not card_path.is_file() or not weights.is_file():
+        if (path / LEGACY).exists():
+            why = (
+                f"it holds {LEGACY}, an earlier version's pickle, which is not loaded (unpickling "
+                "runs code); fit the specialist again"
+            )
+        else:
+            missing = [p.name for p in (weights, card_path) if not p.is_file()]
+            why = f"{' and '.join(missing)} missing"
+        raise _not_a_checkpoint(path, why)
+    try:
+        card = json.loads(card_path.read_text())
+    except (UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise _not_a_checkpoint(card_path, f"not JSON: {err}") from None
+    if not isinstance(card, dict) or (card.get("format"), card.get("version")) != (
+        CHECKPOINT_FORMAT,
+        CHECKPOINT_VERSION,
+    ):
+        found = (card.get("format"), card.get("version")) if isinstance(card, dict) else card
+        raise _not_a_checkpoint(card_path, f"format and version {found!r}")
+    config = card.get("config")
+    fields = set(SpecialistConfig.__dataclass_fields__)
+    if not isinstance(config, dict) or not set(config) <= fields:
+        found = sorted(set(config) - fields) if isinstance(config, dict) else config
+        raise _not_a_checkpoint(card_path, f"field 'config' holds {found!r}, not config fields")
+    if sha256_file(weights) != card.get("weights_sha256"):
+        raise _not_a_checkpoint(
+            weights, f"its sha256 is not the one {CARD} records (replaced, or a save interrupted)"
+        )
+    return config
+
+
+def _read_tensors(weights: Path, expected: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """The tensors of ``weights`` (safetensors only), every key of ``expected`` with its
+    shape and dtype, no other."""
+    try:
+        tensors = load_file(str(weights))
+    except Exception as err:  # safetensors' header and I/O errors have no common base
+        raise _not_a_checkpoint(weights, f"not a safetensors file: {err}") from None
+    missing = sorted(set(expected) - set(tensors))
+    unexpected = sorted(set(tensors) - set(expected))
+    if missing or unexpected:
+        raise _not_a_checkpoint(
+            weights,
+            f"tensors missing: {missing[:5]} ({len(missing)}), "
+            f"unexpected: {unexpected[:5]} ({len(unexpected)})",
+        )
+    for key, value in expected.items():
+        found = tensors[key]
+        if found.shape != value.shape or found.dtype != value.dtype:
+            raise _not_a_checkpoint(
+                weights,
+                f"tensor {key!r} is {found.dtype} {tuple(found.shape)}, the config's "
+                f"{value.dtype} {tuple(value.shape)}",
+            )
+    return tensors
 
 
 @dataclass(frozen=True)
@@ -371,30 +456,65 @@ class Specialist:
         return {**stats.losses, "temperature": self.sac.temperature}
 
     def save(self, path: Path) -> None:
+        """The checkpoint in ``path``: every tensor in ``specialist.safetensors`` (keys
+        ``policy.*``, ``critics.*``, ``target.*`` and ``log_alpha``) and the config in
+        ``specialist.json`` (:data:`CHECKPOINT_VERSION`, the weights' sha256), each written
+        aside and renamed, the weights first. A ``specialist.pt`` of an earlier version in
+        ``path`` is removed: it is the checkpoint this one replaces."""
         path.mkdir(parents=True, exist_ok=True)
-        torch.save(
-            {
-                "config": self.config.to_dict(),
-                "policy": self.policy.state_dict(),
-                "critics": self.sac.critic_ensemble.state_dict(),
-                "target": self.sac.critic_target.state_dict(),
-                "log_alpha": self.sac.log_alpha.detach().clone(),
-            },
-            path / "specialist.pt",
-        )
+        with atomic_path(path / WEIGHTS) as tmp:
+            save_file(self._tensors(), str(tmp))
+        card = {
+            "format": CHECKPOINT_FORMAT,
+            "version": CHECKPOINT_VERSION,
+            "config": self.config.to_dict(),
+            "weights_sha256": sha256_file(path / WEIGHTS),
+        }
+        text = json.dumps(card, indent=2, sort_keys=True) + "\n"
+        atomic_write_bytes(path / CARD, text.encode())
+        (path / LEGACY).unlink(missing_ok=True)
+
+    def _state(self) -> dict[str, torch.Tensor]:
+        """Every tensor of the checkpoint under its prefixed key (the modules' own tensors)."""
+        parts = {
+            "policy": self.policy.state_dict(),
+            "critics": self.sac.critic_ensemble.state_dict(),
+            "target": self.sac.critic_target.state_dict(),
+        }
+        state = {f"{part}.{k}": v for part, entries in parts.items() for k, v in entries.items()}
+        return {**state, LOG_ALPHA: self.sac.log_alpha}
+
+    def _tensors(self) -> dict[str, torch.Tensor]:
+        """:meth:`_state`, each tensor a copy of its own: lerobot's modules share parameters
+        (the actor's encoder appears under two names in the policy, and in the critics' with a
+        shared encoder), which safetensors refuses; a load writes the same values into the
+        tied parameter once per name."""
+        return {k: v.detach().clone().contiguous().cpu() for k, v in self._state().items()}
 
     @classmethod
     def load(cls, path: Path, **overrides) -> Specialist:
-        """A saved specialist; ``overrides`` replace config fields that leave the weights'
-        shapes alone (a learner variant of the same weights, e.g. ``bc_weight``)."""
-        state = torch.load(path / "specialist.pt", weights_only=False)
-        config = {**state["config"], **overrides}
+        """A saved specialist (:meth:`save`); ``overrides`` replace config fields that leave
+        the weights' shapes alone (a learner variant of the same weights, e.g. ``bc_weight``).
+        Reads ``specialist.json`` and ``specialist.safetensors`` only, never a pickle: a
+        directory without them (one holding an earlier version's ``specialist.pt``), or whose
+        tensors are not this config's, raises :class:`NotASpecialistError`."""
+        path = Path(path)
+        stored = _read_card(path)
+        config = {**stored, **overrides}
         config["hidden"] = tuple(config["hidden"])
         specialist = cls(SpecialistConfig(**config))
-        specialist.policy.load_state_dict(state["policy"])
-        specialist.sac.critic_ensemble.load_state_dict(state["critics"])
-        specialist.sac.critic_target.load_state_dict(state["target"])
-        specialist.sac.log_alpha.data.copy_(state["log_alpha"])
+        tensors = _read_tensors(path / WEIGHTS, specialist._state())
+        parts = {
+            "policy": specialist.policy,
+            "critics": specialist.sac.critic_ensemble,
+            "target": specialist.sac.critic_target,
+        }
+        for part, module in parts.items():
+            prefix = f"{part}."
+            state = {k[len(prefix) :]: v for k, v in tensors.items() if k.startswith(prefix)}
+            module.load_state_dict(state, strict=True)
+        with torch.no_grad():
+            specialist.sac.log_alpha.copy_(tensors[LOG_ALPHA])
         return specialist
 
 

@@ -6,6 +6,10 @@ manifest, snapshot chain, rewards that change with the snapshot, resume)."""
 from __future__ import annotations
 
 import json
+import re
+import shutil
+import zipfile
+from collections import defaultdict
 from dataclasses import replace
 from pathlib import Path
 
@@ -13,14 +17,19 @@ import numpy as np
 import polars as pl
 import pytest
 import torch
+from safetensors.torch import load_file, save_file
 
+from fierce_data.errors import FierceError
+from fierce_data.hashing import sha256_file
 from fierce_data.restore.canonical import CommandLayout
 from fierce_data.sim.peg_insert import COMMAND_SCALE
+from fierce_train import specialist as specialist_module
 from fierce_train.refine import RefineConfig, refine
 from fierce_train.relabel import RewardConfig, relabel
 from fierce_train.snapshot import load_snapshot
 from fierce_train.specialist import (
     CommandScale,
+    NotASpecialistError,
     Replay,
     Specialist,
     SpecialistConfig,
@@ -200,6 +209,141 @@ def test_behaviour_cloning_beats_the_constant_chunk_on_held_out_demonstrations(r
     assert all(np.isfinite(v) for v in stats.values())
 
 
+class _Touch:
+    """Unpickling it creates ``marker``: what a crafted checkpoint runs in place of this."""
+
+    def __init__(self, marker: Path):
+        self.marker = marker
+
+    def __reduce__(self):
+        return (Path.touch, (self.marker,))
+
+
+def _perturbed(config: SpecialistConfig) -> Specialist:
+    """A specialist whose weights are not a fresh one's of the same seed (so that a load that
+    restored nothing would not pass for one that restored everything)."""
+    specialist = Specialist(config)
+    generator = torch.Generator().manual_seed(1)
+    sac = specialist.sac
+    with torch.no_grad():
+        for module in (specialist.policy, sac.critic_ensemble, sac.critic_target):
+            for parameter in module.parameters():
+                parameter.add_(torch.randn(parameter.shape, generator=generator))
+        sac.log_alpha.fill_(-1.25)
+    return specialist
+
+
+def _ties(specialist: Specialist) -> list[list[str]]:
+    """The checkpoint keys that name one tensor (lerobot's shared parameters), grouped."""
+    groups = defaultdict(list)
+    for key, value in specialist._state().items():
+        groups[value.untyped_storage().data_ptr()].append(key)
+    return sorted(sorted(g) for g in groups.values() if len(g) > 1)
+
+
+def test_a_pickled_checkpoint_is_refused_without_being_unpickled(tmp_path):
+    """An earlier version's ``specialist.pt`` is a pickle, which runs code when loaded: a
+    crafted one is refused by name and never opened; an empty or absent directory is the same
+    error. Saving over it replaces it with the safetensors checkpoint."""
+    old, marker = tmp_path / "old", tmp_path / "unpickled"
+    old.mkdir()
+    torch.save({"config": SMALL.to_dict(), "policy": _Touch(marker)}, old / "specialist.pt")
+    with pytest.raises(NotASpecialistError) as refused:
+        Specialist.load(old)
+    assert isinstance(refused.value, FierceError)
+    assert str(refused.value).startswith(f"{old}: not a specialist checkpoint of this version")
+    assert "specialist.pt" in str(refused.value)
+    assert not marker.exists()
+    for directory in (tmp_path / "empty", tmp_path / "absent"):
+        if directory.name == "empty":
+            directory.mkdir()
+        with pytest.raises(NotASpecialistError, match=rf"^{re.escape(str(directory))}: not a "):
+            Specialist.load(directory)
+    Specialist(SMALL).save(old)
+    assert sorted(p.name for p in old.iterdir()) == ["specialist.json", "specialist.safetensors"]
+    assert Specialist.load(old).config == SMALL and not marker.exists()
+
+
+@pytest.mark.parametrize("shared", [False, True])
+def test_a_checkpoint_is_safetensors_and_json_and_loads_back_every_tensor(tmp_path, shared):
+    """save writes two files, read with safetensors and json alone (no pickle), every tensor
+    of policy, critics, target and the temperature under its prefixed key; load restores
+    each exactly, the parameters lerobot ties still tied, and the config, overrides replacing
+    its fields."""
+    config = replace(SMALL, shared_encoder=shared, bc_weight=3.0, seed=5)
+    specialist = _perturbed(config)
+    specialist.save(tmp_path)
+    files = sorted(tmp_path.iterdir())
+    assert [f.name for f in files] == ["specialist.json", "specialist.safetensors"]
+    assert not any(zipfile.is_zipfile(f) for f in files)  # torch.save's pickle archive
+    card = json.loads((tmp_path / "specialist.json").read_text())
+    assert card["config"] == json.loads(json.dumps(config.to_dict()))
+    assert (card["format"], card["version"]) == ("fierce-specialist", 1)
+    tensors = load_file(tmp_path / "specialist.safetensors")
+    expected = specialist._state()
+    assert tensors.keys() == expected.keys()
+    assert {k.split(".")[0] for k in tensors} == {"policy", "critics", "target", "log_alpha"}
+    assert all(torch.equal(tensors[k], v) for k, v in expected.items())
+    assert _ties(specialist)  # the encoders lerobot shares, written as copies of their own
+
+    loaded = Specialist.load(tmp_path, bc_weight=0.5)
+    assert loaded.config == replace(config, bc_weight=0.5) and loaded.sac.bc_weight == 0.5
+    restored = loaded._state()
+    assert restored.keys() == expected.keys()
+    assert all(torch.equal(restored[k], v) for k, v in expected.items())
+    assert _ties(loaded) == _ties(specialist)
+    frame, state = np.full((48, 48, 3), 90, np.uint8), np.zeros(4, np.float32)
+    assert np.array_equal(loaded.act(frame, state), specialist.act(frame, state))
+
+
+def test_a_checkpoint_whose_tensors_are_not_its_configs_is_refused_naming_the_file(tmp_path):
+    """A tensor missing, one of another shape (stored, or by a shape-changing override), or a
+    weights file that is not the one the card records: the same error, naming the file."""
+    good = tmp_path / "good"
+    Specialist(SMALL).save(good)
+    tensors = load_file(good / "specialist.safetensors")
+    key = next(k for k in tensors if k.startswith("critics."))
+    variants = {
+        "missing": ({k: v for k, v in tensors.items() if k != key}, rf"missing: \['{key}'\]"),
+        "shape": ({**tensors, "log_alpha": torch.zeros(2)}, r"'log_alpha' is .*\(2,\)"),
+    }
+    for name, (changed, match) in variants.items():
+        directory = shutil.copytree(good, tmp_path / name)
+        weights = directory / "specialist.safetensors"
+        save_file(changed, weights)
+        card = json.loads((directory / "specialist.json").read_text())
+        card["weights_sha256"] = sha256_file(weights)  # a consistent pair of the wrong tensors
+        (directory / "specialist.json").write_text(json.dumps(card))
+        with pytest.raises(NotASpecialistError, match=rf"^{re.escape(str(weights))}: .*{match}"):
+            Specialist.load(directory)
+    weights = re.escape(str(good / "specialist.safetensors"))
+    with pytest.raises(NotASpecialistError, match=rf"^{weights}: .*tensor .* the config's"):
+        Specialist.load(good, hidden=(32, 32))
+    replaced = shutil.copytree(good, tmp_path / "replaced")
+    save_file(tensors, replaced / "specialist.safetensors", metadata={"other": "bytes"})
+    weights = re.escape(str(replaced / "specialist.safetensors"))
+    with pytest.raises(NotASpecialistError, match=rf"^{weights}: .*sha256"):
+        Specialist.load(replaced)
+
+
+def test_a_failed_save_leaves_the_checkpoint_before_it_and_no_temporary_file(tmp_path, monkeypatch):
+    """Each file is written under a temporary name and renamed: a write that fails leaves
+    the previous checkpoint as it was, loadable, and nothing beside it."""
+    specialist = Specialist(SMALL)
+    specialist.save(tmp_path)
+    before = {p.name: p.read_bytes() for p in tmp_path.iterdir()}
+
+    def broken(tensors, filename, metadata=None):
+        Path(filename).write_bytes(b"half a file")
+        raise OSError("disk full")
+
+    monkeypatch.setattr(specialist_module, "save_file", broken)
+    with pytest.raises(OSError, match="disk full"):
+        _perturbed(SMALL).save(tmp_path)
+    assert {p.name: p.read_bytes() for p in tmp_path.iterdir()} == before
+    assert Specialist.load(tmp_path).config == SMALL
+
+
 @pytest.mark.sim
 def test_the_cli_runs_a_round_with_the_options_given(scored_sample, tmp_path):
     from typer.testing import CliRunner
@@ -270,9 +414,10 @@ def test_one_refinement_round_end_to_end(scored_sample, tmp_path):
     assert one["updates"] == round(0.05 * one["decisions"]) and one["losses"]
     assert Specialist.load(Path(one["specialist"])).config.image_size == 48
     # a finished run resumes without redoing a round
-    stamp = (Path(one["specialist"]) / "specialist.pt").stat().st_mtime_ns
+    weights = Path(one["specialist"]) / "specialist.safetensors"
+    stamp = weights.stat().st_mtime_ns
     assert refine(run, samples, snapshot, config) == manifest
-    assert (Path(one["specialist"]) / "specialist.pt").stat().st_mtime_ns == stamp
+    assert weights.stat().st_mtime_ns == stamp
 
 
 @pytest.mark.sim
@@ -289,10 +434,12 @@ def test_runs_sharing_a_bc_cache_start_from_the_same_fit(scored_sample, tmp_path
     loaded = refine(tmp_path / "b", samples, snapshot, other_reward, bc_cache=cache)["rounds"][0]
     assert (fitted["bc_from_cache"], loaded["bc_from_cache"]) == (False, True)
     assert fitted["rewards"] != loaded["rewards"] and len(list(cache.iterdir())) == 1
-    weights = [torch.load(Path(r["specialist"]) / "specialist.pt") for r in (fitted, loaded)]
-    for part in ("policy", "critics", "target"):
-        assert weights[0][part].keys() == weights[1][part].keys()
-        assert all(torch.equal(weights[0][part][k], weights[1][part][k]) for k in weights[0][part])
+    weights = [
+        load_file(Path(r["specialist"]) / "specialist.safetensors") for r in (fitted, loaded)
+    ]
+    assert weights[0].keys() == weights[1].keys()
+    assert {k.split(".")[0] for k in weights[0]} == {"policy", "critics", "target", "log_alpha"}
+    assert all(torch.equal(weights[0][k], weights[1][k]) for k in weights[0])
     assert fitted["bc_loss"] == loaded["bc_loss"] and fitted["evaluation"] == loaded["evaluation"]
     reseeded = refine(tmp_path / "c", samples, snapshot, replace(config, seed=1), bc_cache=cache)
     assert not reseeded["rounds"][0]["bc_from_cache"] and len(list(cache.iterdir())) == 2
