@@ -35,7 +35,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from fierce_data.dataset.shards import MANIFEST, atomic_write_json
+from fierce_data.dataset.shards import MANIFEST, atomic_write_json, removed_on_failure
 from fierce_data.dataset.verify import VerifyError, ensure_verified, mark_verified
 from fierce_data.errors import FierceError
 from fierce_data.hashing import sha256_file
@@ -151,6 +151,22 @@ def build_frame_cache(
     target = cache_dir(samples, frame_size)
     work = target.with_name(target.name + ".partial")
     shutil.rmtree(work, ignore_errors=True)
+    with removed_on_failure(target, work):  # a failure leaves no partial cache behind
+        _write_frame_cache(samples, shards, frame_size, work, progress)
+        shutil.rmtree(target, ignore_errors=True)
+        work.rename(target)
+    mark_verified(target)
+    return target
+
+
+def _write_frame_cache(
+    samples: Path,
+    shards: list[tuple[str, str]],
+    frame_size: int,
+    work: Path,
+    progress: Callable[[int, int], None] | None,
+) -> None:
+    """The frame cache's files and manifest, into the directory ``work``."""
     files = []
     for done, (relative, _) in enumerate(shards, 1):
         stem = work / Path(relative).with_suffix("")
@@ -169,8 +185,11 @@ def build_frame_cache(
                     index[f"g{g}_{name}"] = getattr(frames, name)
                 offset += len(frames.images)
                 index.setdefault("offsets", [0]).append(offset)
-        np.save(stem.with_suffix(".npy"), np.concatenate(groups))
-        np.savez(stem.with_suffix(".npz"), **{k: np.asarray(v) for k, v in index.items()})
+        images, arrays = stem.with_suffix(".npy"), stem.with_suffix(".npz")
+        with removed_on_failure(images, images):  # names the file a full disk stopped
+            np.save(images, np.concatenate(groups))
+        with removed_on_failure(arrays, arrays):
+            np.savez(arrays, **{k: np.asarray(v) for k, v in index.items()})
         files += [stem.with_suffix(".npy"), stem.with_suffix(".npz")]
         if progress is not None:
             progress(done, len(shards))
@@ -185,10 +204,6 @@ def build_frame_cache(
         ],
     }
     atomic_write_json(work / MANIFEST, manifest)
-    shutil.rmtree(target, ignore_errors=True)
-    work.rename(target)
-    mark_verified(target)
-    return target
 
 
 class FrameCache:

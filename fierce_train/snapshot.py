@@ -11,13 +11,13 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
 import torch
 from safetensors.torch import load_file, save_file
 
+from fierce_data.dataset.shards import atomic_path, atomic_write_bytes
 from fierce_data.errors import FierceError
 from fierce_data.hashing import sha256_file
 
@@ -42,9 +42,8 @@ class Snapshot:
 def save_snapshot(path: Path, model: Evaluator, calibrator: Calibrator, card: dict) -> Snapshot:
     path.mkdir(parents=True, exist_ok=True)
     state = {k: v.detach().contiguous().cpu() for k, v in model.state_dict().items()}
-    tmp = path / f".{WEIGHTS}.{os.getpid()}.tmp"
-    save_file(state, str(tmp), metadata={"format": "pt"})
-    os.replace(tmp, path / WEIGHTS)
+    with atomic_path(path / WEIGHTS) as tmp:  # .weights.safetensors.PID.tmp until it is whole
+        save_file(state, str(tmp), metadata={"format": "pt"})
     card = {
         **card,
         "weights_sha256": sha256_file(path / WEIGHTS),
@@ -53,8 +52,7 @@ def save_snapshot(path: Path, model: Evaluator, calibrator: Calibrator, card: di
     }
     card["snapshot_id"] = snapshot_id(card)
     text = json.dumps(card, indent=2, sort_keys=True) + "\n"
-    (path / f".{CARD}.tmp").write_text(text)
-    os.replace(path / f".{CARD}.tmp", path / CARD)
+    atomic_write_bytes(path / CARD, text.encode())
     return Snapshot(path, model, calibrator, card)
 
 

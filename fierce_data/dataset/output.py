@@ -25,6 +25,7 @@ from pathlib import Path
 
 from ..errors import FierceError
 from .schema import SPLITS
+from .shards import named_error
 
 LOCK = Path(".work") / "lock"
 JOURNAL = Path(".work") / "written.txt"
@@ -32,6 +33,18 @@ JOURNAL = Path(".work") / "written.txt"
 
 class OutputError(FierceError, RuntimeError):
     """An output directory that cannot be written safely (locked, or leading elsewhere)."""
+
+
+@contextmanager
+def _naming(path: Path) -> Iterator[None]:
+    """A block writing ``path`` in place: an OSError that names no file (a full disk's)
+    raised naming it and saying what ran out."""
+    try:
+        yield
+    except OSError as err:
+        if err.filename is not None:
+            raise
+        raise named_error(err, path, " while writing it") from err
 
 
 @contextmanager
@@ -50,10 +63,11 @@ def exclusive(root: Path) -> Iterator[None]:
                 f"{root}: another fierce run ({holder}) is writing into this directory; "
                 "wait for it or choose another --out"
             ) from None
-        handle.seek(0)
-        handle.truncate()
-        handle.write(f"pid {os.getpid()}\n")
-        handle.flush()
+        with _naming(path):
+            handle.seek(0)
+            handle.truncate()
+            handle.write(f"pid {os.getpid()}\n")
+            handle.flush()
         yield
     finally:
         handle.close()  # releases the lock
@@ -85,7 +99,8 @@ class OutputFiles:
         self.earlier = known
         self.written: set[str] = set()
         self.journal.parent.mkdir(parents=True, exist_ok=True)
-        self.journal.write_text("".join(f"{name}\n" for name in sorted(known)))
+        with _naming(self.journal):
+            self.journal.write_text("".join(f"{name}\n" for name in sorted(known)))
 
     def inside(self, path: Path) -> Path:
         """``path`` if it stays inside the output directory once symlinks are resolved."""
@@ -101,7 +116,7 @@ class OutputFiles:
         name = str(path.relative_to(self.root))
         if name not in self.written:
             self.written.add(name)
-            with self.journal.open("a") as journal:
+            with _naming(self.journal), self.journal.open("a") as journal:
                 journal.write(f"{name}\n")
         return path
 

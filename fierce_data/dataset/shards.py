@@ -12,7 +12,9 @@ Layout of a dataset directory::
 
 Every file is written to a temporary name and renamed, so a reader never sees a partial file;
 shards are written in sorted parent order with fixed writer settings, so the same inputs give
-byte-identical files.
+byte-identical files. A write that fails (a full disk, say) removes its temporary file in the
+failing process and raises an OSError naming the file it was writing and what ran out
+(:func:`atomic_path`, :func:`removed_on_failure`).
 """
 
 from __future__ import annotations
@@ -20,14 +22,16 @@ from __future__ import annotations
 import functools
 import json
 import os
-from collections.abc import Callable
+import shutil
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager, suppress
 from dataclasses import dataclass
 from pathlib import Path
 
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from ..errors import FierceError
+from ..errors import RAN_OUT, ran_out
 from ..hashing import sha256_file
 from .schema import image_columns
 
@@ -42,11 +46,82 @@ def _temporary(path: Path) -> Path:
     return path.with_name(f".{path.name}.{os.getpid()}.tmp")
 
 
-def atomic_write_bytes(path: Path, data: bytes) -> None:
+def _remove(temporary: Path) -> None:
+    """Remove a temporary file or directory, ignoring what that raises (it was never
+    created, say)."""
+    if temporary.is_dir() and not temporary.is_symlink():
+        shutil.rmtree(temporary, ignore_errors=True)
+    else:
+        with suppress(OSError):
+            temporary.unlink(missing_ok=True)
+
+
+def write_error(path: Path, temporary: Path, err: OSError, directory: bool = False) -> OSError:
+    """The OSError to raise for ``err``, raised while ``temporary`` (a file, or a directory of
+    files) was written on the way to ``path`` and since removed: its errno, what ran out (or
+    its own reason) and the final file it was writing (a file inside a temporary directory
+    is named by its place in ``path``). ``err`` itself if it is about another file, or names
+    none and ``temporary`` is a ``directory`` (which of its files, or a file read, is
+    unknown)."""
+    named = Path(err.filename) if isinstance(err.filename, (str, os.PathLike)) else None
+    if named == temporary or (named is None and not directory):
+        filename = path
+    elif named is not None and named.is_relative_to(temporary):
+        filename = path / named.relative_to(temporary)
+    else:
+        return err  # another file's error (one being read, or already named)
+    said = getattr(err, "partial_removed", False)  # a nested writer's error says it already
+    error = named_error(
+        err, filename, "" if said else " while writing it (the partial file was removed)"
+    )
+    error.partial_removed = True
+    return error
+
+
+def named_error(err: OSError, filename: Path | str, note: str = "") -> OSError:
+    """``err`` as an OSError naming ``filename``, with its errno and its reason in one line
+    (what ran out, for a full disk or quota) followed by ``note``; a CLI prints it as
+    ``filename: reason``."""
+    code = ran_out(err)
+    if code is not None and not getattr(err, "partial_removed", False):
+        reason = RAN_OUT[code]
+    else:
+        lines = (err.strerror or str(err)).strip().splitlines()
+        reason = lines[0] if lines else type(err).__name__
+    return OSError(code or err.errno, reason + note, str(filename))
+
+
+@contextmanager
+def removed_on_failure(path: Path, temporary: Path) -> Iterator[None]:
+    """A block that writes ``temporary`` (a file or a directory) on the way to ``path``: if
+    it raises, ``temporary`` is removed in this process and the error raised again; an
+    OSError as one naming ``path`` and saying what ran out (:func:`write_error`)."""
+    try:
+        yield
+    except BaseException as err:
+        directory = temporary.is_dir() and not temporary.is_symlink()
+        _remove(temporary)
+        if isinstance(err, OSError):
+            named = write_error(path, temporary, err, directory)
+            if named is not err:
+                raise named from err
+        raise
+
+
+@contextmanager
+def atomic_path(path: Path) -> Iterator[Path]:
+    """The temporary path to write ``path``'s content to; renamed to ``path`` when the block
+    ends, removed (and the error named, :func:`removed_on_failure`) when it raises."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = _temporary(path)
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
+    temporary = _temporary(path)
+    with removed_on_failure(path, temporary):
+        yield temporary
+        os.replace(temporary, path)
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(data)
 
 
 def atomic_write_json(path: Path, data: object) -> None:
@@ -78,19 +153,18 @@ def _writer_options(schema: pa.Schema) -> dict:
 
 
 def write_table_atomic(path: Path, table: pa.Table) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = _temporary(path)
-    pq.write_table(table, tmp, **_writer_options(table.schema))
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        pq.write_table(table, tmp, **_writer_options(table.schema))
 
 
 def write_ipc_atomic(path: Path, table: pa.Table) -> None:
     """Intermediate work files: Arrow IPC, uncompressed, for a fast re-read."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = _temporary(path)
-    with pa.OSFile(str(tmp), "wb") as sink, pa.ipc.new_file(sink, table.schema) as writer:
+    with (
+        atomic_path(path) as tmp,
+        pa.OSFile(str(tmp), "wb") as sink,
+        pa.ipc.new_file(sink, table.schema) as writer,
+    ):
         writer.write_table(table)
-    os.replace(tmp, path)
 
 
 def read_ipc(path: Path) -> pa.Table:
@@ -156,20 +230,45 @@ class ShardWriter:
         if self.writer is None:
             if self.on_create is not None:
                 self.on_create(self._path(len(self.shards)))
+            self._path(len(self.shards)).parent.mkdir(parents=True, exist_ok=True)
             self._tmp = _temporary(self._path(len(self.shards)))
-            self._tmp.parent.mkdir(parents=True, exist_ok=True)
-            self.writer = pq.ParquetWriter(self._tmp, self.schema, **_writer_options(self.schema))
-        self.writer.write_table(group, row_group_size=rows)
+        with self._abandoned_on_failure():
+            if self.writer is None:
+                options = _writer_options(self.schema)
+                self.writer = pq.ParquetWriter(self._tmp, self.schema, **options)
+            self.writer.write_table(group, row_group_size=rows)
         self.groups_in_file += 1
         self.rows_in_file += group.num_rows
         if self.groups_in_file == ROW_GROUPS_PER_SHARD:
             self._close_file()
 
+    @contextmanager
+    def _abandoned_on_failure(self) -> Iterator[None]:
+        """A block writing the open shard: if it raises, the shard's writer is closed (what
+        that raises ignored), its temporary file removed and the error raised naming the
+        shard (:func:`removed_on_failure`); the writer is left with no open shard, its rows
+        lost (the error ends the dataset's write)."""
+        assert self._tmp is not None
+        final, tmp = self._path(len(self.shards)), self._tmp
+        try:
+            with removed_on_failure(final, tmp):
+                try:
+                    yield
+                except BaseException:
+                    if self.writer is not None:
+                        with suppress(Exception):
+                            self.writer.close()
+                    raise
+        except BaseException:
+            self.writer, self._tmp, self.groups_in_file, self.rows_in_file = None, None, 0, 0
+            raise
+
     def _close_file(self) -> None:
         assert self.writer is not None and self._tmp is not None
-        self.writer.close()
         final = self._path(len(self.shards))
-        os.replace(self._tmp, final)
+        with self._abandoned_on_failure():
+            self.writer.close()
+            os.replace(self._tmp, final)
         self.shards.append(
             ShardInfo(
                 str(final.relative_to(self.root)),
@@ -194,31 +293,6 @@ def table_info(root: Path, path: Path, table: str, split: str, rows: int) -> Sha
     return ShardInfo(
         str(path.relative_to(root)), table, split, rows, path.stat().st_size, sha256_file(path)
     )
-
-
-class NotADatasetError(FierceError, FileNotFoundError):
-    """A directory that holds no finished fierce dataset."""
-
-
-def read_manifest(root: Path) -> dict:
-    """The manifest of the dataset directory ``root``; NotADatasetError if there is none, it
-    is unreadable, or it is another kind of manifest (a sample directory's, say)."""
-    path = root / MANIFEST
-    if not path.is_file():
-        raise NotADatasetError(
-            f"{root}: no {MANIFEST}; not a fierce dataset, or its restore did not finish"
-        )
-    try:
-        manifest = json.loads(path.read_text())
-    except (OSError, ValueError) as err:
-        raise NotADatasetError(f"{path}: unreadable: {err}") from None
-    if not isinstance(manifest, dict) or manifest.get("format") != "fierce-dataset":
-        kind = manifest.get("table") if isinstance(manifest, dict) else None
-        raise NotADatasetError(
-            f"{root}: not a fierce dataset ({MANIFEST} is "
-            f"{'a ' + str(kind) + ' manifest' if kind else 'of another kind'})"
-        )
-    return manifest
 
 
 def episode_steps(dataset: Path, split: str, columns: list[str] | None = None):

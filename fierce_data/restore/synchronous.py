@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..errors import describe_error
 from ..ingest.array_streams import array_streams, rlds_outcome
 from ..ingest.lerobot import LeRobotDatasetDir, LeRobotError, dataset_root, feature_names
 from ..ingest.rlds import RldsDataset, RldsError
@@ -146,7 +147,7 @@ def _add_synchronous_episode(
         result.quarantine.append(quarantine_record(path, str(index), "align", err))
         return
     except Exception as err:  # noqa: BLE001 - one odd episode must not cost the whole file
-        error = RuntimeError(f"unexpected {type(err).__name__}: {err}")
+        error = RuntimeError(f"unexpected error: {describe_error(err)}")
         result.quarantine.append(quarantine_record(path, str(index), "internal", error))
         return
     episode.row["source_split"] = source_split
