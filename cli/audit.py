@@ -8,7 +8,7 @@ from typing import Annotated, Literal
 
 import typer
 
-from fierce_data.dataset.shards import read_manifest
+from fierce_data.dataset.verify import read_manifest
 
 from .console import (
     EXIT_OK,

@@ -13,7 +13,7 @@ from rich.table import Table
 
 from fierce_data.dataset.output import OutputError
 from fierce_data.dataset.schema import SPLITS
-from fierce_data.dataset.shards import read_manifest
+from fierce_data.dataset.verify import read_manifest
 
 from .console import (
     EXIT_USAGE,

@@ -15,9 +15,8 @@ from rich.table import Table
 
 from fierce_data.dataset.branches import BranchError
 from fierce_data.dataset.output import OutputError
-from fierce_data.dataset.shards import read_manifest
 from fierce_data.dataset.split import SplitSpec, check_splits, parse_ratios
-from fierce_data.dataset.verify import verify
+from fierce_data.dataset.verify import read_manifest, verify
 from fierce_data.restore.run import RestoreReport, restore
 from fierce_data.source_config import ConfigError, load_config
 

@@ -23,6 +23,7 @@ from pydantic import (
 )
 
 from .errors import FierceError
+from .paths import UnsafePathError, contained
 
 CommandSpace = Literal[
     "joint_position",
@@ -262,8 +263,24 @@ class OutcomeConfig(_Model):
     @field_validator("sidecar")
     @classmethod
     def _beside_the_log(cls, value: str | None) -> str | None:
-        if value is not None and (Path(value).is_absolute() or ".." in Path(value).parts):
-            raise ValueError("must name a file beside the log: no absolute path, no '..'")
+        """The template formatted for a log ``log.bag``, not its text, must stay in the log's
+        folder (``{stem:.>2.0}`` pads an empty cut of the name to ``..``); each log's own
+        sidecar path is checked again when it is read."""
+        if value is None:
+            return value
+        try:
+            probe = value.format(stem="log", name="log.bag")
+        except (KeyError, IndexError, ValueError, AttributeError) as err:
+            raise ValueError(
+                f"{value!r} is not a template of {{stem}} and {{name}}: {type(err).__name__} {err}"
+            ) from None
+        try:
+            contained(Path("logs"), probe, source="template", field="outcome.sidecar")
+        except UnsafePathError:
+            raise ValueError(
+                f"{value!r} formats to {probe!r} for a log log.bag: it must name a file in the "
+                "log's folder (no absolute path, nothing above it)"
+            ) from None
         return value
 
 

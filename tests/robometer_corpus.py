@@ -18,7 +18,8 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from fierce_data.dataset.shards import episode_steps, read_manifest
+from fierce_data.dataset.shards import episode_steps
+from fierce_data.dataset.verify import read_manifest
 
 
 @dataclass

@@ -19,9 +19,8 @@ from typer.testing import CliRunner
 from cli.main import app
 from fierce_data.dataset import shards, writer
 from fierce_data.dataset.output import OutputError, exclusive
-from fierce_data.dataset.shards import read_manifest
 from fierce_data.dataset.split import SplitSpec
-from fierce_data.dataset.verify import verify
+from fierce_data.dataset.verify import read_manifest, verify
 from fierce_data.ingest.rlds import RldsDataset
 from fierce_data.ingest.tfrecord import Record, masked_crc, read_records
 from fierce_data.label.samples import label_dataset

@@ -20,6 +20,8 @@ from fierce_data.export.lerobot import ExportError, export_lerobot, grid_rows
 from fierce_data.restore.run import restore
 from fierce_data.source_config import load_config
 
+from .conftest import restamp
+
 FRAME_TOLERANCE = 10.0  # mean |pixel error| after JPEG -> AV1 (lerobot's CRF 30), 0..255
 
 
@@ -128,6 +130,7 @@ def test_an_empty_split_and_mixed_cameras_are_clear_errors(exported, tmp_path):
             .alias("camera_views")
         )
         table.write_parquet(path)
+    restamp(mixed)  # signed as if written so, to reach the check after verification
     with pytest.raises(ExportError, match="LeRobot needs one feature set"):
         export_lerobot(mixed, tmp_path / "y")
 

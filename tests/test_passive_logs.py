@@ -24,8 +24,8 @@ from cli.main import app
 from fierce_data.audit.checks import COMMAND_CHECKS, audit_dataset
 from fierce_data.audit.report import write_report
 from fierce_data.dataset.schema import COMMAND_COLUMNS, StepLayout
-from fierce_data.dataset.shards import read_manifest
 from fierce_data.dataset.split import check_splits
+from fierce_data.dataset.verify import read_manifest
 from fierce_data.label.rules import ACTION_LOSSES, LOSSES, REASONS
 from fierce_data.label.samples import label_dataset, reason_counts
 from fierce_data.restore.run import restore

@@ -35,6 +35,7 @@ import polars as pl
 import pyarrow as pa
 
 from ..dataset.shards import StepBlock, step_blocks
+from ..dataset.verify import read_manifest
 from ..engine import Engine, map_ordered
 
 SEVERITIES = ("severe", "warning", "info")
@@ -814,7 +815,7 @@ def quarantine_findings(dataset: Path) -> Iterator[Finding]:
     path = dataset / "quarantine.parquet"
     if not path.exists():
         return
-    source = json.loads((dataset / "manifest.json").read_text())["config"]["source"]
+    source = read_manifest(dataset)["config"]["source"]
     for row in pl.read_parquet(path).iter_rows(named=True):
         if "not monotonic" in row["reason"]:
             yield Finding(
@@ -836,7 +837,9 @@ def audit_dataset(
 ) -> list[Finding]:
     """Run every check on every episode of a restored dataset. Work items are blocks of
     ``parents_per_item`` episodes (:func:`fierce_data.dataset.shards.step_blocks`), run in
-    this process or on ``engine``; the findings are the same, in the same order, on any."""
+    this process or on ``engine``; the findings are the same, in the same order, on any.
+    The dataset is verified against its manifest first (VerifyError naming a changed file)."""
+    read_manifest(dataset)
     episodes = pl.read_parquet(dataset / "*" / "episodes.parquet")
     rows = {row["parent_id"]: row for row in episodes.iter_rows(named=True)}
     jobs = [

@@ -2,9 +2,15 @@
 and sha256, so a flipped byte on disk or in a copy is found before anything trains on it.
 
 :func:`verify` hashes every listed file. :func:`ensure_verified` does so once: when every file
-matches, it records the manifest's digest and each file's size and modification time in
-``.work/verified.json``, and later calls only compare those (a read-only directory is simply
-verified again next time).
+matches, it records the manifest's digest and each file's stamp in ``.work/verified.json``
+(and in this process's memory, for a read-only directory), and later calls compare only
+those. A file's stamp is its size, modification time, change time and inode: a write through
+the file system changes the change time, which no program can set back (``touch -d`` and
+``os.utime`` set the modification time and move the change time on), and a file replaced by
+a rename has another inode. What the stamp does not catch: bytes that change below the file
+system (a failing disk, a device written directly), a system clock set back to the recorded
+change time, and a stamp file forged by someone who can write the directory; ``fierce
+verify`` hashes every byte whatever the stamp says.
 """
 
 from __future__ import annotations
@@ -86,16 +92,21 @@ def mark_verified(root: Path) -> None:
     _record(root, *_listed(root))
 
 
+_VERIFIED_HERE: dict[Path, dict] = {}  # root -> stamp, for directories this process cannot write
+
+
 def _record(root: Path, raw: bytes, files: list[dict]) -> None:
-    with contextlib.suppress(OSError):  # read-only: verified again next time
-        atomic_write_json(root / VERIFIED, _stamp(root, raw, files))
+    stamp = _stamp(root, raw, files)
+    _VERIFIED_HERE[root.resolve()] = stamp
+    with contextlib.suppress(OSError):  # read-only: the stamp in memory serves this process
+        atomic_write_json(root / VERIFIED, stamp)
 
 
 def _stamp(root: Path, raw: bytes, files: list[dict]) -> dict:
     stats = {}
     for entry in files:
         stat = (root / entry["path"]).stat()
-        stats[entry["path"]] = [stat.st_size, stat.st_mtime_ns]
+        stats[entry["path"]] = [stat.st_size, stat.st_mtime_ns, stat.st_ctime_ns, stat.st_ino]
     return {"manifest_sha256": hashlib.sha256(raw).hexdigest(), "files": stats}
 
 
@@ -104,8 +115,11 @@ def ensure_verified(root: Path) -> None:
     VerifyError naming every file that does not match."""
     raw, files = _listed(root)
     try:
-        recorded = json.loads((root / VERIFIED).read_text())
-        if recorded == _stamp(root, raw, files):
+        stamp = _stamp(root, raw, files)
+        if stamp == _VERIFIED_HERE.get(root.resolve()):
+            return
+        if json.loads((root / VERIFIED).read_text()) == stamp:
+            _VERIFIED_HERE[root.resolve()] = stamp
             return
     except (OSError, ValueError):
         pass
@@ -115,3 +129,31 @@ def ensure_verified(root: Path) -> None:
             f"{root}: {len(problems)} file(s) do not match the manifest: "
             + "; ".join(map(str, problems))
         )
+
+
+class NotADatasetError(FierceError, FileNotFoundError):
+    """A directory that holds no finished fierce dataset."""
+
+
+def read_manifest(root: Path) -> dict:
+    """The manifest of the dataset directory ``root``, once its files are verified against it
+    (:func:`ensure_verified`): what every stage that reads a dataset opens it with.
+    NotADatasetError if there is none, it is unreadable, or it is another kind of manifest (a
+    sample directory's, say); VerifyError naming each file that does not match it."""
+    path = root / MANIFEST
+    if not path.is_file():
+        raise NotADatasetError(
+            f"{root}: no {MANIFEST}; not a fierce dataset, or its restore did not finish"
+        )
+    try:
+        manifest = json.loads(path.read_text())
+    except (OSError, ValueError) as err:
+        raise NotADatasetError(f"{path}: unreadable: {err}") from None
+    if not isinstance(manifest, dict) or manifest.get("format") != "fierce-dataset":
+        kind = manifest.get("table") if isinstance(manifest, dict) else None
+        raise NotADatasetError(
+            f"{root}: not a fierce dataset ({MANIFEST} is "
+            f"{'a ' + str(kind) + ' manifest' if kind else 'of another kind'})"
+        )
+    ensure_verified(root)
+    return manifest

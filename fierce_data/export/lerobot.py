@@ -53,10 +53,12 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from ..dataset.schema import SPLITS
-from ..dataset.shards import episode_steps, read_manifest
+from ..dataset.shards import episode_steps, removed_on_failure
+from ..dataset.verify import read_manifest
 from ..errors import FierceError
 from ..label.rules import LOSSES
 from ..label.samples import read_sample_manifest
+from ..paths import contained
 
 WRITERS = ("direct", "lerobot", "lerobot-png")
 
@@ -554,6 +556,7 @@ def export_lerobot(
     ``file_size_in_mb`` (data, video) overrides lerobot's file rollover sizes (100, 200 MB)."""
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     from lerobot.configs.video import RGBEncoderConfig
+    from lerobot.datasets.utils import DEFAULT_VIDEO_PATH
 
     if writer not in WRITERS:
         raise ExportError(f"unknown writer {writer!r}; use one of {list(WRITERS)}")
@@ -592,6 +595,12 @@ def export_lerobot(
                 f"{row['parent_id']} has cameras {row['camera_views']}, the "
                 f"dataset's first episode {views}: LeRobot needs one feature set"
             )
+    for view in views:  # a camera's name, read from the dataset, becomes a folder of the export
+        video = DEFAULT_VIDEO_PATH.format(
+            video_key=f"observation.images.{view}", chunk_index=0, file_index=0
+        )
+        episodes_file = dataset / first["split"] / "episodes.parquet"
+        contained(out, video, source=episodes_file, field="camera_views")
     if fps is None:  # the reference clock: a fixed grid, or the rate of its camera
         clock = first["clock"]
         rates = (
@@ -620,12 +629,9 @@ def export_lerobot(
         dataset_manifest.get("run_key"),
     )
     staging = _staging(out)
-    try:
-        _write_export(plan, staging, report, progress)
+    with removed_on_failure(out, staging):  # a failed export leaves no half dataset, and a
+        _write_export(plan, staging, report, progress)  # full disk's error names the file
         os.rename(staging, out)  # all or nothing: a killed export leaves no half dataset
-    except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
-        raise
     return report
 
 

@@ -30,6 +30,7 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from ..errors import FierceError
+from ..paths import contained
 
 VERSIONS = ("v2.0", "v2.1", "v3.0")
 
@@ -201,13 +202,17 @@ class LeRobotDatasetDir:
         return entries
 
     def _path(self, template: str, chunk=None, file=None, **names) -> Path:
-        """A file of the dataset from its info.json path template."""
+        """A file of the dataset from its info.json path template (inside the dataset: the
+        template and the feature keys it formats come from the file)."""
         try:
             if chunk is not None:
                 names.update(chunk_index=int(chunk), file_index=int(file))
-            return self.root / self.info[template].format(**names)
+            relative = self.info[template].format(**names)
         except (KeyError, AttributeError, IndexError) as err:
             raise KeyError(f"info.json {template}: {err}") from None
+        return contained(
+            self.root, relative, source=self.root / "meta" / "info.json", field=template
+        )
 
     def data_files(self) -> list[Path]:
         return sorted(self._by_file)

@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import FierceError
+from ..paths import contained
 from .tf_example import ExampleError, parse_example
 from .tfrecord import Record, RecordError, read_records
 
@@ -144,15 +145,19 @@ class RldsDataset:
                 f"split {info['name']!r} declares no shards (shardLengths)",
             )
         template = info.get("filepathTemplate", "{DATASET}-{SPLIT}.{FILEFORMAT}-{SHARD_X_OF_Y}")
-        paths = [
-            self.directory
-            / template.format(
-                DATASET=self.name,
-                SPLIT=info["name"],
-                FILEFORMAT=self.info.get("fileFormat", "tfrecord"),
-                SHARD_X_OF_Y=f"{i:05d}-of-{len(lengths):05d}",
-                SHARD_INDEX=f"{i:05d}",
-                NUM_SHARDS=f"{len(lengths):05d}",
+        paths = [  # the name, split and template come from the file: each shard stays inside
+            contained(
+                self.directory,
+                template.format(
+                    DATASET=self.name,
+                    SPLIT=info["name"],
+                    FILEFORMAT=self.info.get("fileFormat", "tfrecord"),
+                    SHARD_X_OF_Y=f"{i:05d}-of-{len(lengths):05d}",
+                    SHARD_INDEX=f"{i:05d}",
+                    NUM_SHARDS=f"{len(lengths):05d}",
+                ),
+                source=self.directory / "dataset_info.json",
+                field=f"splits[{info['name']!r}].filepathTemplate",
             )
             for i in range(len(lengths))
         ]

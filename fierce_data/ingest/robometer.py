@@ -44,6 +44,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from collections import Counter
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -56,6 +57,7 @@ import pyarrow.feather as feather
 import pyarrow.parquet as pq
 
 from ..errors import FierceError
+from ..paths import contained
 
 QUALITY_LABELS = ("successful", "suboptimal", "failure")
 METADATA_NAMES = ("metadata.parquet", "metadata.arrow", "metadata.feather", "metadata.ipc")
@@ -195,7 +197,9 @@ def open_robometer(
     if info is not None and str(info.get("codebase_version", "")).startswith("v3"):
         return _open_lerobot(path, info, video_key, repo_id)
     if info is not None and info.get("metadata_path"):
-        declared = path / info["metadata_path"]
+        declared = contained(
+            path, info["metadata_path"], source=path / "meta" / "info.json", field="metadata_path"
+        )
         tables = sorted({declared, *_metadata_files(path)})
         return _open_rbm(path, [t for t in tables if t.exists()] or [declared])
     tables = _metadata_files(path)
@@ -326,7 +330,7 @@ def _open_rbm(root: Path, tables: list[Path]) -> RobometerCorpus:
                 relative = _text(row.get(video_column))
                 if relative is None:
                     raise RobometerError(table_path, "no video path", label, video_column)
-                video = _resolve(relative, table_path.parent, root)
+                video = _resolve(relative, table_path, root, video_column)
                 if not video.is_file():
                     raise RobometerError(video, "video file missing", label, video_column)
             except RobometerError as err:
@@ -356,11 +360,14 @@ def _open_rbm(root: Path, tables: list[Path]) -> RobometerCorpus:
     return RobometerCorpus(root, "rbm", trajectories, normalizer.records(), errors)
 
 
-def _resolve(relative: str, folder: Path, root: Path) -> Path:
-    path = Path(relative)
-    if path.is_absolute():
-        return path
-    candidates = [folder / path, root / path]
+def _resolve(relative: str, table: Path, root: Path, column: str) -> Path:
+    """A row's video: relative to its metadata table's folder, else to the corpus root; it
+    must lie inside the corpus root either way (an absolute path never does)."""
+    folder = os.path.relpath(table.parent, root)
+    candidates = [
+        contained(root, os.path.join(folder, relative), source=table, field=column),
+        contained(root, relative, source=table, field=column),
+    ]
     return next((c for c in candidates if c.is_file()), candidates[0])
 
 
@@ -416,11 +423,12 @@ def _open_lerobot(
         index = int(episode["episode_index"])
         label = f"{prefix}:ep{index}"
         try:
-            video = root / info["video_path"].format(
+            relative = info["video_path"].format(
                 video_key=video_key,
                 chunk_index=episode[f"videos/{video_key}/chunk_index"],
                 file_index=episode[f"videos/{video_key}/file_index"],
             )
+            video = contained(root, relative, source=info_path, field="video_path")
             if not video.is_file():
                 raise RobometerError(video, "video file missing", label, video_key)
             row = first_rows.get(index)
@@ -501,9 +509,10 @@ def _first_rows(root: Path, info: dict, episodes: list[dict], errors: list[dict]
     wanted = ["episode_index", "frame_index", "task_index", *LEROBOT_FIELDS.values()]
     by_file: dict[Path, list[int]] = {}
     for episode in episodes:
-        path = root / info["data_path"].format(
+        relative = info["data_path"].format(
             chunk_index=episode["data/chunk_index"], file_index=episode["data/file_index"]
         )
+        path = contained(root, relative, source=root / "meta" / "info.json", field="data_path")
         by_file.setdefault(path, []).append(int(episode["episode_index"]))
     rows: dict[int, dict] = {}
     for path, indices in sorted(by_file.items()):

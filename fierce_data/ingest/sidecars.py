@@ -16,6 +16,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from ..errors import FierceError
+from ..paths import contained
 from ..source_config import Termination
 
 INT32_MAX = 2**31 - 1  # the episode table stores rounds and T_max steps as int32
@@ -56,8 +57,12 @@ class Sidecar(SidecarEpisode):
 
 
 def sidecar_path(log_path: Path, template: str) -> Path:
+    """Where ``template`` puts the sidecar of ``log_path``: formatted with the log's
+    ``{stem}`` and ``{name}``, and inside the log's folder (UnsafePathError otherwise: a
+    format spec can pad or cut a name into ``..``)."""
     stem = log_path.name if log_path.is_dir() else log_path.stem
-    return log_path.parent / template.format(stem=stem, name=log_path.name)
+    relative = template.format(stem=stem, name=log_path.name)
+    return contained(log_path.parent, relative, source=log_path, field="outcome.sidecar")
 
 
 def read_sidecar(path: Path) -> Sidecar | None:

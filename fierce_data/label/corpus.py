@@ -32,8 +32,8 @@ from pathlib import Path
 import numpy as np
 import polars as pl
 
-from ..dataset.shards import read_manifest
 from ..dataset.split import SplitSpec
+from ..dataset.verify import read_manifest
 from ..ingest.robometer import RobometerTrajectory, open_robometer
 from ..match.alignment import MatchSettings
 from ..match.candidates import TaskEmbedder

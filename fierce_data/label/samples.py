@@ -53,13 +53,12 @@ from ..dataset.shards import (
     ShardWriter,
     StepBlock,
     atomic_write_json,
-    read_manifest,
     step_blocks,
     table_info,
     write_table_atomic,
 )
 from ..dataset.split import normalize_task
-from ..dataset.verify import mark_verified
+from ..dataset.verify import ensure_verified, mark_verified, read_manifest
 from ..engine import Engine, LocalEngine, map_ordered
 from ..errors import FierceError
 from ..match.matcher import match_table
@@ -935,6 +934,8 @@ class NotASampleDirectoryError(FierceError, FileNotFoundError):
 
 
 def read_sample_manifest(samples: Path) -> dict:
+    """The manifest of the sample directory ``samples``, once its files are verified against
+    it (VerifyError naming each file that does not match)."""
     path = samples / MANIFEST
     if not path.is_file():
         raise NotASampleDirectoryError(f"{samples}: no {MANIFEST}; not a sample directory")
@@ -945,4 +946,5 @@ def read_sample_manifest(samples: Path) -> dict:
     if not isinstance(data, dict) or data.get("table") != "samples":
         what = "a dataset's" if isinstance(data, dict) and data.get("format") else "not a sample"
         raise NotASampleDirectoryError(f"{samples}: {MANIFEST} is {what} manifest")
+    ensure_verified(samples)
     return data

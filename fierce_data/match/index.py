@@ -199,7 +199,7 @@ class ParentIndex:
 
 def dataset_key(dataset: Path) -> str:
     """What identifies a dataset's contents: its manifest's run key."""
-    from ..dataset.shards import read_manifest
+    from ..dataset.verify import read_manifest
 
     return str(read_manifest(dataset).get("run_key"))
 
@@ -219,7 +219,8 @@ def hashed_views(
     (quarantine fields) and its step left out; so is a frame without contrast."""
     import cv2
 
-    from ..dataset.shards import episode_steps, read_manifest
+    from ..dataset.shards import episode_steps
+    from ..dataset.verify import read_manifest
 
     excluded = set(exclude)
     windows = [(c, 0.0, 0.0) for c in crops]

@@ -23,6 +23,7 @@ from ..ingest.ros_log import LogError, open_log
 from ..ingest.ros_streams import Stream, log_name, read_streams
 from ..ingest.sidecars import OutcomeError, Sidecar, SidecarEpisode, read_sidecar
 from ..ingest.sidecars import sidecar_path as outcome_sidecar_path
+from ..paths import UnsafePathError
 from ..source_config import SourceConfig, StreamConfig
 from . import align
 from .canonical import CommandLayout, gripper_closedness, state_to_canonical
@@ -76,7 +77,7 @@ def restore_ros_log(path: Path, config: SourceConfig, sha256: str) -> LogRestora
         return result
     try:
         sidecar = _sidecar(path, config)
-    except OutcomeError as err:
+    except (OutcomeError, UnsafePathError) as err:
         result.quarantine.append(quarantine_record(path, "*", "outcome", err))
         return result
     segments, prelude = _segments(streams)

@@ -25,12 +25,13 @@ from ..dataset.shards import atomic_write_json, write_ipc_atomic
 from ..dataset.split import SplitSpec
 from ..dataset.writer import DatasetReport, InputRecord, write_dataset
 from ..engine import Engine, LocalEngine
-from ..errors import FierceError
+from ..errors import FierceError, describe_error
 from ..ingest.array_streams import check_feature_keys
 from ..ingest.lerobot import LeRobotDatasetDir, LeRobotError, dataset_root, is_lerobot_directory
 from ..ingest.rlds import RldsDataset, RldsError, is_tfds_directory, missing_shard_error
 from ..ingest.ros_log import LogError, discover_logs, hash_log, open_log
 from ..ingest.ros_streams import check_field_paths, log_name
+from ..paths import UnsafePathError
 from ..source_config import SourceConfig
 from .episodes import LogRestoration, quarantine_record, restore_ros_log, sidecar_of
 from .synchronous import restore_lerobot_file, restore_rlds_shard
@@ -68,7 +69,11 @@ def restore_input(task: RestoreTask) -> InputRecord:
     except (OSError, LeRobotError) as err:
         error = LogError(path, f"cannot read: {err.strerror or err}")
         return InputRecord(str(path), "", [], [], [quarantine_record(path, "*", "ingest", error)])
-    sidecar = sidecar_of(path, task.config)
+    try:
+        sidecar = sidecar_of(path, task.config)
+    except UnsafePathError as err:  # the log's name formats the sidecar's path out of its folder
+        error = quarantine_record(path, "*", "outcome", err)
+        return InputRecord(str(path), sha256, [asdict(f) for f in files], [], [error])
     sidecars = [asdict(f) for f in hash_log(sidecar)[1]] if sidecar and sidecar.is_file() else []
     work = Path(task.work_root) / f"{log_name(path)}-{_work_key(path, sha256, sidecars)[:16]}"
     record_path = work / "record.json"
@@ -85,7 +90,7 @@ def restore_input(task: RestoreTask) -> InputRecord:
         result = LogRestoration(
             quarantine=[
                 quarantine_record(
-                    path, "*", "internal", RuntimeError(f"unexpected {type(err).__name__}: {err}")
+                    path, "*", "internal", RuntimeError(f"unexpected error: {describe_error(err)}")
                 )
             ]
         )
@@ -239,8 +244,7 @@ def worker_died(task: RestoreTask, error: Exception) -> InputRecord:
     """The record of a log whose worker process died on every try (an engine's retries spent):
     quarantined with the error, not lost."""
     path = Path(task.path)
-    detail = (str(error).strip().splitlines() or [""])[0]
-    reason = RuntimeError(f"its worker died on every try: {type(error).__name__}: {detail}")
+    reason = RuntimeError(f"its worker died on every try: {describe_error(error)}")
     return InputRecord(str(path), "", [], [], [quarantine_record(path, "*", "internal", reason)])
 
 
