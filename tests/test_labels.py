@@ -17,7 +17,7 @@ from fierce_data.audit.checks import FINDING_SCHEMA
 from fierce_data.label.rules import LOSSES, REASONS, LabelConfig, progress_targets
 from fierce_data.label.samples import label_dataset
 
-from .conftest import check_proprio_inputs, has_reason, steps_of
+from .conftest import check_proprio_inputs, has_reason, restamp, steps_of
 
 SOURCE = "metaworld_peg_insert_side"
 
@@ -128,6 +128,7 @@ def test_truncation_is_an_external_stop_not_a_failure(dataset, tmp_path):
         .alias("outcome"),
     )
     pq.write_table(table.to_arrow().cast(pq.read_schema(path)), path)
+    restamp(copy)  # signed as if restored so: the label stage verifies what it reads
     label_dataset(copy, tmp_path / "samples")
     samples = windows(samples_of(tmp_path / "samples"))
     assert (
@@ -235,6 +236,7 @@ def test_instruction_mismatch_is_preference_only(dataset, tmp_path):
         .alias("task")
     )
     pq.write_table(table.to_arrow().cast(pq.read_schema(path)), path)
+    restamp(copy)  # signed as if restored so: the label stage verifies what it reads
     report = label_dataset(copy, tmp_path / "samples")
     assert report.pairs_by_kind.get("instruction_mismatch", 0) > 0
     samples = samples_of(tmp_path / "samples")

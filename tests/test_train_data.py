@@ -531,7 +531,7 @@ def test_ranks_of_an_initialized_process_group_share_the_samples(samples, tmp_pa
     out = tmp_path / "ids.pt"
     init = f"file://{tmp_path / 'rendezvous'}"
     mp.spawn(_distributed_worker, args=(2, str(samples), init, str(out)), nprocs=2, join=True)
-    gathered = torch.load(out)
+    gathered = torch.load(out, weights_only=True)
     expected = [r["sample_id"] for r in _rows(samples, ["val"])]
     half = len(expected) // 2  # the two ranks split the rows, one more on the second if odd
     assert [len(ids) for _, ids in gathered] == [n for n, _ in gathered]
