@@ -2,7 +2,8 @@
 
 Exit codes: 0 done; 1 a check found problems (split leaks, severe findings, corrupt files) or
 the run failed (the disk: full, read-only, missing); 2 bad usage, an invalid config or an
-input that is not what the command reads; 3 finished, but some inputs or episodes were
+input that is not what the command reads (a directory whose files fail verification, a path in
+a data file that leads outside its folder); 3 finished, but some inputs or episodes were
 quarantined (see ``quarantine.parquet``). Every error is one line on stderr, ``error: ...``.
 """
 

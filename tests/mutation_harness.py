@@ -1,23 +1,29 @@
 """A mutation harness: damaged copies of real inputs through ``restore`` in worker processes,
-each with a time limit, classified against the clean run.
+each with a time limit, classified against the clean run; and damaged copies of a restored
+dataset through ``label``, each verified clean first and damaged with its modification time
+kept (what the label stage reads must be what the manifest lists).
 
 Inputs (all written by the real writers, or recorded elsewhere): a ROS1 bag, ROS2 sqlite3 and
 MCAP bags, a bare MCAP written by the ``mcap`` package (chunk CRCs), the Bridge RLDS shard
 (record CRCs), a LeRobot v3.0 dataset written by lerobot (with ``--lerobot``), outcome
-sidecars and source configs. Mutations: a flipped bit, a truncation, a zeroed range and a
-duplicated range, at random offsets of a random file of the input.
+sidecars and source configs; and the dataset the ROS1 bag restores to, for ``label``.
+Mutations: a flipped bit, a truncation, a zeroed range and a duplicated range, at random
+offsets of a random file of the input (of a file the dataset's manifest lists).
 
 Every result is one of:
 
 * ``crash`` - ``restore`` (or ``load_config``) raised anything but a ``ConfigError`` (a
-  damaged config is refused naming the key, when read or when its paths meet the data);
+  damaged config is refused naming the key, when read or when its paths meet the data), or
+  ``label`` anything but a ``VerifyError``;
 * ``hang`` - it ran past the time limit;
 * ``accounting`` - restored + quarantined != candidates, or an input restored to nothing
   without a quarantine record;
 * ``silent_wrong`` - nothing was quarantined but the restored content differs from the clean
-  run, where the format carries a checksum (RLDS records, CRC'd MCAP chunks) or a count (the
-  number of steps changed while the format declares its message counts);
-* ``quarantined`` (the damage was found), ``identical`` (it did not matter: padding, an
+  run, where the format carries a checksum (RLDS records, CRC'd MCAP chunks, a dataset's
+  sha256 manifest) or a count (the number of steps changed while the format declares its
+  message counts);
+* ``quarantined`` (the damage was found; for ``label``, the dataset refused naming the
+  file), ``identical`` (it did not matter: padding, an
   unused field) or ``changed_unprotected`` (a value changed where the format carries no
   checksum: undetectable by design, counted but not a failure).
 
@@ -29,7 +35,9 @@ from __future__ import annotations
 
 import argparse
 import hashlib
+import json
 import multiprocessing
+import os
 import random
 import shutil
 import tempfile
@@ -66,6 +74,7 @@ class Base:
     files: tuple[Path, ...]
     checksummed: bool  # the format carries a checksum over every value
     counted: bool  # the format declares how many messages / steps it holds
+    stage: str = "restore"  # or "label": the input is a restored dataset
 
 
 def build_bases(root: Path, lerobot: bool = False) -> list[Base]:
@@ -106,6 +115,14 @@ def build_bases(root: Path, lerobot: bool = False) -> list[Base]:
         config.write_text(LEROBOT_CONFIG)
         files = tuple(sorted(p for p in dataset.rglob("*") if p.is_file()))
         bases.append(Base("lerobot", dataset, config, files, False, True))
+    from fierce_data.restore.run import restore
+    from fierce_data.source_config import load_config
+
+    dataset = root / "dataset" / "dataset"
+    restore([bases[0].path], load_config(reaching), dataset)
+    listed = json.loads((dataset / "manifest.json").read_text())["files"]
+    files = tuple(dataset / entry["path"] for entry in listed)
+    bases.append(Base("dataset", dataset, reaching, files, True, False, "label"))
     return bases
 
 
@@ -145,35 +162,64 @@ def content_digest(dataset: Path) -> str:
     return digest.hexdigest()
 
 
-def _restore_case(path: str, config: str, out: str) -> dict:
-    """In a worker process: restore one input; counts, quarantine records and a digest."""
+def samples_digest(samples: Path) -> str:
+    """What a label run gave: every sample row, in file order."""
+    import polars as pl
+
+    digest = hashlib.sha256()
+    for shard in sorted(samples.glob("*/samples-*.parquet")):
+        digest.update(pl.read_parquet(shard).hash_rows().to_numpy().tobytes())
+    return digest.hexdigest()
+
+
+def _label_case(path: str, out: str) -> dict:
+    """In a worker process: label one dataset; refused (VerifyError) or a digest."""
+    from fierce_data.dataset.verify import VerifyError
+    from fierce_data.label.samples import label_dataset
+
     try:
-        import polars as pl
+        report = label_dataset(Path(path), Path(out))
+    except VerifyError as err:
+        return {"refused": str(err)}
+    return {"episodes": sum(report.samples.values()), "digest": samples_digest(Path(out))}
 
-        from fierce_data.restore.run import restore
-        from fierce_data.source_config import ConfigError, load_config
 
-        try:  # a bad config is refused when read, or when its paths meet the data
-            report = restore([Path(path)], load_config(Path(config)), Path(out))
-        except ConfigError as err:
-            return {"config_error": str(err)}
-        quarantine = pl.read_parquet(Path(out) / "quarantine.parquet")
-        return {
-            "candidates": report.candidates,
-            "episodes": report.episodes,
-            "quarantine": sorted(
-                (Path(r["input_path"]).name, r["episode_key"], r["stage"], r["reason"])
-                for r in quarantine.iter_rows(named=True)
-            ),
-            "steps": report.steps,
-            "digest": content_digest(Path(out)),
-        }
+def _case(stage: str, path: str, config: str, out: str) -> dict:
+    """In a worker process: one case of ``stage``; whatever escapes it is a crash."""
+    try:
+        if stage == "label":
+            return _label_case(path, out)
+        return _restore_case(path, config, out)
     except BaseException:  # noqa: BLE001 - the harness reports whatever escaped
         return {"crash": traceback.format_exc(limit=-4)}
 
 
+def _restore_case(path: str, config: str, out: str) -> dict:
+    """Restore one input; counts, quarantine records and a digest."""
+    import polars as pl
+
+    from fierce_data.restore.run import restore
+    from fierce_data.source_config import ConfigError, load_config
+
+    try:  # a bad config is refused when read, or when its paths meet the data
+        report = restore([Path(path)], load_config(Path(config)), Path(out))
+    except ConfigError as err:
+        return {"config_error": str(err)}
+    quarantine = pl.read_parquet(Path(out) / "quarantine.parquet")
+    return {
+        "candidates": report.candidates,
+        "episodes": report.episodes,
+        "quarantine": sorted(
+            (Path(r["input_path"]).name, r["episode_key"], r["stage"], r["reason"])
+            for r in quarantine.iter_rows(named=True)
+        ),
+        "steps": report.steps,
+        "digest": content_digest(Path(out)),
+    }
+
+
 class Runner:
-    """Worker processes that restore cases; one that gives no result within ``timeout``
+    """Worker processes that run cases; one that gives no result within ``timeout``
     seconds is a hang, and its pool is replaced."""
 
     def __init__(self, workers: int, timeout: float):
@@ -181,9 +227,9 @@ class Runner:
         self.context = multiprocessing.get_context("forkserver")
         self.pool = self.context.Pool(workers)
 
-    def map(self, cases: list[tuple[Path, Path, Path]]):
-        """Yield one result per (input, config, out) case, in order."""
-        pending = [self.pool.apply_async(_restore_case, tuple(map(str, case))) for case in cases]
+    def map(self, cases: list[tuple[str, Path, Path, Path]]):
+        """Yield one result per (stage, input, config, out) case, in order."""
+        pending = [self.pool.apply_async(_case, tuple(map(str, case))) for case in cases]
         for n, future in enumerate(pending):
             try:
                 yield future.get(self.timeout)
@@ -206,6 +252,10 @@ def classify(base: Base, result: dict, clean: dict) -> str:
         return "crash"
     if "config_error" in result:
         return "quarantined"  # a bad config is refused with a ConfigError naming the key
+    if "refused" in result:
+        return "quarantined"  # a dataset whose files fail its manifest, refused by name
+    if base.stage == "label":
+        return "identical" if result["digest"] == clean["digest"] else "silent_wrong"
     if (
         result["candidates"] == 0
         or result["episodes"] + len(result["quarantine"]) != result["candidates"]
@@ -244,12 +294,14 @@ def run(
     """Mutate ``count`` inputs (spread over the bases) and restore each; returns the counts
     per base and outcome, the failures with their mutation, and whether the clean inputs,
     restored again between the mutated ones, gave the same content every time."""
+    from fierce_data.dataset.verify import ensure_verified
+
     rng = random.Random(seed)
     root = root or Path(tempfile.mkdtemp(prefix="fierce-mutation-"))
     bases = build_bases(root / "bases", lerobot=lerobot)
     runner = Runner(workers, timeout)
     try:
-        clean_cases = [(b.path, b.config, root / "clean" / b.name) for b in bases]
+        clean_cases = [(b.stage, b.path, b.config, root / "clean" / b.name) for b in bases]
         clean = dict(zip([b.name for b in bases], runner.map(clean_cases), strict=True))
         for name, result in clean.items():
             if "digest" not in result or not result["episodes"]:
@@ -263,16 +315,20 @@ def run(
                 target = config
             else:
                 target = copy_dir / rng.choice(base.files).relative_to(base.path.parent)
+            if base.stage == "label":  # checked clean first: the stamp must not pass the damage
+                ensure_verified(path)
+            before = target.stat()
             data, how = mutate(target.read_bytes(), rng)
             target.write_bytes(data)
+            os.utime(target, ns=(before.st_atime_ns, before.st_mtime_ns))
             jobs.append((base, f"{target.name}: {how}"))
-            cases.append((path, config, case_dir / "out"))
+            cases.append((base.stage, path, config, case_dir / "out"))
             if n % 10 == 9:  # a clean copy every tenth case: the clean run must not drift
                 rerun = bases[(n // 10) % len(bases)]
                 rerun_dir = root / "reruns" / f"{n:04d}-{rerun.name}"
                 path, config, _ = _case_input(rerun, rerun_dir)
                 jobs.append((rerun, None))
-                cases.append((path, config, rerun_dir / "out"))
+                cases.append((rerun.stage, path, config, rerun_dir / "out"))
         results: dict[str, Counter] = defaultdict(Counter)
         failures, reruns, drifted = [], 0, []
         for done, ((base, how), result) in enumerate(zip(jobs, runner.map(cases), strict=True)):

@@ -8,7 +8,10 @@ import pytest
 
 from .mutation_harness import FAILURES, run, table
 
-BASES = {"ros1", "ros2_sqlite3", "ros2_mcap", "mcap_crc", "rlds", "lerobot", "sidecar", "config"}
+BASES = {
+    *("ros1", "ros2_sqlite3", "ros2_mcap", "mcap_crc", "rlds", "lerobot", "sidecar", "config"),
+    "dataset",
+}
 
 
 def _check(summary: dict, count: int) -> None:
