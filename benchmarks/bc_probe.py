@@ -11,7 +11,7 @@ noise, at a speed drawn per rollout as the corpus does) on the tasks of ``--seed
 at every decision exactly as a learned policy would see it (the latest 64 px camera frame as
 logged, the canonical proprio state) with the native chunk it sent; the first ``--demos``
 successful ones are kept. Each condition and ``--steps`` budget is a fresh
-:class:`~fierce_train.specialist.Specialist` (``image_size``, the grid's actor) fitted with
+:class:`~fierce_train.rl.specialist.Specialist` (``image_size``, the grid's actor) fitted with
 ``behaviour_clone`` and evaluated on ``--eval`` tasks of
 the refinement loop's evaluation seed range with mean chunks. Baselines on the same tasks: the
 demonstrator itself and a policy that sends zeros (a constant). Prints successes per condition
@@ -49,8 +49,9 @@ from fierce_data.sim.peg_insert import (  # noqa: E402
     reference_policy,
     run_rollout,
 )
-from fierce_train.refine import EVAL_SEED  # noqa: E402
-from fierce_train.specialist import Replay, Specialist, SpecialistConfig  # noqa: E402
+from fierce_train.rl.refine import EVAL_SEED  # noqa: E402
+from fierce_train.rl.replay import Replay  # noqa: E402
+from fierce_train.rl.specialist import Specialist, SpecialistConfig  # noqa: E402
 
 CAMERA = 64  # the camera of the collected logs (RefineConfig.image_size)
 

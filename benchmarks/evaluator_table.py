@@ -45,11 +45,11 @@ from fierce_data.audit.checks import audit_dataset  # noqa: E402
 from fierce_data.audit.report import write_report  # noqa: E402
 from fierce_data.dataset.split import SplitSpec  # noqa: E402
 from fierce_data.demo import SAMPLE_CONFIG  # noqa: E402
-from fierce_data.label.samples import label_dataset  # noqa: E402
+from fierce_data.label.run import label_dataset  # noqa: E402
 from fierce_data.restore.run import restore  # noqa: E402
 from fierce_data.source_config import load_config  # noqa: E402
-from fierce_train.evaluate import evaluate, write_results  # noqa: E402
-from fierce_train.stages import (  # noqa: E402
+from fierce_train.evaluation.evaluate import evaluate, write_results  # noqa: E402
+from fierce_train.evaluator.stages import (  # noqa: E402
     TrainConfig,
     calibrate,
     model_config_for,

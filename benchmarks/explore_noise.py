@@ -28,8 +28,8 @@ def main() -> None:
     args = parser.parse_args()
     import torch
 
-    from fierce_train.refine import EVAL_SEED, _rollouts
-    from fierce_train.specialist import Specialist
+    from fierce_train.rl.refine import EVAL_SEED, _rollouts
+    from fierce_train.rl.specialist import Specialist
 
     torch.set_num_threads(1)
     scales = [float(s) for s in args.scales.split(",")]

@@ -6,7 +6,7 @@ and normalize it, run the model on it and the proprio state, and get the chunk o
 back as numbers (on CUDA the clock waits for the device). Both models answer the same
 queries: the logged frames and states of the demonstrations' decisions, in turn.
 
-* **specialist** - :class:`fierce_train.specialist.Specialist` as deployed (its actor: lerobot's
+* **specialist** - :class:`fierce_train.rl.specialist.Specialist` as deployed (its actor: lerobot's
   small CNN encoder, the state, the MLP head; the mean chunk), BC-trained on the
   demonstrations (``--bc-steps``);
 * **generalist** - lerobot's ACT (ResNet-18 backbone, transformer encoder-decoder, a chunk of
@@ -80,7 +80,7 @@ def build_act(horizon: int, action_dim: int, state_dim: int, size: int, device: 
 
 def train_act(policy, replay, steps: int, device: str, seed: int = 0) -> list[float]:
     """ACT's own objective (L1 on the chunk, with its VAE) on the demonstrations."""
-    from fierce_train.specialist import preprocess
+    from fierce_train.rl.replay import preprocess
 
     optimizer = torch.optim.AdamW(policy.parameters(), lr=1e-4)
     generator = np.random.default_rng(seed)
@@ -132,10 +132,11 @@ def main() -> None:
     parser.add_argument("--act-steps", type=int, default=200)
     parser.add_argument("--act-image-size", type=int, default=96)
     args = parser.parse_args()
-    from fierce_train.relabel import relabel
-    from fierce_train.snapshot import load_snapshot
-    from fierce_train.specialist import Replay, Specialist, SpecialistConfig, command_scale_of
-    from fierce_train.stages import TrainConfig, model_config_for, train_general
+    from fierce_train.evaluator.snapshot import load_snapshot
+    from fierce_train.evaluator.stages import TrainConfig, model_config_for, train_general
+    from fierce_train.rl.relabel import relabel
+    from fierce_train.rl.replay import Replay, command_scale_of
+    from fierce_train.rl.specialist import Specialist, SpecialistConfig
 
     device = args.device
     if device == "auto":
@@ -169,7 +170,7 @@ def main() -> None:
     )
     generalist = build_act(8, 4, specialist.config.state_dim, act_size, device)
     act_losses = train_act(generalist, act_demos, args.act_steps, device)
-    from fierce_train.specialist import preprocess
+    from fierce_train.rl.replay import preprocess
 
     def specialist_answer(jpeg, state):
         return specialist.act(_decode(jpeg, size), state)

@@ -49,14 +49,8 @@ def main() -> None:
     import polars as pl
     import torch
 
-    from fierce_train.specialist import (
-        Replay,
-        Specialist,
-        _distribution,
-        command_scale_of,
-        read_rewards,
-        symmetric_batches,
-    )
+    from fierce_train.rl.replay import Replay, command_scale_of, read_rewards, symmetric_batches
+    from fierce_train.rl.specialist import Specialist, _distribution
 
     torch.set_num_threads(1)
     run = json.loads((args.workdir / "runs" / args.run / "run.json").read_text())

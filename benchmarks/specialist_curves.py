@@ -12,7 +12,7 @@ Conditions, all with the same actor, BC initialization, demonstrations and budge
 
 Setup (cached in ``--workdir``): a demonstration corpus of the reference scripted policy
 (``--demo-rollouts``, no branches), restored, audited and labelled; the two initial evaluators
-trained on it. Each (condition, seed) run is :func:`fierce_train.refine.refine`: BC from
+trained on it. Each (condition, seed) run is :func:`fierce_train.rl.refine.refine`: BC from
 ``--demos`` successful demonstrations (100 by default, not the issue's 50: fitted 10 000 steps,
 50 overfit, their Gaussian NLL below zero and 1-2 of 20 evaluation successes), then
 ``--rounds`` rounds of ``--rollouts`` collected rollouts, each evaluated after the round on
@@ -21,7 +21,7 @@ its BC fit (``WORKDIR/bc``, :func:`refine`'s ``bc_cache``): it is fitted once, b
 condition's run. A run resumes after its last finished round (``run.json``), so the grid can
 span sessions: run the same command again.
 
-Metrics per run (:mod:`fierce_train.metrics`, from the evaluation curve over collected
+Metrics per run (:mod:`fierce_train.evaluation.metrics`, from the evaluation curve over collected
 rollouts, x = 0 after BC): final success, normalized AUC (trapezoidal area under the curve
 divided by the rollout budget, not a detection AUROC) and N80 (the first checkpoint reaching
 80 % success, without interpolation; "NR" when never reached); the table shows mean (min-max)
@@ -63,11 +63,16 @@ def setup(workdir: Path, args) -> tuple[Path, dict[str, Path]]:
     from fierce_data.audit.checks import audit_dataset
     from fierce_data.audit.report import write_report
     from fierce_data.demo import DEMO_SPLIT, SAMPLE_CONFIG
-    from fierce_data.label.samples import label_dataset
+    from fierce_data.label.run import label_dataset
     from fierce_data.restore.run import restore
     from fierce_data.sim.peg_insert import CorpusSpec, generate_corpus, reference_policy
     from fierce_data.source_config import load_config
-    from fierce_train.stages import TrainConfig, calibrate, model_config_for, train_general
+    from fierce_train.evaluator.stages import (
+        TrainConfig,
+        calibrate,
+        model_config_for,
+        train_general,
+    )
 
     corpus, dataset, samples = (workdir / "demos" / n for n in ("corpus", "dataset", "samples"))
     if not (corpus / "corpus.yaml").exists():
@@ -109,9 +114,9 @@ def run_one(item: tuple) -> dict:
     """One (condition, seed) run of refine; its run manifest."""
     import torch
 
-    from fierce_train.refine import RefineConfig, refine
-    from fierce_train.relabel import RewardConfig
-    from fierce_train.specialist import SpecialistConfig
+    from fierce_train.rl.refine import RefineConfig, refine
+    from fierce_train.rl.relabel import RewardConfig
+    from fierce_train.rl.specialist import SpecialistConfig
 
     torch.set_num_threads(1)
     workdir, samples, evaluators, condition, seed, budget = item
@@ -149,8 +154,8 @@ def run_one(item: tuple) -> dict:
 
 def curve_metrics(rollouts: list[int], success: list[float], budget: int) -> dict:
     """Final success, normalized AUC over [0, budget] and N80 of one evaluation curve
-    (:mod:`fierce_train.metrics`)."""
-    from fierce_train.metrics import learning_curve_auc, n80
+    (:mod:`fierce_train.evaluation.metrics`)."""
+    from fierce_train.evaluation.metrics import learning_curve_auc, n80
 
     return {
         "final_success": success[-1],
@@ -215,7 +220,7 @@ def separation_metrics(trajectories: list[dict]) -> dict:
     successes and of the failures."""
     import numpy as np
 
-    from fierce_train.metrics import auroc, rollout_auroc
+    from fierce_train.evaluation.metrics import auroc, rollout_auroc
 
     success = [t["success"] for t in trajectories]
     both = 0 < sum(success) < len(success)

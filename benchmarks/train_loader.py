@@ -1,6 +1,6 @@
-"""Training-loader throughput: fierce_train.data.SampleStream over the sample shards, against
-the floor of the same decoded samples held in memory, and against LeRobotDataset reading the
-same episodes exported with ``fierce export lerobot``.
+"""Training-loader throughput: fierce_train.data.datasets.SampleStream over the sample shards,
+against the floor of the same decoded samples held in memory, and against LeRobotDataset
+reading the same episodes exported with ``fierce export lerobot``.
 
     python benchmarks/train_loader.py [--workers 2] [--batch-size 32] [--epochs 3]
 
@@ -81,8 +81,9 @@ sys.path.insert(0, str(ROOT))
 
 from fierce_data.demo import run_demo  # noqa: E402
 from fierce_data.export.lerobot import export_lerobot  # noqa: E402
-from fierce_train.data import SampleStream, collate  # noqa: E402
-from fierce_train.frame_cache import build_frame_cache  # noqa: E402
+from fierce_train.data.batching import collate  # noqa: E402
+from fierce_train.data.datasets import SampleStream  # noqa: E402
+from fierce_train.data.frame_cache import build_frame_cache  # noqa: E402
 
 LOADERS = (("fierce", False, False), ("batched", True, False), ("cached", True, True))
 FLOOR_KEYS = (

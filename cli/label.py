@@ -31,8 +31,8 @@ from .console import (
 
 def print_masks(samples: Path) -> None:
     """Per source: mask rates by split and sample kind, then the reasons by split."""
+    from fierce_data.label.masks import mask_table, reason_counts
     from fierce_data.label.rules import LOSSES
-    from fierce_data.label.samples import mask_table, reason_counts
 
     rates, reasons = mask_table(samples), reason_counts(samples)
     splits = [s for s in SPLITS if s in set(reasons["split"]) | set(rates["split"])]
@@ -125,7 +125,7 @@ def label_command(
     --robometer, action-free corpus videos join their matched parents (or, unmatched,
     supervise progress and preference only); every match decision is in OUT/matches.parquet."""
     from fierce_data.label.rules import LabelConfig
-    from fierce_data.label.samples import label_dataset
+    from fierce_data.label.run import label_dataset
 
     try:
         cutoffs = {k: float(v) for k, v in parse_pairs(success_cutoff, "--success-cutoff").items()}
@@ -261,7 +261,7 @@ def masks_command(
     ],
 ) -> None:
     """Mask rates per source, split and sample kind, and why losses are masked."""
-    from fierce_data.label.samples import read_sample_manifest
+    from fierce_data.label.manifest import read_sample_manifest
 
     try:
         read_sample_manifest(samples)

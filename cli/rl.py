@@ -40,8 +40,8 @@ def relabel_command(
     gamma^l p(t+l) - p(t)], each term stored beside the sum; transitions without a defined
     continuation (unknown outcome, intervention, truncation, a missing next decision) are
     flagged and carry no reward."""
-    from fierce_train.relabel import RewardConfig, relabel
-    from fierce_train.snapshot import load_snapshot
+    from fierce_train.evaluator.snapshot import load_snapshot
+    from fierce_train.rl.relabel import RewardConfig, relabel
 
     config = RewardConfig(eta=eta, rho=rho, beta=beta, alpha=alpha, gamma=gamma)
     with progress_bars() as progress:
@@ -101,9 +101,9 @@ def refine_command(
     """BC from the successful demonstrations, then rounds of: collect rollouts, restore and
     label them, refresh + calibrate the evaluator into a frozen snapshot, relabel the whole
     replay, update the specialist with RLPD-style SAC. Every artifact is named in run.json."""
-    from fierce_train.refine import RefineConfig, refine
-    from fierce_train.relabel import RewardConfig
-    from fierce_train.specialist import SpecialistConfig
+    from fierce_train.rl.refine import RefineConfig, refine
+    from fierce_train.rl.relabel import RewardConfig
+    from fierce_train.rl.specialist import SpecialistConfig
 
     config = RefineConfig(
         rounds=rounds,

@@ -14,7 +14,7 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from fierce_train.calibration import DEFAULT_MIN_PER_CLASS, DEFAULT_MIN_SAMPLES
+from fierce_train.evaluator.calibration import DEFAULT_MIN_PER_CLASS, DEFAULT_MIN_SAMPLES
 
 from .console import EXIT_USAGE, Bars, err_console, fail, out_console, parse_pairs, progress_bars
 
@@ -51,7 +51,7 @@ def _torchrun(device: str):
 
 
 def _train_config(epochs: int | None, seed: int, lr: float | None, device: str, defaults=None):
-    from fierce_train.stages import TrainConfig
+    from fierce_train.evaluator.stages import TrainConfig
 
     base = defaults or TrainConfig()
     changes = {"seed": seed, "device": device}
@@ -65,8 +65,8 @@ def _train_config(epochs: int | None, seed: int, lr: float | None, device: str, 
 def _say_frames(samples: Path, image_size: int | None) -> None:
     """Say whether the stage reads its frames from the frame cache or decodes them (first
     rank only); a directory the stage cannot read is left to the stage to report."""
-    from fierce_train.data import sample_files
-    from fierce_train.frame_cache import FrameCache, FrameCacheError
+    from fierce_train.data.directory import sample_files
+    from fierce_train.data.frame_cache import FrameCache, FrameCacheError
 
     if image_size is None or int(os.environ.get("RANK", "0")) != 0:
         return
@@ -87,7 +87,7 @@ def _say_frames(samples: Path, image_size: int | None) -> None:
 def _snapshot_image_size(snapshot: Path) -> int | None:
     """The frame size of a snapshot's model (None when its card does not say: the stage
     reports what is wrong with the snapshot)."""
-    from fierce_train.snapshot import CARD
+    from fierce_train.evaluator.snapshot import CARD
 
     try:
         return int(json.loads((snapshot / CARD).read_text())["model_config"]["image_size"])
@@ -154,7 +154,7 @@ def train_general_command(
     ] = None,
 ) -> None:
     """General post-training with the masked objective on the train split."""
-    from fierce_train.stages import model_config_for, train_general
+    from fierce_train.evaluator.stages import model_config_for, train_general
 
     config = _train_config(epochs, seed, lr, device)
     if weight:
@@ -186,7 +186,7 @@ def train_adapt_command(
     device: Device = "auto",
 ) -> None:
     """Task adaptation: LoRA adapters on the frame encoder plus the heads (merged on save)."""
-    from fierce_train.stages import TrainConfig, adapt
+    from fierce_train.evaluator.stages import TrainConfig, adapt
 
     config = _train_config(epochs, seed, lr, device, TrainConfig(epochs=3, learning_rate=5e-4))
     _say_frames(samples, _snapshot_image_size(snapshot))
@@ -207,7 +207,7 @@ def train_refresh_command(
 ) -> None:
     """A new round: the round's outcomes refresh the risk head; older data keep supervising
     progress, preference and dynamics, not failure."""
-    from fierce_train.stages import TrainConfig, refresh
+    from fierce_train.evaluator.stages import TrainConfig, refresh
 
     config = _train_config(epochs, seed, lr, device, TrainConfig(epochs=3, learning_rate=5e-4))
     _say_frames(samples, _snapshot_image_size(snapshot))
@@ -224,7 +224,7 @@ def train_cache_command(
     """Decode every frame of the sample shards once, at one frame size, into
     SAMPLES/frame_cache/: the training loader then reads decoded frames instead of decoding
     them every epoch (same samples; a cache older than the shards is not used)."""
-    from fierce_train.frame_cache import build_frame_cache
+    from fierce_train.data.frame_cache import build_frame_cache
 
     with progress_bars() as progress:
         bars = Bars(progress)
@@ -247,7 +247,7 @@ def calibrate_command(
 ) -> None:
     """Fit the failure logit's temperature and bias; with too little data the previous
     calibrator is kept, and the note says so."""
-    from fierce_train.stages import calibrate
+    from fierce_train.evaluator.stages import calibrate
 
     try:
         result, note = calibrate(
@@ -297,7 +297,7 @@ def evaluate_command(
     beside the elapsed-time,
     chunk-magnitude and policy-id baselines on the same executions; metrics.json +
     signals.png."""
-    from fierce_train.evaluate import METRICS, evaluate, write_results
+    from fierce_train.evaluation.evaluate import METRICS, evaluate, write_results
 
     snapshots = {k: Path(v) for k, v in parse_pairs(snapshot, "--snapshot").items()}
     results = evaluate(

@@ -16,7 +16,7 @@ from pathlib import Path
 from .audit.checks import audit_dataset
 from .audit.report import write_report
 from .dataset.split import SplitSpec
-from .label.samples import LabelReport, label_dataset
+from .label.run import LabelReport, label_dataset
 from .restore.run import Progress, RestoreReport, restore
 from .source_config import load_config
 

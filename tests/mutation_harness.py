@@ -175,7 +175,7 @@ def samples_digest(samples: Path) -> str:
 def _label_case(path: str, out: str) -> dict:
     """In a worker process: label one dataset; refused (VerifyError) or a digest."""
     from fierce_data.dataset.verify import VerifyError
-    from fierce_data.label.samples import label_dataset
+    from fierce_data.label.run import label_dataset
 
     try:
         report = label_dataset(Path(path), Path(out))

@@ -319,7 +319,7 @@ def test_commands_logged_after_the_motion_they_caused_are_flagged(tmp_path, dela
 
 
 def test_a_camera_frozen_for_a_while_masks_only_the_samples_in_that_time(tmp_path):
-    from fierce_data.label.samples import label_dataset
+    from fierce_data.label.run import label_dataset
 
     (tmp_path / "logs").mkdir()
     moving = ReachingEpisode(seed=4, duration_s=3.0, command_noise=0.3, hold_s=5.0)  # keeps moving

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from fierce_train.calibration import Calibrator, fit_calibrator, negative_log_likelihood
+from fierce_train.evaluator.calibration import Calibrator, fit_calibrator, negative_log_likelihood
 
 
 def expected_calibration_error(probabilities: np.ndarray, labels: np.ndarray) -> float:
@@ -185,13 +185,18 @@ def test_calibration_fits_on_a_recorded_calib_split_and_lowers_held_out_ece(tmp_
     from fierce_data.audit.report import write_report
     from fierce_data.dataset.split import SplitSpec
     from fierce_data.demo import SAMPLE_CONFIG
-    from fierce_data.label.samples import label_dataset
+    from fierce_data.label.run import label_dataset
     from fierce_data.restore.run import restore
     from fierce_data.sim.peg_insert import CorpusSpec, generate_corpus, reference_policy
     from fierce_data.source_config import load_config
-    from fierce_train.evaluate import score_snapshot
-    from fierce_train.snapshot import load_snapshot
-    from fierce_train.stages import TrainConfig, calibrate, model_config_for, train_general
+    from fierce_train.evaluation.evaluate import score_snapshot
+    from fierce_train.evaluator.snapshot import load_snapshot
+    from fierce_train.evaluator.stages import (
+        TrainConfig,
+        calibrate,
+        model_config_for,
+        train_general,
+    )
 
     base = CorpusSpec()
     spec = replace(

@@ -15,7 +15,7 @@ from typer.testing import CliRunner
 
 from cli.main import app
 from fierce_data.dataset import writer
-from fierce_data.label.samples import label_dataset
+from fierce_data.label.run import label_dataset
 from fierce_data.restore.run import restore
 from fierce_data.sim.reaching import ReachingEpisode, write_reaching_log
 

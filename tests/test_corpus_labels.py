@@ -14,7 +14,7 @@ import pytest
 
 from fierce_data.label.corpus import CORPUS_VIEW, ID_PREFIX, match_for_labels
 from fierce_data.label.rules import ACTION_LOSSES
-from fierce_data.label.samples import MATCHES, label_dataset
+from fierce_data.label.run import MATCHES, label_dataset
 
 from .robometer_corpus import corpus_frames, encode_mp4, parent_videos, retime, write_metadata
 

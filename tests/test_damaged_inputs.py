@@ -23,7 +23,7 @@ from fierce_data.dataset.split import SplitSpec
 from fierce_data.dataset.verify import read_manifest, verify
 from fierce_data.ingest.rlds import RldsDataset
 from fierce_data.ingest.tfrecord import Record, masked_crc, read_records
-from fierce_data.label.samples import label_dataset
+from fierce_data.label.run import label_dataset
 from fierce_data.restore.run import restore
 from fierce_data.sim.reaching import ReachingEpisode, write_reaching_log
 from fierce_data.source_config import ConfigError, load_config

@@ -188,7 +188,7 @@ def test_a_shard_writer_abandons_its_file_when_a_row_group_fails(tmp_path, monke
 def test_a_snapshot_on_a_full_disk_leaves_no_temporary_weights(tmp_path, monkeypatch):
     import torch
 
-    from fierce_train import snapshot
+    from fierce_train.evaluator import snapshot
 
     def fills(state, filename, metadata=None):
         with open(filename, "wb") as sink:

@@ -15,8 +15,9 @@ import pytest
 
 from fierce_data.dataset.schema import SPLITS
 from fierce_data.demo import SAMPLE, SAMPLE_CONFIG
-from fierce_data.export import lerobot as lerobot_export
-from fierce_data.export.lerobot import ExportError, export_lerobot, grid_rows
+from fierce_data.export import writers as export_writers
+from fierce_data.export.grid import grid_rows
+from fierce_data.export.lerobot import ExportError, export_lerobot
 from fierce_data.restore.run import restore
 from fierce_data.source_config import load_config
 
@@ -244,7 +245,7 @@ def test_files_roll_over_between_episodes_and_load_the_same(exported, tmp_path):
 def test_labels_travel_as_extra_features(exported, tmp_path):
     """With the label stage's samples, every frame carries its decision window's progress
     target and loss masks, equal to the sample shards; frames without a window have none."""
-    from fierce_data.label.samples import label_dataset
+    from fierce_data.label.run import label_dataset
 
     dataset, _, _ = exported
     samples = tmp_path / "samples"
@@ -292,7 +293,7 @@ def test_an_interrupted_export_leaves_nothing_and_a_killed_ones_files_are_remove
     def interrupted(self, episode, task):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(lerobot_export._DirectWriter, "add", interrupted)
+    monkeypatch.setattr(export_writers.DirectWriter, "add", interrupted)
     with pytest.raises(KeyboardInterrupt):
         export_lerobot(dataset, out)
     assert sorted(p.name for p in tmp_path.iterdir()) == []

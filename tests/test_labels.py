@@ -15,7 +15,7 @@ import pytest
 
 from fierce_data.audit.checks import FINDING_SCHEMA
 from fierce_data.label.rules import LOSSES, REASONS, LabelConfig, progress_targets
-from fierce_data.label.samples import label_dataset
+from fierce_data.label.run import label_dataset
 
 from .conftest import check_proprio_inputs, has_reason, restamp, steps_of
 

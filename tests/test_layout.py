@@ -1,7 +1,8 @@
 """The code's shape: the package tree is the pipeline (docs/design.md), with no import cycle
-between modules nor between stage packages, each package says what it takes and gives, only
-the engine knows where work runs, and nothing in tests/ or benchmarks/ reads outside the
-project."""
+between modules nor between stage packages, fierce_train's packages importing only the stages
+before them, each package says what it takes and gives, no module is over 600 lines without
+saying why, only the engine knows where work runs, and nothing in tests/ or benchmarks/ reads
+outside the project."""
 
 from __future__ import annotations
 
@@ -141,3 +142,97 @@ def test_nothing_in_tests_or_benchmarks_reads_outside_the_project():
         if outside.search(line)
     ]
     assert offenders == []
+
+
+# -- fierce_train: the training pipeline, one package a stage -------------------------------
+
+# the fierce_train packages each fierce_train package may import: data <- evaluator <-
+# {evaluation, rl}; evaluation and rl import neither each other
+TRAIN_IMPORTS = {
+    "data": set(),
+    "evaluator": {"data"},
+    "evaluation": {"data", "evaluator"},
+    "rl": {"data", "evaluator"},
+}
+
+
+def train_package_graph(graph: dict[str, set[str]]) -> dict[str, set[str]]:
+    """Which fierce_train package imports which other, from the module graph (every module
+    below fierce_train/ counted in the package it is in, a flat module as its own)."""
+    packages: dict[str, set[str]] = {}
+    for module, targets in graph.items():
+        parts = module.split(".")
+        if parts[0] != "fierce_train" or len(parts) < 2:
+            continue
+        imported = packages.setdefault(parts[1], set())
+        for target in targets:
+            t = target.split(".")
+            if t[0] == "fierce_train" and len(t) > 1 and t[1] != parts[1]:
+                imported.add(t[1])
+    return packages
+
+
+def test_fierce_train_packages_import_only_the_stages_before_them():
+    packages = train_package_graph(import_graph())
+    assert set(packages) == set(TRAIN_IMPORTS), "every module of fierce_train is in a package"
+    assert packages["rl"] >= {"data", "evaluator"}
+    forbidden = {
+        package: sorted(imported - TRAIN_IMPORTS[package])
+        for package, imported in packages.items()
+        if imported - TRAIN_IMPORTS[package]
+    }
+    assert forbidden == {}, f"imports against data <- evaluator <- {{evaluation, rl}}: {forbidden}"
+
+
+TRAIN_PACKAGE_INITS = sorted((ROOT / "fierce_train").glob("**/__init__.py"))
+
+
+@pytest.mark.parametrize("init", TRAIN_PACKAGE_INITS, ids=map(module_name, TRAIN_PACKAGE_INITS))
+def test_every_fierce_train_package_says_what_it_takes_and_gives(init):
+    doc = ast.get_docstring(ast.parse(init.read_text()))
+    assert doc and len(doc.split()) >= 20, f"{init}: needs a docstring saying what it does"
+
+
+# -- module size ----------------------------------------------------------------------------
+
+MAX_LINES = 600
+LONG_BECAUSE = "Long because"  # a line of the module docstring that says why it is longer
+# fierce_data modules over MAX_LINES when the limit came in, not yet split or explained; remove
+# a line when its module is split (or says why it is long). Nothing may be added here.
+OVER_THE_LIMIT = {
+    "fierce_data/audit/checks.py",
+    "fierce_data/ingest/robometer.py",
+    "fierce_data/match/matcher.py",
+    "fierce_data/sim/peg_insert.py",
+}
+
+
+def lines_of(path: Path) -> int:
+    return len(path.read_text().splitlines())
+
+
+def says_why_it_is_long(path: Path) -> bool:
+    doc = ast.get_docstring(ast.parse(path.read_text())) or ""
+    return any(line.strip().startswith(LONG_BECAUSE) for line in doc.splitlines())
+
+
+def test_no_module_is_over_600_lines_without_saying_why():
+    long = [
+        f"{path.relative_to(ROOT)} ({lines_of(path)} lines)"
+        for path in modules().values()
+        if lines_of(path) > MAX_LINES
+        and str(path.relative_to(ROOT)) not in OVER_THE_LIMIT
+        and not says_why_it_is_long(path)
+    ]
+    assert long == [], (
+        f"split these, or start a line of the module docstring with {LONG_BECAUSE!r}: {long}"
+    )
+
+
+def test_the_modules_let_over_the_limit_still_are():
+    stale = [
+        name
+        for name in sorted(OVER_THE_LIMIT)
+        if not (ROOT / name).exists() or lines_of(ROOT / name) <= MAX_LINES
+    ]
+    assert stale == [], f"remove from OVER_THE_LIMIT: {stale}"

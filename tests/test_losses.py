@@ -9,8 +9,8 @@ import pytest
 import torch
 from torch import nn
 
-from fierce_train import losses
-from fierce_train.losses import (
+from fierce_train.evaluator import losses
+from fierce_train.evaluator.losses import (
     DEFAULT_PROGRESS_BINS,
     combine,
     dynamics_loss,

@@ -1,4 +1,5 @@
-"""Each metric of fierce_train.metrics against an independent reference on the same arrays."""
+"""Each metric of fierce_train.evaluation.metrics against an independent reference on the same
+arrays."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ import pytest
 from scipy import stats
 from sklearn.metrics import roc_auc_score
 
-from fierce_train import metrics
+from fierce_train.evaluation import metrics
 
 # --------------------------------------------------------------------------------------------
 # AUROC

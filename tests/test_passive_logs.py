@@ -26,8 +26,9 @@ from fierce_data.audit.report import write_report
 from fierce_data.dataset.schema import COMMAND_COLUMNS, StepLayout
 from fierce_data.dataset.split import check_splits
 from fierce_data.dataset.verify import read_manifest
+from fierce_data.label.masks import reason_counts
 from fierce_data.label.rules import ACTION_LOSSES, LOSSES, REASONS
-from fierce_data.label.samples import label_dataset, reason_counts
+from fierce_data.label.run import label_dataset
 from fierce_data.restore.run import restore
 from fierce_data.sim.reaching import ReachingEpisode, write_reaching_log
 from fierce_data.source_config import ConfigError, load_config, parse_config
@@ -251,18 +252,15 @@ def test_export_lerobot_refuses_a_dataset_without_command(datasets, tmp_path):
 def test_the_training_loader_and_one_training_step_on_passive_samples(labelled):
     import torch
 
-    from fierce_data.label.samples import read_sample_manifest
-    from fierce_train.data import SampleStream, collate, sample_chunk_shape
-    from fierce_train.evaluator import Evaluator
-    from fierce_train.stages import (
-        LOSS_INDEX,
-        TrainConfig,
-        Trainer,
-        executions,
-        failure_logits,
-        model_config_for,
-    )
-    from fierce_train.text import TextEmbedder
+    from fierce_data.label.manifest import read_sample_manifest
+    from fierce_train.data.batching import collate
+    from fierce_train.data.datasets import SampleStream
+    from fierce_train.data.directory import sample_chunk_shape
+    from fierce_train.data.fields import LOSS_INDEX
+    from fierce_train.evaluator.model import Evaluator
+    from fierce_train.evaluator.scoring import executions, failure_logits
+    from fierce_train.evaluator.stages import TrainConfig, Trainer, model_config_for
+    from fierce_train.evaluator.text import TextEmbedder
 
     samples = labelled["passive"]
     counts = read_sample_manifest(samples)["counts"]["samples"]

@@ -19,7 +19,7 @@ from fierce_data.audit.report import write_report
 from fierce_data.demo import SAMPLE, SAMPLE_CONFIG
 from fierce_data.engine import LocalEngine
 from fierce_data.engine.ray import RayEngine
-from fierce_data.label.samples import label_dataset
+from fierce_data.label.run import label_dataset
 from fierce_data.restore.run import restore
 from fierce_data.source_config import load_config
 

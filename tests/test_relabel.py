@@ -1,4 +1,4 @@
-"""Reward relabeling (fierce_train.relabel): each term of eq. reward against a hand computation,
+"""Reward relabeling (fierce_train.rl.relabel): each term of eq. reward against a hand computation,
 the zero terminal potential, gamma^l at episode ends, the transitions left out of the Bellman
 update, and the reward table of the labelled bundled sample (rerun bytes, snapshot changes)."""
 
@@ -11,9 +11,9 @@ import numpy as np
 import polars as pl
 import pytest
 
-from fierce_train.calibration import Calibrator
-from fierce_train.relabel import EXCLUSIONS, RewardConfig, relabel, rewards, transitions
-from fierce_train.snapshot import load_snapshot
+from fierce_train.evaluator.calibration import Calibrator
+from fierce_train.evaluator.snapshot import load_snapshot
+from fierce_train.rl.relabel import EXCLUSIONS, RewardConfig, relabel, rewards, transitions
 
 CONFIG = RewardConfig(eta=2.0, rho=0.5, beta=0.25, alpha=3.0, gamma=0.9)
 PERIOD = 12_500_000  # ns per command

@@ -1,5 +1,5 @@
-"""The compact specialist (fierce_train.specialist) and one refinement round on the simulator
-(fierce_train.refine): lerobot's SAC target with the per-transition discount, the replay built
+"""The compact specialist (fierce_train.rl.specialist) and one refinement round on the simulator
+(fierce_train.rl.refine): lerobot's SAC target with the per-transition discount, the replay built
 from reward tables, BC against the constant-chunk baseline, and a round end to end (run
 manifest, snapshot chain, rewards that change with the snapshot, resume)."""
 
@@ -23,21 +23,23 @@ from fierce_data.errors import FierceError
 from fierce_data.hashing import sha256_file
 from fierce_data.restore.canonical import CommandLayout
 from fierce_data.sim.peg_insert import COMMAND_SCALE
-from fierce_train import specialist as specialist_module
-from fierce_train.refine import RefineConfig, refine
-from fierce_train.relabel import RewardConfig, relabel
-from fierce_train.snapshot import load_snapshot
-from fierce_train.specialist import (
+from fierce_train.evaluator.snapshot import load_snapshot
+from fierce_train.rl import specialist as specialist_module
+from fierce_train.rl.refine import RefineConfig, refine
+from fierce_train.rl.relabel import RewardConfig, relabel
+from fierce_train.rl.replay import (
     CommandScale,
-    NotASpecialistError,
     Replay,
+    bellman_mask,
+    command_scale_of,
+    symmetric_batches,
+)
+from fierce_train.rl.specialist import (
+    NotASpecialistError,
     Specialist,
     SpecialistConfig,
     _distribution,
     bc_loss,
-    bellman_mask,
-    command_scale_of,
-    symmetric_batches,
 )
 
 from .conftest import episodes_of

@@ -17,21 +17,20 @@ import pytest
 import torch
 
 from fierce_data.demo import run_demo
-from fierce_train.evaluate import evaluate, isotonic_fit
-from fierce_train.evaluator import Evaluator, EvaluatorConfig
-from fierce_train.snapshot import load_snapshot
-from fierce_train.stages import (
+from fierce_train.evaluation.evaluate import evaluate, isotonic_fit
+from fierce_train.evaluator.model import Evaluator, EvaluatorConfig
+from fierce_train.evaluator.scoring import _stream, executions
+from fierce_train.evaluator.snapshot import load_snapshot
+from fierce_train.evaluator.stages import (
     TrainConfig,
     Trainer,
-    _stream,
     adapt,
     calibrate,
-    executions,
     model_config_for,
     refresh,
     train_general,
 )
-from fierce_train.text import TextEmbedder
+from fierce_train.evaluator.text import TextEmbedder
 
 FAST = TrainConfig(epochs=1, executions_per_batch=8, pairs_per_batch=4)
 SMALL = {"image_size": 32}
@@ -72,7 +71,7 @@ def test_risk_head_is_causal():
 
 
 def _run_logits(model: Evaluator, run: list[dict]) -> torch.Tensor:
-    from fierce_train.data import collate
+    from fierce_train.data.batching import collate
 
     batch = collate(run)
     z = model.encode_batch(batch, torch.zeros(len(run), model.config.text_dim))
@@ -116,8 +115,8 @@ def test_proprio_states_and_past_commands_enter_z_causally(samples):
 
 
 def test_a_config_without_the_proprio_keys_loads_as_the_frames_only_model(samples, tmp_path):
-    from fierce_train.calibration import Calibrator
-    from fierce_train.snapshot import save_snapshot
+    from fierce_train.evaluator.calibration import Calibrator
+    from fierce_train.evaluator.snapshot import save_snapshot
 
     config = model_config_for(samples, **SMALL, proprio=False)
     written = save_snapshot(tmp_path / "old", Evaluator(config), Calibrator(), {"stage": "general"})
@@ -132,8 +131,8 @@ def test_a_config_without_the_proprio_keys_loads_as_the_frames_only_model(sample
 
 
 def test_a_config_without_the_future_state_key_loads_with_the_frame_target(samples, tmp_path):
-    from fierce_train.calibration import Calibrator
-    from fierce_train.snapshot import save_snapshot
+    from fierce_train.evaluator.calibration import Calibrator
+    from fierce_train.evaluator.snapshot import save_snapshot
 
     config = model_config_for(samples, **SMALL, future_state=False)
     written = save_snapshot(tmp_path / "old", Evaluator(config), Calibrator(), {"stage": "general"})
@@ -147,7 +146,7 @@ def test_a_config_without_the_future_state_key_loads_with_the_frame_target(sampl
 
 
 def test_the_dynamics_target_is_the_frame_and_the_state_at_t_plus_h(samples):
-    from fierce_train.data import collate
+    from fierce_train.data.batching import collate
 
     config = model_config_for(samples, **SMALL)
     run = next(
@@ -368,8 +367,8 @@ def _synthetic_runs(magnitudes: list[float], outcomes: list[int], policies=None)
 
 
 def test_the_chunk_magnitude_baseline_scores_the_executed_chunk():
-    from fierce_train.evaluate import chunk_magnitude_scores, elapsed_time_scores, report
-    from fierce_train.stages import chunk_magnitude
+    from fierce_train.evaluation.evaluate import chunk_magnitude_scores, elapsed_time_scores, report
+    from fierce_train.evaluator.scoring import chunk_magnitude
 
     # failures execute larger chunks; every execution has the same clock
     runs = _synthetic_runs([0.9, 0.8, 0.7, 0.2, 0.1, 0.3], [0, 0, 0, 1, 1, 1])
@@ -386,7 +385,7 @@ def test_the_chunk_magnitude_baseline_scores_the_executed_chunk():
 def test_scored_decisions_carry_the_magnitude_of_their_stored_chunk(general, samples):
     import polars as pl
 
-    from fierce_train.stages import failure_logits
+    from fierce_train.evaluator.scoring import failure_logits
 
     runs = failure_logits(load_snapshot(general).model, samples, "test")
     stored = pl.read_parquet(samples / "test" / "samples-*.parquet").filter(
@@ -407,8 +406,8 @@ def test_scored_decisions_carry_the_magnitude_of_their_stored_chunk(general, sam
 
 
 def test_the_policy_id_baseline_scores_calibration_failure_rates():
-    from fierce_train import metrics
-    from fierce_train.evaluate import policy_id_scores, report
+    from fierce_train.evaluation import metrics
+    from fierce_train.evaluation.evaluate import policy_id_scores, report
 
     calib = _synthetic_runs(
         [0.0] * 8, [0, 0, 0, 1, 0, 1, 1, 1], ["a", "a", "a", "a", "b", "b", "b", "b"]
@@ -426,7 +425,7 @@ def test_the_policy_id_baseline_scores_calibration_failure_rates():
 
 
 def test_evaluate_over_all_policies_scores_the_policy_id_baseline(general, samples):
-    from fierce_train.evaluate import policy_rates, score_snapshot
+    from fierce_train.evaluation.evaluate import policy_rates, score_snapshot
 
     results = evaluate(
         {"full": general}, samples, split="train", calib_split="train", all_policies=True
@@ -439,7 +438,7 @@ def test_evaluate_over_all_policies_scores_the_policy_id_baseline(general, sampl
     runs = score_snapshot(load_snapshot(general), samples, "train")
     rates, _ = policy_rates(runs)
     assert len(rates) == 2 and len(set(rates.values())) == 2  # two policies, two failure rates
-    from fierce_train import metrics
+    from fierce_train.evaluation import metrics
 
     outcomes = np.array([r["outcome"] for r in runs])
     expected = metrics.rollout_auroc([[rates[r["policy_id"]]] for r in runs], outcomes)
@@ -447,8 +446,8 @@ def test_evaluate_over_all_policies_scores_the_policy_id_baseline(general, sampl
 
 
 def test_the_progress_only_baseline_ranks_by_progress_and_calibrates_by_isotonic(general, samples):
-    from fierce_train import metrics
-    from fierce_train.evaluate import progress_only_scores, report
+    from fierce_train.evaluation import metrics
+    from fierce_train.evaluation.evaluate import progress_only_scores, report
 
     snapshot = load_snapshot(general)
     runs = progress_only_scores(snapshot, samples, "train", "train")  # both outcomes in train
@@ -555,7 +554,7 @@ def test_the_shuffle_buffer_streams_a_permutation():
     import itertools
     import random
 
-    from fierce_train.data import shuffle_buffered as shuffled
+    from fierce_train.data.sharding import shuffle_buffered as shuffled
 
     out = list(shuffled(range(1000), 64, random.Random(3)))
     assert sorted(out) == list(range(1000)) and out != list(range(1000))
@@ -607,7 +606,7 @@ def test_torchrun_launches_the_cli_over_two_ranks_that_share_the_split(samples, 
     import subprocess
     import sys
 
-    from fierce_train.data import sample_files
+    from fierce_train.data.directory import sample_files
 
     out = tmp_path / "torchrun"
     bin_dir = Path(sys.executable).parent
@@ -635,8 +634,8 @@ def test_torchrun_launches_the_cli_over_two_ranks_that_share_the_split(samples, 
 
 
 def test_evaluation_keeps_the_reference_policy_of_each_source(samples):
-    from fierce_data.label.samples import read_sample_manifest
-    from fierce_train.evaluate import reference_runs
+    from fierce_data.label.manifest import read_sample_manifest
+    from fierce_train.evaluation.evaluate import reference_runs
 
     [(source, (policy, round_))] = read_sample_manifest(samples)["reference_policy"].items()
     runs = [

@@ -21,14 +21,11 @@ from torch.utils.data import DataLoader
 from fierce_data.dataset.verify import VerifyError
 from fierce_data.demo import run_demo
 from fierce_data.label.rules import LOSSES
-from fierce_train.data import (
-    PreferencePairs,
-    SampleDataError,
-    SampleStream,
-    collate,
-    sample_chunk_shape,
-)
-from fierce_train.frame_cache import CACHE_DIR, FrameCacheError, build_frame_cache
+from fierce_train.data.batching import collate
+from fierce_train.data.datasets import PreferencePairs, SampleStream
+from fierce_train.data.directory import sample_chunk_shape
+from fierce_train.data.fields import SampleDataError
+from fierce_train.data.frame_cache import CACHE_DIR, FrameCacheError, build_frame_cache
 
 from .conftest import restamp
 

@@ -13,10 +13,10 @@ from typer.testing import CliRunner
 
 from cli.main import app
 from fierce_data.dataset.verify import VerifyError, ensure_verified
-from fierce_data.label.samples import label_dataset
+from fierce_data.label.run import label_dataset
 from fierce_data.restore.run import restore
 from fierce_data.sim.reaching import ReachingEpisode, write_reaching_log
-from fierce_train.data import SampleStream
+from fierce_train.data.datasets import SampleStream
 
 from .conftest import config_with
 

@@ -9,5 +9,13 @@ its targets and, per evaluator loss, ``mask_<loss>`` and ``reason_<loss>``.
 * :mod:`.trajectories` - the unit samples are cut from: one camera view of one trajectory.
 * :mod:`.ranking` - ranking pairs from same-state branches (Wilson bounds).
 * :mod:`.corpus` - corpus videos joining their matched parent, or their own parent.
-* :mod:`.samples` - windows, trajectory samples, derived preference samples, pairs, shards.
+* :mod:`.schema` - the sample and preference-pair tables, column by column; the sample kinds.
+* :mod:`.pairs` - preference pairs, planned from trajectory metadata (never across splits).
+* :mod:`.samples` - the sample builder: one trajectory's windows, trajectory samples and
+  derived preference samples, and where each rule of :mod:`.rules` is applied to them.
+* :mod:`.run` - ``fierce label``: :func:`~.run.label_dataset`, work items through the engine,
+  shards, ``preferences.parquet``, ``matches.parquet`` and the manifest.
+* :mod:`.masks` - ``fierce masks``: mask rates and reasons counted over a sample directory.
+* :mod:`.manifest` - :func:`~.manifest.read_sample_manifest`, how every later stage opens a
+  sample directory (verified first).
 """

@@ -2,7 +2,7 @@
 
 Each trajectory of a :class:`~fierce_data.ingest.robometer.RobometerCorpus` is matched to a
 parent of the restored dataset (:mod:`fierce_data.match`) and becomes one more view of a
-trajectory for :func:`fierce_data.label.samples.label_dataset`:
+trajectory for :func:`fierce_data.label.run.label_dataset`:
 
 * **accepted match** - the video joins its parent: the parent's split, source and episode;
   each frame maps to the parent step it shows, so its windows get the parent's command chunk

@@ -9,7 +9,7 @@
   with ImageNet statistics unless the directory's ``preprocessor_config.json`` says otherwise.
 
 The backbone's own weights are frozen in the ``general`` stage unless the config asks
-otherwise; task adaptation puts LoRA adapters on its linear layers (:mod:`fierce_train.stages`).
+otherwise; task adaptation puts LoRA adapters on its linear layers (:mod:`.stages`).
 """
 
 from __future__ import annotations

@@ -15,10 +15,10 @@ frames at one frame size into ``SAMPLES/frame_cache/<S>px/``:
   cache was built from, and every file of the cache with its size and sha256
   (``fierce_data.dataset.verify`` checks them as it checks a dataset).
 
-A :class:`SampleStream <fierce_train.data.SampleStream>` uses the cache of its frame size
-when every shard it reads has the sha256 the cache was built from (a relabelled directory's
-stale cache is not used) and the cache's own files match its manifest; the samples are the
-same with and without it (``test_train_data.py``).
+A :class:`SampleStream <fierce_train.data.datasets.SampleStream>` uses the cache of its frame
+size when every shard it reads has the sha256 the cache was built from (a relabelled
+directory's stale cache is not used) and the cache's own files match its manifest; the samples
+are the same with and without it (``test_train_data.py``).
 """
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ from fierce_data.dataset.shards import MANIFEST, atomic_write_json, removed_on_f
 from fierce_data.dataset.verify import VerifyError, ensure_verified, mark_verified
 from fierce_data.errors import FierceError
 from fierce_data.hashing import sha256_file
-from fierce_data.label.samples import read_sample_manifest
+from fierce_data.label.manifest import read_sample_manifest
 
 CACHE_DIR = "frame_cache"
 DECODER = "cv2.imdecode-rgb-area-down-linear-up-v1"  # what decode_image does; bump on change

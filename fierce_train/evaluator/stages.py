@@ -8,9 +8,9 @@
 * ``refresh``   - a new round k: only outcomes of the round's policy supervise failure (and
   ranking); older data keep supervising progress, preference and dynamics.
 
-Every stage writes a versioned snapshot (:mod:`fierce_train.snapshot`). Training runs over
-*executions*: the decision windows of one trajectory view in order, so the causal risk head
-sees the history of its own predictions as it would when scoring.
+Every stage writes a versioned snapshot (:mod:`.snapshot`). Training runs over *executions*:
+the decision windows of one trajectory view in order, so the causal risk head sees the history
+of its own predictions as it would when scoring (:mod:`.scoring`).
 """
 
 from __future__ import annotations
@@ -18,28 +18,23 @@ from __future__ import annotations
 import hashlib
 import itertools
 import json
-import os
 import random
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from fierce_data.label.rules import LOSSES
-from fierce_data.label.samples import read_sample_manifest
+from fierce_data.label.manifest import read_sample_manifest
 
+from ..data.batching import collate
+from ..data.datasets import PreferencePairs
+from ..data.directory import sample_chunk_shape, sample_state_dim
+from ..data.fields import LOSS_INDEX
+from ..data.sharding import shuffle_buffered
 from .calibration import Calibrator, fit_calibrator
-from .data import (
-    PreferencePairs,
-    SampleStream,
-    collate,
-    sample_chunk_shape,
-    sample_state_dim,
-    shuffle_buffered,
-)
-from .evaluator import Evaluator, EvaluatorConfig
+from .devices import _distributed, resolve_device, to_device
 from .losses import (
     combine,
     dynamics_loss,
@@ -49,12 +44,13 @@ from .losses import (
     progress_loss,
     ranking_loss,
 )
+from .model import Evaluator, EvaluatorConfig
+from .scoring import _stream, executions, failure_logits
 from .snapshot import Snapshot, load_snapshot, save_snapshot
 from .text import TextEmbedder
 
 Progress = Callable[[str, int, int], None]
 EpochLog = Callable[[dict], None]
-LOSS_INDEX = {loss: i for i, loss in enumerate(LOSSES)}
 
 
 @dataclass(frozen=True)
@@ -91,25 +87,11 @@ def _seed(seed: int) -> None:
     torch.manual_seed(seed)
 
 
-def executions(stream: SampleStream) -> Iterator[list[dict]]:
-    """Consecutive decision windows of one trajectory view: the label stage writes them in
-    anchor order, so a run of equal (trajectory, view) is one execution in time order."""
-    current: list[dict] = []
-    for sample in stream:
-        key = (sample["trajectory_id"], sample["view"])
-        if current and (current[0]["trajectory_id"], current[0]["view"]) != key:
-            yield current
-            current = []
-        current.append(sample)
-    if current:
-        yield current
-
-
 def count_executions(samples: Path, split: str) -> int:
     """Executions (trajectory views with decision windows) of a split, from two columns."""
     import polars as pl
 
-    from .data import sample_files
+    from ..data.directory import sample_files
 
     files = sample_files(samples, split)
     if not files:
@@ -122,10 +104,6 @@ def count_executions(samples: Path, split: str) -> int:
         .collect()
         .height
     )
-
-
-def _distributed() -> bool:
-    return torch.distributed.is_available() and torch.distributed.is_initialized()
 
 
 def _save(out: Path, model: Evaluator, calibrator: Calibrator, card: dict) -> Snapshot:
@@ -169,28 +147,6 @@ def _all_have(batch, device: torch.device) -> bool:
     flag = torch.tensor([0 if batch is None else 1], device=device)
     torch.distributed.all_reduce(flag, op=torch.distributed.ReduceOp.MIN)
     return bool(flag.item())
-
-
-def resolve_device(name: str) -> torch.device:
-    """``auto``: CUDA when available (under torchrun, the rank's own GPU, LOCAL_RANK), else
-    the CPU."""
-    if name == "auto":
-        if not torch.cuda.is_available():
-            return torch.device("cpu")
-        return torch.device("cuda", int(os.environ.get("LOCAL_RANK", 0)) if _distributed() else 0)
-    return torch.device(name)
-
-
-def to_device(batch: dict, device: torch.device) -> dict:
-    """A collated batch with its tensors (nested ones too) on ``device``."""
-    out = {}
-    for key, value in batch.items():
-        if isinstance(value, torch.Tensor):
-            value = value.to(device, non_blocking=True)
-        elif isinstance(value, dict):
-            value = to_device(value, device)
-        out[key] = value
-    return out
 
 
 class Trainer:
@@ -293,17 +249,6 @@ class Trainer:
 
 def _manifest_hash(samples: Path) -> str:
     return hashlib.sha256((samples / "manifest.json").read_bytes()).hexdigest()
-
-
-def _stream(samples: Path, split: str, config: EvaluatorConfig) -> SampleStream:
-    return SampleStream(
-        samples,
-        split,
-        sample_kinds="window",
-        frame_size=config.image_size,
-        chunk_shape=(config.horizon, config.action_dim),
-        state_dim=config.state_dim,
-    )
 
 
 def model_config_for(samples: Path, **overrides) -> EvaluatorConfig:
@@ -521,136 +466,6 @@ def _merge_lora(model: Evaluator) -> None:
             parent = encoder.get_submodule(parent_name) if parent_name else encoder
             setattr(parent, child, module.get_base_layer())
     model.target_frame_encoder.load_state_dict(model.frame_encoder.state_dict())
-
-
-@torch.no_grad()
-def scored_executions(
-    model: Evaluator, samples: Path, split: str, device: str = "auto"
-) -> Iterator[tuple[list[dict], dict, torch.Tensor, torch.Tensor, torch.Tensor]]:
-    """Each execution of a split in order, run through the model as the causal risk head
-    sees it: (its decision samples, the collated batch on the device, z (T, d), the failure
-    logits (T,), the risk head's hidden states (T, h)). The model runs on ``device`` (auto:
-    CUDA when available) and is left on the CPU."""
-    text = TextEmbedder()
-    target = resolve_device(device)
-    model.to(target).eval()
-    try:
-        for run in executions(_stream(samples, split, model.config)):
-            batch = to_device(collate(run), target)
-            z = model.encode_batch(batch, text(batch["task"]).to(target))
-            predicted = model.predict_latent(z, batch["chunk"], batch["chunk_valid"])
-            logits, states = model.risk_logits(
-                predicted.unsqueeze(0), batch["remaining"].unsqueeze(0)
-            )
-            yield run, batch, z, logits[0], states[0]
-    finally:
-        model.cpu()
-
-
-@torch.no_grad()
-def failure_logits(model: Evaluator, samples: Path, split: str, device: str = "auto") -> list[dict]:
-    """Score every execution of a split in order: per decision the failure logit, the
-    observed progress, the magnitude of the executed chunk (:func:`chunk_magnitude`) and the
-    proprio state q of the decision's frame (``states``, NaN where unknown), with
-    the execution's outcome and timing; and at each decision with a same-state branch set, the
-    failure logit l_f of every candidate chunk there (:meth:`Evaluator.risk_step` after the
-    execution's earlier decisions, as the ranking loss scores them) with the candidates'
-    success fractions (``branch_sets``). The model runs on ``device`` (auto: CUDA when
-    available) and is left on the CPU."""
-    scored = []
-    for run, batch, z, logits, states in scored_executions(model, samples, split, device):
-        branch_sets = _branch_sets(model, run, batch, z, states)
-        logits, progress, masks = (
-            logits.cpu().numpy(),
-            model.progress(z).cpu().numpy(),
-            batch["masks"][:, LOSS_INDEX["failure"]].cpu().numpy(),
-        )
-        first = run[0]
-        scored.append(
-            {
-                "trajectory_id": first["trajectory_id"],
-                "view": first["view"],
-                "source": first["source"],
-                "outcome": first["outcome"],
-                "policy_id": first["policy_id"],
-                "collection_round": first["collection_round"],
-                "anchor_steps": [int(s["anchor_frame"]) for s in run],
-                "decision_times_s": [
-                    (s["timestamp_ns"] - s["episode_start_ns"]) / 1e9 for s in run
-                ],
-                "block_ends_s": [(_block_end_ns(s) - s["episode_start_ns"]) / 1e9 for s in run],
-                "duration_s": (first["episode_end_ns"] - first["episode_start_ns"]) / 1e9,
-                "failure_logits": logits,
-                "progress": progress,
-                "failure_masks": masks,
-                "chunk_magnitude": chunk_magnitude(
-                    batch["chunk"],
-                    batch["chunk_valid"] & batch["chunk_executed"],
-                    batch["chunk_dims"],
-                )
-                .cpu()
-                .numpy(),
-                "states": np.where(  # the latest window frame's proprio q; NaN where unknown
-                    batch["window_states_valid"][:, -1, None].cpu().numpy(),
-                    batch["window_states"][:, -1].cpu().numpy(),
-                    np.nan,
-                ),
-                "branch_sets": branch_sets,
-            }
-        )
-    return scored
-
-
-def chunk_magnitude(chunk: torch.Tensor, rows: torch.Tensor, dims: torch.Tensor) -> torch.Tensor:
-    """The chunk-magnitude baseline's score of a chunk (..., H, D): the mean absolute command
-    over its ``rows`` (..., H) and stored ``dims`` (..., D); 0 for a chunk without rows."""
-    mask = rows.float().unsqueeze(-1) * dims.float().unsqueeze(-2)
-    return (chunk.abs() * mask).sum((-2, -1)) / mask.sum((-2, -1)).clamp(min=1)
-
-
-def _branch_sets(model: Evaluator, run: list[dict], batch: dict, z, states) -> list[dict]:
-    """The candidates of each branch set of one execution scored at their decision."""
-    found = []
-    for i, candidates in enumerate(batch["rank_candidates"]):
-        if not candidates:
-            continue
-        device = z.device
-        chunks = torch.stack([c[0] for c in candidates]).to(device)
-        valid = torch.stack([c[1] for c in candidates]).to(device)
-        k = len(candidates)
-        # the candidates share the embodiment of the decision's own chunk (all dims without one)
-        dims = batch["chunk_dims"][i] if batch["chunk_dims"][i].any() else valid.new_ones(1)
-        dims = dims.expand(k, chunks.shape[-1])
-        hidden = states[i - 1] if i > 0 else states.new_zeros(states.shape[-1])
-        # one candidate per call: a batched matmul may round identical rows differently, and a
-        # model that ignores the chunk (no action conditioning) must tie its candidates exactly
-        risk = torch.cat(
-            [
-                model.risk_step(
-                    model.predict_latent(z[i : i + 1], chunks[j : j + 1], valid[j : j + 1]),
-                    batch["remaining"][i : i + 1],
-                    hidden.unsqueeze(0),
-                )
-                for j in range(k)
-            ]
-        )
-        found.append(
-            {
-                "decision": i,
-                "anchor_step": run[i]["anchor_step"],
-                "risk": risk.cpu().numpy(),
-                "success": np.array([c[2] for c in candidates], float),
-                "chunk_magnitude": chunk_magnitude(chunks, valid, dims).cpu().numpy(),
-            }
-        )
-    return found
-
-
-def _block_end_ns(sample: dict) -> int:
-    """When a decision's query block is complete: the end of its realized chunk, or the
-    decision itself where no chunk was known (a passive recording, a step without a chunk)."""
-    end = sample["chunk_end_ns"]
-    return end if end is not None else sample["timestamp_ns"]
 
 
 def calibrate(

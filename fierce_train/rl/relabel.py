@@ -57,11 +57,11 @@ from fierce_data.dataset.schema import SPLITS
 from fierce_data.dataset.shards import MANIFEST, ShardWriter, atomic_write_json
 from fierce_data.dataset.verify import mark_verified
 from fierce_data.hashing import sha256_file
-from fierce_data.label.samples import read_sample_manifest
+from fierce_data.label.manifest import read_sample_manifest
 
-from .data import sample_files
-from .snapshot import Snapshot
-from .stages import executions, scored_executions
+from ..data.directory import sample_files
+from ..evaluator.scoring import executions, scored_executions
+from ..evaluator.snapshot import Snapshot
 
 Progress = Callable[[str, int, int], None]
 TERMINAL = ("success", "deadline", "failure")  # task terminations: d_t = 1

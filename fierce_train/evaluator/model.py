@@ -7,7 +7,7 @@
 
 E embeds each frame of the observation window with a frame encoder (a small CNN trained from
 scratch by default, or a pretrained backbone from a local path, see
-:mod:`fierce_train.backbones`), pools the window (mean and last frame) and fuses it with the
+:mod:`.backbones`), pools the window (mean and last frame) and fuses it with the
 task's sentence embedding. With ``proprio`` (the default) E also reads the proprio state q at
 each window frame (a per-frame MLP of the zero-padded state and its presence flag, pooled as
 the frames are: mean over the frames with a state and the last frame's) and the commands a_{<t}

@@ -12,7 +12,7 @@ policies were masked in training, and scoring them measures which policy ran, no
   split (its executions' decisions against their outcomes);
 * observed progress p_t.
 
-Metrics (:mod:`fierce_train.metrics`): rollout AUROC (max score per execution), prefix AUROC at
+Metrics (:mod:`.metrics`): rollout AUROC (max score per execution), prefix AUROC at
 50% (the last decision whose chunk ends by half the execution), time-matched AUROC (at ten
 elapsed times up to the median duration, over the executions still running, each scored by its
 latest decision), balanced accuracy at conformal thresholds (α ∈ {0.15, 0.20, 0.25}, thresholds
@@ -20,7 +20,7 @@ from the calibration split's successes), ECE of the decision-level failure proba
 (Pearson and Spearman) of progress on successes, and Kendall τ_a of the executions' final
 progress against their outcome.
 
-Candidate ranking (:func:`fierce_train.metrics.candidate_ranking`): at every decision of the
+Candidate ranking (:func:`.metrics.candidate_ranking`): at every decision of the
 ranking splits (the held-out split by default; several held-out splits where one holds few
 sets) with a same-state branch set, every candidate chunk stored with it (the candidates of its
 clearly ordered pairs, with their success fractions ȳ) is scored by the risk head at that state,
@@ -40,8 +40,8 @@ them all.
   AUROC is high wherever failures last longer (deadlines); its time-matched AUROC is 0.5 by
   construction.
 * **chunk magnitude** - the mean absolute command of the chunk executed at the decision (its
-  realized rows and stored dimensions, :func:`fierce_train.stages.chunk_magnitude`; 0 where no
-  chunk is known); on branch sets, each candidate's own magnitude.
+  realized rows and stored dimensions, :func:`~fierce_train.evaluator.scoring.chunk_magnitude`;
+  0 where no chunk is known); on branch sets, each candidate's own magnitude.
 * **policy id** - every decision of an execution scores the failure rate of its policy id
   among the calibration executions (the calibration executions' overall rate for a policy they
   lack or an unknown one). With fewer than two known policies among the evaluated executions
@@ -58,9 +58,9 @@ from pathlib import Path
 
 import numpy as np
 
+from ..evaluator.scoring import failure_logits
+from ..evaluator.snapshot import Snapshot, load_snapshot
 from . import metrics
-from .snapshot import Snapshot, load_snapshot
-from .stages import failure_logits
 
 
 @dataclass
@@ -104,7 +104,7 @@ def reference_runs(runs: list[dict], samples: Path) -> list[dict]:
     """The runs of each source's reference policy (policy, round) as the label stage chose it
     (``reference_policy`` of the samples' manifest); a source it names no policy for keeps
     all of its runs."""
-    from fierce_data.label.samples import read_sample_manifest
+    from fierce_data.label.manifest import read_sample_manifest
 
     reference = read_sample_manifest(samples).get("reference_policy") or {}
     return [
@@ -320,10 +320,10 @@ def evaluate(
     ``progress_only`` when given, and the elapsed-time, chunk-magnitude and policy-id
     baselines on the first snapshot's executions; on the reference policies' executions
     unless ``all_policies``. ``measured`` adds hand-made rows on the same executions: a name
-    and a function from a run (:func:`fierce_train.stages.failure_logits`) to one rank score
-    per decision, e.g. of its measured ``states``. Every row has the candidate-ranking metrics
-    of the branch sets of ``ranking_splits`` (default: ``split``; e.g. every held-out split,
-    where one holds few sets: module docstring)."""
+    and a function from a run (:func:`~fierce_train.evaluator.scoring.failure_logits`) to
+    one rank score per decision, e.g. of its measured ``states``. Every row has the
+    candidate-ranking metrics of the branch sets of ``ranking_splits`` (default: ``split``;
+    e.g. every held-out split, where one holds few sets: module docstring)."""
     keep = (lambda runs: runs) if all_policies else (lambda runs: reference_runs(runs, samples))
     ranking_splits = tuple(ranking_splits or (split,))
     results, scored, excluded = {}, {}, 0

@@ -43,23 +43,16 @@ from fierce_data.audit.checks import audit_dataset
 from fierce_data.audit.report import write_report
 from fierce_data.dataset.shards import atomic_write_json, removed_on_failure
 from fierce_data.dataset.split import SplitSpec
-from fierce_data.label.samples import label_dataset, read_sample_manifest
+from fierce_data.label.manifest import read_sample_manifest
+from fierce_data.label.run import label_dataset
 from fierce_data.restore.run import restore
 from fierce_data.source_config import load_config
 
+from ..evaluator.snapshot import load_snapshot
+from ..evaluator.stages import TrainConfig, calibrate, refresh
 from .relabel import RewardConfig, relabel
-from .snapshot import load_snapshot
-from .specialist import (
-    CHECKPOINT_VERSION,
-    CommandScale,
-    Replay,
-    Specialist,
-    SpecialistConfig,
-    command_scale_of,
-    read_rewards,
-    symmetric_batches,
-)
-from .stages import TrainConfig, calibrate, refresh
+from .replay import CommandScale, Replay, command_scale_of, read_rewards, symmetric_batches
+from .specialist import CHECKPOINT_VERSION, Specialist, SpecialistConfig
 
 Progress = Callable[[str, int, int], None]
 RUN = "run.json"

@@ -22,7 +22,7 @@ from fierce_data.errors import FierceError
 from fierce_data.hashing import sha256_file
 
 from .calibration import Calibrator
-from .evaluator import Evaluator, EvaluatorConfig
+from .model import Evaluator, EvaluatorConfig
 
 WEIGHTS, CARD = "weights.safetensors", "card.json"
 

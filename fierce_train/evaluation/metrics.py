@@ -1,5 +1,9 @@
 """Evaluation metrics of the paper, as small numpy functions.
 
+Long because it is the paper's whole list of metrics, kept in one file to read against the
+paper: about thirty short functions and result classes that share the input checks and rank
+helpers at its top.
+
 Every function states its exact definition in its docstring. The definitions follow
 ``fierce-paper.tex``:
 

@@ -1,0 +1,259 @@
+"""The specialist's replay: bootstrap-valid transitions of the reward tables
+(:mod:`.relabel`) as uint8 frames, states and native chunks (:class:`Replay`), turned into
+lerobot's SAC batches with the per-transition discount in the Bellman mask
+(:func:`bellman_mask`), drawn half from the demonstrations and half from online replay
+(:func:`symmetric_batches`); and the map between the reward tables' canonical chunks and the
+robot's native commands (:class:`CommandScale`). Why it is rebuilt every round rather than
+lerobot's ``ReplayBuffer``: :mod:`.specialist`."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Protocol
+
+import cv2
+import numpy as np
+import polars as pl
+import torch
+
+
+@dataclass(frozen=True)
+class CommandScale:
+    """canonical = scale * native + offset, per command dimension."""
+
+    scale: tuple[float, ...]
+    offset: tuple[float, ...]
+
+    def to_native(self, canonical: np.ndarray) -> np.ndarray:
+        return (canonical - np.asarray(self.offset)) / np.asarray(self.scale)
+
+    @classmethod
+    def from_layout(cls, layout) -> CommandScale:
+        """The map a restored dataset's command layout
+        (:class:`fierce_data.restore.canonical.CommandLayout`: units, gripper convention)
+        applies to native commands, read off it at -1, 0, 0.5 and 1; a layout that is not
+        affine and unmixed per dimension (a rotation converted to a rotation vector) raises."""
+        width = len(layout.raw_names)
+        probe = np.array([0.0, 1.0, -1.0, 0.5])[:, None].repeat(width, 1)
+        out = layout.to_canonical(probe)
+        offset, scale = out[0], out[1] - out[0]
+        affine = out.shape[1] == width and np.allclose(out[2:], offset + probe[2:] * scale)
+        if not affine or not scale.all():
+            raise ValueError(
+                f"the command layout {list(layout.kinds)} is not a per-dimension affine map; "
+                "the specialist acts in native units through one"
+            )
+        return cls(tuple(scale.tolist()), tuple(offset.tolist()))
+
+
+def command_scale_of(directory: Path) -> CommandScale:
+    """The :class:`CommandScale` of a restored dataset, or of the dataset a sample directory
+    was labelled from: the command convention its episodes recorded, which must be one."""
+    from fierce_data.label.manifest import read_sample_manifest
+    from fierce_data.restore.canonical import CommandLayout
+
+    dataset = Path(directory)
+    if (dataset / "manifest.json").exists() and not any(dataset.glob("*/episodes.parquet")):
+        manifest = read_sample_manifest(dataset)
+        dataset = Path(manifest["dataset"])
+        if not dataset.is_dir():
+            raise FileNotFoundError(
+                f"{directory / 'manifest.json'}: field 'dataset' names {dataset}, which is "
+                "gone; the command units are read from the episodes of that dataset"
+            )
+    files = sorted(dataset.glob("*/episodes.parquet"))
+    if not files:
+        raise FileNotFoundError(f"{dataset}: no episodes.parquet; not a restored dataset")
+    conventions = (
+        pl.read_parquet(files, columns=["command_convention"])["command_convention"]
+        .drop_nulls()
+        .unique()
+        .to_list()
+    )
+    if len(conventions) != 1:
+        raise ValueError(
+            f"{dataset}: field 'command_convention' of its episodes holds {len(conventions)} "
+            "conventions; the specialist needs exactly one"
+        )
+    return CommandScale.from_layout(CommandLayout.from_convention(json.loads(conventions[0])))
+
+
+IMAGE, STATE = "observation.image", "observation.state"
+DEMO = "demo"  # the batch key marking the demonstrations' rows (symmetric_batches)
+
+
+class ReplayShape(Protocol):
+    """What a replay reads of a :class:`~.specialist.SpecialistConfig`: the sizes of its
+    observations and chunks."""
+
+    @property
+    def image_size(self) -> int: ...
+
+    @property
+    def state_dim(self) -> int: ...
+
+    @property
+    def horizon(self) -> int: ...
+
+    @property
+    def action_dim(self) -> int: ...
+
+    @property
+    def chunk_dim(self) -> int: ...
+
+
+def preprocess(frames: np.ndarray) -> torch.Tensor:
+    """uint8 frames (B, S, S, 3) RGB -> float (B, 3, S, S) in [-1, 1]."""
+    return torch.from_numpy(frames).permute(0, 3, 1, 2).float().div_(127.5).sub_(1.0)
+
+
+def decode_frame(jpeg: bytes, size: int) -> np.ndarray:
+    """A JPEG frame as uint8 RGB (size, size, 3)."""
+    image = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
+    if image is None:
+        raise ValueError("undecodable frame")
+    if image.shape[:2] != (size, size):
+        image = cv2.resize(image, (size, size), interpolation=cv2.INTER_AREA)
+    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+
+
+def bellman_mask(done: torch.Tensor, discount: torch.Tensor) -> torch.Tensor:
+    """lerobot's ``done`` for a target r + (1 - done) * Q' (its discount set to 1) that is
+    r + (1 - d) * gamma^l * Q'."""
+    return 1.0 - (1.0 - done.float()) * discount.float()
+
+
+@dataclass
+class Replay:
+    """Bootstrap-valid transitions as tensors: uint8 frames (N, S, S, 3) at t and t + l, states,
+    native chunks (N, H * D), rewards, d_t and gamma^l."""
+
+    frames: np.ndarray
+    next_frames: np.ndarray
+    states: np.ndarray
+    next_states: np.ndarray
+    actions: np.ndarray
+    rewards: np.ndarray
+    done: np.ndarray
+    discount: np.ndarray
+    transition_ids: list[str] = field(default_factory=list)
+
+    def __len__(self) -> int:
+        return len(self.rewards)
+
+    @classmethod
+    def from_rewards(
+        cls,
+        directories: Sequence[Path],
+        scale: CommandScale,
+        config: ReplayShape,
+        where: pl.Expr | None = None,
+    ) -> Replay:
+        """The bootstrap-valid transitions of reward tables (``where`` filters their rows, e.g.
+        the demonstrations' trajectories)."""
+        return cls.from_table(read_rewards(directories), scale, config, where)
+
+    @classmethod
+    def from_table(
+        cls,
+        table: pl.DataFrame,
+        scale: CommandScale,
+        config: ReplayShape,
+        where: pl.Expr | None = None,
+    ) -> Replay:
+        """:meth:`from_rewards` of reward rows already read (:func:`read_rewards`)."""
+        if table.height:
+            table = table.filter(pl.col("bootstrap_valid"))
+            if where is not None:
+                table = table.filter(where)
+        size, width = config.image_size, config.state_dim
+        frames = np.zeros((table.height, size, size, 3), np.uint8)
+        next_frames = np.zeros_like(frames)
+        states = np.zeros((table.height, width), np.float32)
+        next_states = np.zeros_like(states)
+        actions = np.zeros((table.height, config.chunk_dim), np.float32)
+        for i, row in enumerate(table.iter_rows(named=True)):
+            frames[i] = decode_frame(row["frame"], size)
+            states[i] = _padded(row["state"], width)
+            if not row["done"]:  # a terminal's next observation is masked: zeros
+                next_frames[i] = decode_frame(row["next_frame"], size)
+                next_states[i] = _padded(row["next_state"], width)
+            chunk = np.asarray(row["chunk"], np.float64)[: config.horizon, : config.action_dim]
+            native = np.zeros((config.horizon, config.action_dim))
+            native[: len(chunk)] = np.clip(scale.to_native(chunk), -1.0, 1.0)
+            if len(chunk) < config.horizon:  # a short stored chunk holds its last command
+                native[len(chunk) :] = native[len(chunk) - 1]
+            actions[i] = native.ravel()
+
+        def column(name):
+            return table[name].to_numpy().astype(np.float32) if table.height else np.zeros(0)
+
+        return cls(
+            frames,
+            next_frames,
+            states,
+            next_states,
+            actions,
+            column("reward"),
+            column("done"),
+            column("discount"),
+            table["transition_id"].to_list() if table.height else [],
+        )
+
+    def batch(self, rows: np.ndarray, augment=None) -> dict:
+        """lerobot's SAC batch of ``rows``: observations, chunk, reward and the Bellman mask."""
+
+        def observation(frames, states):
+            images = preprocess(frames[rows])
+            return {
+                IMAGE: augment(images) if augment else images,
+                STATE: torch.from_numpy(states[rows]),
+            }
+
+        return {
+            "state": observation(self.frames, self.states),
+            "next_state": observation(self.next_frames, self.next_states),
+            "action": torch.from_numpy(self.actions[rows]),
+            "reward": torch.from_numpy(self.rewards[rows]),
+            "done": bellman_mask(
+                torch.from_numpy(self.done[rows]), torch.from_numpy(self.discount[rows])
+            ),
+        }
+
+
+def read_rewards(directories: Sequence[Path]) -> pl.DataFrame:
+    """Every row of the reward tables of ``directories`` (:mod:`.relabel`)."""
+    files = sorted(f for d in directories for f in Path(d).glob("*/rewards-*.parquet"))
+    return pl.read_parquet(files) if files else pl.DataFrame()
+
+
+def _padded(values, width: int) -> np.ndarray:
+    out = np.zeros(width, np.float32)
+    values = np.asarray(values or [], np.float32)[:width]
+    out[: len(values)] = values
+    return out
+
+
+def symmetric_batches(
+    demos: Replay, online: Replay, size: int, generator: np.random.Generator, augment=None
+) -> Iterator[dict]:
+    """RLPD's symmetric sampling: half of every batch from the demonstrations, half from
+    online replay (all demonstrations while online replay is empty); ``batch["demo"]`` marks
+    the demonstrations' rows."""
+    half = size // 2 if len(online) else size
+    mark = torch.arange(size) < half
+    while True:
+        batch = demos.batch(generator.integers(0, len(demos), half), augment)
+        if half < size:
+            rest = online.batch(generator.integers(0, len(online), size - half), augment)
+            batch = _concatenate(batch, rest)
+        yield {**batch, DEMO: mark}
+
+
+def _concatenate(a: dict, b: dict) -> dict:
+    if isinstance(a, dict):
+        return {k: _concatenate(a[k], b[k]) for k in a}
+    return torch.cat([a, b])
