@@ -149,8 +149,65 @@ def _cases(p):
             2,
             "is not one of",
         ),
+        "train adapt: a wrong snapshot path": (
+            ["train", "adapt", p / "nope", s, "--out", p / "t2"],
+            2,
+            "does not exist",
+        ),
+        "train refresh: a wrong snapshot path": (
+            ["train", "refresh", p / "nope", s, "--out", p / "t3", "--policy", "a", "--round", "1"],
+            2,
+            "does not exist",
+        ),
+        "train cache: a dataset instead of samples": (
+            ["train", "cache", d],
+            2,
+            "dataset's manifest",
+        ),
+        "relabel: a wrong snapshot path": (
+            ["relabel", p / "nope", s, "--out", p / "r1"],
+            2,
+            "does not exist",
+        ),
+        "rl refine: a wrong snapshot path": (
+            ["rl", "refine", p / "run", "--demos", s, "--snapshot", p / "nope"],
+            2,
+            "does not exist",
+        ),
+        "sim generate: output under a file": (
+            ["sim", "generate", "--out", p / "a-file" / "corpus", "--rollouts", "1"],
+            1,
+            "a-file",
+        ),
+        "demo: output under a file": (["demo", "--out", p / "a-file" / "demo"], 1, "a-file"),
         "an unknown command": (["restor"], 2, "No such command"),
     }
+
+
+def command_paths() -> list[tuple[str, ...]]:
+    """Every command of the app, as the words that name it (``("train", "general")``)."""
+    import typer.main
+
+    def walk(command, path):
+        if hasattr(command, "commands"):
+            for name, sub in sorted(command.commands.items()):
+                yield from walk(sub, (*path, name))
+        else:
+            yield path
+
+    return list(walk(typer.main.get_command(app), ()))
+
+
+def test_every_command_has_a_misuse_case():
+    named = {tuple(str(a) for a in args[: len(path)]) for args, _, _ in _cases(ROOT).values()
+             for path in command_paths()}  # fmt: skip
+    assert [path for path in command_paths() if path not in named] == []
+
+
+@pytest.mark.parametrize("path", command_paths(), ids=" ".join)
+def test_every_command_has_help(path):
+    result = CliRunner().invoke(app, [*path, "--help"])
+    assert result.exit_code == 0 and "Usage" in result.output, result.output
 
 
 CASE_NAMES = list(_cases(ROOT))

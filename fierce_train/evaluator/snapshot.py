@@ -56,19 +56,29 @@ def save_snapshot(path: Path, model: Evaluator, calibrator: Calibrator, card: di
     return Snapshot(path, model, calibrator, card)
 
 
-class NotASnapshotError(FierceError, FileNotFoundError):
+class SnapshotError(FierceError, ValueError):
+    """A snapshot that cannot be used: its card unreadable, or its files changed since it was
+    written."""
+
+
+class NotASnapshotError(SnapshotError, FileNotFoundError):
     """A path that holds no evaluator snapshot."""
 
 
 def load_snapshot(path: Path) -> Snapshot:
     if not (path / CARD).exists() or not (path / WEIGHTS).exists():
         raise NotASnapshotError(f"{path}: not a snapshot (needs {WEIGHTS} and {CARD})")
-    card = json.loads((path / CARD).read_text())
-    if (
-        sha256_file(path / WEIGHTS) != card["weights_sha256"]
-        or snapshot_id(card) != card["snapshot_id"]
-    ):
-        raise ValueError(f"{path}: {WEIGHTS} or {CARD} changed since the snapshot was written")
+    try:
+        card = json.loads((path / CARD).read_text())
+        unchanged = (
+            sha256_file(path / WEIGHTS) == card["weights_sha256"]
+            and snapshot_id(card) == card["snapshot_id"]
+        )
+    except (UnicodeDecodeError, ValueError, KeyError, TypeError) as err:
+        why = f"{type(err).__name__} {err}"
+        raise SnapshotError(f"{path / CARD}: not a snapshot card: {why}") from None
+    if not unchanged:
+        raise SnapshotError(f"{path}: {WEIGHTS} or {CARD} changed since the snapshot was written")
     model = Evaluator(EvaluatorConfig.from_dict(card["model_config"]))
     state = load_file(str(path / WEIGHTS))
     model.load_state_dict({k: v for k, v in state.items()}, strict=True)

@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from fierce_data.errors import FierceError
 from fierce_data.label.manifest import read_sample_manifest
 
 from ..data.batching import collate
@@ -51,6 +52,11 @@ from .text import TextEmbedder
 
 Progress = Callable[[str, int, int], None]
 EpochLog = Callable[[dict], None]
+
+
+class StageError(FierceError, ValueError):
+    """A training stage that cannot run on what it was given: no decision windows in the split,
+    a calibration split its snapshot was trained on."""
 
 
 @dataclass(frozen=True)
@@ -289,7 +295,7 @@ def train(
     trainer = Trainer(model.to(device), config, text, device)
     total_runs = count_executions(samples, config.split)
     if not total_runs:
-        raise ValueError(f"{samples}: no decision windows in split {config.split!r}")
+        raise StageError(f"{samples}: no decision windows in split {config.split!r}")
     pairs = PreferencePairs(
         samples,
         config.split,
@@ -476,7 +482,7 @@ def calibrate(
     base = load_snapshot(parent)
     used = {(t["manifest_sha256"], t["split"]) for t in base.card.get("trained_on", [])}
     if (_manifest_hash(samples), split) in used:
-        raise ValueError(
+        raise StageError(
             f"{parent}: trained on split {split!r} of {samples}; calibrate on a disjoint split"
         )
     logits, labels, episodes = [], [], []

@@ -43,6 +43,7 @@ from fierce_data.audit.checks import audit_dataset
 from fierce_data.audit.report import write_report
 from fierce_data.dataset.shards import atomic_write_json, removed_on_failure
 from fierce_data.dataset.split import SplitSpec
+from fierce_data.errors import FierceError
 from fierce_data.label.manifest import read_sample_manifest
 from fierce_data.label.run import label_dataset
 from fierce_data.restore.run import restore
@@ -57,6 +58,11 @@ from .specialist import CHECKPOINT_VERSION, Specialist, SpecialistConfig
 Progress = Callable[[str, int, int], None]
 RUN = "run.json"
 ROUND_SPLIT = SplitSpec(ratios={"train": 0.7, "calib": 0.3})
+
+
+class RefineError(FierceError, ValueError):
+    """A refinement run that cannot go on: its directory holds a run of another config, or a
+    round's rollouts were recorded in other command units than the demonstrations."""
 
 
 @dataclass(frozen=True)
@@ -186,7 +192,7 @@ def refine(
     if manifest_path.exists():
         manifest = json.loads(manifest_path.read_text())
         if manifest["config"] != as_json:
-            raise ValueError(f"{manifest_path}: a run with another config; use another directory")
+            raise RefineError(f"{manifest_path}: a run with another config; use another directory")
     else:
         manifest = {"config": as_json, "demo_samples": str(demo_samples), "rounds": []}
     rounds = manifest["rounds"]
@@ -314,7 +320,7 @@ def _round(
     )
     restore([logs], load_config(SAMPLE_CONFIG), dataset, split_spec=ROUND_SPLIT)
     if command_scale_of(dataset) != scale:
-        raise ValueError(
+        raise RefineError(
             f"{dataset}: its commands' units differ from the demonstrations' ({scale})"
         )
     write_report(dataset, audit_dataset(dataset))

@@ -19,6 +19,13 @@ import numpy as np
 import polars as pl
 import torch
 
+from fierce_data.errors import FierceError
+
+
+class ReplayError(FierceError, ValueError):
+    """Demonstrations or rollouts the specialist cannot act on: commands in more than one
+    convention, or a command layout that is not a per-dimension affine map."""
+
 
 @dataclass(frozen=True)
 class CommandScale:
@@ -42,7 +49,7 @@ class CommandScale:
         offset, scale = out[0], out[1] - out[0]
         affine = out.shape[1] == width and np.allclose(out[2:], offset + probe[2:] * scale)
         if not affine or not scale.all():
-            raise ValueError(
+            raise ReplayError(
                 f"the command layout {list(layout.kinds)} is not a per-dimension affine map; "
                 "the specialist acts in native units through one"
             )
@@ -74,7 +81,7 @@ def command_scale_of(directory: Path) -> CommandScale:
         .to_list()
     )
     if len(conventions) != 1:
-        raise ValueError(
+        raise ReplayError(
             f"{dataset}: field 'command_convention' of its episodes holds {len(conventions)} "
             "conventions; the specialist needs exactly one"
         )

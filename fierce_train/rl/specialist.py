@@ -186,7 +186,7 @@ def _require_lerobot():
         from lerobot.rl.algorithms.sac.sac_algorithm import SACAlgorithm, SACAlgorithmConfig
         from lerobot.rl.buffer import random_shift
     except ImportError as err:
-        raise RuntimeError(f"the specialist needs the [lerobot] extra: {err}") from None
+        raise FierceError(f"the specialist needs the [lerobot] extra: {err}") from None
     return (
         FeatureType,
         PolicyFeature,
