@@ -49,9 +49,10 @@ from fierce_data.sim.peg_insert import (  # noqa: E402
     reference_policy,
     run_rollout,
 )
+from fierce_train.rl.config import SpecialistConfig  # noqa: E402
 from fierce_train.rl.refine import EVAL_SEED  # noqa: E402
 from fierce_train.rl.replay import Replay  # noqa: E402
-from fierce_train.rl.specialist import Specialist, SpecialistConfig  # noqa: E402
+from fierce_train.rl.specialist import Specialist  # noqa: E402
 
 CAMERA = 64  # the camera of the collected logs (RefineConfig.image_size)
 

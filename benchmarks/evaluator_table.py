@@ -49,8 +49,8 @@ from fierce_data.label.run import label_dataset  # noqa: E402
 from fierce_data.restore.run import restore  # noqa: E402
 from fierce_data.source_config import load_config  # noqa: E402
 from fierce_train.evaluation.evaluate import evaluate, write_results  # noqa: E402
+from fierce_train.evaluator.config import TrainConfig  # noqa: E402
 from fierce_train.evaluator.stages import (  # noqa: E402
-    TrainConfig,
     calibrate,
     model_config_for,
     train_general,

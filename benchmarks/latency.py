@@ -132,11 +132,13 @@ def main() -> None:
     parser.add_argument("--act-steps", type=int, default=200)
     parser.add_argument("--act-image-size", type=int, default=96)
     args = parser.parse_args()
+    from fierce_train.evaluator.config import TrainConfig
     from fierce_train.evaluator.snapshot import load_snapshot
-    from fierce_train.evaluator.stages import TrainConfig, model_config_for, train_general
+    from fierce_train.evaluator.stages import model_config_for, train_general
+    from fierce_train.rl.config import SpecialistConfig
     from fierce_train.rl.relabel import relabel
     from fierce_train.rl.replay import Replay, command_scale_of
-    from fierce_train.rl.specialist import Specialist, SpecialistConfig
+    from fierce_train.rl.specialist import Specialist
 
     device = args.device
     if device == "auto":

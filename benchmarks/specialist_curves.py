@@ -67,8 +67,8 @@ def setup(workdir: Path, args) -> tuple[Path, dict[str, Path]]:
     from fierce_data.restore.run import restore
     from fierce_data.sim.peg_insert import CorpusSpec, generate_corpus, reference_policy
     from fierce_data.source_config import load_config
+    from fierce_train.evaluator.config import TrainConfig
     from fierce_train.evaluator.stages import (
-        TrainConfig,
         calibrate,
         model_config_for,
         train_general,
@@ -114,9 +114,8 @@ def run_one(item: tuple) -> dict:
     """One (condition, seed) run of refine; its run manifest."""
     import torch
 
-    from fierce_train.rl.refine import RefineConfig, refine
-    from fierce_train.rl.relabel import RewardConfig
-    from fierce_train.rl.specialist import SpecialistConfig
+    from fierce_train.rl.config import RefineConfig, RewardConfig, SpecialistConfig
+    from fierce_train.rl.refine import refine
 
     torch.set_num_threads(1)
     workdir, samples, evaluators, condition, seed, budget = item

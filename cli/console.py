@@ -92,6 +92,21 @@ def fail(message: object, code: int) -> None:
     raise typer.Exit(code)
 
 
+def moved(command: Callable, now: str) -> Callable:
+    """``command`` under the spelling it had before it moved to ``fierce NOW``: it runs as
+    before, after one line on stderr saying where it went."""
+
+    @functools.wraps(command)
+    def run(*args, **kwargs):
+        err_console.print(
+            f"note: this command is now `fierce {now}`; the old spelling goes in the next release",
+            soft_wrap=True,
+        )
+        return command(*args, **kwargs)
+
+    return run
+
+
 def reported(command: Callable) -> Callable:
     """``command`` with what fierce raises about its inputs (exit 2) and what the disk
     raises (exit 1) printed as one line instead of a traceback."""

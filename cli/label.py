@@ -14,6 +14,7 @@ from rich.table import Table
 from fierce_data.dataset.output import OutputError
 from fierce_data.dataset.schema import SPLITS
 from fierce_data.dataset.verify import read_manifest
+from fierce_data.label.rules import LabelConfig
 
 from .console import (
     EXIT_USAGE,
@@ -68,9 +69,15 @@ def label_command(
         Path, typer.Argument(help="Restored (and audited) dataset.", exists=True, file_okay=False)
     ],
     out: Annotated[Path, typer.Option("--out", "-o", help="Sample directory to write.")],
-    window: Annotated[int, typer.Option(min=1, help="Observation frames per window.")] = 3,
-    window_stride: Annotated[int, typer.Option(min=1, help="Steps between window frames.")] = 2,
-    anchor_stride: Annotated[int, typer.Option(min=1, help="Decisions between windows.")] = 1,
+    window: Annotated[
+        int, typer.Option(min=1, help="Observation frames per window.")
+    ] = LabelConfig.window,
+    window_stride: Annotated[
+        int, typer.Option(min=1, help="Steps between window frames.")
+    ] = LabelConfig.window_stride,
+    anchor_stride: Annotated[
+        int, typer.Option(min=1, help="Decisions between windows.")
+    ] = LabelConfig.anchor_stride,
     success_cutoff: Annotated[
         list[str],
         typer.Option(metavar="SOURCE=C", help="The task is done after the first C of the frames."),
@@ -83,7 +90,9 @@ def label_command(
             "(default: its latest recorded round).",
         ),
     ] = [],  # noqa: B006
-    seed: Annotated[int, typer.Option(help="Seed of the pair and rewind choices.")] = 0,
+    seed: Annotated[
+        int, typer.Option(help="Seed of the pair and rewind choices.")
+    ] = LabelConfig.seed,
     robometer: Annotated[
         Path | None,
         typer.Option(
@@ -124,7 +133,6 @@ def label_command(
     pairs from a restored dataset; audit findings in DIR/audit mask what they affect. With
     --robometer, action-free corpus videos join their matched parents (or, unmatched,
     supervise progress and preference only); every match decision is in OUT/matches.parquet."""
-    from fierce_data.label.rules import LabelConfig
     from fierce_data.label.run import label_dataset
 
     try:

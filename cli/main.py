@@ -14,7 +14,7 @@ import typer
 from fierce_data import __version__
 
 from . import audit, demo, export, label, restore, rl, sim, train
-from .console import OneLineErrors, out_console, reported
+from .console import OneLineErrors, moved, out_console, reported
 
 app = typer.Typer(
     cls=OneLineErrors,
@@ -36,9 +36,10 @@ app.command("demo")(demo.demo_command)
 app.command("audit")(audit.audit_command)
 app.command("label")(label.label_command)
 app.command("masks")(label.masks_command)
-app.command("calibrate")(train.calibrate_command)
 app.command("evaluate")(train.evaluate_command)
-app.command("relabel")(rl.relabel_command)
+# the spellings of the previous release, for one more: hidden, each says where it went
+app.command("calibrate", hidden=True)(moved(train.calibrate_command, "train calibrate"))
+app.command("relabel", hidden=True)(moved(rl.relabel_command, "rl relabel"))
 GROUPS = (
     app,
     restore.manifest_app,

@@ -1,4 +1,4 @@
-"""``fierce relabel`` (rewards of replay from one frozen evaluator snapshot) and ``fierce rl
+"""``fierce rl relabel`` (rewards of replay from one frozen evaluator snapshot) and ``fierce rl
 refine`` (refinement rounds of the specialist on the bundled simulator); the ``[train]``,
 ``[lerobot]`` and, for refine, ``[sim]`` extras."""
 
@@ -9,10 +9,12 @@ from typing import Annotated
 
 import typer
 
+from fierce_train.rl.config import RefineConfig, RewardConfig, SpecialistConfig
+
 from .console import Bars, out_console, progress_bars
 
 rl_app = typer.Typer(
-    help="The specialist: refinement rounds with evaluator-relabelled rewards.",
+    help="The specialist: rewards relabelled from a frozen snapshot, and refinement rounds.",
     no_args_is_help=True,
 )
 
@@ -23,6 +25,7 @@ Alpha = Annotated[float, typer.Option(help="Progress-potential coefficient (alph
 Gamma = Annotated[float, typer.Option(help="Discount per command (gamma).")]
 
 
+@rl_app.command("relabel")
 def relabel_command(
     snapshot: Annotated[Path, typer.Argument(help="Frozen evaluator snapshot.", exists=True)],
     samples: Annotated[
@@ -30,18 +33,18 @@ def relabel_command(
         typer.Argument(help="Sample directories of the replay (fierce label).", exists=True),
     ],
     out: Annotated[Path, typer.Option("--out", "-o", help="Reward directory to write.")],
-    eta: Eta = 1.0,
-    rho: Rho = 0.0,
-    beta: Beta = 0.5,
-    alpha: Alpha = 1.0,
-    gamma: Gamma = 0.99,
+    eta: Eta = RewardConfig.eta,
+    rho: Rho = RewardConfig.rho,
+    beta: Beta = RewardConfig.beta,
+    alpha: Alpha = RewardConfig.alpha,
+    gamma: Gamma = RewardConfig.gamma,
 ) -> None:
     """Relabel every decision transition: eta*d*(2y-1) - rho*l*dt - beta*f + alpha*[(1-d)
     gamma^l p(t+l) - p(t)], each term stored beside the sum; transitions without a defined
     continuation (unknown outcome, intervention, truncation, a missing next decision) are
     flagged and carry no reward."""
     from fierce_train.evaluator.snapshot import load_snapshot
-    from fierce_train.rl.relabel import RewardConfig, relabel
+    from fierce_train.rl.relabel import relabel
 
     config = RewardConfig(eta=eta, rho=rho, beta=beta, alpha=alpha, gamma=gamma)
     with progress_bars() as progress:
@@ -61,29 +64,31 @@ def refine_command(
         Path, typer.Option(help="Sample directory of the demonstrations (fierce label).")
     ],
     snapshot: Annotated[Path, typer.Option(help="Initial evaluator snapshot.", exists=True)],
-    rounds: Annotated[int, typer.Option(min=1, help="Refinement rounds.")] = 3,
-    rollouts: Annotated[int, typer.Option(min=1, help="Rollouts collected per round.")] = 8,
+    rounds: Annotated[int, typer.Option(min=1, help="Refinement rounds.")] = RefineConfig.rounds,
+    rollouts: Annotated[
+        int, typer.Option(min=1, help="Rollouts collected per round.")
+    ] = RefineConfig.rollouts_per_round,
     demo_count: Annotated[
         int, typer.Option("--demo-count", min=1, help="Successful demonstrations for BC.")
-    ] = 50,
+    ] = RefineConfig.demos,
     updates_per_decision: Annotated[
         float, typer.Option(min=0, help="Learner steps per decision collected.")
-    ] = 1.0,
+    ] = RefineConfig.updates_per_decision,
     eval_episodes: Annotated[
         int, typer.Option(min=0, help="Evaluation rollouts after every round (0: none).")
-    ] = 0,
+    ] = RefineConfig.eval_episodes,
     frozen_evaluator: Annotated[
         bool, typer.Option(help="Keep the initial snapshot for every round (no refresh).")
-    ] = False,
+    ] = not RefineConfig.refresh_evaluator,
     collect_noise: Annotated[
         float,
         typer.Option(
             min=0, help="Std scale of the collected chunks (1: the actor's fitted spread)."
         ),
-    ] = 1.0,
+    ] = RefineConfig.collect_noise,
     bc_steps: Annotated[
         int, typer.Option(min=0, help="BC steps of the initialization (see bc_probe.py).")
-    ] = 10_000,
+    ] = SpecialistConfig.bc_steps,
     bc_cache: Annotated[
         Path | None,
         typer.Option(
@@ -91,19 +96,17 @@ def refine_command(
             "actor config is loaded, not fitted again (e.g. across reward conditions)."
         ),
     ] = None,
-    seed: Annotated[int, typer.Option(help="Seed of the run.")] = 0,
-    eta: Eta = 1.0,
-    rho: Rho = 0.0,
-    beta: Beta = 0.5,
-    alpha: Alpha = 1.0,
-    gamma: Gamma = 0.99,
+    seed: Annotated[int, typer.Option(help="Seed of the run.")] = RefineConfig.seed,
+    eta: Eta = RewardConfig.eta,
+    rho: Rho = RewardConfig.rho,
+    beta: Beta = RewardConfig.beta,
+    alpha: Alpha = RewardConfig.alpha,
+    gamma: Gamma = RewardConfig.gamma,
 ) -> None:
     """BC from the successful demonstrations, then rounds of: collect rollouts, restore and
     label them, refresh + calibrate the evaluator into a frozen snapshot, relabel the whole
     replay, update the specialist with RLPD-style SAC. Every artifact is named in run.json."""
-    from fierce_train.rl.refine import RefineConfig, refine
-    from fierce_train.rl.relabel import RewardConfig
-    from fierce_train.rl.specialist import SpecialistConfig
+    from fierce_train.rl.refine import refine
 
     config = RefineConfig(
         rounds=rounds,

@@ -1,4 +1,4 @@
-"""``fierce train general | adapt | refresh``, ``fierce calibrate`` and ``fierce evaluate``
+"""``fierce train general | adapt | refresh | calibrate | cache`` and ``fierce evaluate``
 (the ``[train]`` extra).
 """
 
@@ -15,6 +15,7 @@ import typer
 from rich.table import Table
 
 from fierce_train.evaluator.calibration import DEFAULT_MIN_PER_CLASS, DEFAULT_MIN_SAMPLES
+from fierce_train.evaluator.config import TrainConfig
 
 from .console import EXIT_USAGE, Bars, err_console, fail, out_console, parse_pairs, progress_bars
 
@@ -51,7 +52,7 @@ def _torchrun(device: str):
 
 
 def _train_config(epochs: int | None, seed: int, lr: float | None, device: str, defaults=None):
-    from fierce_train.evaluator.stages import TrainConfig
+    from fierce_train.evaluator.config import TrainConfig
 
     base = defaults or TrainConfig()
     changes = {"seed": seed, "device": device}
@@ -139,9 +140,9 @@ def train_general_command(
     samples: Annotated[Path, typer.Argument(help="Sample directory (fierce label).", exists=True)],
     out: Annotated[Path, typer.Option("--out", "-o", help="Snapshot directory to write.")],
     epochs: Epochs = None,
-    seed: Seed = 0,
+    seed: Seed = TrainConfig.seed,
     lr: LearningRate = None,
-    device: Device = "auto",
+    device: Device = TrainConfig.device,
     weight: Weights = [],  # noqa: B006
     no_action_conditioning: Annotated[
         bool, typer.Option(help="Baseline: the same model without candidate-action input.")
@@ -181,12 +182,13 @@ def train_adapt_command(
     samples: Annotated[Path, typer.Argument(help="Samples of local rollouts.", exists=True)],
     out: Annotated[Path, typer.Option("--out", "-o", help="Snapshot directory to write.")],
     epochs: Epochs = None,
-    seed: Seed = 0,
+    seed: Seed = TrainConfig.seed,
     lr: LearningRate = None,
-    device: Device = "auto",
+    device: Device = TrainConfig.device,
 ) -> None:
     """Task adaptation: LoRA adapters on the frame encoder plus the heads (merged on save)."""
-    from fierce_train.evaluator.stages import TrainConfig, adapt
+    from fierce_train.evaluator.config import TrainConfig
+    from fierce_train.evaluator.stages import adapt
 
     config = _train_config(epochs, seed, lr, device, TrainConfig(epochs=3, learning_rate=5e-4))
     _say_frames(samples, _snapshot_image_size(snapshot))
@@ -201,13 +203,14 @@ def train_refresh_command(
     policy: Annotated[str, typer.Option(help="policy_id of the new round's policy.")],
     round_: Annotated[int, typer.Option("--round", help="The new collection round k.")],
     epochs: Epochs = None,
-    seed: Seed = 0,
+    seed: Seed = TrainConfig.seed,
     lr: LearningRate = None,
-    device: Device = "auto",
+    device: Device = TrainConfig.device,
 ) -> None:
     """A new round: the round's outcomes refresh the risk head; older data keep supervising
     progress, preference and dynamics, not failure."""
-    from fierce_train.evaluator.stages import TrainConfig, refresh
+    from fierce_train.evaluator.config import TrainConfig
+    from fierce_train.evaluator.stages import refresh
 
     config = _train_config(epochs, seed, lr, device, TrainConfig(epochs=3, learning_rate=5e-4))
     _say_frames(samples, _snapshot_image_size(snapshot))
@@ -233,6 +236,7 @@ def train_cache_command(
     out_console.print(f"frame cache {root} ({size / 1e6:.1f} MB at {frame_size} px)")
 
 
+@train_app.command("calibrate")
 def calibrate_command(
     snapshot: Annotated[Path, typer.Argument(help="Snapshot to calibrate.", exists=True)],
     samples: Annotated[Path, typer.Argument(help="Sample directory.", exists=True)],

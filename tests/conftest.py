@@ -120,7 +120,8 @@ def scored_sample(tmp_path_factory) -> tuple[Path, Path, Path]:
     """The demo's labelled sample and two evaluator snapshots trained on it for one epoch with
     different seeds (the relabel, specialist and refinement tests score with them)."""
     from fierce_data.demo import run_demo
-    from fierce_train.evaluator.stages import TrainConfig, model_config_for, train_general
+    from fierce_train.evaluator.config import TrainConfig
+    from fierce_train.evaluator.stages import model_config_for, train_general
 
     root = tmp_path_factory.mktemp("scored-sample")
     samples = run_demo(root / "demo").samples

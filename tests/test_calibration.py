@@ -190,9 +190,9 @@ def test_calibration_fits_on_a_recorded_calib_split_and_lowers_held_out_ece(tmp_
     from fierce_data.sim.peg_insert import CorpusSpec, generate_corpus, reference_policy
     from fierce_data.source_config import load_config
     from fierce_train.evaluation.evaluate import score_snapshot
+    from fierce_train.evaluator.config import TrainConfig
     from fierce_train.evaluator.snapshot import load_snapshot
     from fierce_train.evaluator.stages import (
-        TrainConfig,
         calibrate,
         model_config_for,
         train_general,

@@ -33,7 +33,7 @@ runner = CliRunner()
         ["audit"],
         ["export", "lerobot"],
         ["sim", "generate"],
-        ["relabel"],
+        ["rl", "relabel"],
         ["rl", "refine"],
     ],
 )

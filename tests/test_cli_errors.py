@@ -130,8 +130,8 @@ def _cases(p):
             2,
             "not a snapshot",
         ),
-        "calibrate: a wrong snapshot path": (
-            ["calibrate", p / "nope", s, "--out", p / "c1"],
+        "train calibrate: a wrong snapshot path": (
+            ["train", "calibrate", p / "nope", s, "--out", p / "c1"],
             2,
             "does not exist",
         ),
@@ -164,8 +164,8 @@ def _cases(p):
             2,
             "dataset's manifest",
         ),
-        "relabel: a wrong snapshot path": (
-            ["relabel", p / "nope", s, "--out", p / "r1"],
+        "rl relabel: a wrong snapshot path": (
+            ["rl", "relabel", p / "nope", s, "--out", p / "r1"],
             2,
             "does not exist",
         ),
@@ -185,13 +185,15 @@ def _cases(p):
 
 
 def command_paths() -> list[tuple[str, ...]]:
-    """Every command of the app, as the words that name it (``("train", "general")``)."""
+    """Every command of the app, as the words that name it (``("train", "general")``); the
+    hidden spellings of moved commands are not listed (they run the command they moved to)."""
     import typer.main
 
     def walk(command, path):
         if hasattr(command, "commands"):
             for name, sub in sorted(command.commands.items()):
-                yield from walk(sub, (*path, name))
+                if not sub.hidden:
+                    yield from walk(sub, (*path, name))
         else:
             yield path
 
@@ -257,3 +259,15 @@ def test_a_field_path_the_type_lacks_fails_the_config_listing_its_fields(place):
     assert "wrong-field.yaml: state.fields[0]" in line and "/joint_states" in line
     assert "['header', 'name', 'position', 'velocity', 'effort']" in line
     assert not out.exists()  # nothing restored, nothing quarantined
+
+
+@pytest.mark.parametrize("old, new", [("calibrate", "train calibrate"), ("relabel", "rl relabel")])
+def test_a_moved_command_still_runs_and_says_where_it_went(place, old, new):
+    """The previous release's spelling: the same command, the same error for a directory that
+    is not a snapshot, after one line naming the new spelling."""
+    arguments = [old, str(place / "empty"), str(place / "samples"), "--out", str(place / "m")]
+    before = CliRunner().invoke(app, arguments)
+    after = CliRunner().invoke(app, [*new.split(), *arguments[1:]])
+    assert before.exit_code == after.exit_code == 2
+    assert f"note: this command is now `fierce {new}`" in before.output
+    assert before.output.splitlines()[-1] == after.output.splitlines()[-1]

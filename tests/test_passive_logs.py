@@ -257,9 +257,10 @@ def test_the_training_loader_and_one_training_step_on_passive_samples(labelled):
     from fierce_train.data.datasets import SampleStream
     from fierce_train.data.directory import sample_chunk_shape
     from fierce_train.data.fields import LOSS_INDEX
+    from fierce_train.evaluator.config import TrainConfig
     from fierce_train.evaluator.model import Evaluator
     from fierce_train.evaluator.scoring import executions, failure_logits
-    from fierce_train.evaluator.stages import TrainConfig, Trainer, model_config_for
+    from fierce_train.evaluator.stages import Trainer, model_config_for
     from fierce_train.evaluator.text import TextEmbedder
 
     samples = labelled["passive"]

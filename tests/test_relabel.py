@@ -13,7 +13,8 @@ import pytest
 
 from fierce_train.evaluator.calibration import Calibrator
 from fierce_train.evaluator.snapshot import load_snapshot
-from fierce_train.rl.relabel import EXCLUSIONS, RewardConfig, relabel, rewards, transitions
+from fierce_train.rl.config import RewardConfig
+from fierce_train.rl.relabel import EXCLUSIONS, relabel, rewards, transitions
 
 CONFIG = RewardConfig(eta=2.0, rho=0.5, beta=0.25, alpha=3.0, gamma=0.9)
 PERIOD = 12_500_000  # ns per command
@@ -235,7 +236,7 @@ def test_the_cli_relabels_with_the_given_coefficients(scored_sample, tmp_path):
     samples, first, _ = scored_sample
     out = tmp_path / "cli"
     result = CliRunner().invoke(
-        app, ["relabel", str(first), str(samples), "--out", str(out), "--beta", "0"]
+        app, ["rl", "relabel", str(first), str(samples), "--out", str(out), "--beta", "0"]
     )
     assert result.exit_code == 0, result.output
     assert "bootstrap-valid" in result.output
@@ -243,5 +244,7 @@ def test_the_cli_relabels_with_the_given_coefficients(scored_sample, tmp_path):
     assert manifest["coefficients"]["beta"] == 0.0
     assert (_table(out)["risk_term"].drop_nulls() == 0).all()
     # rewards are never written over a sample directory
-    refused = CliRunner().invoke(app, ["relabel", str(first), str(samples), "--out", str(samples)])
+    refused = CliRunner().invoke(
+        app, ["rl", "relabel", str(first), str(samples), "--out", str(samples)]
+    )
     assert refused.exit_code != 0 and "holds fierce samples" in refused.output

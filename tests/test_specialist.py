@@ -25,8 +25,9 @@ from fierce_data.restore.canonical import CommandLayout
 from fierce_data.sim.peg_insert import COMMAND_SCALE
 from fierce_train.evaluator.snapshot import load_snapshot
 from fierce_train.rl import specialist as specialist_module
-from fierce_train.rl.refine import RefineConfig, refine
-from fierce_train.rl.relabel import RewardConfig, relabel
+from fierce_train.rl.config import RefineConfig, RewardConfig, SpecialistConfig
+from fierce_train.rl.refine import refine
+from fierce_train.rl.relabel import relabel
 from fierce_train.rl.replay import (
     CommandScale,
     Replay,
@@ -37,7 +38,6 @@ from fierce_train.rl.replay import (
 from fierce_train.rl.specialist import (
     NotASpecialistError,
     Specialist,
-    SpecialistConfig,
     _distribution,
     bc_loss,
 )

@@ -18,11 +18,11 @@ import torch
 
 from fierce_data.demo import run_demo
 from fierce_train.evaluation.evaluate import evaluate, isotonic_fit
+from fierce_train.evaluator.config import TrainConfig
 from fierce_train.evaluator.model import Evaluator, EvaluatorConfig
 from fierce_train.evaluator.scoring import _stream, executions
 from fierce_train.evaluator.snapshot import load_snapshot
 from fierce_train.evaluator.stages import (
-    TrainConfig,
     Trainer,
     adapt,
     calibrate,
@@ -507,10 +507,10 @@ def test_the_cli_trains_calibrates_and_evaluates(samples, tmp_path):
         "train", "adapt", snapshot, cached, "--out", tmp_path / "adapted", "--epochs", 1
     )
     assert f"frames: read from the frame cache {cached}" in " ".join(adapted.split())
-    calibrated = fierce("calibrate", snapshot, samples, "--out", tmp_path / "cal")
+    calibrated = fierce("train", "calibrate", snapshot, samples, "--out", tmp_path / "cal")
     assert "previous calibrator kept" in calibrated  # the sample's calib split is small
     lowered = fierce(
-        "calibrate", snapshot, samples, "--out", tmp_path / "cal2",
+        "train", "calibrate", snapshot, samples, "--out", tmp_path / "cal2",
         "--min-executions", 2, "--min-per-outcome", 1,
     )  # fmt: skip
     # with the minimums lowered to what the sample's calib split holds, they no longer stop

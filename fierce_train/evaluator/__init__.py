@@ -12,5 +12,5 @@ executions by a snapshot's model, which evaluation, calibration and reward relab
 * :mod:`.snapshot` - snapshots on disk.
 * :mod:`.devices` - where the model runs.
 * :mod:`.scoring` - executions of a split run through the model as when it scores.
-* :mod:`.stages` - the training stages (``fierce train``, ``fierce calibrate``).
+* :mod:`.stages` - the training stages (``fierce train``, ``fierce train calibrate``).
 """

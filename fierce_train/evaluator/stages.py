@@ -20,7 +20,6 @@ import itertools
 import json
 import random
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -35,6 +34,7 @@ from ..data.directory import sample_chunk_shape, sample_state_dim
 from ..data.fields import LOSS_INDEX
 from ..data.sharding import shuffle_buffered
 from .calibration import Calibrator, fit_calibrator
+from .config import TrainConfig
 from .devices import _distributed, resolve_device, to_device
 from .losses import (
     combine,
@@ -57,34 +57,6 @@ EpochLog = Callable[[dict], None]
 class StageError(FierceError, ValueError):
     """A training stage that cannot run on what it was given: no decision windows in the split,
     a calibration split its snapshot was trained on."""
-
-
-@dataclass(frozen=True)
-class TrainConfig:
-    epochs: int = 6
-    executions_per_batch: int = 8
-    pairs_per_batch: int = 8
-    learning_rate: float = 1e-3
-    weight_decay: float = 1e-4
-    ema_decay: float = 0.95
-    weights: dict[str, float] = field(
-        default_factory=lambda: {
-            "progress": 1.0,
-            "preference": 0.5,
-            "dynamics": 1.0,
-            "failure": 1.0,
-            "ranking": 0.5,
-        }
-    )
-    progress_kind: str = "two_hot"
-    lora_rank: int = 4  # adapt
-    seed: int = 0
-    split: str = "train"
-    shuffle_buffer: int = 256  # executions held to shuffle the shard stream
-    device: str = "auto"  # auto: cuda when available, else cpu; or any torch device name
-
-    def to_dict(self) -> dict:
-        return asdict(self)
 
 
 def _seed(seed: int) -> None:

@@ -32,7 +32,7 @@ import json
 import os
 import shutil
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -49,11 +49,13 @@ from fierce_data.label.run import label_dataset
 from fierce_data.restore.run import restore
 from fierce_data.source_config import load_config
 
+from ..evaluator.config import TrainConfig
 from ..evaluator.snapshot import load_snapshot
-from ..evaluator.stages import TrainConfig, calibrate, refresh
-from .relabel import RewardConfig, relabel
+from ..evaluator.stages import calibrate, refresh
+from .config import RefineConfig, SpecialistConfig
+from .relabel import relabel
 from .replay import CommandScale, Replay, command_scale_of, read_rewards, symmetric_batches
-from .specialist import CHECKPOINT_VERSION, Specialist, SpecialistConfig
+from .specialist import CHECKPOINT_VERSION, Specialist
 
 Progress = Callable[[str, int, int], None]
 RUN = "run.json"
@@ -63,25 +65,6 @@ ROUND_SPLIT = SplitSpec(ratios={"train": 0.7, "calib": 0.3})
 class RefineError(FierceError, ValueError):
     """A refinement run that cannot go on: its directory holds a run of another config, or a
     round's rollouts were recorded in other command units than the demonstrations."""
-
-
-@dataclass(frozen=True)
-class RefineConfig:
-    rounds: int = 3
-    rollouts_per_round: int = 8
-    demos: int = 50  # successful demonstrations for BC and the offline half of every batch
-    updates_per_decision: float = 1.0  # learner steps (each ``utd`` critic updates) per decision
-    evaluator_epochs: int = 1  # of the refresh
-    refresh_evaluator: bool = True  # False: the initial snapshot stays frozen for every round
-    eval_episodes: int = 0  # deterministic evaluation rollouts after every round (0: none)
-    collect_noise: float = 1.0  # the std scale of collected chunks (1: the fitted spread)
-    image_size: int = 64  # the camera's, in the collected logs
-    seed: int = 0
-    reward: RewardConfig = RewardConfig()
-    specialist: SpecialistConfig = field(default_factory=SpecialistConfig)
-
-    def to_dict(self) -> dict:
-        return asdict(self)
 
 
 def _successful_demos(table: pl.DataFrame, limit: int) -> list[str]:

@@ -1,5 +1,5 @@
 """Reward relabeling of decision transitions from one frozen evaluator snapshot (paper, eq.
-reward; ``fierce relabel``)::
+reward; ``fierce rl relabel``)::
 
     r_t = eta * d_t * (2 y - 1) - rho * l * dt - beta * f_t
           + alpha * [(1 - d_t) * gamma^l * Phi(h_{t+l}) - Phi(h_t)]
@@ -42,7 +42,7 @@ from __future__ import annotations
 
 from collections import Counter
 from collections.abc import Callable, Iterator, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -62,27 +62,13 @@ from fierce_data.label.manifest import read_sample_manifest
 from ..data.directory import sample_files
 from ..evaluator.scoring import executions, scored_executions
 from ..evaluator.snapshot import Snapshot
+from .config import RewardConfig
 
 Progress = Callable[[str, int, int], None]
 TERMINAL = ("success", "deadline", "failure")  # task terminations: d_t = 1
 EXCLUSIONS = ("unknown_outcome", "intervention", "truncated", "no_next_decision")
 REWARD_TERMS = ("outcome_term", "time_term", "risk_term", "potential_term")
 REWARD_SCHEMA_VERSION = "rewards.1"
-
-
-@dataclass(frozen=True)
-class RewardConfig:
-    """The coefficients of eq. reward; ``gamma`` is per command (a chunk of l commands is
-    discounted by gamma^l)."""
-
-    eta: float = 1.0  # outcome
-    rho: float = 0.0  # time, per second
-    beta: float = 0.5  # risk
-    alpha: float = 1.0  # progress potential
-    gamma: float = 0.99
-
-    def to_dict(self) -> dict:
-        return asdict(self)
 
 
 _chunk = pa.list_(pa.list_(pa.float32()))

@@ -49,7 +49,6 @@ from __future__ import annotations
 import json
 import os
 from collections.abc import Iterator
-from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import cv2
@@ -61,6 +60,7 @@ from fierce_data.dataset.shards import atomic_path, atomic_write_bytes
 from fierce_data.errors import FierceError
 from fierce_data.hashing import sha256_file
 
+from .config import SpecialistConfig
 from .replay import DEMO, IMAGE, STATE, Replay, preprocess
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")  # the specialist downloads nothing
@@ -144,34 +144,6 @@ def _read_tensors(weights: Path, expected: dict[str, torch.Tensor]) -> dict[str,
                 f"{value.dtype} {tuple(value.shape)}",
             )
     return tensors
-
-
-@dataclass(frozen=True)
-class SpecialistConfig:
-    horizon: int = 8
-    action_dim: int = 4
-    state_dim: int = 4
-    image_size: int = 48  # the encoder's input (48 px: a third of 64 px's learner step on a CPU)
-    hidden: tuple[int, ...] = (256, 256)
-    critics: int = 10
-    target_critics: int = 2  # the random subset of the target (RLPD)
-    utd: int = 2  # critic updates per actor update
-    batch: int = 64
-    learning_rate: float = 3e-4
-    temperature_init: float = 0.1
-    bc_steps: int = 10_000  # 2 000 imitate far worse (benchmarks/bc_probe.py)
-    bc_batch: int = 64
-    bc_weight: float = 10.0  # bc_loss on the demonstrations' rows, added to the actor loss in RL
-    augment_pad: int = 4
-    shared_encoder: bool = False  # True: the critic trains the encoder the actor reads
-    seed: int = 0
-
-    @property
-    def chunk_dim(self) -> int:
-        return self.horizon * self.action_dim
-
-    def to_dict(self) -> dict:
-        return asdict(self)
 
 
 def _require_lerobot():
