@@ -119,6 +119,19 @@ def test_every_stage_package_says_what_it_takes_and_gives(stage):
     assert doc and len(doc.split()) >= 20, f"{init}: needs a docstring saying what it does"
 
 
+def test_no_module_imports_another_modules_private_names():
+    """A name another module needs is part of its module's interface: no leading underscore."""
+    offenders = [
+        f"{name}: {node.module}.{alias.name}"
+        for name, path in modules().items()
+        for node in ast.walk(ast.parse(path.read_text()))
+        if isinstance(node, ast.ImportFrom)
+        for alias in node.names
+        if alias.name.startswith("_") and not alias.name.startswith("__")
+    ]
+    assert offenders == []
+
+
 def test_only_the_engine_knows_where_work_runs():
     pattern = re.compile(r"^\s*(import|from) (multiprocessing|ray)\b|ProcessPoolExecutor", re.M)
     offenders = [

@@ -20,7 +20,7 @@ from fierce_data.demo import run_demo
 from fierce_train.evaluation.evaluate import evaluate, isotonic_fit
 from fierce_train.evaluator.config import TrainConfig
 from fierce_train.evaluator.model import Evaluator, EvaluatorConfig
-from fierce_train.evaluator.scoring import _stream, executions
+from fierce_train.evaluator.scoring import decision_stream, executions
 from fierce_train.evaluator.snapshot import load_snapshot
 from fierce_train.evaluator.stages import (
     Trainer,
@@ -84,7 +84,7 @@ def test_proprio_states_and_past_commands_enter_z_causally(samples):
     config = model_config_for(samples, **SMALL)
     run = next(
         r
-        for r in executions(_stream(samples, "train", config))
+        for r in executions(decision_stream(samples, "train", config))
         if len(r) >= 6 and r[3]["window_states_valid"][-1] and r[3]["past_commands_valid"].any()
     )
     t = 3
@@ -151,7 +151,7 @@ def test_the_dynamics_target_is_the_frame_and_the_state_at_t_plus_h(samples):
     config = model_config_for(samples, **SMALL)
     run = next(
         r
-        for r in executions(_stream(samples, "train", config))
+        for r in executions(decision_stream(samples, "train", config))
         if sum(bool(s["has_future_state"]) for s in r) >= 3
     )
     batch = collate(run)
@@ -218,7 +218,7 @@ def test_empty_masks_contribute_nothing(samples):
     torch.manual_seed(0)
     model = Evaluator(model_config_for(samples, **SMALL))
     trainer = Trainer(model, FAST, TextEmbedder())
-    runs = list(executions(_stream(samples, "val", model.config)))[:2]
+    runs = list(executions(decision_stream(samples, "val", model.config)))[:2]
     losses = trainer.execution_losses(runs, failure_filter=lambda s: False)
     assert losses["failure"].item() == 0.0 and losses["ranking"].item() == 0.0
     assert losses["dynamics"].item() > 0.0

@@ -23,7 +23,7 @@ from .fields import (
     STRING_FIELDS,
     WINDOW_KEYS,
     SampleDataError,
-    _unit_float,
+    unit_float,
 )
 from .frame_cache import RowFrames, decode_frames, list_lengths, starts_of
 
@@ -80,7 +80,7 @@ class _Vectors:
         return cls(values, lengths, null, outer, outer_null, starts_of(outer), bad)
 
 
-class _Block:
+class ColumnBlock:
     """Rows of a shard table decoded column by column (:meth:`SampleDecoder.block`): every
     distinct frame decoded once (consecutive windows share most of theirs), every other field
     as one tensor for all rows; :meth:`item` is then a frame conversion and views of those
@@ -265,8 +265,8 @@ class _Block:
         item: dict = {name: values[i] for name, values in self.python.items()}
         start = self.frame_starts[i]
         frames = slice(start, start + self.frame_counts[i])
-        item["frames"] = _unit_float(self.images[self.frame_index[frames]])
-        item["future_frame"] = _unit_float(self.images[self.future_index[i]])
+        item["frames"] = unit_float(self.images[self.frame_index[frames]])
+        item["future_frame"] = unit_float(self.images[self.future_index[i]])
         item.update({name: values[i] for name, values in self.rows.items()})
         item.update({name: values[frames] for name, values in self.per_frame.items()})
         item["rank_candidates"] = []
@@ -280,8 +280,8 @@ class _Block:
         pad = len(self.frame_index) - 1  # the padding entry
         frames = np.where(width < counts[:, None], self.frame_starts[rows][:, None] + width, pad)
         batch = Batch({name: [values[i] for i in rows] for name, values in self.python.items()})
-        batch["frames"] = _unit_float(self.images[self.frame_index[frames]])
-        batch["future_frame"] = _unit_float(self.images[self.future_index[rows]])
+        batch["frames"] = unit_float(self.images[self.frame_index[frames]])
+        batch["future_frame"] = unit_float(self.images[self.future_index[rows]])
         selected, per_frame = torch.from_numpy(rows), torch.from_numpy(frames)
         batch.update({name: values[selected] for name, values in self.rows.items()})
         batch.update({name: values[per_frame] for name, values in self.per_frame.items()})
@@ -289,11 +289,11 @@ class _Block:
         return batch
 
 
-def _batch_of(handles: Sequence[tuple[_Block, int]]) -> Batch:
+def batch_of(handles: Sequence[tuple[ColumnBlock, int]]) -> Batch:
     """:func:`collate` of the samples ``block.item(i)`` of ``handles``: each block's rows
-    gathered at once (:meth:`_Block.batch`), the rows it keeps as Python rows decoded one by
+    gathered at once (:meth:`ColumnBlock.batch`), the rows it keeps as Python rows decoded one by
     one, the parts merged in the order of ``handles``."""
-    groups: dict[int, tuple[_Block, list[int], list[int]]] = {}
+    groups: dict[int, tuple[ColumnBlock, list[int], list[int]]] = {}
     python: list[int] = []
     for position, (block, i) in enumerate(handles):
         if i in block.slow:

@@ -34,12 +34,12 @@ from torch.utils.data import IterableDataset
 
 from fierce_data.label.schema import PREFERENCE_SCHEMA, SAMPLE_KINDS
 
-from .columns import _batch_of, _Block
+from .columns import ColumnBlock, batch_of
 from .decoder import SampleDecoder
-from .directory import _as_tuple, _check_columns, sample_chunk_shape, sample_files
-from .fields import COLUMNS, FRAME_SIZE, OPTIONAL_COLUMNS, STATE_DIM, SampleDataError, _float
+from .directory import as_tuple, check_columns, sample_chunk_shape, sample_files
+from .fields import COLUMNS, FRAME_SIZE, OPTIONAL_COLUMNS, STATE_DIM, SampleDataError, finite_float
 from .frame_cache import FrameCache, FrameCacheError
-from .sharding import _consumer, _resolve_rank, _run, shuffle_buffered
+from .sharding import consumer_of, contiguous_run, resolve_rank, shuffle_buffered
 
 SHUFFLE_BUFFER = 512
 PAIR_BLOCK = 256
@@ -107,13 +107,13 @@ class SampleStream(IterableDataset):
         frame_cache: bool | None = None,
     ):
         super().__init__()
-        self.rank, self.world_size = _resolve_rank(rank, world_size)
+        self.rank, self.world_size = resolve_rank(rank, world_size)
         if batch_size is not None and batch_size < 1:
             raise ValueError(f"batch_size must be positive, got {batch_size}")
         self.batch_size = batch_size
         self.samples = Path(samples)
-        self.splits = _as_tuple(split)
-        self.sample_kinds = _as_tuple(sample_kinds)
+        self.splits = as_tuple(split)
+        self.sample_kinds = as_tuple(sample_kinds)
         for kind in self.sample_kinds or ():
             if kind not in SAMPLE_KINDS:
                 raise ValueError(f"unknown sample kind {kind!r}; the kinds are {SAMPLE_KINDS}")
@@ -150,7 +150,7 @@ class SampleStream(IterableDataset):
         found = []
         for index, path in enumerate(self.files):
             with pq.ParquetFile(path) as shard:
-                _check_columns(path, shard.schema_arrow, COLUMNS)
+                check_columns(path, shard.schema_arrow, COLUMNS)
                 for group in range(shard.num_row_groups):
                     if self.sample_kinds is None:
                         rows = np.arange(shard.metadata.row_group(group).num_rows)
@@ -168,7 +168,7 @@ class SampleStream(IterableDataset):
 
     def __len__(self) -> int:
         """Samples this rank yields per epoch (over all its DataLoader workers)."""
-        start, stop = _run(self.num_samples, self.rank, self.world_size)
+        start, stop = contiguous_run(self.num_samples, self.rank, self.world_size)
         return stop - start
 
     def _epoch_order(self) -> list[_RowGroup]:
@@ -181,13 +181,13 @@ class SampleStream(IterableDataset):
             for g in (self.row_groups[i] for i in order)
         ]
 
-    def _rows(self, consumer: int, consumers: int) -> Iterator[tuple[_Block, int]]:
+    def _rows(self, consumer: int, consumers: int) -> Iterator[tuple[ColumnBlock, int]]:
         """(block, row) of this consumer's run: each row group's rows of the run decoded
         column by column as one block (:meth:`SampleDecoder.block`, at most ``BLOCK_ROWS``
         rows), read one row group at a time."""
         groups = self._epoch_order()
         ends = np.cumsum([len(g.rows) for g in groups]).tolist()
-        start, stop = _run(self.num_samples, consumer, consumers)
+        start, stop = contiguous_run(self.num_samples, consumer, consumers)
         shards = _Shards(self.files)
         try:
             first = bisect.bisect_right(ends, start)
@@ -213,7 +213,7 @@ class SampleStream(IterableDataset):
             shards.close()
 
     def __iter__(self) -> Iterator[dict]:
-        consumer, consumers = _consumer(self.rank, self.world_size)
+        consumer, consumers = consumer_of(self.rank, self.world_size)
         rows = self._rows(consumer, consumers)
         if self.shuffle:
             rng = random.Random(f"{self.seed}:{self.epoch}:{consumer}:{consumers}")
@@ -223,7 +223,7 @@ class SampleStream(IterableDataset):
                 yield block.item(i)
         else:
             for handles in itertools.batched(rows, self.batch_size):
-                yield _batch_of(handles)
+                yield batch_of(handles)
 
 
 # -- preference pairs ----------------------------------------------------------------------
@@ -256,7 +256,7 @@ class PreferencePairs(IterableDataset):
         cache_row_groups: int = 2,
     ):
         super().__init__()
-        self.rank, self.world_size = _resolve_rank(rank, world_size)
+        self.rank, self.world_size = resolve_rank(rank, world_size)
         if block_pairs < 1 or cache_row_groups < 1:
             raise ValueError("block_pairs and cache_row_groups must be positive")
         self.samples, self.split = Path(samples), split
@@ -269,7 +269,7 @@ class PreferencePairs(IterableDataset):
         self.shuffle, self.seed, self.epoch = shuffle, seed, 0
         self.block_pairs, self.cache_row_groups = block_pairs, cache_row_groups
         _load_arrow_conversions()
-        self.pairs = self._read_pairs(_as_tuple(pair_kinds))
+        self.pairs = self._read_pairs(as_tuple(pair_kinds))
         self.locations = self._locate()
 
     @property
@@ -281,7 +281,7 @@ class PreferencePairs(IterableDataset):
         if not path.exists():
             raise FileNotFoundError(f"{path}: missing; the sample directory has no pair table")
         schema = pq.read_schema(path)
-        _check_columns(path, schema, PREFERENCE_SCHEMA.names)
+        check_columns(path, schema, PREFERENCE_SCHEMA.names)
         table = pq.read_table(path, filters=pc.field("split") == self.split)
         pairs = table.to_pylist()
         if kinds is not None:
@@ -296,7 +296,7 @@ class PreferencePairs(IterableDataset):
         found: dict[str, tuple[int, int, int]] = {}
         for index, path in enumerate(self.files):
             with pq.ParquetFile(path) as shard:
-                _check_columns(path, shard.schema_arrow, COLUMNS)
+                check_columns(path, shard.schema_arrow, COLUMNS)
                 for group in range(shard.num_row_groups):
                     ids = shard.read_row_group(group, columns=["sample_id"])["sample_id"]
                     hits = np.flatnonzero(
@@ -319,15 +319,15 @@ class PreferencePairs(IterableDataset):
         self.epoch = int(epoch)
 
     def __len__(self) -> int:
-        start, stop = _run(len(self.pairs), self.rank, self.world_size)
+        start, stop = contiguous_run(len(self.pairs), self.rank, self.world_size)
         return stop - start
 
     def __iter__(self) -> Iterator[dict]:
-        consumer, consumers = _consumer(self.rank, self.world_size)
+        consumer, consumers = consumer_of(self.rank, self.world_size)
         order = np.arange(len(self.pairs))
         if self.shuffle:
             order = np.random.default_rng([self.seed, self.epoch]).permutation(order)
-        start, stop = _run(len(order), consumer, consumers)
+        start, stop = contiguous_run(len(order), consumer, consumers)
         mine = [self.pairs[i] for i in order[start:stop]]
         cache: OrderedDict[tuple[int, int], pa.Table] = OrderedDict()
         shards = _Shards(self.files)
@@ -345,7 +345,7 @@ class PreferencePairs(IterableDataset):
                         "margin": torch.tensor(
                             0.0
                             if margin is None
-                            else _float(margin, f"{self.samples / PREFERENCES}", "margin")
+                            else finite_float(margin, f"{self.samples / PREFERENCES}", "margin")
                         ),
                         "has_margin": torch.tensor(margin is not None),
                         "chosen": decoded[pair["chosen_sample_id"]],

@@ -11,7 +11,7 @@ import torch
 
 from fierce_data.label.rules import LOSSES
 
-from .columns import _Block
+from .columns import ColumnBlock
 from .fields import (
     FRAME_SIZE,
     META_FIELDS,
@@ -19,8 +19,8 @@ from .fields import (
     STATE_DIM,
     STRING_FIELDS,
     SampleDataError,
-    _float,
-    _unit_float,
+    finite_float,
+    unit_float,
 )
 from .frame_cache import RowFrames, decode_image
 
@@ -142,10 +142,10 @@ class SampleDecoder:
         for i, frame in enumerate(stored):
             stack[i], ok = self._image(frame, where, f"frames[{i}]")
             valid.append(ok)
-        item["frames"] = _unit_float(stack.transpose(0, 3, 1, 2))
+        item["frames"] = unit_float(stack.transpose(0, 3, 1, 2))
         item["frames_valid"] = torch.tensor(valid, dtype=torch.bool)
         future, has_future = self._image(row["future_frame"], where, "future_frame")
-        item["future_frame"] = _unit_float(future.transpose(2, 0, 1))
+        item["future_frame"] = unit_float(future.transpose(2, 0, 1))
         item["has_future"] = torch.tensor(has_future)
         stored_state = row.get("future_state")
         state, known = self._states(
@@ -175,13 +175,13 @@ class SampleDecoder:
             )
         targets = targets if targets is not None else [None] * len(stored)
         item["progress_targets"] = torch.tensor(
-            [0.0 if t is None else _float(t, where, "progress_targets") for t in targets],
+            [0.0 if t is None else finite_float(t, where, "progress_targets") for t in targets],
             dtype=torch.float32,
         )
         item["progress_known"] = torch.tensor([t is not None for t in targets], dtype=torch.bool)
         for name in ("progress_target", "failure_target", "failure_weight"):
             value = row[name]
-            item[name] = torch.tensor(0.0 if value is None else _float(value, where, name))
+            item[name] = torch.tensor(0.0 if value is None else finite_float(value, where, name))
 
         plus, minus = row["ranking_chunks_plus"] or [], row["ranking_chunks_minus"] or []
         item["rank_plus"], item["rank_plus_valid"], dims_plus = self._chunk(
@@ -197,7 +197,7 @@ class SampleDecoder:
             value = rates[0] if rates and rates[0] is not None else None
             name = f"ranking_success_{side}[0]"
             item[f"rank_success_{side}"] = torch.tensor(
-                0.0 if value is None else _float(value, where, name)
+                0.0 if value is None else finite_float(value, where, name)
             )
         item["rank_candidates"] = self._candidates(row, where)
         item["window_states"], item["window_states_valid"] = self._states(
@@ -207,11 +207,11 @@ class SampleDecoder:
         item["masks"] = torch.tensor([float(row[f"mask_{loss}"]) for loss in LOSSES])
         return item
 
-    def block(self, table: pa.Table, where: str, frames: RowFrames | None = None) -> _Block:
+    def block(self, table: pa.Table, where: str, frames: RowFrames | None = None) -> ColumnBlock:
         """The rows of a shard table (``COLUMNS`` and what it has of ``OPTIONAL_COLUMNS``)
         decoded column by column; ``block.item(i)`` equals ``self(row i, where)``. ``frames``:
         the rows' frames decoded already (the frame cache's)."""
-        return _Block(self, table, where, frames)
+        return ColumnBlock(self, table, where, frames)
 
     def _candidates(self, row: dict, where: str) -> list[tuple[torch.Tensor, torch.Tensor, float]]:
         """The distinct candidate chunks of the branch set at t with their success fractions
@@ -228,5 +228,9 @@ class SampleDecoder:
                 key = (tuple(map(tuple, chunk)), float(rate))
                 if key not in found:
                     tensor, valid, _ = self._chunk(chunk, where, name)
-                    found[key] = (tensor, valid, _float(rate, where, f"ranking_success_{side}"))
+                    found[key] = (
+                        tensor,
+                        valid,
+                        finite_float(rate, where, f"ranking_success_{side}"),
+                    )
         return list(found.values())

@@ -18,7 +18,7 @@ from fierce_data.label.manifest import read_sample_manifest
 from .fields import SampleDataError
 
 
-def _as_tuple(value: str | Sequence[str] | None) -> tuple[str, ...] | None:
+def as_tuple(value: str | Sequence[str] | None) -> tuple[str, ...] | None:
     if value is None:
         return None
     return (value,) if isinstance(value, str) else tuple(value)
@@ -32,7 +32,7 @@ def sample_files(samples: Path, splits: str | Sequence[str]) -> list[Path]:
     samples = Path(samples)
     manifest = read_sample_manifest(samples)
     ensure_verified(samples)
-    wanted = _as_tuple(splits) or ()
+    wanted = as_tuple(splits) or ()
     if not wanted:
         raise ValueError("no split given")
     unknown = [s for s in wanted if s not in SPLITS]
@@ -56,7 +56,7 @@ def sample_files(samples: Path, splits: str | Sequence[str]) -> list[Path]:
     return files
 
 
-def _check_columns(path: Path, schema: pa.Schema, columns: Sequence[str]) -> None:
+def check_columns(path: Path, schema: pa.Schema, columns: Sequence[str]) -> None:
     missing = [c for c in columns if c not in schema.names]
     if missing:
         raise SampleDataError(f"{path}: not a sample shard: no field {missing[0]!r}")
@@ -79,7 +79,7 @@ def sample_chunk_shape(samples: Path) -> tuple[int, int]:
         for path in sample_files(samples, split):
             columns = ["horizon", "chunk", "ranking_chunks_plus", "ranking_chunks_minus"]
             with pq.ParquetFile(path) as shard:
-                _check_columns(path, shard.schema_arrow, columns)
+                check_columns(path, shard.schema_arrow, columns)
                 for group in range(shard.num_row_groups):
                     table = shard.read_row_group(group, columns=columns)
                     chunks = [table["chunk"]] + [

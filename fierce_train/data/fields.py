@@ -138,14 +138,14 @@ class SampleDataError(FierceError, ValueError):
     """A sample shard or preference table that cannot be read as the label stage writes it."""
 
 
-def _unit_float(image: np.ndarray) -> torch.Tensor:
+def unit_float(image: np.ndarray) -> torch.Tensor:
     """uint8 -> float32 in [0, 1], in numpy: a torch elementwise op of this size would run on
     torch's intra-op thread pool, which slows a loader without workers (where that pool is
     the training process's) many times over on a busy machine."""
     return torch.from_numpy(np.divide(image, np.float32(255), dtype=np.float32, order="C"))
 
 
-def _float(value, where: str, name: str) -> float:
+def finite_float(value, where: str, name: str) -> float:
     value = float(value)
     if not np.isfinite(value):
         raise SampleDataError(f"{where}: field {name!r} holds {value}")

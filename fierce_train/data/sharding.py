@@ -30,18 +30,18 @@ import torch
 from torch.utils.data import get_worker_info
 
 
-def _consumer(rank: int, world_size: int) -> tuple[int, int]:
+def consumer_of(rank: int, world_size: int) -> tuple[int, int]:
     """(index, count) of the calling DataLoader worker of this rank among all consumers."""
     info = get_worker_info()
     worker, workers = (info.id, info.num_workers) if info is not None else (0, 1)
     return rank * workers + worker, world_size * workers
 
 
-def _run(total: int, consumer: int, consumers: int) -> tuple[int, int]:
+def contiguous_run(total: int, consumer: int, consumers: int) -> tuple[int, int]:
     return consumer * total // consumers, (consumer + 1) * total // consumers
 
 
-def _resolve_rank(rank: int | None, world_size: int | None) -> tuple[int, int]:
+def resolve_rank(rank: int | None, world_size: int | None) -> tuple[int, int]:
     """(rank, world_size): as given, else torch.distributed's when it is initialized, else
     (0, 1). Resolved when a dataset is built, so DataLoader workers (forked or spawned)
     need not see the process group."""

@@ -35,7 +35,7 @@ def executions(stream: SampleStream) -> Iterator[list[dict]]:
         yield current
 
 
-def _stream(samples: Path, split: str, config: EvaluatorConfig) -> SampleStream:
+def decision_stream(samples: Path, split: str, config: EvaluatorConfig) -> SampleStream:
     return SampleStream(
         samples,
         split,
@@ -58,7 +58,7 @@ def scored_executions(
     target = resolve_device(device)
     model.to(target).eval()
     try:
-        for run in executions(_stream(samples, split, model.config)):
+        for run in executions(decision_stream(samples, split, model.config)):
             batch = to_device(collate(run), target)
             z = model.encode_batch(batch, text(batch["task"]).to(target))
             predicted = model.predict_latent(z, batch["chunk"], batch["chunk_valid"])

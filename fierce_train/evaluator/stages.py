@@ -35,7 +35,7 @@ from ..data.fields import LOSS_INDEX
 from ..data.sharding import shuffle_buffered
 from .calibration import Calibrator, fit_calibrator
 from .config import TrainConfig
-from .devices import _distributed, resolve_device, to_device
+from .devices import is_distributed, resolve_device, to_device
 from .losses import (
     combine,
     dynamics_loss,
@@ -46,7 +46,7 @@ from .losses import (
     ranking_loss,
 )
 from .model import Evaluator, EvaluatorConfig
-from .scoring import _stream, executions, failure_logits
+from .scoring import decision_stream, executions, failure_logits
 from .snapshot import Snapshot, load_snapshot, save_snapshot
 from .text import TextEmbedder
 
@@ -87,7 +87,7 @@ def count_executions(samples: Path, split: str) -> int:
 def _save(out: Path, model: Evaluator, calibrator: Calibrator, card: dict) -> Snapshot:
     """Rank 0 writes the snapshot; under torch.distributed the other ranks wait, then load
     it, so every rank returns the same snapshot."""
-    if not _distributed():
+    if not is_distributed():
         return save_snapshot(out, model, calibrator, card)
     if torch.distributed.get_rank() == 0:
         save_snapshot(out, model, calibrator, card)
@@ -281,7 +281,7 @@ def train(
     optimizer = torch.optim.AdamW(
         parameters, lr=config.learning_rate, weight_decay=config.weight_decay
     )
-    distributed = _distributed()
+    distributed = is_distributed()
     world = torch.distributed.get_world_size() if distributed else 1
     if distributed:
         _synchronize(model)
@@ -292,7 +292,7 @@ def train(
         model.train()
         totals: dict[str, float] = {}
         seen = 0  # decision windows trained on this epoch
-        stream = executions(_stream(samples, config.split, model.config))
+        stream = executions(decision_stream(samples, config.split, model.config))
         run_batches = itertools.batched(
             shuffle_buffered(stream, config.shuffle_buffer, rng), config.executions_per_batch
         )
@@ -382,7 +382,7 @@ def train_general(
         None,
         reference_policy=manifest.get("reference_policy"),
         history=history,
-        world_size=torch.distributed.get_world_size() if _distributed() else 1,
+        world_size=torch.distributed.get_world_size() if is_distributed() else 1,
     )
     return _save(out, model, Calibrator.identity("not calibrated yet"), card)
 
