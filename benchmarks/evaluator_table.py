@@ -116,7 +116,7 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--seeds", type=int, default=3, help="training seeds 0 .. N-1")
     args = parser.parse_args()
-    from fierce_data.sim.peg_insert import cli_spec, generate_corpus
+    from fierce_data.sim.peg_insert_corpus import cli_spec, generate_corpus
 
     started = time.perf_counter()
     corpus = args.out / "corpus"

@@ -44,8 +44,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from fierce_data.demo import SAMPLE, SAMPLE_CONFIG  # noqa: E402
 from fierce_data.ingest.robometer import open_robometer  # noqa: E402
+from fierce_data.match.corpus import match_corpus
 from fierce_data.match.index import ParentIndex
-from fierce_data.match.matcher import match_corpus, match_frames
+from fierce_data.match.matcher import match_frames
 from fierce_data.restore.run import restore  # noqa: E402
 from fierce_data.source_config import load_config  # noqa: E402
 from tests.robometer_corpus import (  # noqa: E402

@@ -44,12 +44,10 @@ from fierce_data.demo import SAMPLE, SAMPLE_CONFIG  # noqa: E402
 from fierce_data.engine.local import LocalEngine  # noqa: E402
 from fierce_data.engine.ray import RayEngine  # noqa: E402
 from fierce_data.ingest.robometer import open_robometer  # noqa: E402
+from fierce_data.match.corpus import match_corpus  # noqa: E402
 from fierce_data.match.disk_index import DiskParentIndex  # noqa: E402
 from fierce_data.match.index import ParentIndex  # noqa: E402
-from fierce_data.match.matcher import (  # noqa: E402
-    match_corpus,
-    match_frames,
-)
+from fierce_data.match.matcher import match_frames  # noqa: E402
 from fierce_data.restore.run import restore  # noqa: E402
 from fierce_data.source_config import load_config  # noqa: E402
 from tests.robometer_corpus import Variant, ground_truth_corpus, parent_videos  # noqa: E402

@@ -65,7 +65,8 @@ def setup(workdir: Path, args) -> tuple[Path, dict[str, Path]]:
     from fierce_data.demo import DEMO_SPLIT, SAMPLE_CONFIG
     from fierce_data.label.run import label_dataset
     from fierce_data.restore.run import restore
-    from fierce_data.sim.peg_insert import CorpusSpec, generate_corpus, reference_policy
+    from fierce_data.sim.peg_insert import CorpusSpec, reference_policy
+    from fierce_data.sim.peg_insert_corpus import generate_corpus
     from fierce_data.source_config import load_config
     from fierce_train.evaluator.config import TrainConfig
     from fierce_train.evaluator.stages import (

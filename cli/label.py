@@ -185,7 +185,7 @@ def _match_corpus(
     engine,
     index_path: Path | None,
 ):
-    from fierce_data.ingest.robometer import RobometerError
+    from fierce_data.ingest.robometer_corpus import RobometerError
     from fierce_data.label.corpus import match_for_labels
     from fierce_data.match.candidates import TaskEmbedder
     from fierce_data.match.disk_index import DiskParentIndex, ParentIndexError

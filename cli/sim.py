@@ -32,7 +32,7 @@ def sim_generate(
     """Record MetaWorld peg-insert-side rollouts as ROS2 MCAP logs, with outcome sidecars and
     same-state branches (needs the \\[sim] extra and an off-screen OpenGL such as OSMesa)."""
     try:
-        from fierce_data.sim.peg_insert import cli_spec, generate_corpus
+        from fierce_data.sim.peg_insert_corpus import cli_spec, generate_corpus
     except RuntimeError as err:
         fail(f"{err}", EXIT_USAGE)
     if out.exists():

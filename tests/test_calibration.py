@@ -187,7 +187,8 @@ def test_calibration_fits_on_a_recorded_calib_split_and_lowers_held_out_ece(tmp_
     from fierce_data.demo import SAMPLE_CONFIG
     from fierce_data.label.run import label_dataset
     from fierce_data.restore.run import restore
-    from fierce_data.sim.peg_insert import CorpusSpec, generate_corpus, reference_policy
+    from fierce_data.sim.peg_insert import CorpusSpec, reference_policy
+    from fierce_data.sim.peg_insert_corpus import generate_corpus
     from fierce_data.source_config import load_config
     from fierce_train.evaluation.evaluate import score_snapshot
     from fierce_train.evaluator.config import TrainConfig

@@ -13,7 +13,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from fierce_data.audit.checks import FINDING_SCHEMA
+from fierce_data.audit.episode import FINDING_SCHEMA
 from fierce_data.label.rules import LOSSES, REASONS, LabelConfig, progress_targets
 from fierce_data.label.run import label_dataset
 

@@ -210,14 +210,6 @@ def test_every_fierce_train_package_says_what_it_takes_and_gives(init):
 
 MAX_LINES = 600
 LONG_BECAUSE = "Long because"  # a line of the module docstring that says why it is longer
-# fierce_data modules over MAX_LINES when the limit came in, not yet split or explained; remove
-# a line when its module is split (or says why it is long). Nothing may be added here.
-OVER_THE_LIMIT = {
-    "fierce_data/audit/checks.py",
-    "fierce_data/ingest/robometer.py",
-    "fierce_data/match/matcher.py",
-    "fierce_data/sim/peg_insert.py",
-}
 
 
 def lines_of(path: Path) -> int:
@@ -233,19 +225,8 @@ def test_no_module_is_over_600_lines_without_saying_why():
     long = [
         f"{path.relative_to(ROOT)} ({lines_of(path)} lines)"
         for path in modules().values()
-        if lines_of(path) > MAX_LINES
-        and str(path.relative_to(ROOT)) not in OVER_THE_LIMIT
-        and not says_why_it_is_long(path)
+        if lines_of(path) > MAX_LINES and not says_why_it_is_long(path)
     ]
     assert long == [], (
         f"split these, or start a line of the module docstring with {LONG_BECAUSE!r}: {long}"
     )
-
-
-def test_the_modules_let_over_the_limit_still_are():
-    stale = [
-        name
-        for name in sorted(OVER_THE_LIMIT)
-        if not (ROOT / name).exists() or lines_of(ROOT / name) <= MAX_LINES
-    ]
-    assert stale == [], f"remove from OVER_THE_LIMIT: {stale}"

@@ -15,16 +15,12 @@ import pytest
 from fierce_data.ingest.robometer import open_robometer
 from fierce_data.match.alignment import MatchSettings
 from fierce_data.match.candidates import candidates
+from fierce_data.match.corpus import match_corpus
 from fierce_data.match.disk_index import DiskParentIndex, ParentIndexError
 from fierce_data.match.fingerprint import fingerprints, hamming, phash
 from fierce_data.match.index import ParentIndex
-from fierce_data.match.matcher import (
-    REASONS,
-    match_corpus,
-    match_frames,
-    match_summary,
-    match_table,
-)
+from fierce_data.match.matcher import REASONS, match_frames
+from fierce_data.match.table import match_summary, match_table
 from fierce_data.restore.run import restore
 from fierce_data.source_config import load_config
 

@@ -12,7 +12,9 @@ import pyarrow as pa
 import pyarrow.feather as feather
 import pytest
 
-from fierce_data.ingest.robometer import Normalization, RobometerError, open_robometer
+from fierce_data.ingest.robometer import open_robometer
+from fierce_data.ingest.robometer_corpus import RobometerError
+from fierce_data.ingest.robometer_labels import Normalization
 
 from .robometer_corpus import (
     corpus_frames,
@@ -262,8 +264,8 @@ def test_lerobot_export_is_read_episode_by_episode(lerobot_corpus):
 def test_lerobot_export_videos_match_their_parents(lerobot_corpus, restored_sample):
     """lerobot's own AV1 writer, episodes concatenated in one video file: each episode's
     segment is matched to the parent it was made from, step by step."""
+    from fierce_data.match.corpus import match_corpus
     from fierce_data.match.index import ParentIndex
-    from fierce_data.match.matcher import match_corpus
 
     root, written = lerobot_corpus
     source = "metaworld_peg_insert_side"

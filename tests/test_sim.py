@@ -12,14 +12,9 @@ from rosbags.highlevel import AnyReader
 
 from fierce_data.restore.canonical import gripper_closedness
 from fierce_data.restore.run import restore
-from fierce_data.sim.peg_insert import (
-    COMMAND_SCALE,
-    TOPICS,
-    CorpusSpec,
-    PolicySpec,
-    generate_corpus,
-    observation_state,
-)
+from fierce_data.sim.peg_insert import COMMAND_SCALE, CorpusSpec, PolicySpec, observation_state
+from fierce_data.sim.peg_insert_corpus import generate_corpus
+from fierce_data.sim.peg_insert_log import TOPICS
 from fierce_data.source_config import load_config
 
 from .conftest import ROOT, episodes_of, steps_of

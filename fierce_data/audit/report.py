@@ -21,7 +21,7 @@ from ..dataset.shards import (
     episode_steps,
     write_table_atomic,
 )
-from .checks import SEVERITIES, EpisodeData, Finding, findings_table, paired_dims  # noqa: E402
+from .episode import SEVERITIES, EpisodeData, Finding, findings_table, paired_dims  # noqa: E402
 
 
 def summarize(findings: list[Finding], episodes: pl.DataFrame) -> dict:

@@ -6,7 +6,10 @@ directories (TFRecord shards of ``tf.train.Example``), LeRobot v3.0 datasets, Ro
 or feature means what. Gives: typed :class:`~fierce_data.ingest.ros_streams.Stream` objects
 (integer-nanosecond stamps, one value per message, nothing aligned or filled), episodes of
 step-synchronous datasets as the same streams (:mod:`~fierce_data.ingest.array_streams`),
-corpus trajectories (:mod:`~fierce_data.ingest.robometer`) and validated sidecars.
+corpus trajectories (:func:`~fierce_data.ingest.robometer.open_robometer`; the RBM-1M layout in
+:mod:`.robometer_rbm`, the LeRobot export in :mod:`.robometer_lerobot`, the label normalizer in
+:mod:`.robometer_labels`, the corpus and trajectory records with their video decoder in
+:mod:`.robometer_corpus`) and validated sidecars.
 
 Every reader raises its own error class naming the file (and record or episode) it could not
 read; the restore stage turns those into quarantine records. Nothing here interprets a value:

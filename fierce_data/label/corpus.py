@@ -1,6 +1,6 @@
 """Action-free corpus videos (Robometer) in the label stage.
 
-Each trajectory of a :class:`~fierce_data.ingest.robometer.RobometerCorpus` is matched to a
+Each trajectory of a :class:`~fierce_data.ingest.robometer_corpus.RobometerCorpus` is matched to a
 parent of the restored dataset (:mod:`fierce_data.match`) and becomes one more view of a
 trajectory for :func:`fierce_data.label.run.label_dataset`:
 
@@ -34,11 +34,14 @@ import polars as pl
 
 from ..dataset.split import SplitSpec
 from ..dataset.verify import read_manifest
-from ..ingest.robometer import RobometerTrajectory, open_robometer
+from ..ingest.robometer import open_robometer
+from ..ingest.robometer_corpus import RobometerTrajectory
 from ..match.alignment import MatchSettings
 from ..match.candidates import TaskEmbedder
+from ..match.corpus import match_corpus
 from ..match.index import FingerprintIndex, ParentIndex
-from ..match.matcher import MatchRecord, match_corpus, match_summary
+from ..match.matcher import MatchRecord
+from ..match.table import match_summary
 from .trajectories import Trajectory, TrajectoryInfo
 
 CORPUS_VIEW = "video"  # the view name of a corpus video in the samples
@@ -146,7 +149,7 @@ def match_for_labels(
 ) -> MatchedCorpus:
     """Open a Robometer corpus, match every trajectory to the dataset's parents and give
     each its label-stage identity (parent, split, source); ``workers`` or ``engine`` as in
-    :func:`~fierce_data.match.matcher.match_corpus`."""
+    :func:`~fierce_data.match.corpus.match_corpus`."""
     corpus = open_robometer(corpus_path)
     index = index if index is not None else ParentIndex.build([dataset])
     records, errors = match_corpus(

@@ -42,7 +42,7 @@ from ..dataset.shards import (
 )
 from ..dataset.verify import mark_verified, read_manifest
 from ..engine import Engine, LocalEngine, map_ordered
-from ..match.matcher import match_table
+from ..match.table import match_table
 from .pairs import plan_pairs
 from .ranking import ranking_pairs
 from .rules import AuditMasks, LabelConfig, reference_policies

@@ -7,7 +7,10 @@ and a data-source -> source mapping. Gives: one :class:`~.matcher.MatchRecord` p
 written by the label stage as ``matches.parquet``; and a reusable parent index file.
 
 The pipeline inside, one module each: :mod:`.fingerprint` (perceptual hashes) ->
-:mod:`.index` (every parent frame hashed once) -> :mod:`.candidates` (source and task) ->
+:mod:`.index` (every parent frame hashed once; :mod:`.disk_index` on disk) -> :mod:`.query`
+(a trajectory's hashes, its search window chosen on a probe) -> :mod:`.candidates` (source
+and task) -> :mod:`.search` (pre-scores, the window and crop of each shortlisted parent) ->
 :mod:`.alignment` (dynamic program over frames x steps) -> :mod:`.matcher` (confidence,
-acceptance, worker processes, the table).
+acceptance, the record of one trajectory) -> :mod:`.corpus` (a whole corpus, in worker
+processes; near-duplicates grouped) -> :mod:`.table` (the match table and its summary).
 """

@@ -31,23 +31,17 @@ modelling choice. The commands do not show it; the measured opening and the came
 second before the drop. That is what an evaluator can read at a fixed elapsed time and a clock
 cannot.
 
-**The log** is laid out like a real robot's: a JPEG ``CompressedImage`` camera at 10 Hz, the
-end-effector pose (``PoseStamped``) and gripper opening (``JointState``) at 40 Hz with header
-jitter, the chunk topic, every command as sent (``Float32MultiArray`` on ``/robot/command``,
-at its own log time), ``/operator/intervention`` for external stops, and an outcome sidecar.
-
 **A learned policy** plans through :func:`run_rollout`'s ``planner``: at each decision it gets
 what the robot logs, the latest camera frame as recorded (JPEG, decoded) and the canonical
 proprio state (:func:`observation_state`), and returns H commands in MetaWorld's units
 (:data:`COMMAND_SCALE` converts canonical chunks to them); its rollouts are logged like the
 scripted policies'.
 
-**Branches**: the simulator is saved at decisions of a rollout once the peg is lifted; from
-each saved state, K candidate chunks are drawn from the corpus's policies in turn (their own
-noise and lapses), each executed and then continued by the reference policy (the latest
-round's, the failure reference of the labels) with the same remaining time and terminations,
-M times with fresh noise; the success fraction ȳ per candidate is recorded with the branch
-relation.
+The parts: here the simulator and its rollouts (:class:`PegInsertSim`, :func:`run_rollout`);
+:mod:`.peg_insert_log` writes a rollout as the robot's log with its outcome sidecar;
+:mod:`.peg_insert_branches` runs the same-state branches; :mod:`.peg_insert_corpus` records a
+whole corpus in worker processes (:func:`~.peg_insert_corpus.generate_corpus`, the
+``fierce sim generate`` command line).
 """
 
 from __future__ import annotations
@@ -57,41 +51,17 @@ import os
 import warnings
 from collections import deque
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field, replace
-from pathlib import Path
+from dataclasses import asdict, dataclass, field
 
 os.environ.setdefault("MUJOCO_GL", "osmesa")
 os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
 
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
-import pyarrow as pa  # noqa: E402
-import pyarrow.parquet as pq  # noqa: E402
-import yaml  # noqa: E402
-
-from ..dataset.schema import BRANCH_SCHEMA  # noqa: E402
-from ..engine import LocalEngine  # noqa: E402
-from .log_writer import LogWriter  # noqa: E402
 
 ENV_NAME = "peg-insert-side-v3"
 CONTROL_DT_NS = 12_500_000  # MetaWorld: frame_skip 5 x 2.5 ms
 MAX_STEPS = 500  # MetaWorld's max_path_length: the task deadline T_max
-CHUNK_TYPE = "fierce_msgs/msg/ActionChunk"
-CHUNK_MSG = """std_msgs/Header header
-string[] names
-float32 period
-float32[] data
-"""
-ACTION_NAMES = ["dx", "dy", "dz", "grip"]
-TOPICS = {
-    "camera": "/camera/corner/image/compressed",
-    "ee_pose": "/robot/ee_pose",
-    "gripper": "/robot/gripper_state",
-    "chunk": "/policy/action_chunk",
-    "command": "/robot/command",
-    "intervention": "/operator/intervention",
-}
-EPOCH_NS = 1_750_000_000_000_000_000  # wall-clock origin of the recorded logs
 
 
 @dataclass(frozen=True)
@@ -187,6 +157,11 @@ class CorpusSpec:
 
     def to_json(self) -> dict:
         return asdict(self)
+
+
+def reference_policy(spec: CorpusSpec) -> PolicySpec:
+    """The failure reference policy of the corpus's labels: the latest round's."""
+    return max(spec.policies, key=lambda p: p.round)
 
 
 def _require_simulator():
@@ -303,7 +278,7 @@ class PegInsertSim:
 
 @dataclass
 class Rollout:
-    """What was sent and observed; written to a log by :func:`write_rollout`."""
+    """What was sent and observed; written to a log by :func:`~.peg_insert_log.write_rollout`."""
 
     name: str
     task_index: int
@@ -390,9 +365,10 @@ def run_rollout(
     """One rollout of the policy of ``index``'s round; it ends at success, a predefined
     failure (:class:`FailureMonitor`), the deadline or ``stop_at``. With ``branch_states``,
     the simulator is saved at that many decisions once the peg is lifted
-    (``branch_spacing`` apart, at least H steps before the deadline) for :func:`run_branches`.
-    ``planner`` (a learned policy's spec and :data:`Planner`) plans the chunks instead, from
-    what the robot logs: the latest frame and the proprio state."""
+    (``branch_spacing`` apart, at least H steps before the deadline) for
+    :func:`~.peg_insert_branches.run_branches`. ``planner`` (a learned policy's spec and
+    :data:`Planner`) plans the chunks instead, from what the robot logs: the latest frame and
+    the proprio state."""
     policy = planner[0] if planner else spec.policies[index % len(spec.policies)]
     rng = np.random.default_rng([spec.seed, index])
     rollout = Rollout(f"rollout-{index:03d}", index, policy)
@@ -429,290 +405,3 @@ def run_rollout(
         rollout.stopped_at = step
     _observe(sim, rollout, spec, step, final=True)
     return rollout
-
-
-def _stamp(step: int) -> int:
-    return EPOCH_NS + step * CONTROL_DT_NS
-
-
-def write_rollout(directory: Path, rollout: Rollout, spec: CorpusSpec, verified: bool) -> Path:
-    """Write the rollout as a ROS2 MCAP bag and its outcome sidecar."""
-    rng = np.random.default_rng([spec.seed, rollout.task_index, 7])
-    path = directory / rollout.name
-    events: list[tuple[int, str, object]] = []
-    with LogWriter(path, "ros2_mcap", {CHUNK_TYPE: CHUNK_MSG}) as log:
-        types = log.types
-        for key, msgtype in [
-            ("camera", "sensor_msgs/msg/CompressedImage"),
-            ("ee_pose", "geometry_msgs/msg/PoseStamped"),
-            ("gripper", "sensor_msgs/msg/JointState"),
-            ("chunk", CHUNK_TYPE),
-            ("command", "std_msgs/msg/Float32MultiArray"),
-            ("intervention", "std_msgs/msg/Bool"),
-        ]:
-            log.topic(TOPICS[key], msgtype)
-        orientation = types("geometry_msgs/msg/Quaternion")(
-            x=0.0, y=np.sqrt(0.5), z=0.0, w=np.sqrt(0.5)
-        )
-        for step, jpeg in rollout.frames:
-            stamp = _stamp(step)
-            events.append(
-                (
-                    stamp + int(rng.integers(2_000_000, 6_000_000)),
-                    TOPICS["camera"],
-                    types("sensor_msgs/msg/CompressedImage")(
-                        header=log.header(stamp, "corner_camera"),
-                        format="jpeg",
-                        data=np.frombuffer(jpeg, np.uint8),
-                    ),
-                )
-            )
-        for step, position, opening in rollout.states:
-            stamp = _stamp(step) + int(rng.normal(0, 400_000))  # driver clock jitter
-            point = types("geometry_msgs/msg/Point")(
-                x=float(position[0]), y=float(position[1]), z=float(position[2])
-            )
-            events.append(
-                (
-                    _stamp(step) + 800_000,
-                    TOPICS["ee_pose"],
-                    types("geometry_msgs/msg/PoseStamped")(
-                        header=log.header(stamp, "world"),
-                        pose=types("geometry_msgs/msg/Pose")(
-                            position=point, orientation=orientation
-                        ),
-                    ),
-                )
-            )
-            events.append(
-                (
-                    _stamp(step) + 900_000,
-                    TOPICS["gripper"],
-                    types("sensor_msgs/msg/JointState")(
-                        header=log.header(stamp),
-                        name=["gripper_opening"],
-                        position=np.array([opening]),
-                        velocity=np.zeros(0),
-                        effort=np.zeros(0),
-                    ),
-                )
-            )
-        for step, chunk in rollout.chunks:
-            events.append(
-                (
-                    _stamp(step) + 1_500_000,
-                    TOPICS["chunk"],
-                    types(CHUNK_TYPE)(
-                        header=log.header(_stamp(step), "world"),
-                        names=ACTION_NAMES,
-                        period=CONTROL_DT_NS / 1e9,
-                        data=chunk.ravel(),
-                    ),
-                )
-            )
-        layout = types("std_msgs/msg/MultiArrayLayout")(dim=[], data_offset=0)
-        for step, action in rollout.commands:
-            events.append(
-                (
-                    _stamp(step) + 100_000,
-                    TOPICS["command"],
-                    types("std_msgs/msg/Float32MultiArray")(layout=layout, data=action.copy()),
-                )
-            )
-        if rollout.stopped_at is not None:
-            events.append(
-                (
-                    _stamp(rollout.stopped_at),
-                    TOPICS["intervention"],
-                    types("std_msgs/msg/Bool")(data=True),
-                )
-            )
-        for log_ns, topic, message in sorted(events, key=lambda e: (e[0], e[1])):
-            log.write(topic, log_ns, message)
-    sidecar = {
-        "success": None if rollout.stopped_at is not None else rollout.success,
-        "verified": verified and rollout.stopped_at is None,
-        "termination": rollout.termination,
-        "t_max_s": MAX_STEPS * CONTROL_DT_NS / 1e9,
-        "policy_id": rollout.policy.policy_id,
-        "round": rollout.policy.round,
-        "task": "insert the peg into the hole from the side",
-    }
-    (directory / f"{rollout.name}.outcome.yaml").write_text(yaml.safe_dump(sidecar, sort_keys=True))
-    return path
-
-
-def _continue(
-    sim: PegInsertSim,
-    policy: PolicySpec,
-    speed: float,
-    horizon: int,
-    rng: np.random.Generator,
-    first_chunk: np.ndarray,
-    monitor: FailureMonitor,
-) -> bool:
-    """Execute a chunk open-loop, then the reference policy's chunks, until success, a
-    predefined failure or T_max: the same terminations as a rollout."""
-    chunk = first_chunk
-    while True:
-        for action in chunk:
-            if sim.step(action):
-                return True
-            if monitor.check(sim.obs) or sim.steps >= MAX_STEPS:
-                return False
-        chunk = policy_chunk(sim, policy, speed, horizon, rng)
-
-
-def reference_policy(spec: CorpusSpec) -> PolicySpec:
-    """The failure reference policy of the corpus's labels: the latest round's."""
-    return max(spec.policies, key=lambda p: p.round)
-
-
-def run_branches(sim: PegInsertSim, spec: CorpusSpec, rollout: Rollout) -> list[dict]:
-    """At each saved state of a rollout, K candidate chunks drawn from the policies in turn
-    (each with its own noise and lapses), each executed and then continued by the reference
-    policy with the same remaining time, M times with fresh noise (the same worn gripper, from
-    its state at the saved decision)."""
-    reference = reference_policy(spec)
-    sim.gripper = rollout.gripper
-    rows = []
-    for step, state, monitor in rollout.branch_points:
-        name = f"{rollout.name}@step{step}"
-        for k in range(spec.candidates):
-            policy = spec.policies[k % len(spec.policies)]
-            sim.restore(state)
-            draw = np.random.default_rng([spec.seed, rollout.task_index, step, k])
-            chunk = policy_chunk(sim, policy, rollout.speed, spec.horizon, draw)
-            successes = 0
-            for repeat in range(spec.repeats):
-                sim.restore(state)
-                successes += _continue(
-                    sim,
-                    reference,
-                    rollout.speed,
-                    spec.horizon,
-                    np.random.default_rng([spec.seed, rollout.task_index, step, k, repeat]),
-                    chunk,
-                    copy.deepcopy(monitor),
-                )
-            rows.append(
-                {
-                    "branch_set": name,
-                    "log": rollout.name,
-                    "state_stamp_ns": _stamp(step),
-                    "state_control_step": step,
-                    "candidate": k,
-                    "candidate_kind": f"{policy.policy_id} #{k}",
-                    "chunk": chunk.tolist(),
-                    "continuation_policy": reference.policy_id,
-                    "remaining_control_steps": MAX_STEPS - step,
-                    "repeats": spec.repeats,
-                    "successes": successes,
-                    "success_rate": successes / spec.repeats,
-                }
-            )
-    return rows
-
-
-# what `fierce sim generate` can set: option -> CorpusSpec field
-CLI_OPTIONS = {
-    "--rollouts": "rollouts",
-    "--seed": "seed",
-    "--image-size": "image_size",
-    "--branch-states": "branch_states",
-    "--candidates": "candidates",
-    "--repeats": "repeats",
-}
-
-
-def cli_spec(branch_rollouts: int | None = None, **options) -> CorpusSpec:
-    """The spec of a command line: CLI_OPTIONS values, and ``--branch-rollouts N`` for the
-    first N rollouts (the default set when None)."""
-    spec = CorpusSpec(**options)
-    if branch_rollouts is not None:
-        spec = replace(spec, branch_rollouts=tuple(range(branch_rollouts)))
-    return spec
-
-
-def command_line(spec: CorpusSpec, out: Path) -> str | None:
-    """The `fierce sim generate` command that gives a spec's bytes again; None where the spec
-    has no command-line form."""
-    options = {field: getattr(spec, field) for field in CLI_OPTIONS.values()}
-    first = tuple(range(len(spec.branch_rollouts)))
-    for branch in (None, len(first)):
-        if cli_spec(branch, **options) == spec:
-            words = [f"fierce sim generate --out {out}"]
-            words += [f"{o} {getattr(spec, f)}" for o, f in CLI_OPTIONS.items()]
-            if branch is not None:
-                words.append(f"--branch-rollouts {branch}")
-            return " ".join(words)
-    return None
-
-
-_SIMULATORS: dict[tuple[int, int], PegInsertSim] = {}  # per process, by (image size, seed)
-
-
-def record_rollout(item: tuple[Path, CorpusSpec, int]) -> dict:
-    """One work item of :func:`generate_corpus`: rollout ``index`` of the spec written into
-    ``out`` (log and sidecar), with its branch rows. A rollout depends on (spec, index) alone,
-    not on the rollouts a process recorded before it, so any worker may record any of them and
-    the bytes are those of a sequential run."""
-    out, spec, index = item
-    key = (spec.image_size, spec.seed)
-    if key not in _SIMULATORS:
-        _SIMULATORS[key] = PegInsertSim(*key)
-    sim = _SIMULATORS[key]
-    stop_rng = np.random.default_rng([spec.seed, index, 3])
-    stop_at = int(stop_rng.integers(60, 200)) if index in spec.interventions else None
-    states = spec.branch_states if index in spec.branch_rollouts else 0
-    rollout = run_rollout(sim, spec, index, stop_at, states)
-    write_rollout(out, rollout, spec, verified=index not in spec.unverified)
-    return {
-        "index": index,
-        "termination": rollout.termination,
-        "failure": rollout.failure,
-        "policy_id": rollout.policy.policy_id,
-        "branches": run_branches(sim, spec, rollout),
-    }
-
-
-def generate_corpus(
-    out: Path,
-    spec: CorpusSpec,
-    progress: Callable[[str, int, int], None] | None = None,
-    workers: int = 1,
-) -> dict:
-    """Write ``spec.rollouts`` rollouts, their sidecars, ``branches.parquet`` and
-    ``corpus.yaml`` (the spec and a summary) into ``out``, which must not exist; ``workers``
-    processes record rollouts side by side (the same bytes for any number)."""
-    out.mkdir(parents=True, exist_ok=False)
-    items = [(out, spec, index) for index in range(spec.rollouts)]
-    results: list[dict] = [{}] * spec.rollouts
-    for done, result in enumerate(LocalEngine(workers).map_unordered(record_rollout, items), 1):
-        results[result["index"]] = result
-        if progress:
-            progress("rollouts", done, spec.rollouts)
-    outcomes = {"success": 0, "failure": 0, "deadline": 0, "intervention": 0}
-    modes = dict.fromkeys(FAILURE_MODES, 0)
-    by_policy: dict[str, dict[str, int]] = {}
-    rows = []
-    for result in results:  # in rollout order
-        outcomes[result["termination"]] += 1
-        if result["failure"]:
-            modes[result["failure"]] += 1
-        counts = by_policy.setdefault(result["policy_id"], {})
-        counts[result["termination"]] = counts.get(result["termination"], 0) + 1
-        rows += result["branches"]
-    pq.write_table(pa.Table.from_pylist(rows, schema=BRANCH_SCHEMA), out / "branches.parquet")
-    summary = {
-        "env": ENV_NAME,
-        "spec": spec.to_json(),
-        "regenerate": command_line(spec, out),
-        "outcomes": outcomes,
-        "failure_modes": modes,
-        "outcomes_by_policy": by_policy,
-        "branch_sets": len({r["branch_set"] for r in rows}),
-        "branch_rows": len(rows),
-    }
-    (out / "corpus.yaml").write_text(yaml.safe_dump(summary, sort_keys=True))
-    return summary

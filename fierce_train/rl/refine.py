@@ -5,7 +5,7 @@ Round 0 relabels the demonstrations' samples with the initial evaluator snapshot
 initializes the specialist by BC on the successful ones. Each round k >= 1 then
 
 1. collects rollouts with the current specialist (sampling its actions), written as robot logs
-   with outcome sidecars (:func:`fierce_data.sim.peg_insert.write_rollout`);
+   with outcome sidecars (:func:`fierce_data.sim.peg_insert_log.write_rollout`);
 2. restores, audits and labels them through the normal pipeline (its own policy, round k, is
    the failure reference of the round's labels);
 3. refreshes the evaluator on the round's samples and calibrates it on their calib split,
@@ -112,13 +112,8 @@ def _rollouts(
     """``episodes`` rollouts of the specialist on the tasks of ``seed`` with chunks of
     ``noise`` (:meth:`Specialist.act`; 0: the mean chunk), written as logs and sidecars into
     ``logs`` (collection) or unlogged (``logs`` None: evaluation)."""
-    from fierce_data.sim.peg_insert import (
-        CorpusSpec,
-        PegInsertSim,
-        PolicySpec,
-        run_rollout,
-        write_rollout,
-    )
+    from fierce_data.sim.peg_insert import CorpusSpec, PegInsertSim, PolicySpec, run_rollout
+    from fierce_data.sim.peg_insert_log import write_rollout
 
     spec = CorpusSpec(
         seed=seed, rollouts=episodes, image_size=image_size, interventions=(), unverified=()

@@ -1,5 +1,5 @@
 # MetaWorld peg-insert-side-v3 rollouts recorded by `fierce sim generate`
-# (fierce_data/sim/peg_insert.py); the bundled sample in data/sample/ is such a corpus.
+# (fierce_data/sim/peg_insert_corpus.py, the simulator in peg_insert.py); the bundled sample in data/sample/ is such a corpus.
 # Declarations come from MetaWorld's SawyerXYZEnv: a command is [dx, dy, dz, grip] in [-1, 1];
 # set_xyz_action moves the mocap target by action * action_scale with action_scale = 1/100 m,
 # so one action unit is 1 cm; the fingers get [grip, -grip]: +1 closes, -1 opens. The
