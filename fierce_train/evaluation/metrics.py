@@ -4,8 +4,9 @@ Long because it is the paper's whole list of metrics, kept in one file to read a
 paper: about thirty short functions and result classes that share the input checks and rank
 helpers at its top.
 
-Every function states its exact definition in its docstring. The definitions follow
-``fierce-paper.tex``:
+Every function states its exact definition in its docstring. The definitions follow the
+FIERCE paper (*FIERCE: From Generalist Robot Policies to Fast Specialists via Progress-Failure
+Feedback*, Tan et al.):
 
 - progress / quality ordering (Table "Progress and failure prediction", part A, and section
   "Evaluator Generalization and Failure Prediction"): VOC on successful trajectories and
