@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import hashlib
 import itertools
-import json
 import random
 from collections.abc import Callable
 from pathlib import Path
@@ -518,7 +517,3 @@ def refresh(
         history=history,
     )
     return _save(out, model, Calibrator.identity(f"round {collection_round}: recalibrate"), card)
-
-
-def describe(snapshot: Snapshot) -> str:
-    return json.dumps({k: snapshot.card[k] for k in ("stage", "snapshot_id")}, sort_keys=True)
