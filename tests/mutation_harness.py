@@ -375,14 +375,33 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--timeout", type=float, default=60.0)
     parser.add_argument("--no-lerobot", action="store_true", help="skip the LeRobot input")
+    parser.add_argument(
+        "--record", action="store_true", help="write the table to docs/results/mutation.json"
+    )
     args = parser.parse_args()
     start = time.monotonic()
     summary = run(args.count, args.seed, args.timeout, args.workers, not args.no_lerobot)
     print(table(summary))
-    print(
-        f"\n{summary['count']} mutated inputs in {time.monotonic() - start:.0f} s; "
-        f"{summary['clean_reruns']} clean reruns, differing: {summary['clean_rerun_differences']}"
+    said = (
+        f"{summary['count']} mutated inputs in {time.monotonic() - start:.0f} s; "
+        f"{summary['clean_reruns']} clean reruns, differing: "
+        f"{', '.join(summary['clean_rerun_differences']) or 'none'}"
     )
+    print(f"\n{said}")
+    if args.record:
+        from benchmarks.results_tables import write_result
+
+        counts = summary["by_base"]
+        totals = Counter()
+        for found in counts.values():
+            totals.update(found)
+        rows = [[name, *(counts[name].get(c, 0) for c in OUTCOMES)] for name in sorted(counts)]
+        rows.append(["**all**", *(totals.get(c, 0) for c in OUTCOMES)])
+        command = f"python -m tests.mutation_harness --count {args.count} --seed {args.seed}"
+        path = write_result(
+            "mutation", "Damaged inputs", command, ["input", *OUTCOMES], rows, said + "."
+        )
+        print(f"recorded in {path}")
     for failure in summary["failures"]:
         print(
             f"- {failure['outcome']}: {failure['base']} {failure['mutation']}\n{failure['detail']}"

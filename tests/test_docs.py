@@ -61,3 +61,38 @@ def test_every_test_and_benchmark_named_exists(page):
 def test_the_slug_is_githubs():
     assert slug(" The evaluator table") == "#the-evaluator-table"
     assert slug("Episode table (schema 1.3.0)") == "#episode-table-schema-130"
+
+
+def test_the_result_tables_are_made_from_their_committed_data():
+    """Every ``<!-- results:NAME -->`` block of docs/results.md is what
+    benchmarks/results_tables.py renders from docs/results/NAME.json."""
+    import json
+    import subprocess
+    import sys
+
+    script = ROOT / "benchmarks" / "results_tables.py"
+    done = subprocess.run([sys.executable, str(script), "--check"], capture_output=True, text=True)
+    assert done.returncode == 0, done.stdout + done.stderr
+    data = sorted((ROOT / "docs" / "results").glob("*.json"))
+    assert data, "no measured table is committed"
+    for path in data:
+        record = json.loads(path.read_text())
+        assert {"title", "command", "date", "machine", "columns", "rows"} <= set(record), path
+
+
+def test_a_table_edited_by_hand_is_found(tmp_path, monkeypatch):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "results_tables", ROOT / "benchmarks" / "results_tables.py"
+    )
+    tables = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tables)
+    page = (ROOT / "docs" / "results.md").read_text()
+    start = page.index("<!-- results:mutation -->")
+    end = page.index("<!-- /results:mutation -->")
+    row = page.index("| **all** |", start, end)  # one figure of the table changed by hand
+    edited = page[:row] + page[row:end].replace(" | ", " | 9", 1) + page[end:]
+    assert edited != page
+    assert tables.rendered_page(edited)[1] != []  # the hand edit differs from the data
+    assert tables.rendered_page(page)[1] == []
