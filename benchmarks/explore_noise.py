@@ -1,5 +1,5 @@
-"""How the exploration noise of collection changes what the BC specialist achieves (issue 18:
-why no collected rollout succeeded in the learning-curve grid).
+"""How the exploration noise of collection changes what the BC specialist achieves (why no
+collected rollout succeeded in the learning-curve grid).
 
 From a ``specialist_curves.py`` work directory: each seed's BC checkpoint (round 0 of its
 ``sparse`` run), rolled out on that seed's evaluation tasks (the grid's, ``EVAL_SEED + seed``)

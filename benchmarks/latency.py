@@ -1,5 +1,5 @@
 """Observation -> action latency of the deployed specialist beside a large generalist-style
-policy, in one process (issue 18; paper, Table "Policy success and end-to-end latency").
+policy, in one process (the paper's Table "Policy success and end-to-end latency").
 
 One query is what a robot's control loop pays per decision: decode the camera's JPEG, resize
 and normalize it, run the model on it and the proprio state, and get the chunk of H commands

@@ -1,5 +1,5 @@
 """How far the specialist's first learner steps move the BC actor away from the demonstrations
-(issue 18: why the learning curves fell after BC).
+(why the learning curves fell after BC).
 
 From a ``specialist_curves.py`` work directory: one run's BC checkpoint (round 0) and its round
 1 replay (the demonstrations and the round's rollouts, relabelled). For each learner variant

@@ -1,5 +1,5 @@
 """Success-fraction learning curves of the specialist under four reward conditions on MetaWorld
-peg-insert-side-v3 (issue 18; paper, "Specialist Learning and Deployment").
+peg-insert-side-v3 (the paper's "Specialist Learning and Deployment").
 
 Conditions, all with the same actor, BC initialization, demonstrations and budget
 (:data:`CONDITIONS`):
@@ -13,7 +13,7 @@ Conditions, all with the same actor, BC initialization, demonstrations and budge
 Setup (cached in ``--workdir``): a demonstration corpus of the reference scripted policy
 (``--demo-rollouts``, no branches), restored, audited and labelled; the two initial evaluators
 trained on it. Each (condition, seed) run is :func:`fierce_train.rl.refine.refine`: BC from
-``--demos`` successful demonstrations (100 by default, not the issue's 50: fitted 10 000 steps,
+``--demos`` successful demonstrations (100 by default, not 50: fitted 10 000 steps,
 50 overfit, their Gaussian NLL below zero and 1-2 of 20 evaluation successes), then
 ``--rounds`` rounds of ``--rollouts`` collected rollouts, each evaluated after the round on
 ``--eval-episodes`` fixed evaluation tasks with the mean chunk. The conditions of a seed share

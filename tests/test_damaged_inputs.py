@@ -1,5 +1,5 @@
 """Damaged inputs and reused outputs: nothing lost, nothing silently wrong (one test per
-defect of issue 12 fixed so far). Every log is written by the real rosbags or mcap writers,
+defect found and fixed). Every log is written by the real rosbags or mcap writers,
 then damaged the way disks and copies damage files."""
 
 from __future__ import annotations

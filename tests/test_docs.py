@@ -96,3 +96,18 @@ def test_a_table_edited_by_hand_is_found(tmp_path, monkeypatch):
     assert edited != page
     assert tables.rendered_page(edited)[1] != []  # the hand edit differs from the data
     assert tables.rendered_page(page)[1] == []
+
+
+def test_nothing_speaks_of_issue_numbers():
+    """Docs and code speak of the software; a user cannot see the tracker's numbers."""
+    pattern = re.compile(r"\b" + "issue" + r"s? #?\d+", re.I)  # built so as not to match itself
+    folders = ("fierce_data", "fierce_train", "cli", "tests", "benchmarks", "docs", "manifests")
+    paths = [ROOT / "README.md", *(p for f in folders for p in sorted((ROOT / f).rglob("*.*")))]
+    offenders = [
+        f"{path.relative_to(ROOT)}:{number}"
+        for path in paths
+        if path.suffix in (".py", ".md", ".yaml", ".toml")
+        for number, line in enumerate(path.read_text().splitlines(), 1)
+        if pattern.search(line)
+    ]
+    assert offenders == []

@@ -1,4 +1,4 @@
-"""Passive recordings (issue 13, item 3): logs without a logged command (teleoperation, a
+"""Passive recordings: logs without a logged command (teleoperation, a
 state-only bag) restored with a source config that has no ``command`` section.
 
 Ground truth: the bundled simulator's reaching logs, written by the real rosbags / mcap
