@@ -1,9 +1,11 @@
-"""Success-fraction learning curves of the specialist under four reward conditions on MetaWorld
+"""Success-fraction learning curves of the specialist under reward conditions on MetaWorld
 peg-insert-side-v3 (the paper's "Specialist Learning and Deployment").
 
 Conditions, all with the same actor, BC initialization, demonstrations and budget
 (:data:`CONDITIONS`):
 
+* ``filtered-bc`` - no RL: BC fitted again every round on the demonstrations and every
+  collected success (the bar every RL condition has to beat);
 * ``sparse``     - the terminal outcome only (alpha = beta = 0);
 * ``progress``   - progress-potential shaping from a progress-only evaluator (trained without
   the failure, dynamics and ranking losses), frozen: the Robometer-style condition, beta = 0;
@@ -51,6 +53,7 @@ from pathlib import Path
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 CONDITIONS = {
+    "filtered-bc": {"reward": {}, "evaluator": "full", "refresh": False, "learner": "filtered-bc"},
     "sparse": {"reward": {"alpha": 0.0, "beta": 0.0}, "evaluator": "full", "refresh": True},
     "progress": {"reward": {"beta": 0.0}, "evaluator": "progress-only", "refresh": False},
     "fierce-b0": {"reward": {"beta": 0.0}, "evaluator": "full", "refresh": True},
@@ -131,6 +134,7 @@ def run_one(item: tuple) -> dict:
         eval_episodes=budget["eval_episodes"],
         collect_noise=budget["collect_noise"],
         seed=seed,
+        learner=spec.get("learner", "sac"),
         reward=RewardConfig(**spec["reward"]),
         specialist=SpecialistConfig(
             image_size=budget["actor_image_size"], bc_steps=budget["bc_steps"]

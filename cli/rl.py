@@ -5,7 +5,7 @@ refine`` (refinement rounds of the specialist on the bundled simulator); the ``[
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Literal
 
 import typer
 
@@ -97,6 +97,13 @@ def refine_command(
         ),
     ] = None,
     seed: Annotated[int, typer.Option(help="Seed of the run.")] = RefineConfig.seed,
+    learner: Annotated[
+        Literal["sac", "filtered-bc"],
+        typer.Option(
+            help="sac: RL on the relabelled replay; filtered-bc: BC refitted every round on "
+            "the demonstrations and the successes collected so far."
+        ),
+    ] = RefineConfig.learner,
     eta: Eta = RewardConfig.eta,
     rho: Rho = RewardConfig.rho,
     beta: Beta = RewardConfig.beta,
@@ -117,6 +124,7 @@ def refine_command(
         eval_episodes=eval_episodes,
         collect_noise=collect_noise,
         seed=seed,
+        learner=learner,
         reward=RewardConfig(eta=eta, rho=rho, beta=beta, alpha=alpha, gamma=gamma),
         specialist=SpecialistConfig(bc_steps=bc_steps),
     )

@@ -26,13 +26,14 @@ from fierce_data.sim.peg_insert import COMMAND_SCALE
 from fierce_train.evaluator.snapshot import load_snapshot
 from fierce_train.rl import specialist as specialist_module
 from fierce_train.rl.config import RefineConfig, RewardConfig, SpecialistConfig
-from fierce_train.rl.refine import refine
+from fierce_train.rl.refine import bc_trajectories, refine
 from fierce_train.rl.relabel import relabel
 from fierce_train.rl.replay import (
     CommandScale,
     Replay,
     bellman_mask,
     command_scale_of,
+    read_rewards,
     symmetric_batches,
 )
 from fierce_train.rl.specialist import (
@@ -420,6 +421,51 @@ def test_one_refinement_round_end_to_end(scored_sample, tmp_path):
     stamp = weights.stat().st_mtime_ns
     assert refine(run, samples, snapshot, config) == manifest
     assert weights.stat().st_mtime_ns == stamp
+
+
+def test_filtered_bc_fits_the_demonstrations_and_every_collected_success():
+    table = pl.DataFrame(
+        {
+            "trajectory_id": ["d1", "d1", "d2", "a", "b", "b", "c", "e"],
+            "policy_id": ["demo", "demo", "demo", "r1", "r1", "r1", "r2", "other"],
+            "outcome": [1, 1, 1, 1, 0, 0, 1, 1],
+        }
+    )
+    assert bc_trajectories(table, ["d1", "d2"], ["r1", "r2"]) == ["d1", "d2", "a", "c"]
+    assert bc_trajectories(table, ["d1"], []) == ["d1"]  # another policy's success is not ours
+
+
+@pytest.mark.sim
+def test_a_filtered_bc_round_refits_a_fresh_actor_on_demos_and_successes(scored_sample, tmp_path):
+    """No RL update; the round's actor is exactly a BC fit, seeded by the round, on what
+    bc_trajectories picks from the round's replay: not the previous actor left as it was."""
+    samples, snapshot, _ = scored_sample
+    config = RefineConfig(
+        rounds=1,
+        rollouts_per_round=3,
+        demos=10,
+        refresh_evaluator=False,
+        learner="filtered-bc",
+        specialist=replace(SMALL, bc_steps=20),
+    )
+    zero, one = refine(tmp_path / "run", samples, snapshot, config)["rounds"]
+    assert one["updates"] == 0 and "losses" in one and one["bc_loss"]
+    table = read_rewards([Path(one["rewards"])])
+    expected = bc_trajectories(table, zero["demo_trajectories"], [one["policy_id"]])
+    assert one["bc_trajectories"] == expected and expected[:10] == zero["demo_trajectories"]
+    fit = Specialist(replace(SMALL, bc_steps=20, seed=1))  # seed * 1000 + round
+    replay = Replay.from_table(
+        table, command_scale_of(samples), fit.config, pl.col("trajectory_id").is_in(expected)
+    )
+    fit.behaviour_clone(replay)
+    saved = Specialist.load(Path(one["specialist"]))
+    before = Specialist.load(Path(zero["specialist"]))
+    for name, value in fit.policy.state_dict().items():
+        assert torch.equal(saved.policy.state_dict()[name], value), name
+    assert any(
+        not torch.equal(before.policy.state_dict()[n], v)
+        for n, v in fit.policy.state_dict().items()
+    )
 
 
 @pytest.mark.sim

@@ -63,6 +63,9 @@ class RefineConfig:
     collect_noise: float = 1.0  # the std scale of collected chunks (1: the fitted spread)
     image_size: int = 64  # the camera's, in the collected logs
     seed: int = 0
+    # "sac": RL on the relabelled replay; "filtered-bc": no RL, BC fitted again every round on
+    # the demonstrations and every success collected so far (the bar RL has to beat)
+    learner: str = "sac"
     reward: RewardConfig = RewardConfig()
     specialist: SpecialistConfig = field(default_factory=SpecialistConfig)
 

@@ -13,7 +13,9 @@ initializes the specialist by BC on the successful ones. Each round k >= 1 then
 4. relabels the whole replay (the demonstrations and every round's samples) with it;
 5. updates the specialist: RLPD-style SAC on the relabelled replay, demonstrations and online
    transitions sampled symmetrically, ``updates_per_decision`` learner steps per decision
-   collected.
+   collected; or, with ``learner="filtered-bc"`` (a condition whose answer is known: what RL
+   has to beat), no RL: a fresh actor fitted by BC on the demonstrations and every success
+   the specialist has collected so far (:func:`bc_trajectories`), seeded per round.
 
 ``refresh_evaluator=False`` keeps the initial snapshot for every round (a frozen evaluator,
 the Robometer-style condition); ``eval_episodes`` adds that many rollouts of the mean chunk on
@@ -71,6 +73,17 @@ def _successful_demos(table: pl.DataFrame, limit: int) -> list[str]:
     """The first ``limit`` successful trajectories of a reward table, in table order."""
     ids = table.filter(pl.col("outcome") == 1)["trajectory_id"].unique(maintain_order=True)
     return ids.head(limit).to_list()
+
+
+def bc_trajectories(
+    table: pl.DataFrame, demo_ids: list[str], online_policies: list[str]
+) -> list[str]:
+    """What filtered BC fits on: the demonstrations, then every successful trajectory of the
+    specialist's own rounds (``online_policies``), in table order."""
+    collected = table.filter(pl.col("policy_id").is_in(online_policies) & (pl.col("outcome") == 1))
+    ids = collected["trajectory_id"].unique(maintain_order=True).to_list()
+    known = set(demo_ids)
+    return [*demo_ids, *(t for t in ids if t not in known)]
 
 
 def _replays(
@@ -308,20 +321,29 @@ def _round(
     replay = [demo_samples, *(Path(r["samples"]) for r in rounds[1:]), samples]
     relabel(frozen, replay, directory / "rewards", config.reward)
     table = read_rewards([directory / "rewards"])  # read once: both replays, the decisions
-    demos, online = _replays(
-        table,
-        rounds[0]["demo_trajectories"],
-        [r["policy_id"] for r in rounds[1:]] + [policy_id],
-        scale,
-        specialist.config,
-    )
-    generator = np.random.default_rng([config.seed, k, 13])
-    batches = symmetric_batches(
-        demos, online, specialist.config.batch, generator, specialist.augment
-    )
+    online_policies = [r["policy_id"] for r in rounds[1:]] + [policy_id]
+    demo_ids = rounds[0]["demo_trajectories"]
     decisions = table.filter(pl.col("policy_id") == policy_id).height  # excluded ones too
-    updates = int(round(config.updates_per_decision * decisions))
-    stats = [specialist.update(batches) for _ in range(updates)]
+    learned: dict = {}
+    if config.learner == "filtered-bc":  # BC again, from a fresh actor, on demos + successes
+        fitted_on = bc_trajectories(table, demo_ids, online_policies)
+        bc_config = replace(specialist.config, seed=config.seed * 1000 + k)
+        demos, online = _replays(table, fitted_on, [], scale, bc_config)
+        specialist = Specialist(bc_config)
+        losses = specialist.behaviour_clone(demos)
+        updates, stats = 0, []
+        learned = {
+            "bc_trajectories": fitted_on,
+            "bc_loss": [losses[0], losses[-1]] if losses else None,
+        }
+    else:
+        demos, online = _replays(table, demo_ids, online_policies, scale, specialist.config)
+        generator = np.random.default_rng([config.seed, k, 13])
+        batches = symmetric_batches(
+            demos, online, specialist.config.batch, generator, specialist.augment
+        )
+        updates = int(round(config.updates_per_decision * decisions))
+        stats = [specialist.update(batches) for _ in range(updates)]
     specialist.save(directory / "specialist")
     return {
         "round": k,
@@ -341,6 +363,7 @@ def _round(
         "losses": {key: float(np.mean([s[key] for s in stats])) for key in stats[0]}
         if stats
         else {},
+        **learned,
         "specialist": str(directory / "specialist"),
         "evaluation": _evaluation(specialist, config, k),
     }
