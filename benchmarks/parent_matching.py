@@ -20,7 +20,7 @@ against the floor of decoding the same videos in one process and nothing else, i
 run; and the index build time.
 
 Profile (cProfile over every variant of both cases, the same decoded frames, 2026-12-18):
-of 77 s, the query fingerprint ~38 % (the DCT hashes ``fingerprint._bits`` ~26 %: 99 windows
+of 77 s, the query fingerprint ~38 % (the DCT hashes ``fingerprint.dct_hashes`` ~26 %: 99 windows
 x 24 probe frames x 2 regions per video; the warps ~14 %), the fine search and coarse
 pre-scores ~35 % (their region bit counts ~10 %), the alignment ~17 %. Acted on: one
 alignment program for all shortlisted parents (``alignment.align_many``), bit counts summed

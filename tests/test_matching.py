@@ -390,12 +390,12 @@ def _reference_hash(small: np.ndarray) -> np.ndarray:
 
 
 def test_the_fast_hash_is_the_reference_dct_hash_bit_for_bit(sample_parents):
-    from fierce_data.match.fingerprint import _bits
+    from fierce_data.match.fingerprint import dct_hashes
 
     frames = np.stack([f for p in sample_parents[:3] for f in p.frames]).mean(-1)
     small = np.stack([cv2.resize(f.astype(np.float32), (32, 32)) for f in frames])
     assert len(small) > 50
-    assert np.array_equal(_bits(small), _reference_hash(small))
+    assert np.array_equal(dct_hashes(small), _reference_hash(small))
 
 
 def _reference_align(cost: np.ndarray, steps: np.ndarray, directions, settings: MatchSettings):

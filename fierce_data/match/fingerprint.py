@@ -117,7 +117,7 @@ def _blurred(stack: np.ndarray, region: float) -> np.ndarray:
     return out
 
 
-def _bits(small: np.ndarray) -> np.ndarray:
+def dct_hashes(small: np.ndarray) -> np.ndarray:
     """(T, HASH_SIZE, HASH_SIZE) images -> (T,) uint64 hashes: bit b set when zig-zag
     coefficient b is above the 64 coefficients' median."""
     coefficients = (_DCT_LOW @ small.astype(np.float64) @ _DCT_LOW.T)[:, _ROWS, _COLS]
@@ -171,7 +171,7 @@ def hash_stacks(
         for start in range(0, len(windows), group):
             part = windows[start : start + group]
             samples = [_sample(stacks[r], keep * region, dx, dy) for keep, dx, dy in part]
-            out[start : start + len(part), r] = _bits(np.concatenate(samples)).reshape(
+            out[start : start + len(part), r] = dct_hashes(np.concatenate(samples)).reshape(
                 len(part), count
             )
     out[:, :, ~informative] = 0
