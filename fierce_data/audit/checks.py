@@ -97,12 +97,12 @@ def episode_findings(ep: EpisodeData) -> Iterator[Finding]:
             yield from check(ep)
 
 
-def quarantine_findings(dataset: Path) -> Iterator[Finding]:
-    """Inputs the restore rejected for reasons an audit reports (non-monotonic stamps)."""
+def quarantine_findings(dataset: Path, source: str) -> Iterator[Finding]:
+    """Inputs the restore of ``source`` rejected for reasons an audit reports (non-monotonic
+    stamps)."""
     path = dataset / "quarantine.parquet"
     if not path.exists():
         return
-    source = read_manifest(dataset)["config"]["source"]
     for row in pl.read_parquet(path).iter_rows(named=True):
         if "not monotonic" in row["reason"]:
             yield Finding(
@@ -126,7 +126,7 @@ def audit_dataset(
     ``parents_per_item`` episodes (:func:`fierce_data.dataset.shards.step_blocks`), run in
     this process or on ``engine``; the findings are the same, in the same order, on any.
     The dataset is verified against its manifest first (VerifyError naming a changed file)."""
-    read_manifest(dataset)
+    source = read_manifest(dataset)["config"]["source"]
     episodes = pl.read_parquet(dataset / "*" / "episodes.parquet")
     rows = {row["parent_id"]: row for row in episodes.iter_rows(named=True)}
     jobs = [
@@ -141,7 +141,7 @@ def audit_dataset(
         done += count
         if progress:
             progress(done, len(rows))
-    findings = list(quarantine_findings(dataset)) + per_block
+    findings = list(quarantine_findings(dataset, source)) + per_block
     findings += list(source_findings(findings))
     return sorted(findings, key=lambda f: (f.source, f.parent_id or "", f.check, f.field))
 

@@ -120,7 +120,7 @@ def _is_current(out: Path, run_key: str) -> dict | None:
     if not isinstance(manifest, dict) or manifest.get("run_key") != run_key:
         return None
     try:
-        ensure_verified(out)  # sizes and mtimes against the last check; hashes if changed
+        ensure_verified(out)  # the files' stamps against the last check; hashes if changed
     except VerifyError:
         return None
     return manifest

@@ -129,11 +129,11 @@ def export_lerobot(
                 f"{row['parent_id']} has cameras {row['camera_views']}, the "
                 f"dataset's first episode {views}: LeRobot needs one feature set"
             )
+    episodes_file = dataset / first["split"] / "episodes.parquet"
     for view in views:  # a camera's name, read from the dataset, becomes a folder of the export
         video = DEFAULT_VIDEO_PATH.format(
             video_key=f"observation.images.{view}", chunk_index=0, file_index=0
         )
-        episodes_file = dataset / first["split"] / "episodes.parquet"
         contained(out, video, source=episodes_file, field="camera_views")
     if fps is None:  # the reference clock: a fixed grid, or the rate of its camera
         clock = first["clock"]

@@ -12,7 +12,6 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from fierce_data.dataset.schema import SPLITS
-from fierce_data.dataset.verify import ensure_verified
 from fierce_data.label.manifest import read_sample_manifest
 
 from .fields import SampleDataError
@@ -27,11 +26,10 @@ def as_tuple(value: str | Sequence[str] | None) -> tuple[str, ...] | None:
 def sample_files(samples: Path, splits: str | Sequence[str]) -> list[Path]:
     """The sample shards of ``splits`` listed in the directory's manifest, in split then path
     order. An unknown split, a split without samples or a listed file that is gone raises, and
-    so does a directory whose files differ from its manifest (checked once:
-    :func:`fierce_data.dataset.verify.ensure_verified`)."""
+    so does a directory whose files differ from its manifest (:func:`read_sample_manifest`
+    verifies it)."""
     samples = Path(samples)
     manifest = read_sample_manifest(samples)
-    ensure_verified(samples)
     wanted = as_tuple(splits) or ()
     if not wanted:
         raise ValueError("no split given")

@@ -142,8 +142,7 @@ def build_frame_cache(
     """Decode every row group of every sample shard of ``samples`` at ``frame_size`` into its
     frame cache (module docstring), replacing one that is there; returns its directory."""
     samples = Path(samples)
-    ensure_verified(samples)
-    shards = [
+    shards = [  # the sample manifest's reader verifies the directory first
         (entry["path"], entry["sha256"])
         for entry in read_sample_manifest(samples).get("files", [])
         if entry.get("table") == "sample"
