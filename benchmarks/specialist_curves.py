@@ -4,6 +4,9 @@ peg-insert-side-v3 (the paper's "Specialist Learning and Deployment").
 Conditions, all with the same actor, BC initialization, demonstrations and budget
 (:data:`CONDITIONS`):
 
+* ``oracle-dense`` - the simulator's own shaped reward (MetaWorld's, recorded in every
+  rollout's sidecar, :mod:`fierce_train.rl.oracle`) plus the outcome: a reward whose answer is
+  known; if this does not rise above BC, the learner is at fault, not the feedback;
 * ``filtered-bc`` - no RL: BC fitted again every round on the demonstrations and every
   collected success (the bar every RL condition has to beat);
 * ``sparse``     - the terminal outcome only (alpha = beta = 0);
@@ -52,7 +55,13 @@ from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
+ORACLE = 0.01  # the oracle's coefficient: a per-step reward of 0-0.1, a success worth ~9
 CONDITIONS = {
+    "oracle-dense": {
+        "reward": {"oracle": ORACLE, "alpha": 0.0, "beta": 0.0},
+        "evaluator": "full",
+        "refresh": False,
+    },
     "filtered-bc": {"reward": {}, "evaluator": "full", "refresh": False, "learner": "filtered-bc"},
     "sparse": {"reward": {"alpha": 0.0, "beta": 0.0}, "evaluator": "full", "refresh": True},
     "progress": {"reward": {"beta": 0.0}, "evaluator": "progress-only", "refresh": False},
@@ -134,7 +143,7 @@ def run_one(item: tuple) -> dict:
         eval_episodes=budget["eval_episodes"],
         collect_noise=budget["collect_noise"],
         seed=seed,
-        learner=spec.get("learner", "sac"),
+        learner=spec.get("learner", "rl"),
         reward=RewardConfig(**spec["reward"]),
         specialist=SpecialistConfig(
             image_size=budget["actor_image_size"], bc_steps=budget["bc_steps"]
@@ -260,6 +269,8 @@ def summarize(runs: list[dict], budget: dict) -> dict:
                     "success": ys,
                     "bc_success": ys[0],
                     "collected_successes": [r["successes"] for r in rounds[1:]],
+                    "return_by_outcome": [r["replay"]["return_by_outcome"] for r in rounds[1:]],
+                    "round_seconds": [r.get("seconds") for r in rounds[1:]],
                     **curve_metrics(xs, ys, total),
                 }
             )
@@ -374,13 +385,13 @@ def main() -> None:
     parser.add_argument("--demo-rollouts", type=int, default=220)
     parser.add_argument("--evaluator-epochs", type=int, default=8)
     parser.add_argument("--demos", type=int, default=100)
-    parser.add_argument("--rounds", type=int, default=4)
-    parser.add_argument("--rollouts", type=int, default=8, help="collected per round")
-    parser.add_argument("--eval-episodes", type=int, default=20)
-    parser.add_argument("--updates-per-decision", type=float, default=0.25)
+    parser.add_argument("--rounds", type=int, default=10)
+    parser.add_argument("--rollouts", type=int, default=30, help="collected per round")
+    parser.add_argument("--eval-episodes", type=int, default=50, help="after every round")
+    parser.add_argument("--updates-per-decision", type=float, default=1.0)
     parser.add_argument("--bc-steps", type=int, default=10000)
     parser.add_argument(
-        "--collect-noise", type=float, default=1.0, help="std scale of collected chunks"
+        "--collect-noise", type=float, default=0.1, help="std of the noise on each command"
     )
     parser.add_argument("--image-size", type=int, default=64, help="the camera's")
     parser.add_argument("--actor-image-size", type=int, default=48)

@@ -83,7 +83,7 @@ def refine_command(
     collect_noise: Annotated[
         float,
         typer.Option(
-            min=0, help="Std scale of the collected chunks (1: the actor's fitted spread)."
+            min=0, help="Std of the Gaussian noise on every collected command (native units)."
         ),
     ] = RefineConfig.collect_noise,
     bc_steps: Annotated[
@@ -97,11 +97,20 @@ def refine_command(
         ),
     ] = None,
     seed: Annotated[int, typer.Option(help="Seed of the run.")] = RefineConfig.seed,
-    learner: Annotated[
-        Literal["sac", "filtered-bc"],
+    oracle: Annotated[
+        float,
         typer.Option(
-            help="sac: RL on the relabelled replay; filtered-bc: BC refitted every round on "
-            "the demonstrations and the successes collected so far."
+            min=0,
+            help="> 0: the simulator's own shaped reward times this, plus the outcome, in "
+            "place of the evaluator's terms (a benchmark condition; logs recorded with "
+            "sim_reward).",
+        ),
+    ] = RewardConfig.oracle,
+    learner: Annotated[
+        Literal["rl", "filtered-bc"],
+        typer.Option(
+            help="rl: TD3+BC-style RL on the relabelled replay; filtered-bc: BC refitted "
+            "every round on the demonstrations and the successes collected so far."
         ),
     ] = RefineConfig.learner,
     eta: Eta = RewardConfig.eta,
@@ -112,7 +121,8 @@ def refine_command(
 ) -> None:
     """BC from the successful demonstrations, then rounds of: collect rollouts, restore and
     label them, refresh + calibrate the evaluator into a frozen snapshot, relabel the whole
-    replay, update the specialist with RLPD-style SAC. Every artifact is named in run.json."""
+    replay, update the specialist (critic warm-up, then TD3+BC on frozen features). Every
+    artifact is named in run.json."""
     from fierce_train.rl.refine import refine
 
     config = RefineConfig(
@@ -125,7 +135,7 @@ def refine_command(
         collect_noise=collect_noise,
         seed=seed,
         learner=learner,
-        reward=RewardConfig(eta=eta, rho=rho, beta=beta, alpha=alpha, gamma=gamma),
+        reward=RewardConfig(eta=eta, rho=rho, beta=beta, alpha=alpha, gamma=gamma, oracle=oracle),
         specialist=SpecialistConfig(bc_steps=bc_steps),
     )
     with progress_bars() as progress:

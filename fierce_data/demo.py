@@ -25,7 +25,7 @@ SAMPLE = ROOT / "data" / "sample" / "metaworld_peg_insert_side"
 SAMPLE_CONFIG = ROOT / "manifests" / "sources" / "metaworld_peg_insert_side.yaml"
 SAMPLE_COMMAND = (
     "fierce sim generate --out data/sample/metaworld_peg_insert_side --rollouts 50 --seed 0 "
-    "--branch-rollouts 50 --branch-states 1"
+    "--branch-rollouts 50 --branch-states 1 --repeats 24"
 )
 # the demo holds out more than the default 5 % for test and calibration, so that the README's
 # train -> calibrate -> evaluate after it has executions of both outcomes to score

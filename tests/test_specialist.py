@@ -1,5 +1,6 @@
-"""The compact specialist (fierce_train.rl.specialist) and one refinement round on the simulator
-(fierce_train.rl.refine): lerobot's SAC target with the per-transition discount, the replay built
+"""The compact specialist (fierce_train.rl.specialist, .learner) and one refinement round on the
+simulator (fierce_train.rl.refine): the Bellman target with gamma^l and d_t against a hand
+computation, frozen features, the critic warm-up, the BC-regularized actor loss, the replay built
 from reward tables, BC against the constant-chunk baseline, and a round end to end (run
 manifest, snapshot chain, rewards that change with the snapshot, resume)."""
 
@@ -26,27 +27,18 @@ from fierce_data.sim.peg_insert import COMMAND_SCALE
 from fierce_train.evaluator.snapshot import load_snapshot
 from fierce_train.rl import specialist as specialist_module
 from fierce_train.rl.config import RefineConfig, RewardConfig, SpecialistConfig
+from fierce_train.rl.learner import Transitions, bellman_target, symmetric_batches
 from fierce_train.rl.refine import bc_trajectories, refine
 from fierce_train.rl.relabel import relabel
-from fierce_train.rl.replay import (
-    CommandScale,
-    Replay,
-    bellman_mask,
-    command_scale_of,
-    read_rewards,
-    symmetric_batches,
-)
-from fierce_train.rl.specialist import (
-    NotASpecialistError,
-    Specialist,
-    _distribution,
-    bc_loss,
-)
+from fierce_train.rl.replay import CommandScale, Replay, command_scale_of, read_rewards
+from fierce_train.rl.specialist import NotASpecialistError, Specialist
 
 from .conftest import episodes_of
 
 SCALE = CommandScale(*COMMAND_SCALE)
-SMALL = SpecialistConfig(image_size=48, hidden=(64, 64), critics=4, batch=16, utd=2, bc_steps=150)
+SMALL = SpecialistConfig(
+    image_size=48, hidden=(64, 64), critics=4, batch=16, utd=2, bc_steps=150, warmup_updates=4
+)
 
 
 @pytest.fixture(scope="module")
@@ -91,16 +83,65 @@ def test_the_command_scale_is_what_the_dataset_recorded(scored_sample, tmp_path)
         command_scale_of(mixed)
 
 
-def test_lerobots_target_with_the_bellman_mask_is_discounted_by_gamma_to_the_l():
-    """lerobot's SAC computes r + (1 - done) * discount * Q' with its discount set to 1; the
-    mask makes that r + (1 - d) * gamma^l * Q' for every transition."""
-    specialist = Specialist(SMALL)
-    assert specialist.sac.config.discount == 1.0
+def test_the_bellman_target_is_discounted_by_gamma_to_the_l_and_cut_by_d():
+    """y = r + (1 - d) * gamma^l * min over the target subset, by hand."""
     done = torch.tensor([0.0, 1.0, 0.0])
     discount = torch.tensor([0.99**8, 0.99**3, 0.99**3])
-    reward, next_q = torch.tensor([0.1, 1.0, -0.2]), torch.tensor([2.0, 5.0, 3.0])
-    target = reward + (1 - bellman_mask(done, discount)) * specialist.sac.config.discount * next_q
-    assert target.tolist() == pytest.approx([0.1 + 0.99**8 * 2.0, 1.0, -0.2 + 0.99**3 * 3.0])
+    reward = torch.tensor([0.1, 1.0, -0.2])
+    next_values = torch.tensor([[2.0, 5.0, 3.0], [2.5, 4.0, 1.0]])  # two target members
+    target = bellman_target(reward, done, discount, next_values)
+    assert target.tolist() == pytest.approx([0.1 + 0.99**8 * 2.0, 1.0, -0.2 + 0.99**3 * 1.0])
+
+
+def _transitions(n: int, width: int, chunk: int, seed: int = 0) -> Transitions:
+    g = torch.Generator().manual_seed(seed)
+    return Transitions(
+        torch.randn(n, width, generator=g),
+        torch.rand(n, chunk, generator=g) * 2 - 1,
+        torch.randn(n, generator=g),
+        (torch.rand(n, generator=g) < 0.2).float(),
+        torch.full((n,), 0.99**8),
+        torch.randn(n, width, generator=g),
+    )
+
+
+def test_the_critic_loss_regresses_the_hand_computed_target():
+    """The learner's critic loss is the ensemble's squared error against r + (1 - d) gamma^l
+    min_S Qbar(z', A'), A' the actor's mean chunk at z' plus clipped smoothing noise: with
+    the smoothing noise's draw and the subset repeated by hand, the same number."""
+    config = replace(SMALL, critics=3, target_critics=2)
+    specialist = Specialist(config)
+    learner = specialist.learner
+    batch = _transitions(8, specialist.actor.encoder.output_dim, config.chunk_dim)
+    state = learner.generator.get_state()
+    loss = float(learner.critic_loss(batch).detach())
+    learner.generator.set_state(state)
+    with torch.no_grad():
+        mean = torch.tanh(learner.head(batch.next_features))
+        noise = torch.randn(mean.shape, generator=learner.generator) * 0.1
+        action = (mean + noise.clamp(-0.3, 0.3)).clamp(-1, 1)
+        members = torch.randperm(3, generator=learner.generator)[:2]
+        q_next = learner.target(batch.next_features, action)[members].min(0).values
+        y = batch.rewards + (1 - batch.done) * batch.discount * q_next
+        expected = float(((learner.critics(batch.features, batch.actions) - y) ** 2).mean())
+    assert loss == pytest.approx(expected, rel=1e-6)
+
+
+def test_the_critic_ensemble_members_are_independent_mlps():
+    """Member j of the batched ensemble is the MLP of its own weights, by hand."""
+    specialist = Specialist(SMALL)
+    critics = specialist.learner.critics
+    batch = _transitions(5, specialist.actor.encoder.output_dim, SMALL.chunk_dim)
+    values = critics(batch.features, batch.actions)
+    assert values.shape == (SMALL.critics, 5)
+    x = torch.cat([batch.features, batch.actions], -1)
+    j = 2
+    h = x
+    for layer in range(len(critics.weights)):
+        h = h @ critics.weights[layer][j] + critics.biases[layer][j][0]
+        if layer < len(critics.norms):
+            h = torch.relu(critics.norms[layer](h))
+    assert torch.allclose(values[j], h.squeeze(-1), atol=1e-5)
 
 
 def test_the_replay_holds_the_bootstrap_valid_transitions_in_native_commands(rewards):
@@ -121,78 +162,92 @@ def test_the_replay_holds_the_bootstrap_valid_transitions_in_native_commands(rew
     assert replay.next_frames[~terminal].any(axis=(1, 2, 3)).all()
 
 
-def test_symmetric_batches_draw_half_from_the_demonstrations(rewards):
-    demos = Replay.from_rewards([rewards], SCALE, SMALL, pl.col("outcome") == 1)
-    online = Replay.from_rewards([rewards], SCALE, SMALL, pl.col("outcome") == 0)
-    batch = next(symmetric_batches(demos, online, 16, np.random.default_rng(0)))
-    demo_rewards = set(demos.rewards.tolist())
-    online_rewards = set(online.rewards.tolist())
-    drawn = batch["reward"].tolist()
-    assert sum(r in demo_rewards for r in drawn[:8]) == 8
-    assert sum(r in online_rewards for r in drawn[8:]) == 8
-    assert batch["state"]["observation.image"].shape == (16, 3, 48, 48)
-
-
-def test_the_actor_loss_adds_the_bc_loss_on_the_demonstrations_rows(rewards):
-    """During RL, lerobot's actor loss plus bc_weight times the BC loss, on the rows
-    symmetric_batches marked as demonstrations only."""
-    replay = Replay.from_rewards([rewards], SCALE, SMALL)
-    specialist = Specialist(replace(SMALL, bc_weight=2.0))
-    specialist.policy.eval()  # no encoder dropout: the same features in both calls
-    batch = next(symmetric_batches(replay, replay, 16, np.random.default_rng(0)))
-    rows = batch.pop("demo")
+def test_symmetric_batches_draw_half_from_the_demonstrations():
+    demos = _transitions(20, 6, 4, seed=1)
+    online = _transitions(30, 6, 4, seed=2)
+    batch, rows = next(symmetric_batches(demos, online, 16, np.random.default_rng(0)))
     assert rows.tolist() == [True] * 8 + [False] * 8
-    forward = specialist.sac._prepare_forward_batch(batch)
-    losses = []
-    for marked in (None, rows):
-        specialist.sac.demo_rows = marked
-        torch.manual_seed(0)
-        losses.append(float(specialist.sac._compute_loss_actor(forward).detach()))
-    observation = {k: v[rows] for k, v in forward["state"].items()}
-    mean, std = _distribution(specialist.policy.actor, observation)
-    bc = float(bc_loss(mean, std, forward["action"][rows]).mean().detach())
-    assert losses[1] - losses[0] == pytest.approx(2.0 * bc, rel=1e-4)
+    demo_rewards, online_rewards = set(demos.rewards.tolist()), set(online.rewards.tolist())
+    assert all(r in demo_rewards for r in batch.rewards[:8].tolist())
+    assert all(r in online_rewards for r in batch.rewards[8:].tolist())
+    only, rows = next(symmetric_batches(demos, _transitions(0, 6, 4), 16, np.random.default_rng(0)))
+    assert rows.all() and len(only) == 16  # no online data yet: all demonstrations
 
 
-def test_the_critics_updates_leave_the_bc_actor_as_it_was(rewards):
-    """Two encoders: BC's fitted features are copied into the critic's encoder, and critic
-    updates move nothing the actor reads; with lerobot's shared encoder they do (the critic
-    trains it), which is what undid BC (benchmarks/rl_drift.py)."""
+def test_the_actor_loss_adds_the_bc_term_on_the_demonstrations_rows_only():
+    """L = -mean Q / mean|Q| + bc_weight * ||mu - A||^2 on the marked rows, by hand."""
+    specialist = Specialist(replace(SMALL, bc_weight=2.0))
+    learner = specialist.learner
+    batch = _transitions(16, specialist.actor.encoder.output_dim, SMALL.chunk_dim)
+    rows = torch.arange(16) < 8
+    loss = float(learner.actor_loss(batch, rows).detach())
+    with torch.no_grad():
+        mean = torch.tanh(learner.head(batch.features))
+        q = learner.critics(batch.features, mean).mean(0)
+        bc = ((mean[:8] - batch.actions[:8]) ** 2).mean()
+        expected = float(-(q / q.abs().mean()).mean() + 2.0 * bc)
+    assert loss == pytest.approx(expected, rel=1e-5)
+    none = float(learner.actor_loss(batch, torch.zeros(16, dtype=torch.bool)).detach())
+    assert none == pytest.approx(float(-(q / q.abs().mean()).mean()), rel=1e-5)
+
+
+def test_the_features_are_the_encoders_output_and_the_replay_reads_them(rewards):
+    """Frozen features: transitions() holds exactly the encoder's output (eval mode) for every
+    frame and next frame, and the learner's steps leave the encoder as BC left it."""
     replay = Replay.from_rewards([rewards], SCALE, SMALL)
-    for shared in (False, True):
-        specialist = Specialist(replace(SMALL, shared_encoder=shared))
-        specialist.behaviour_clone(replay, 5)
-        actor = {k: v.clone() for k, v in specialist.policy.actor.state_dict().items()}
-        critic_encoder = specialist.policy.encoder_critic.state_dict()
-        assert all(torch.equal(v, actor[f"encoder.{k}"]) for k, v in critic_encoder.items())
-        sac, generator = specialist.sac, np.random.default_rng(0)
-        batches = symmetric_batches(replay, replay, 16, generator, specialist.augment)
-        for batch in (next(batches) for _ in range(3)):
-            batch.pop("demo")
-            loss = sac._compute_loss_critic(sac._prepare_forward_batch(batch))
-            sac.optimizers["critic"].zero_grad()
-            loss.backward()
-            sac.optimizers["critic"].step()
-        after = specialist.policy.actor.state_dict()
-        assert any(not torch.equal(after[k], actor[k]) for k in actor) == shared
+    specialist = Specialist(SMALL)
+    specialist.behaviour_clone(replay, 5)
+    found = specialist.transitions(replay)
+    specialist.policy.eval()
+    with torch.no_grad():
+        images = torch.from_numpy(replay.frames).permute(0, 3, 1, 2).float() / 127.5 - 1
+        observation = {
+            "observation.image": images,
+            "observation.state": torch.from_numpy(replay.states),
+        }
+        direct = specialist.actor.encoder(observation)
+    assert torch.allclose(found.features, direct, atol=1e-5)
+    assert torch.equal(found.actions, torch.from_numpy(replay.actions))
+    encoder = {k: v.clone() for k, v in specialist.actor.encoder.state_dict().items()}
+    batches = symmetric_batches(found, found, 16, np.random.default_rng(0))
+    stats = [specialist.update(batches) for _ in range(6)]
+    assert stats[-1]["actor"] is not None  # past the warm-up: the head was updated
+    after = specialist.actor.encoder.state_dict()
+    assert all(torch.equal(after[k], v) for k, v in encoder.items())
 
 
-def test_collection_noise_scales_the_actors_spread(rewards):
-    """act's noise: 0 is the mean chunk; 1 samples lerobot's distribution; 0.3 spreads the
-    chunks around the mean (before tanh) 0.3 times as far."""
+def test_the_critic_warm_up_leaves_the_actor_unchanged(rewards):
+    """The first warmup_updates critic updates change the critics and nothing of the actor;
+    the first learner step after them changes the actor's head."""
+    replay = Replay.from_rewards([rewards], SCALE, SMALL)
+    specialist = Specialist(replace(SMALL, warmup_updates=6, utd=2))
+    specialist.behaviour_clone(replay, 5)
+    actor = {k: v.clone() for k, v in specialist.actor.state_dict().items()}
+    critics = {k: v.clone() for k, v in specialist.learner.critics.state_dict().items()}
+    found = specialist.transitions(replay)
+    batches = symmetric_batches(found, found, 16, np.random.default_rng(0))
+    stats = [specialist.update(batches) for _ in range(3)]  # 6 critic updates
+    assert [s["actor"] for s in stats] == [None, None, None]
+    assert all(torch.equal(v, actor[k]) for k, v in specialist.actor.state_dict().items())
+    moved = specialist.learner.critics.state_dict()
+    assert any(not torch.equal(moved[k], v) for k, v in critics.items())
+    assert specialist.update(batches)["actor"] is not None
+    after = specialist.actor.state_dict()
+    assert any(not torch.equal(after[k], v) for k, v in actor.items())
+
+
+def test_collection_noise_is_a_fixed_std_around_the_mean_chunk(rewards):
+    """act's noise: 0 is the mean chunk; s > 0 adds N(0, s^2) to every command, clipped."""
     replay = Replay.from_rewards([rewards], SCALE, SMALL)
     specialist = Specialist(SMALL)
     frame, state = replay.frames[0], replay.states[0]
     mean = specialist.act(frame, state)
     assert np.array_equal(specialist.act(frame, state, 0.0), mean)
     torch.manual_seed(0)
-
-    def spread(noise: float) -> float:
-        chunks = np.stack([specialist.act(frame, state, noise) for _ in range(200)])
-        pre_tanh = np.arctanh(np.clip(chunks, -1 + 1e-6, 1 - 1e-6))
-        return float((pre_tanh - np.arctanh(mean)).std())
-
-    assert spread(0.3) / spread(1.0) == pytest.approx(0.3, rel=0.15)
+    chunks = np.stack([specialist.act(frame, state, 0.1) for _ in range(300)])
+    inside = (np.abs(mean) < 0.6)[None].repeat(300, 0)  # commands the clip does not reach
+    assert (chunks - mean)[inside].std() == pytest.approx(0.1, rel=0.1)
+    assert np.abs(chunks).max() <= 1.0
 
 
 def test_behaviour_cloning_beats_the_constant_chunk_on_held_out_demonstrations(rewards):
@@ -205,11 +260,12 @@ def test_behaviour_cloning_beats_the_constant_chunk_on_held_out_demonstrations(r
     constant = float(((held.actions - train.actions.mean(0)) ** 2).mean())
     assert losses[-1] < losses[0]
     assert bc < constant, (bc, constant)
-    # the SAC learner runs on the same replay: losses are finite
-    stats = specialist.update(
-        symmetric_batches(train, held, 16, np.random.default_rng(1), specialist.augment)
+    # the learner runs on the same replay: losses are finite
+    batches = symmetric_batches(
+        specialist.transitions(train), specialist.transitions(held), 16, np.random.default_rng(1)
     )
-    assert all(np.isfinite(v) for v in stats.values())
+    stats = [specialist.update(batches) for _ in range(3)]
+    assert all(np.isfinite(v) for s in stats for v in s.values() if v is not None)
 
 
 class _Touch:
@@ -227,12 +283,12 @@ def _perturbed(config: SpecialistConfig) -> Specialist:
     restored nothing would not pass for one that restored everything)."""
     specialist = Specialist(config)
     generator = torch.Generator().manual_seed(1)
-    sac = specialist.sac
+    learner = specialist.learner
     with torch.no_grad():
-        for module in (specialist.policy, sac.critic_ensemble, sac.critic_target):
+        for module in (specialist.policy, learner.critics, learner.target):
             for parameter in module.parameters():
                 parameter.add_(torch.randn(parameter.shape, generator=generator))
-        sac.log_alpha.fill_(-1.25)
+    learner.critic_updates = 1234
     return specialist
 
 
@@ -267,13 +323,12 @@ def test_a_pickled_checkpoint_is_refused_without_being_unpickled(tmp_path):
     assert Specialist.load(old).config == SMALL and not marker.exists()
 
 
-@pytest.mark.parametrize("shared", [False, True])
-def test_a_checkpoint_is_safetensors_and_json_and_loads_back_every_tensor(tmp_path, shared):
+def test_a_checkpoint_is_safetensors_and_json_and_loads_back_every_tensor(tmp_path):
     """save writes two files, read with safetensors and json alone (no pickle), every tensor
-    of policy, critics, target and the temperature under its prefixed key; load restores
+    of policy, critics, target and the critic-update count under its prefixed key; load restores
     each exactly, the parameters lerobot ties still tied, and the config, overrides replacing
     its fields."""
-    config = replace(SMALL, shared_encoder=shared, bc_weight=3.0, seed=5)
+    config = replace(SMALL, bc_weight=3.0, seed=5)
     specialist = _perturbed(config)
     specialist.save(tmp_path)
     files = sorted(tmp_path.iterdir())
@@ -281,16 +336,16 @@ def test_a_checkpoint_is_safetensors_and_json_and_loads_back_every_tensor(tmp_pa
     assert not any(zipfile.is_zipfile(f) for f in files)  # torch.save's pickle archive
     card = json.loads((tmp_path / "specialist.json").read_text())
     assert card["config"] == json.loads(json.dumps(config.to_dict()))
-    assert (card["format"], card["version"]) == ("fierce-specialist", 1)
+    assert (card["format"], card["version"]) == ("fierce-specialist", 2)
     tensors = load_file(tmp_path / "specialist.safetensors")
     expected = specialist._state()
     assert tensors.keys() == expected.keys()
-    assert {k.split(".")[0] for k in tensors} == {"policy", "critics", "target", "log_alpha"}
+    assert {k.split(".")[0] for k in tensors} == {"policy", "critics", "target", "critic_updates"}
     assert all(torch.equal(tensors[k], v) for k, v in expected.items())
     assert _ties(specialist)  # the encoders lerobot shares, written as copies of their own
 
     loaded = Specialist.load(tmp_path, bc_weight=0.5)
-    assert loaded.config == replace(config, bc_weight=0.5) and loaded.sac.bc_weight == 0.5
+    assert loaded.config == replace(config, bc_weight=0.5) and loaded.learner.critic_updates == 1234
     restored = loaded._state()
     assert restored.keys() == expected.keys()
     assert all(torch.equal(restored[k], v) for k, v in expected.items())
@@ -308,7 +363,7 @@ def test_a_checkpoint_whose_tensors_are_not_its_configs_is_refused_naming_the_fi
     key = next(k for k in tensors if k.startswith("critics."))
     variants = {
         "missing": ({k: v for k, v in tensors.items() if k != key}, rf"missing: \['{key}'\]"),
-        "shape": ({**tensors, "log_alpha": torch.zeros(2)}, r"'log_alpha' is .*\(2,\)"),
+        "shape": ({**tensors, "critic_updates": torch.zeros(2)}, r"'critic_updates' is .*\(2,\)"),
     }
     for name, (changed, match) in variants.items():
         directory = shutil.copytree(good, tmp_path / name)
@@ -486,8 +541,65 @@ def test_runs_sharing_a_bc_cache_start_from_the_same_fit(scored_sample, tmp_path
         load_file(Path(r["specialist"]) / "specialist.safetensors") for r in (fitted, loaded)
     ]
     assert weights[0].keys() == weights[1].keys()
-    assert {k.split(".")[0] for k in weights[0]} == {"policy", "critics", "target", "log_alpha"}
+    assert {k.split(".")[0] for k in weights[0]} == {
+        "policy",
+        "critics",
+        "target",
+        "critic_updates",
+    }
     assert all(torch.equal(weights[0][k], weights[1][k]) for k in weights[0])
     assert fitted["bc_loss"] == loaded["bc_loss"] and fitted["evaluation"] == loaded["evaluation"]
     reseeded = refine(tmp_path / "c", samples, snapshot, replace(config, seed=1), bc_cache=cache)
     assert not reseeded["rounds"][0]["bc_from_cache"] and len(list(cache.iterdir())) == 2
+
+
+@pytest.mark.sim
+def test_an_oracle_round_learns_from_the_simulators_reward(scored_sample, tmp_path):
+    """With an oracle coefficient the learner's rewards are the simulator's (each round's and
+    the demonstrations' sidecars, as restore recorded them): the round's returns by outcome
+    are those of oracle_rewards on its reward table, not the evaluator's; the critic warm-up
+    leaves the BC actor as it was; more rounds extend the finished run, another config is
+    refused."""
+    from fierce_train.rl.oracle import oracle_rewards, recorded_sidecars
+    from fierce_train.rl.refine import RefineError
+
+    samples, snapshot, _ = scored_sample
+    config = RefineConfig(
+        rounds=1,
+        rollouts_per_round=2,
+        demos=10,
+        updates_per_decision=0.5,
+        refresh_evaluator=False,
+        reward=RewardConfig(oracle=0.01, alpha=0.0, beta=0.0),
+        specialist=replace(SMALL, bc_steps=20, warmup_updates=10_000),
+    )
+    run = tmp_path / "run"
+    zero, one = refine(run, samples, snapshot, config)["rounds"]
+    table = read_rewards([Path(one["rewards"])])
+    demo_dataset = Path(json.loads((samples / "manifest.json").read_text())["dataset"])
+    sidecars = recorded_sidecars(demo_dataset, Path(one["dataset"]))
+    oracle = oracle_rewards(table, sidecars, 0.01, 1.0, 0.99)
+    online = oracle.filter(pl.col("policy_id") == one["policy_id"])
+    by_outcome = one["replay"]["return_by_outcome"]
+    for name, outcome in (("success", 1), ("failure", 0)):
+        sums = (
+            online.filter(pl.col("outcome") == outcome)
+            .group_by("trajectory_id")
+            .agg(pl.col("reward").sum())
+        )
+        assert by_outcome[name]["trajectories"] == sums.height
+        if sums.height:
+            assert by_outcome[name]["mean"] == pytest.approx(sums["reward"].mean(), rel=1e-5)
+    assert not np.allclose(
+        oracle["reward"].drop_nulls().to_numpy(), table["reward"].drop_nulls().to_numpy()
+    )
+    assert one["losses"]["actor_steps"] == 0  # still warming up: the actor is BC's
+    before, after = (Specialist.load(Path(r["specialist"])) for r in (zero, one))
+    assert all(
+        torch.equal(after.actor.state_dict()[k], v) for k, v in before.actor.state_dict().items()
+    )
+    assert set(one["seconds"]) >= {"collect", "relabel", "update", "evaluation"}
+    with pytest.raises(RefineError, match="another config"):
+        refine(run, samples, snapshot, replace(config, demos=9))
+    longer = refine(run, samples, snapshot, replace(config, rounds=2))
+    assert len(longer["rounds"]) == 3 and longer["rounds"][1] == one

@@ -4,7 +4,9 @@ A sidecar may claim success, say whether that claim was independently verified, 
 termination kind and the declared time limit T_max, and record the policy and collection round
 that produced the rollout; for a log of several episodes it lists one entry per episode. What
 the claims mean is decided in :mod:`fierce_data.restore.outcomes`; here they are only read and
-validated (a bad file is an :class:`OutcomeError` naming it and every offending key).
+validated (a bad file is an :class:`OutcomeError` naming it and every offending key). Unknown
+keys are refused, except ``sim_reward``: the simulator corpus's per-step shaped reward
+(:mod:`fierce_data.sim.peg_insert_log`), a diagnostic no stage reads.
 """
 
 from __future__ import annotations
@@ -43,6 +45,9 @@ class SidecarEpisode(BaseModel):
 
 class Sidecar(SidecarEpisode):
     episodes: list[SidecarEpisode] | None = None
+    # the simulator's shaped reward per control step (fierce_data.sim.peg_insert_log): read
+    # only by the oracle reward of fierce_train.rl.oracle, never by restore or label
+    sim_reward: list[float] | None = None
 
     def for_episode(self, index: int, count: int) -> SidecarEpisode:
         if self.episodes is None:

@@ -219,6 +219,7 @@ class PegInsertSim:
         self.image_size = image_size
         self._renderer = None
         self.obs: np.ndarray | None = None
+        self.reward = 0.0  # MetaWorld's shaped reward of the last step (a diagnostic)
         self.gripper = Gripper()  # the robot's hardware, set per rollout
 
     def reset(self, task_index: int) -> np.ndarray:
@@ -229,9 +230,11 @@ class PegInsertSim:
 
     def step(self, action: np.ndarray, nominal: bool = False) -> bool:
         """Apply one command through the gripper hardware (``nominal``: as MetaWorld's, for
-        the planner's look-ahead); return whether the task is solved."""
+        the planner's look-ahead); return whether the task is solved. MetaWorld's shaped
+        reward for the step (of the command as applied) is kept in :attr:`reward`."""
         applied = np.asarray(action, dtype=np.float32) if nominal else self.gripper.apply(action)
-        self.obs, _, _, _, info = self.env.step(applied)
+        self.obs, reward, _, _, info = self.env.step(applied)
+        self.reward = float(reward)
         return bool(info["success"])
 
     @property
@@ -287,6 +290,10 @@ class Rollout:
     states: list[tuple[int, np.ndarray, float]] = field(default_factory=list)
     chunks: list[tuple[int, np.ndarray]] = field(default_factory=list)  # (step, H x 4)
     commands: list[tuple[int, np.ndarray]] = field(default_factory=list)  # as sent, per step
+    # MetaWorld's shaped reward after the command of control step i (the look-ahead of the
+    # planner not included): a simulator diagnostic for benchmark conditions whose answer is
+    # known (the oracle dense reward), never part of what the robot logs
+    rewards: list[float] = field(default_factory=list)
     end_step: int = 0
     success: bool = False
     stopped_at: int | None = None  # control step of an external stop
@@ -396,6 +403,7 @@ def run_rollout(
         action = rollout.chunks[-1][1][step % spec.horizon]
         rollout.commands.append((step, action))
         solved = sim.step(action)
+        rollout.rewards.append(sim.reward)
         failure = None if solved else monitor.check(sim.obs)
         step += 1
         if solved or failure or step >= MAX_STEPS or (stop_at is not None and step >= stop_at):

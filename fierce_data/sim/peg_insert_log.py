@@ -7,6 +7,13 @@ jitter, the chunk topic, every command as sent (``Float32MultiArray`` on ``/robo
 at its own log time), ``/operator/intervention`` for external stops, and an outcome sidecar.
 A control step's stamp (:func:`step_stamp`) is its control time after a fixed wall-clock
 origin (:data:`EPOCH_NS`).
+
+**The sidecar** says what a real robot's would (the outcome, whether it was verified, the
+termination, T_max, the policy and round, the task) and, under ``sim_reward``, MetaWorld's
+shaped reward after each executed command, one per control step from step 0
+(:data:`SIM_REWARD_DIGITS` significant digits): a simulator diagnostic for benchmark
+conditions whose answer is known (:mod:`fierce_train.rl.oracle`), which restore and label never
+read.
 """
 
 from __future__ import annotations
@@ -35,6 +42,7 @@ TOPICS = {
     "intervention": "/operator/intervention",
 }
 EPOCH_NS = 1_750_000_000_000_000_000  # wall-clock origin of the recorded logs
+SIM_REWARD_DIGITS = 6  # significant digits of the sidecar's sim_reward
 
 
 def step_stamp(step: int) -> int:
@@ -143,6 +151,7 @@ def write_rollout(directory: Path, rollout: Rollout, spec: CorpusSpec, verified:
         "policy_id": rollout.policy.policy_id,
         "round": rollout.policy.round,
         "task": "insert the peg into the hole from the side",
+        "sim_reward": [float(f"{r:.{SIM_REWARD_DIGITS}g}") for r in rollout.rewards],
     }
     (directory / f"{rollout.name}.outcome.yaml").write_text(yaml.safe_dump(sidecar, sort_keys=True))
     return path

@@ -18,6 +18,9 @@ class RewardConfig:
     beta: float = 0.5  # risk
     alpha: float = 1.0  # progress potential
     gamma: float = 0.99
+    # > 0: the oracle dense reward (.oracle) in place of the evaluator's terms: the outcome
+    # plus this coefficient times the simulator's own shaped reward (a benchmark condition)
+    oracle: float = 0.0
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -25,22 +28,25 @@ class RewardConfig:
 
 @dataclass(frozen=True)
 class SpecialistConfig:
+    """The actor (lerobot's Gaussian actor over a chunk of ``horizon`` commands), its BC fit
+    and the learner of :mod:`.learner` on the frozen BC encoder's features."""
+
     horizon: int = 8
     action_dim: int = 4
     state_dim: int = 4
     image_size: int = 48  # the encoder's input (48 px: a third of 64 px's learner step on a CPU)
     hidden: tuple[int, ...] = (256, 256)
-    critics: int = 10
-    target_critics: int = 2  # the random subset of the target (RLPD)
-    utd: int = 2  # critic updates per actor update
-    batch: int = 64
+    critics: int = 2  # the critic ensemble's members (E)
+    target_critics: int = 2  # the random subset of the target (RLPD; all of E = 2: TD3)
+    utd: int = 4  # critic updates per actor update (SERL's critic:actor ratio)
+    batch: int = 256
     learning_rate: float = 3e-4
-    temperature_init: float = 0.1
+    tau: float = 0.005  # Polyak rate of the target critics
+    warmup_updates: int = 2_000  # critic updates before the first actor update
     bc_steps: int = 10_000  # 2 000 imitate far worse (benchmarks/bc_probe.py)
     bc_batch: int = 64
-    bc_weight: float = 10.0  # bc_loss on the demonstrations' rows, added to the actor loss in RL
-    augment_pad: int = 4
-    shared_encoder: bool = False  # True: the critic trains the encoder the actor reads
+    bc_weight: float = 0.4  # of the BC term of the actor loss (TD3+BC's 1 / 2.5)
+    augment_pad: int = 4  # BC's random image shift (DrQ), pixels
     seed: int = 0
 
     @property
@@ -60,12 +66,13 @@ class RefineConfig:
     evaluator_epochs: int = 1  # of the refresh
     refresh_evaluator: bool = True  # False: the initial snapshot stays frozen for every round
     eval_episodes: int = 0  # deterministic evaluation rollouts after every round (0: none)
-    collect_noise: float = 1.0  # the std scale of collected chunks (1: the fitted spread)
+    collect_noise: float = 0.1  # std of the Gaussian noise on each collected command (native)
     image_size: int = 64  # the camera's, in the collected logs
     seed: int = 0
-    # "sac": RL on the relabelled replay; "filtered-bc": no RL, BC fitted again every round on
-    # the demonstrations and every success collected so far (the bar RL has to beat)
-    learner: str = "sac"
+    # "rl": the learner of .learner on the relabelled replay; "filtered-bc": no RL, BC fitted
+    # again every round on the demonstrations and every success collected so far (the bar RL
+    # has to beat)
+    learner: str = "rl"
     reward: RewardConfig = RewardConfig()
     specialist: SpecialistConfig = field(default_factory=SpecialistConfig)
 

@@ -11,9 +11,10 @@ initializes the specialist by BC on the successful ones. Each round k >= 1 then
 3. refreshes the evaluator on the round's samples and calibrates it on their calib split,
    freezing a versioned snapshot (its parent is the previous round's);
 4. relabels the whole replay (the demonstrations and every round's samples) with it;
-5. updates the specialist: RLPD-style SAC on the relabelled replay, demonstrations and online
-   transitions sampled symmetrically, ``updates_per_decision`` learner steps per decision
-   collected; or, with ``learner="filtered-bc"`` (a condition whose answer is known: what RL
+5. updates the specialist (:mod:`.learner`) on the relabelled replay, demonstrations and
+   online transitions sampled symmetrically, ``updates_per_decision`` learner steps per
+   decision collected, the first ones critic-only (the warm-up); or, with
+   ``learner="filtered-bc"`` (a condition whose answer is known: what RL
    has to beat), no RL: a fresh actor fitted by BC on the demonstrations and every success
    the specialist has collected so far (:func:`bc_trajectories`), seeded per round.
 
@@ -24,7 +25,8 @@ BC alone. ``bc_cache`` names a directory of BC initializations shared by runs (t
 of a benchmark grid start from the same one): a fit of the same demonstration frames, states
 and chunks with the same actor config is loaded instead of fitted again, which changes no
 result. Every round's artifacts stay in ``RUN/round-KKK/`` and are named in ``run.json``,
-which is written after each round: a run that stops resumes after its last finished round.
+which is written after each round: a run that stops resumes after its last finished round, and
+one given more rounds than it ran goes on from its last (a long run in parts).
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ import hashlib
 import json
 import os
 import shutil
+import time
 from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
@@ -55,8 +58,10 @@ from ..evaluator.config import TrainConfig
 from ..evaluator.snapshot import load_snapshot
 from ..evaluator.stages import calibrate, refresh
 from .config import RefineConfig, SpecialistConfig
+from .learner import symmetric_batches
+from .oracle import oracle_rewards, recorded_sidecars
 from .relabel import relabel
-from .replay import CommandScale, Replay, command_scale_of, read_rewards, symmetric_batches
+from .replay import CommandScale, Replay, command_scale_of, read_rewards
 from .specialist import CHECKPOINT_VERSION, Specialist
 
 Progress = Callable[[str, int, int], None]
@@ -99,6 +104,43 @@ def _replays(
     return demos, online
 
 
+class _Clock:
+    """Wall seconds of a round's stages, in order (``run.json``'s profile of every round)."""
+
+    def __init__(self):
+        self.laps: dict[str, float] = {}
+        self._last = time.perf_counter()
+
+    def lap(self, stage: str) -> None:
+        now = time.perf_counter()
+        self.laps[stage] = round(now - self._last, 3)
+        self._last = now
+
+
+def _mean_losses(stats: list[dict]) -> dict:
+    """The mean of each loss over a round's learner steps (of the steps that made one: the
+    actor's is None during the critic warm-up), and how many actor steps there were."""
+    actor = [s["actor"] for s in stats if s["actor"] is not None]
+    return {
+        "critic": float(np.mean([s["critic"] for s in stats])) if stats else None,
+        "actor": float(np.mean(actor)) if actor else None,
+        "actor_steps": len(actor),
+    }
+
+
+def _returns_by_outcome(table: pl.DataFrame, policies: list[str]) -> dict:
+    """What the learner's reward tells apart: the mean summed reward of the specialist's own
+    trajectories (``policies``) by outcome (1, 0; the bootstrap-valid transitions' rewards),
+    with how many there are."""
+    online = table.filter(pl.col("policy_id").is_in(policies) & pl.col("outcome").is_not_null())
+    sums = online.group_by("trajectory_id").agg(pl.col("outcome").first(), pl.col("reward").sum())
+    found = {}
+    for name, outcome in (("success", 1), ("failure", 0)):
+        rewards = sums.filter(pl.col("outcome") == outcome)["reward"]
+        found[name] = {"trajectories": rewards.len(), "mean": rewards.mean()}
+    return found
+
+
 def _has_split(samples: Path, split: str) -> bool:
     return bool(read_sample_manifest(samples)["counts"]["samples"].get(split))
 
@@ -122,9 +164,9 @@ def _rollouts(
     logs: Path | None,
     noise: float = 0.0,
 ) -> dict:
-    """``episodes`` rollouts of the specialist on the tasks of ``seed`` with chunks of
-    ``noise`` (:meth:`Specialist.act`; 0: the mean chunk), written as logs and sidecars into
-    ``logs`` (collection) or unlogged (``logs`` None: evaluation)."""
+    """``episodes`` rollouts of the specialist on the tasks of ``seed``, Gaussian noise of std
+    ``noise`` on every command (:meth:`Specialist.act`; 0: the mean chunk), written as logs
+    and sidecars into ``logs`` (collection) or unlogged (``logs`` None: evaluation)."""
     from fierce_data.sim.peg_insert import CorpusSpec, PegInsertSim, PolicySpec, run_rollout
     from fierce_data.sim.peg_insert_log import write_rollout
 
@@ -182,8 +224,11 @@ def refine(
     as_json = json.loads(json.dumps(config.to_dict()))
     if manifest_path.exists():
         manifest = json.loads(manifest_path.read_text())
-        if manifest["config"] != as_json:
+        stored = {**manifest["config"], "rounds": config.rounds}
+        if stored != as_json:
             raise RefineError(f"{manifest_path}: a run with another config; use another directory")
+        if config.rounds > manifest["config"]["rounds"]:  # more rounds extend the run
+            manifest["config"] = as_json
     else:
         manifest = {"config": as_json, "demo_samples": str(demo_samples), "rounds": []}
     rounds = manifest["rounds"]
@@ -299,6 +344,7 @@ def _round(
     policy_id = f"specialist-seed{config.seed}-round{k}"
     logs, dataset, samples = (directory / n for n in ("logs", "dataset", "samples"))
     seed = config.seed * 1000 + k
+    clock = _Clock()
     collected = _rollouts(
         specialist,
         config.rollouts_per_round,
@@ -309,6 +355,7 @@ def _round(
         logs,
         config.collect_noise,
     )
+    clock.lap("collect")
     restore([logs], load_config(SAMPLE_CONFIG), dataset, split_spec=ROUND_SPLIT)
     if command_scale_of(dataset) != scale:
         raise RefineError(
@@ -316,11 +363,19 @@ def _round(
         )
     write_report(dataset, audit_dataset(dataset))
     label_dataset(dataset, samples)
+    clock.lap("restore_audit_label")
     snapshot, note = _round_snapshot(directory, samples, previous, policy_id, k, config)
     frozen = load_snapshot(snapshot)
+    clock.lap("snapshot")
     replay = [demo_samples, *(Path(r["samples"]) for r in rounds[1:]), samples]
     relabel(frozen, replay, directory / "rewards", config.reward)
     table = read_rewards([directory / "rewards"])  # read once: both replays, the decisions
+    if config.reward.oracle:  # the simulator's reward of every log the replay came from
+        datasets = [Path(read_sample_manifest(demo_samples)["dataset"])]
+        datasets += [Path(r["dataset"]) for r in rounds[1:]] + [dataset]
+        r = config.reward
+        table = oracle_rewards(table, recorded_sidecars(*datasets), r.oracle, r.eta, r.gamma)
+    clock.lap("relabel")
     online_policies = [r["policy_id"] for r in rounds[1:]] + [policy_id]
     demo_ids = rounds[0]["demo_trajectories"]
     decisions = table.filter(pl.col("policy_id") == policy_id).height  # excluded ones too
@@ -329,6 +384,7 @@ def _round(
         fitted_on = bc_trajectories(table, demo_ids, online_policies)
         bc_config = replace(specialist.config, seed=config.seed * 1000 + k)
         demos, online = _replays(table, fitted_on, [], scale, bc_config)
+        clock.lap("replay")
         specialist = Specialist(bc_config)
         losses = specialist.behaviour_clone(demos)
         updates, stats = 0, []
@@ -340,11 +396,18 @@ def _round(
         demos, online = _replays(table, demo_ids, online_policies, scale, specialist.config)
         generator = np.random.default_rng([config.seed, k, 13])
         batches = symmetric_batches(
-            demos, online, specialist.config.batch, generator, specialist.augment
+            specialist.transitions(demos),
+            specialist.transitions(online),
+            specialist.config.batch,
+            generator,
         )
+        clock.lap("replay")
         updates = int(round(config.updates_per_decision * decisions))
         stats = [specialist.update(batches) for _ in range(updates)]
     specialist.save(directory / "specialist")
+    clock.lap("update")
+    evaluation = _evaluation(specialist, config, k)
+    clock.lap("evaluation")
     return {
         "round": k,
         "policy_id": policy_id,
@@ -358,12 +421,15 @@ def _round(
         "calibration": note,
         "rewards": str(directory / "rewards"),
         "decisions": decisions,
-        "replay": {"demo_transitions": len(demos), "online_transitions": len(online)},
+        "replay": {
+            "demo_transitions": len(demos),
+            "online_transitions": len(online),
+            "return_by_outcome": _returns_by_outcome(table, online_policies),
+        },
         "updates": updates,
-        "losses": {key: float(np.mean([s[key] for s in stats])) for key in stats[0]}
-        if stats
-        else {},
+        "losses": _mean_losses(stats),
         **learned,
         "specialist": str(directory / "specialist"),
-        "evaluation": _evaluation(specialist, config, k),
+        "evaluation": evaluation,
+        "seconds": clock.laps,
     }

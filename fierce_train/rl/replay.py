@@ -1,15 +1,15 @@
 """The specialist's replay: bootstrap-valid transitions of the reward tables
-(:mod:`.relabel`) as uint8 frames, states and native chunks (:class:`Replay`), turned into
-lerobot's SAC batches with the per-transition discount in the Bellman mask
-(:func:`bellman_mask`), drawn half from the demonstrations and half from online replay
-(:func:`symmetric_batches`); and the map between the reward tables' canonical chunks and the
-robot's native commands (:class:`CommandScale`). Why it is rebuilt every round rather than
-lerobot's ``ReplayBuffer``: :mod:`.specialist`."""
+(:mod:`.relabel`) as uint8 frames, states and native chunks with r_t, d_t and gamma^l
+(:class:`Replay`), rebuilt every round because every round relabels the whole replay with a
+new snapshot (frames stay uint8: lerobot's ``ReplayBuffer`` stores them as float32, 4x the
+memory); and the map between the reward tables' canonical chunks and the robot's native
+commands (:class:`CommandScale`). The learner reads a replay as frozen features
+(:meth:`.specialist.Specialist.transitions`)."""
 
 from __future__ import annotations
 
 import json
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
@@ -89,7 +89,6 @@ def command_scale_of(directory: Path) -> CommandScale:
 
 
 IMAGE, STATE = "observation.image", "observation.state"
-DEMO = "demo"  # the batch key marking the demonstrations' rows (symmetric_batches)
 
 
 class ReplayShape(Protocol):
@@ -125,12 +124,6 @@ def decode_frame(jpeg: bytes, size: int) -> np.ndarray:
     if image.shape[:2] != (size, size):
         image = cv2.resize(image, (size, size), interpolation=cv2.INTER_AREA)
     return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
-
-
-def bellman_mask(done: torch.Tensor, discount: torch.Tensor) -> torch.Tensor:
-    """lerobot's ``done`` for a target r + (1 - done) * Q' (its discount set to 1) that is
-    r + (1 - d) * gamma^l * Q'."""
-    return 1.0 - (1.0 - done.float()) * discount.float()
 
 
 @dataclass
@@ -211,23 +204,15 @@ class Replay:
         )
 
     def batch(self, rows: np.ndarray, augment=None) -> dict:
-        """lerobot's SAC batch of ``rows``: observations, chunk, reward and the Bellman mask."""
-
-        def observation(frames, states):
-            images = preprocess(frames[rows])
-            return {
-                IMAGE: augment(images) if augment else images,
-                STATE: torch.from_numpy(states[rows]),
-            }
-
+        """BC's batch of ``rows``: the observation at t (``augment`` applied to its images) and
+        the chunk."""
+        images = preprocess(self.frames[rows])
         return {
-            "state": observation(self.frames, self.states),
-            "next_state": observation(self.next_frames, self.next_states),
+            "state": {
+                IMAGE: augment(images) if augment else images,
+                STATE: torch.from_numpy(self.states[rows]),
+            },
             "action": torch.from_numpy(self.actions[rows]),
-            "reward": torch.from_numpy(self.rewards[rows]),
-            "done": bellman_mask(
-                torch.from_numpy(self.done[rows]), torch.from_numpy(self.discount[rows])
-            ),
         }
 
 
@@ -242,25 +227,3 @@ def _padded(values, width: int) -> np.ndarray:
     values = np.asarray(values or [], np.float32)[:width]
     out[: len(values)] = values
     return out
-
-
-def symmetric_batches(
-    demos: Replay, online: Replay, size: int, generator: np.random.Generator, augment=None
-) -> Iterator[dict]:
-    """RLPD's symmetric sampling: half of every batch from the demonstrations, half from
-    online replay (all demonstrations while online replay is empty); ``batch["demo"]`` marks
-    the demonstrations' rows."""
-    half = size // 2 if len(online) else size
-    mark = torch.arange(size) < half
-    while True:
-        batch = demos.batch(generator.integers(0, len(demos), half), augment)
-        if half < size:
-            rest = online.batch(generator.integers(0, len(online), size - half), augment)
-            batch = _concatenate(batch, rest)
-        yield {**batch, DEMO: mark}
-
-
-def _concatenate(a: dict, b: dict) -> dict:
-    if isinstance(a, dict):
-        return {k: _concatenate(a[k], b[k]) for k in a}
-    return torch.cat([a, b])

@@ -1,47 +1,32 @@
-"""The compact specialist: BC initialization from successful demonstrations, then RLPD-style
-SAC on relabelled replay (paper, "Evaluator-Guided Specialist Refinement").
+"""The compact specialist: BC initialization from successful demonstrations, then RL on
+relabelled replay with the BC encoder frozen (paper, "Evaluator-Guided Specialist
+Refinement").
 
 **What comes from lerobot** (the ``[lerobot]`` extra, 0.6): the actor is lerobot's
 ``GaussianActorPolicy`` (its small image encoder, nothing downloaded, plus the proprio state,
-an MLP head with LayerNorm, a tanh-squashed Gaussian over the flattened chunk of H commands)
-and the learner is lerobot's ``SACAlgorithm`` (a LayerNorm critic ensemble with a random pair
-for the target, a high update-to-data ratio, entropy tuning). The actor and the critic have an
-encoder each (lerobot's ``shared_encoder=False``): the critic's starts as a copy of the one BC
-fitted. lerobot's image shift (``random_shift``) augments both observations of every batch,
-as DrQ does.
+an MLP head with LayerNorm, a tanh-squashed Gaussian over the flattened chunk of H commands),
+and BC's image augmentation is lerobot's ``random_shift`` (DrQ).
 
-**What is written here, and why.**
+**BC** fits the actor's mean chunk to the demonstrations' chunks and its spread to what the
+mean leaves (:func:`bc_loss`), through the encoder.
 
-* *The per-transition discount.* lerobot's SAC has one scalar ``discount``; a transition of
-  l commands is discounted by gamma^l. Its target is r + (1 - done) * discount * Q'; with
-  ``discount = 1`` and the mask ``done = 1 - (1 - d_t) * gamma^l`` that is exactly
-  r + (1 - d_t) * gamma^l * Q', so the stored gamma^l and d_t go in through the mask and no
-  lerobot code is changed (:func:`~.replay.bellman_mask`).
-* *The replay.* lerobot's ``ReplayBuffer`` stores images as float32 (4x the memory of the
-  frames) and is filled transition by transition; here every round relabels the whole replay
-  with a new snapshot, so :class:`~.replay.Replay` is rebuilt from the reward tables
-  (:mod:`.relabel`) as uint8 frames, keeping only bootstrap-valid transitions (excluded ones
-  never enter the Bellman update). :func:`~.replay.symmetric_batches` draws half of every
-  batch from the demonstrations and half from online replay (RLPD's symmetric sampling; all
-  from the demonstrations while there is no online data).
-* *BC, and demonstrations that keep regularizing.* BC fits the actor's mean chunk to the
-  demonstrations' chunks and its spread to what the mean leaves (:func:`bc_loss`), through
-  the encoder: the chunks a round samples are then as varied as the demonstrations, not those
-  of an untrained std. During RL the same loss on the demonstration half of every batch is
-  added to lerobot's actor loss with weight ``bc_weight`` (``_RegularizedSAC``, a subclass of
-  ``SACAlgorithm`` overriding its actor loss), so that a critic that has seen a few hundred
-  transitions does not drag the actor away from what worked.
-* *Why two encoders and a weight of 10* (``benchmarks/rl_drift.py``: the BC actor's mean-chunk
-  error on the demonstrations after 60 learner steps, BC 0.11, a constant chunk 0.39): with
-  lerobot's shared encoder and weight 1 it rose to 0.28 — the critic's updates of the encoder
-  the actor reads moved it to 0.17-0.24 with the actor never updated —, with two encoders and
-  weight 1 to 0.22, weight 3 0.15, weight 10 0.12.
+**Frozen features after BC.** The encoder BC fitted (image and state) is then frozen: every
+observation of the replay is encoded once per round (:meth:`Specialist.transitions`), and RL
+updates the actor's head and the critics on those vectors (:mod:`.learner`, which says why its
+update is written here rather than lerobot's ``SACAlgorithm``). Why this encoder: it is the one
+trained on this task's frames at the actor's resolution; a pretrained backbone shipped by a
+package would need a download the specialist does not make (it runs offline), and the
+evaluator's encoder sees 32 px frames for progress, not the actor's input. What was measured
+before it (``benchmarks/rl_drift.py``): critic updates that trained an encoder the actor reads
+moved the BC actor's mean-chunk error on the demonstrations from 0.11 to 0.17-0.24 with the
+actor never updated; a frozen encoder cannot move.
 
-Commands: the actor acts in the robot's native command space, [-1, 1] per dimension (the
-sim's ``[dx, dy, dz, grip]``); reward tables hold canonical chunks, turned into native units by
-a :class:`~.replay.CommandScale` (canonical = scale * native + offset). The evaluator never
-runs in the control loop: :meth:`Specialist.act` is image decode, preprocessing, encoder and
-head.
+**Acting.** :meth:`Specialist.act` is image decode, preprocessing, encoder and head: the mean
+chunk, plus fixed Gaussian noise on every command when rollouts are collected. The evaluator
+never runs in the control loop. Commands: the actor acts in the robot's native command space,
+[-1, 1] per dimension (the sim's ``[dx, dy, dz, grip]``); reward tables hold canonical chunks,
+turned into native units by a :class:`~.replay.CommandScale` (canonical = scale * native +
+offset).
 """
 
 from __future__ import annotations
@@ -55,21 +40,23 @@ import cv2
 import numpy as np
 import torch
 from safetensors.torch import load_file, save_file
+from torch import nn
 
 from fierce_data.dataset.shards import atomic_path, atomic_write_bytes
 from fierce_data.errors import FierceError
 from fierce_data.hashing import sha256_file
 
 from .config import SpecialistConfig
-from .replay import DEMO, IMAGE, STATE, Replay, preprocess
+from .learner import Learner, Transitions
+from .replay import IMAGE, STATE, Replay, preprocess
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")  # the specialist downloads nothing
 
 
 WEIGHTS, CARD = "specialist.safetensors", "specialist.json"
 LEGACY = "specialist.pt"  # an earlier version's pickle: never loaded
-LOG_ALPHA = "log_alpha"
-CHECKPOINT_FORMAT, CHECKPOINT_VERSION = "fierce-specialist", 1
+COUNTER = "critic_updates"  # the learner's count, which the critic warm-up reads
+CHECKPOINT_FORMAT, CHECKPOINT_VERSION = "fierce-specialist", 2
 
 
 class NotASpecialistError(FierceError):
@@ -151,11 +138,9 @@ def _require_lerobot():
         from lerobot.configs import FeatureType, PolicyFeature
         from lerobot.policies.gaussian_actor.configuration_gaussian_actor import (
             ActorNetworkConfig,
-            CriticNetworkConfig,
             GaussianActorConfig,
         )
         from lerobot.policies.gaussian_actor.modeling_gaussian_actor import GaussianActorPolicy
-        from lerobot.rl.algorithms.sac.sac_algorithm import SACAlgorithm, SACAlgorithmConfig
         from lerobot.rl.buffer import random_shift
     except ImportError as err:
         raise FierceError(f"the specialist needs the [lerobot] extra: {err}") from None
@@ -163,11 +148,8 @@ def _require_lerobot():
         FeatureType,
         PolicyFeature,
         ActorNetworkConfig,
-        CriticNetworkConfig,
         GaussianActorConfig,
         GaussianActorPolicy,
-        SACAlgorithm,
-        SACAlgorithmConfig,
         random_shift,
     )
 
@@ -194,53 +176,36 @@ def bc_loss(mean: torch.Tensor, std: torch.Tensor, actions: torch.Tensor) -> tor
     return regression + chunk_nll(mean.detach(), std, actions)
 
 
-def _sac_subclass(base):
-    class _RegularizedSAC(base):
-        """lerobot's SAC with the demonstrations' likelihood in the actor loss: the actor loss
-        is computed on the last batch ``update`` pulled, whose demonstration rows
-        :meth:`Specialist.update` recorded in ``demo_rows``."""
-
-        bc_weight = 0.0
-        demo_rows: torch.Tensor | None = None
-
-        def _compute_loss_actor(self, batch):
-            loss = super()._compute_loss_actor(batch)
-            if not self.bc_weight or self.demo_rows is None or not self.demo_rows.any():
-                return loss
-            rows = self.demo_rows
-            features = batch.get("observation_feature")
-            observation = {k: v[rows] for k, v in batch["state"].items()}
-            cached = None if features is None else features[rows]
-            shared = self.policy.shared_encoder  # a shared encoder is the critic's to train
-            mean, std = _distribution(self.policy.actor, observation, cached, detach=shared)
-            return loss + self.bc_weight * bc_loss(mean, std, batch["action"][rows]).mean()
-
-    return _RegularizedSAC
-
-
-def _distribution(actor, observation, cached=None, detach=True):
+def _distribution(actor, observation):
     """The actor's pre-tanh mean and std (as lerobot's ``Policy.forward`` computes them)."""
-    features = actor.encoder(observation, cache=cached, detach=detach)
+    features = actor.encoder(observation)
     outputs = actor.network(features)
     std = torch.exp(actor.std_layer(outputs)).clamp(actor.std_min, actor.std_max)
     return actor.mean_layer(outputs), std
 
 
+class MeanHead(nn.Module):
+    """The actor's pre-tanh mean chunk from encoder features: the part of the actor RL
+    updates (the encoder is frozen after BC; the spread head is BC's only)."""
+
+    def __init__(self, actor):
+        super().__init__()
+        self.network, self.mean_layer = actor.network, actor.mean_layer
+
+    def forward(self, features: torch.Tensor) -> torch.Tensor:
+        return self.mean_layer(self.network(features))
+
+
+FEATURE_BATCH = 512  # frames encoded at a time
+
+
 class Specialist:
-    """The actor and its SAC learner."""
+    """The actor and its learner (:class:`~.learner.Learner`)."""
 
     def __init__(self, config: SpecialistConfig = SpecialistConfig()):
-        (
-            feature_type,
-            feature,
-            actor_network,
-            critic_network,
-            actor_config,
-            policy_class,
-            sac_class,
-            sac_config,
-            self._shift,
-        ) = _require_lerobot()
+        feature_type, feature, actor_network, actor_config, policy_class, self._shift = (
+            _require_lerobot()
+        )
         torch.manual_seed(config.seed)
         self.config = config
         size = config.image_size
@@ -253,78 +218,77 @@ class Specialist:
                 "action": feature(type=feature_type.ACTION, shape=(config.chunk_dim,))
             },
             device="cpu",
-            vision_encoder_name=None,  # lerobot's small CNN, trained from scratch
+            vision_encoder_name=None,  # lerobot's small CNN, trained from scratch by BC
             freeze_vision_encoder=False,
-            shared_encoder=config.shared_encoder,
+            shared_encoder=True,  # no critic encoder: the critics read the frozen features
             actor_network_kwargs=actor_network(hidden_dims=list(config.hidden)),
         )
         self.policy = policy_class(policy_config)
-        self.sac = _sac_subclass(sac_class)(
-            policy=self.policy,
-            config=sac_config(
-                policy_config=policy_config,
-                num_critics=config.critics,
-                num_subsample_critics=config.target_critics,
-                critic_network_kwargs=critic_network(hidden_dims=list(config.hidden)),
-                temperature_init=config.temperature_init,
-                utd_ratio=config.utd,
-                discount=1.0,  # the per-transition gamma^l is in the mask (bellman_mask)
-                actor_lr=config.learning_rate,
-                critic_lr=config.learning_rate,
-                temperature_lr=config.learning_rate,
-            ),
-        )
-        self.sac.bc_weight = config.bc_weight
-        self.sac.make_optimizers_and_scheduler()
+        self.actor = self.policy.actor
+        self.learner = Learner(MeanHead(self.actor), self.actor.encoder.output_dim, config)
 
     # acting ---------------------------------------------------------------------------------
-    def _mean_chunk(self, observation: dict[str, torch.Tensor]) -> torch.Tensor:
-        return torch.tanh(_distribution(self.policy.actor, observation)[0])
-
     @torch.no_grad()
     def act(self, frame: np.ndarray, state: np.ndarray, noise: float = 0.0) -> np.ndarray:
         """The deployed specialist: a uint8 RGB frame (any size) and the proprio state -> the
-        mean chunk (H, D) in native command units. ``noise`` > 0 samples, as rollouts that
-        collect replay do: 1 from the actor's fitted distribution (lerobot's sampler), another
-        value tanh(mean + noise * std * N(0, 1)), its spread scaled."""
+        mean chunk (H, D) in native command units; ``noise`` > 0 adds Gaussian noise of that
+        std to every command (clipped to [-1, 1]), as rollouts that collect replay do."""
         self.policy.eval()
         size = self.config.image_size
         if frame.shape[:2] != (size, size):
             frame = cv2.resize(frame, (size, size), interpolation=cv2.INTER_AREA)
-        device = next(self.policy.parameters()).device
-        observation = {
-            IMAGE: preprocess(frame[None]).to(device),
-            STATE: torch.as_tensor(state, dtype=torch.float32, device=device)[None],
-        }
-        if noise == 1.0:
-            chunk = self.policy.actor(observation)[0][0]
-        elif noise:
-            mean, std = _distribution(self.policy.actor, observation)
-            chunk = torch.tanh(mean + noise * std * torch.randn_like(std))[0]
-        else:
-            chunk = self._mean_chunk(observation)[0]
+        features = self.features(frame[None], np.asarray(state, np.float32)[None])
+        chunk = self.learner.mean_chunk(features)[0]
+        if noise:
+            chunk = (chunk + noise * torch.randn_like(chunk)).clamp(-1.0, 1.0)
         return chunk.view(self.config.horizon, self.config.action_dim).cpu().numpy()
+
+    @torch.no_grad()
+    def features(self, frames: np.ndarray, states: np.ndarray) -> torch.Tensor:
+        """The encoder's output for uint8 RGB frames (N, S, S, 3) and states (N, state_dim),
+        in eval mode (no dropout): what the head and the critics read."""
+        self.policy.eval()
+        parts = [
+            self.actor.encoder(
+                {
+                    IMAGE: preprocess(frames[i : i + FEATURE_BATCH]),
+                    STATE: torch.from_numpy(states[i : i + FEATURE_BATCH]),
+                }
+            )
+            for i in range(0, len(frames), FEATURE_BATCH)
+        ]
+        width = self.actor.encoder.output_dim
+        return torch.cat(parts) if parts else torch.zeros(0, width)
+
+    def transitions(self, replay: Replay) -> Transitions:
+        """A replay's transitions as the learner reads them: each frame encoded once."""
+        return Transitions(
+            self.features(replay.frames, replay.states),
+            torch.from_numpy(replay.actions),
+            torch.from_numpy(replay.rewards),
+            torch.from_numpy(replay.done),
+            torch.from_numpy(replay.discount),
+            self.features(replay.next_frames, replay.next_states),
+        )
 
     # learning -------------------------------------------------------------------------------
     def behaviour_clone(self, demos: Replay, steps: int | None = None) -> list[float]:
         """BC initialization (:func:`bc_loss`), the encoder trained with the head; returns the
         loss of every step."""
         c = self.config
-        optimizer = torch.optim.Adam(self.policy.actor.parameters(), lr=c.learning_rate)
+        optimizer = torch.optim.Adam(self.actor.parameters(), lr=c.learning_rate)
         generator = np.random.default_rng([c.seed, 1])
         self.policy.train()
         losses = []
         for _ in range(c.bc_steps if steps is None else steps):
             rows = generator.integers(0, len(demos), min(c.bc_batch, len(demos)))
             batch = demos.batch(rows, self.augment)
-            mean, std = _distribution(self.policy.actor, batch["state"], detach=False)
+            mean, std = _distribution(self.actor, batch["state"])
             loss = bc_loss(mean, std, batch["action"]).mean()
             optimizer.zero_grad()
             loss.backward()
             optimizer.step()
             losses.append(float(loss.detach()))
-        if not c.shared_encoder:  # the critic's own encoder starts from the fitted features
-            self.policy.encoder_critic.load_state_dict(self.policy.actor.encoder.state_dict())
         return losses
 
     def augment(self, images: torch.Tensor) -> torch.Tensor:
@@ -332,22 +296,14 @@ class Specialist:
         pad = self.config.augment_pad
         return self._shift(images, pad=pad) if pad else images
 
-    def update(self, batches: Iterator[dict]) -> dict:
-        """One SAC step of lerobot's learner: ``utd`` critic updates, then actor and
-        temperature; returns its losses."""
-        self.policy.train()
-
-        def marked():
-            for batch in batches:
-                self.sac.demo_rows = batch.pop(DEMO, None)
-                yield batch
-
-        stats = self.sac.update(marked())
-        return {**stats.losses, "temperature": self.sac.temperature}
+    def update(self, batches: Iterator[tuple[Transitions, torch.Tensor]]) -> dict:
+        """One learner step (:meth:`~.learner.Learner.update`) on feature batches."""
+        return self.learner.update(batches)
 
     def save(self, path: Path) -> None:
         """The checkpoint in ``path``: every tensor in ``specialist.safetensors`` (keys
-        ``policy.*``, ``critics.*``, ``target.*`` and ``log_alpha``) and the config in
+        ``policy.*``, ``critics.*``, ``target.*`` and ``critic_updates``; the optimizers' moments
+        are not kept) and the config in
         ``specialist.json`` (:data:`CHECKPOINT_VERSION`, the weights' sha256), each written
         aside and renamed, the weights first. A ``specialist.pt`` of an earlier version in
         ``path`` is removed: it is the checkpoint this one replaces."""
@@ -368,11 +324,11 @@ class Specialist:
         """Every tensor of the checkpoint under its prefixed key (the modules' own tensors)."""
         parts = {
             "policy": self.policy.state_dict(),
-            "critics": self.sac.critic_ensemble.state_dict(),
-            "target": self.sac.critic_target.state_dict(),
+            "critics": self.learner.critics.state_dict(),
+            "target": self.learner.target.state_dict(),
         }
         state = {f"{part}.{k}": v for part, entries in parts.items() for k, v in entries.items()}
-        return {**state, LOG_ALPHA: self.sac.log_alpha}
+        return {**state, COUNTER: torch.tensor(self.learner.critic_updates)}
 
     def _tensors(self) -> dict[str, torch.Tensor]:
         """:meth:`_state`, each tensor a copy of its own: lerobot's modules share parameters
@@ -396,13 +352,12 @@ class Specialist:
         tensors = _read_tensors(path / WEIGHTS, specialist._state())
         parts = {
             "policy": specialist.policy,
-            "critics": specialist.sac.critic_ensemble,
-            "target": specialist.sac.critic_target,
+            "critics": specialist.learner.critics,
+            "target": specialist.learner.target,
         }
         for part, module in parts.items():
             prefix = f"{part}."
             state = {k[len(prefix) :]: v for k, v in tensors.items() if k.startswith(prefix)}
             module.load_state_dict(state, strict=True)
-        with torch.no_grad():
-            specialist.sac.log_alpha.copy_(tensors[LOG_ALPHA])
+        specialist.learner.critic_updates = int(tensors[COUNTER])
         return specialist

@@ -1,0 +1,202 @@
+"""The specialist's RL update, on frozen features: a critic ensemble, its Bellman target and
+a BC-regularized actor step, read top to bottom.
+
+**What it learns from.** A transition is one decision: the features z_t of the observation at
+t (the BC-fitted encoder's output, frozen after BC and computed once per frame, see
+:mod:`.specialist`), the chunk A_t of H commands in native units, the reward r_t of the whole
+chunk (:mod:`.relabel`, or the simulator's own for the oracle condition), d_t, gamma^l and
+z_{t+l}. With the encoder frozen every update is an MLP step on vectors, which is what makes
+several critic updates per collected transition affordable on a CPU.
+
+**The critic** (:class:`CriticEnsemble`): E LayerNorm MLPs Q_j(z, A) evaluated as one batched
+matrix product. Its target, with the chunk's own discount (:func:`bellman_target`)::
+
+    y_t = r_t + (1 - d_t) * gamma^l * min_{j in S} Qbar_j(z_{t+l}, A'),
+    A'  = clip(mu(z_{t+l}) + clip(sigma' * N(0, 1), -c, c), -1, 1)
+
+with Qbar the Polyak-averaged target ensemble, S a random subset of ``target_critics`` of its
+members (RLPD; all of them for E = 2: TD3's clipped double Q) and A' the current actor's mean
+chunk with clipped target-policy smoothing noise (TD3). Every member regresses y_t.
+
+**The actor** is the deterministic mean chunk mu(z) = tanh(mean head), explored by fixed
+Gaussian noise of ``collect_noise`` on every command when rollouts are collected (IBRL's fixed
+exploration: the fitted spread of a 32-dimensional chunk destroyed the BC chunk, 2 successes of
+60 against 9 with the mean). Its loss is TD3+BC's::
+
+    L_actor = -mean_j Q_j(z, mu(z)) / mean|Q| + bc_weight * ||mu(z_demo) - A_demo||^2
+
+the Q term normalized by its own magnitude (so ``bc_weight`` keeps its meaning whatever the
+reward's scale) and the BC term on the batch's demonstration rows only.
+
+**The schedule** (:meth:`Learner.update`): ``utd`` critic updates per actor update; the first
+``warmup_updates`` critic updates leave the actor untouched (WSRL / IBRL's critic warm-up: a
+critic that has seen no online data must not steer a BC actor). Batches are drawn half from the
+demonstrations and half from online replay (RLPD's symmetric sampling).
+
+Why not lerobot's ``SACAlgorithm`` (its actor network is still lerobot's): its critics
+re-encode images every update (a cached feature is only used with a shared, frozen encoder),
+it has one scalar discount, and its entropy-tuned actor has no BC term; the update here is
+short enough to read and is tested against a hand computation.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import nn
+
+from .config import SpecialistConfig
+
+TARGET_NOISE, TARGET_NOISE_CLIP = 0.1, 0.3  # TD3's target-policy smoothing (native units)
+
+
+@dataclass
+class Transitions:
+    """Decisions as feature tensors: z_t (N, F), chunk (N, H*D), r_t, d_t, gamma^l, z_{t+l}."""
+
+    features: torch.Tensor
+    actions: torch.Tensor
+    rewards: torch.Tensor
+    done: torch.Tensor
+    discount: torch.Tensor
+    next_features: torch.Tensor
+
+    def __len__(self) -> int:
+        return len(self.rewards)
+
+    def rows(self, index: np.ndarray) -> Transitions:
+        i = torch.as_tensor(index)
+        return Transitions(*(getattr(self, f)[i] for f in self.__dataclass_fields__))
+
+    @staticmethod
+    def cat(parts: list[Transitions]) -> Transitions:
+        fields = Transitions.__dataclass_fields__
+        return Transitions(*(torch.cat([getattr(p, f) for p in parts]) for f in fields))
+
+
+class CriticEnsemble(nn.Module):
+    """E independent MLPs Q_j(z, A) = w3 . relu(LN(W2 relu(LN(W1 [z, A])))), as batched
+    matrix products: ``forward`` returns (E, N)."""
+
+    def __init__(self, inputs: int, hidden: tuple[int, ...], members: int):
+        super().__init__()
+        sizes = [inputs, *hidden, 1]
+        self.weights = nn.ParameterList()
+        self.biases = nn.ParameterList()
+        for fan_in, fan_out in zip(sizes[:-1], sizes[1:], strict=True):
+            bound = 1.0 / fan_in**0.5  # nn.Linear's default initialization, per member
+            self.weights.append(
+                nn.Parameter(torch.empty(members, fan_in, fan_out).uniform_(-bound, bound))
+            )
+            self.biases.append(
+                nn.Parameter(torch.empty(members, 1, fan_out).uniform_(-bound, bound))
+            )
+        self.norms = nn.ModuleList(nn.LayerNorm(h) for h in hidden)
+
+    def forward(self, features: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        x = torch.cat([features, actions], -1).expand(len(self.weights[0]), -1, -1)
+        for layer, (weight, bias) in enumerate(zip(self.weights, self.biases, strict=True)):
+            x = torch.baddbmm(bias, x, weight)
+            if layer < len(self.norms):
+                x = torch.relu(self.norms[layer](x))
+        return x.squeeze(-1)
+
+
+def bellman_target(
+    rewards: torch.Tensor,
+    done: torch.Tensor,
+    discount: torch.Tensor,
+    next_values: torch.Tensor,
+) -> torch.Tensor:
+    """y = r + (1 - d) * gamma^l * min over the given target members (``next_values``: (S, N))
+    of Qbar(z_{t+l}, A')."""
+    return rewards + (1.0 - done) * discount * next_values.min(0).values
+
+
+class Learner:
+    """The critics, their target and the optimizers of the critics and the actor head.
+
+    ``head`` maps features to the actor's pre-tanh mean chunk (the encoder is frozen and not
+    part of it); its parameters are the ones the actor step changes."""
+
+    def __init__(self, head: nn.Module, feature_dim: int, config: SpecialistConfig):
+        self.config, self.head = config, head
+        self.critics = CriticEnsemble(feature_dim + config.chunk_dim, config.hidden, config.critics)
+        self.target = copy.deepcopy(self.critics).requires_grad_(False)
+        self.critic_optimizer = torch.optim.Adam(self.critics.parameters(), lr=config.learning_rate)
+        self.actor_optimizer = torch.optim.Adam(head.parameters(), lr=config.learning_rate)
+        self.critic_updates = 0  # over the learner's whole life (the warm-up counts them)
+        self.generator = torch.Generator().manual_seed(config.seed)
+
+    def mean_chunk(self, features: torch.Tensor) -> torch.Tensor:
+        return torch.tanh(self.head(features))
+
+    def critic_loss(self, batch: Transitions) -> torch.Tensor:
+        c = self.config
+        with torch.no_grad():
+            mean = self.mean_chunk(batch.next_features)
+            noise = torch.randn(mean.shape, generator=self.generator) * TARGET_NOISE
+            next_actions = (mean + noise.clamp(-TARGET_NOISE_CLIP, TARGET_NOISE_CLIP)).clamp(-1, 1)
+            members = torch.randperm(c.critics, generator=self.generator)[: c.target_critics]
+            next_values = self.target(batch.next_features, next_actions)[members]
+            target = bellman_target(batch.rewards, batch.done, batch.discount, next_values)
+        return ((self.critics(batch.features, batch.actions) - target) ** 2).mean()
+
+    def actor_loss(self, batch: Transitions, demo_rows: torch.Tensor) -> torch.Tensor:
+        mean = self.mean_chunk(batch.features)
+        q = self.critics(batch.features, mean).mean(0)
+        loss = -(q / q.abs().mean().detach().clamp_min(1e-6)).mean()
+        if self.config.bc_weight and demo_rows.any():
+            bc = ((mean[demo_rows] - batch.actions[demo_rows]) ** 2).mean()
+            loss = loss + self.config.bc_weight * bc
+        return loss
+
+    def critic_step(self, batch: Transitions) -> float:
+        loss = self.critic_loss(batch)
+        self.critic_optimizer.zero_grad()
+        loss.backward()
+        self.critic_optimizer.step()
+        with torch.no_grad():  # Polyak averaging of the target
+            for target, online in zip(
+                self.target.parameters(), self.critics.parameters(), strict=True
+            ):
+                target.lerp_(online, self.config.tau)
+        self.critic_updates += 1
+        return float(loss.detach())
+
+    def actor_step(self, batch: Transitions, demo_rows: torch.Tensor) -> float:
+        loss = self.actor_loss(batch, demo_rows)
+        self.actor_optimizer.zero_grad()
+        loss.backward()
+        self.actor_optimizer.step()
+        return float(loss.detach())
+
+    def update(self, batches: Iterator[tuple[Transitions, torch.Tensor]]) -> dict:
+        """One learner step: ``utd`` critic steps, then one actor step unless the critic is
+        still warming up; returns the losses (``actor`` None during the warm-up)."""
+        critic = [self.critic_step(next(batches)[0]) for _ in range(self.config.utd)]
+        actor = None
+        if self.critic_updates > self.config.warmup_updates:
+            actor = self.actor_step(*next(batches))
+        return {"critic": float(np.mean(critic)), "actor": actor}
+
+
+def symmetric_batches(
+    demos: Transitions, online: Transitions, size: int, generator: np.random.Generator
+) -> Iterator[tuple[Transitions, torch.Tensor]]:
+    """RLPD's symmetric sampling: half of every batch from the demonstrations, half from
+    online replay (all demonstrations while online replay is empty), with the mask of the
+    demonstrations' rows."""
+    half = size // 2 if len(online) else size
+    mark = torch.arange(size) < half
+    while True:
+        batch = demos.rows(generator.integers(0, len(demos), half))
+        if half < size:
+            batch = Transitions.cat(
+                [batch, online.rows(generator.integers(0, len(online), size - half))]
+            )
+        yield batch, mark
