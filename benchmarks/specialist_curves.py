@@ -49,11 +49,13 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 import time
 from dataclasses import replace
 from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # benchmarks.results_tables
 
 ORACLE = 0.01  # the oracle's coefficient: a per-step reward of 0-0.1, a success worth ~9
 CONDITIONS = {
@@ -376,10 +378,73 @@ def report(results: dict, path: Path) -> None:
     figure.savefig(path, dpi=120)
 
 
+def _today() -> str:
+    from datetime import date
+
+    return date.today().isoformat()
+
+
+def record(summary: dict, png: Path) -> None:
+    """The grid's table as ``docs/results/specialist_curves.json`` (rendered into
+    docs/results.md), every run's curve and figures as ``docs/results/specialist_curves/
+    runs.json`` and the curves as ``curves.png`` beside it."""
+    import shutil
+
+    from benchmarks.results_tables import DATA, write_result
+
+    budget = summary["budget"]
+    rows = []
+    for condition, found in summary["results"].items():
+        seeds = found["seeds"]
+        if not seeds:
+            continue
+        rows.append(
+            [
+                condition,
+                ", ".join(str(s["seed"]) for s in seeds),
+                _spread([s["bc_success"] for s in seeds]),
+                _spread([s["final_success"] for s in seeds]),
+                _spread([s["normalized_auc"] for s in seeds]),
+                ", ".join("NR" if s["n80"] is None else f"{s['n80']:g}" for s in seeds),
+                "; ".join(str(sum(s["collected_successes"])) for s in seeds),
+            ]
+        )
+    parts = "; ".join(
+        f"{' '.join(p['arguments'])} ({p['seconds']} s, {p['date']})" for p in summary["parts"]
+    )
+    notes = (
+        f"Budget per run: BC {budget['bc_steps']} steps on {budget['demos']} demonstrations, "
+        f"{budget['rounds']} rounds of {budget['rollouts']} collected rollouts (collection "
+        f"noise {budget['collect_noise']}), {budget['updates_per_decision']} learner steps per "
+        f"collected decision, {budget['eval_episodes']} evaluation tasks after every round. "
+        f"Mean (min-max) over seeds. Setup {summary['setup_s'] or 0:.0f} s. Parts: {parts}."
+    )
+    write_result(
+        "specialist_curves",
+        "Evaluation success of the specialist on peg-insert-side-v3, by reward condition",
+        "benchmarks/specialist_curves.py --workdir DIR --record",
+        [
+            "condition",
+            "seeds",
+            "BC (x = 0)",
+            f"final success (x = {budget['rounds'] * budget['rollouts']})",
+            "normalized AUC",
+            "N80 per seed",
+            "collected successes per seed",
+        ],
+        rows,
+        notes,
+    )
+    runs = DATA / "specialist_curves"
+    runs.mkdir(exist_ok=True)
+    (runs / "runs.json").write_text(json.dumps(summary, indent=2) + "\n")
+    shutil.copyfile(png, runs / "curves.png")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--workdir", type=Path, required=True)
-    parser.add_argument("--seeds", type=int, default=3)
+    parser.add_argument("--seeds", default="0,1,2", help="comma-separated seeds of this part")
     parser.add_argument("--workers", type=int, default=2, help="runs side by side")
     parser.add_argument("--conditions", default=",".join(CONDITIONS))
     parser.add_argument("--demo-rollouts", type=int, default=220)
@@ -397,6 +462,11 @@ def main() -> None:
     parser.add_argument("--actor-image-size", type=int, default=48)
     parser.add_argument(
         "--report-only", action="store_true", help="summarize the runs finished so far"
+    )
+    parser.add_argument(
+        "--record",
+        action="store_true",
+        help="write the table, every run's curve and the PNG under docs/results/",
     )
     args = parser.parse_args()
     from fierce_data.engine import LocalEngine
@@ -419,7 +489,7 @@ def main() -> None:
     items = [
         (str(workdir), str(samples), {k: str(v) for k, v in evaluators.items()}, c, seed, budget)
         for c in args.conditions.split(",")  # condition-major: the first condition's runs fit
-        for seed in range(args.seeds)  # each seed's BC, the later conditions load it
+        for seed in map(int, args.seeds.split(","))  # each seed's BC, later conditions load it
     ]
     runs = []
     if args.report_only:  # every run whose run.json has all its rounds
@@ -441,12 +511,19 @@ def main() -> None:
         "total_s": total,
         "run_seconds": {f"{r['condition']}-seed{r['seed']}": r.get("seconds") for r in runs},
     }
+    parts_path = workdir / "parts.json"
+    parts = json.loads(parts_path.read_text()) if parts_path.exists() else []
     if args.report_only:  # the grid's own timings stay
         previous = json.loads(path.read_text()) if path.exists() else {}
         timings = {key: previous.get(key) for key in timings}
     else:
-        print(f"setup {setup_s:.0f} s; whole grid {total:.0f} s ({args.workers} workers)")
-    path.write_text(json.dumps({"budget": budget, "results": results, **timings}, indent=2))
+        print(f"setup {setup_s:.0f} s; this part {total:.0f} s ({args.workers} workers)")
+        parts.append({"arguments": sys.argv[1:], "seconds": round(total), "date": _today()})
+        parts_path.write_text(json.dumps(parts, indent=2))
+    summary = {"budget": budget, "results": results, "parts": parts, **timings}
+    path.write_text(json.dumps(summary, indent=2))
+    if args.record:
+        record(summary, workdir / "curves.png")
 
 
 if __name__ == "__main__":

@@ -109,10 +109,13 @@ def refine_command(
     learner: Annotated[
         Literal["rl", "filtered-bc"],
         typer.Option(
-            help="rl: TD3+BC-style RL on the relabelled replay; filtered-bc: BC refitted "
+            help="rl: TD3+BC-style RL on the relabelled replay; filtered-bc: BC continued "
             "every round on the demonstrations and the successes collected so far."
         ),
     ] = RefineConfig.learner,
+    refit_steps: Annotated[
+        int, typer.Option(min=1, help="filtered-bc: BC steps of each round's refit.")
+    ] = RefineConfig.refit_steps,
     eta: Eta = RewardConfig.eta,
     rho: Rho = RewardConfig.rho,
     beta: Beta = RewardConfig.beta,
@@ -135,6 +138,7 @@ def refine_command(
         collect_noise=collect_noise,
         seed=seed,
         learner=learner,
+        refit_steps=refit_steps,
         reward=RewardConfig(eta=eta, rho=rho, beta=beta, alpha=alpha, gamma=gamma, oracle=oracle),
         specialist=SpecialistConfig(bc_steps=bc_steps),
     )

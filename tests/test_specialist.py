@@ -491,9 +491,10 @@ def test_filtered_bc_fits_the_demonstrations_and_every_collected_success():
 
 
 @pytest.mark.sim
-def test_a_filtered_bc_round_refits_a_fresh_actor_on_demos_and_successes(scored_sample, tmp_path):
-    """No RL update; the round's actor is exactly a BC fit, seeded by the round, on what
-    bc_trajectories picks from the round's replay: not the previous actor left as it was."""
+def test_a_filtered_bc_round_continues_bc_on_demos_and_successes(scored_sample, tmp_path):
+    """No RL update; the round's actor is exactly round 0's continued by refit_steps BC steps,
+    batches seeded by the round, on what bc_trajectories picks from the round's replay: not
+    the previous actor left as it was."""
     samples, snapshot, _ = scored_sample
     config = RefineConfig(
         rounds=1,
@@ -501,6 +502,7 @@ def test_a_filtered_bc_round_refits_a_fresh_actor_on_demos_and_successes(scored_
         demos=10,
         refresh_evaluator=False,
         learner="filtered-bc",
+        refit_steps=15,
         specialist=replace(SMALL, bc_steps=20),
     )
     zero, one = refine(tmp_path / "run", samples, snapshot, config)["rounds"]
@@ -508,11 +510,12 @@ def test_a_filtered_bc_round_refits_a_fresh_actor_on_demos_and_successes(scored_
     table = read_rewards([Path(one["rewards"])])
     expected = bc_trajectories(table, zero["demo_trajectories"], [one["policy_id"]])
     assert one["bc_trajectories"] == expected and expected[:10] == zero["demo_trajectories"]
-    fit = Specialist(replace(SMALL, bc_steps=20, seed=1))  # seed * 1000 + round
+    fit = Specialist.load(Path(zero["specialist"]))
     replay = Replay.from_table(
         table, command_scale_of(samples), fit.config, pl.col("trajectory_id").is_in(expected)
     )
-    fit.behaviour_clone(replay)
+    losses = fit.behaviour_clone(replay, 15, seed=1)  # seed * 1000 + round
+    assert len(losses) == 15
     saved = Specialist.load(Path(one["specialist"]))
     before = Specialist.load(Path(zero["specialist"]))
     for name, value in fit.policy.state_dict().items():

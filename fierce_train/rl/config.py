@@ -73,6 +73,7 @@ class RefineConfig:
     # again every round on the demonstrations and every success collected so far (the bar RL
     # has to beat)
     learner: str = "rl"
+    refit_steps: int = 2_000  # filtered-bc: BC steps of each round's refit
     reward: RewardConfig = RewardConfig()
     specialist: SpecialistConfig = field(default_factory=SpecialistConfig)
 

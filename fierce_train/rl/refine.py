@@ -14,9 +14,11 @@ initializes the specialist by BC on the successful ones. Each round k >= 1 then
 5. updates the specialist (:mod:`.learner`) on the relabelled replay, demonstrations and
    online transitions sampled symmetrically, ``updates_per_decision`` learner steps per
    decision collected, the first ones critic-only (the warm-up); or, with
-   ``learner="filtered-bc"`` (a condition whose answer is known: what RL
-   has to beat), no RL: a fresh actor fitted by BC on the demonstrations and every success
-   the specialist has collected so far (:func:`bc_trajectories`), seeded per round.
+   ``learner="filtered-bc"`` (a condition whose answer is known: what RL has to beat), no RL:
+   the actor's BC continued ``refit_steps`` steps on the demonstrations and every success
+   the specialist has collected so far (:func:`bc_trajectories`), its batches seeded per
+   round (continued rather than fitted afresh: a fresh 10 000-step fit every round would cost
+   more than the round's rollouts).
 
 ``refresh_evaluator=False`` keeps the initial snapshot for every round (a frozen evaluator,
 the Robometer-style condition); ``eval_episodes`` adds that many rollouts of the mean chunk on
@@ -380,13 +382,11 @@ def _round(
     demo_ids = rounds[0]["demo_trajectories"]
     decisions = table.filter(pl.col("policy_id") == policy_id).height  # excluded ones too
     learned: dict = {}
-    if config.learner == "filtered-bc":  # BC again, from a fresh actor, on demos + successes
+    if config.learner == "filtered-bc":  # BC continued on demos + successes, no RL
         fitted_on = bc_trajectories(table, demo_ids, online_policies)
-        bc_config = replace(specialist.config, seed=config.seed * 1000 + k)
-        demos, online = _replays(table, fitted_on, [], scale, bc_config)
+        demos, online = _replays(table, fitted_on, [], scale, specialist.config)
         clock.lap("replay")
-        specialist = Specialist(bc_config)
-        losses = specialist.behaviour_clone(demos)
+        losses = specialist.behaviour_clone(demos, config.refit_steps, config.seed * 1000 + k)
         updates, stats = 0, []
         learned = {
             "bc_trajectories": fitted_on,

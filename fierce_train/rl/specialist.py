@@ -272,12 +272,17 @@ class Specialist:
         )
 
     # learning -------------------------------------------------------------------------------
-    def behaviour_clone(self, demos: Replay, steps: int | None = None) -> list[float]:
-        """BC initialization (:func:`bc_loss`), the encoder trained with the head; returns the
-        loss of every step."""
+    def behaviour_clone(
+        self, demos: Replay, steps: int | None = None, seed: int | None = None
+    ) -> list[float]:
+        """BC (:func:`bc_loss`) from the actor as it is, the encoder trained with the head,
+        ``steps`` (the config's ``bc_steps``) batches drawn by ``seed`` (the config's); returns
+        the loss of every step."""
         c = self.config
         optimizer = torch.optim.Adam(self.actor.parameters(), lr=c.learning_rate)
-        generator = np.random.default_rng([c.seed, 1])
+        seed = c.seed if seed is None else seed
+        generator = np.random.default_rng([seed, 1])
+        torch.manual_seed(seed)  # lerobot's random shift draws from torch's generator
         self.policy.train()
         losses = []
         for _ in range(c.bc_steps if steps is None else steps):
