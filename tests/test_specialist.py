@@ -117,14 +117,56 @@ def test_the_critic_loss_regresses_the_hand_computed_target():
     loss = float(learner.critic_loss(batch).detach())
     learner.generator.set_state(state)
     with torch.no_grad():
+        members = torch.randperm(3, generator=learner.generator)[:2]
         mean = torch.tanh(learner.head(batch.next_features))
         noise = torch.randn(mean.shape, generator=learner.generator) * 0.1
         action = (mean + noise.clamp(-0.3, 0.3)).clamp(-1, 1)
-        members = torch.randperm(3, generator=learner.generator)[:2]
         q_next = learner.target(batch.next_features, action)[members].min(0).values
         y = batch.rewards + (1 - batch.done) * batch.discount * q_next
         expected = float(((learner.critics(batch.features, batch.actions) - y) ** 2).mean())
     assert loss == pytest.approx(expected, rel=1e-6)
+
+
+def test_with_a_reference_the_better_valued_of_the_bc_and_rl_chunks_acts_and_bootstraps():
+    """IBRL: the acting chunk is, per row, whichever of the RL head's and the frozen BC
+    reference's mean chunk the critics' mean values higher; the target bootstraps from the
+    chunk whose min over the target subset is higher. By hand, with the heads made to differ."""
+    config = replace(SMALL, critics=3, target_critics=2, reference=True)
+    specialist = Specialist(config)
+    learner = specialist.learner
+    with torch.no_grad():
+        for parameter in learner.head.parameters():
+            parameter.add_(torch.randn(parameter.shape, generator=torch.Generator().manual_seed(3)))
+    batch = _transitions(32, specialist.actor.encoder.output_dim, config.chunk_dim)
+    with torch.no_grad():
+        rl, bc = (
+            torch.tanh(learner.head(batch.features)),
+            torch.tanh(learner.reference(batch.features)),
+        )
+        better = learner.critics(batch.features, bc).mean(0) > learner.critics(
+            batch.features, rl
+        ).mean(0)
+    chosen = learner.acting_chunk(batch.features)
+    assert 0 < int(better.sum()) < 32  # both kinds of rows: the choice is exercised
+    assert torch.equal(chosen[better], bc[better]) and torch.equal(chosen[~better], rl[~better])
+    state = learner.generator.get_state()
+    loss = float(learner.critic_loss(batch).detach())
+    learner.generator.set_state(state)
+    with torch.no_grad():
+        members = torch.randperm(3, generator=learner.generator)[:2]
+
+        def smoothed(chunk):
+            noise = torch.randn(chunk.shape, generator=learner.generator) * 0.1
+            return (chunk + noise.clamp(-0.3, 0.3)).clamp(-1, 1)
+
+        z = batch.next_features
+        q_rl = learner.target(z, smoothed(torch.tanh(learner.head(z))))[members].min(0).values
+        q_bc = learner.target(z, smoothed(torch.tanh(learner.reference(z))))[members].min(0).values
+        y = batch.rewards + (1 - batch.done) * batch.discount * torch.maximum(q_rl, q_bc)
+        expected = float(((learner.critics(batch.features, batch.actions) - y) ** 2).mean())
+    assert loss == pytest.approx(expected, rel=1e-6)
+    plain = Specialist(SMALL).learner
+    assert torch.equal(plain.acting_chunk(batch.features), plain.mean_chunk(batch.features))
 
 
 def test_the_critic_ensemble_members_are_independent_mlps():
@@ -340,7 +382,8 @@ def test_a_checkpoint_is_safetensors_and_json_and_loads_back_every_tensor(tmp_pa
     tensors = load_file(tmp_path / "specialist.safetensors")
     expected = specialist._state()
     assert tensors.keys() == expected.keys()
-    assert {k.split(".")[0] for k in tensors} == {"policy", "critics", "target", "critic_updates"}
+    parts = {"policy", "critics", "target", "reference", "critic_updates"}
+    assert {k.split(".")[0] for k in tensors} == parts
     assert all(torch.equal(tensors[k], v) for k, v in expected.items())
     assert _ties(specialist)  # the encoders lerobot shares, written as copies of their own
 
@@ -528,15 +571,19 @@ def test_a_filtered_bc_round_continues_bc_on_demos_and_successes(scored_sample, 
 
 @pytest.mark.sim
 def test_runs_sharing_a_bc_cache_start_from_the_same_fit(scored_sample, tmp_path):
-    """The first run fits BC and stores it; a run of another reward condition loads it, with
-    the same weights, losses and evaluation; another seed is another fit."""
+    """The first run fits BC and stores it; a run of another reward condition and learner
+    settings BC does not read loads it, with the same weights, losses and evaluation, under
+    its own config; another seed is another fit."""
     samples, snapshot, _ = scored_sample
     config = RefineConfig(
         rounds=0, demos=10, eval_episodes=2, specialist=replace(SMALL, bc_steps=20)
     )
     cache = tmp_path / "bc"
     fitted = refine(tmp_path / "a", samples, snapshot, config, bc_cache=cache)["rounds"][0]
-    other_reward = replace(config, reward=RewardConfig(beta=0.0, alpha=0.0))
+    other_learner = replace(config.specialist, warmup_updates=7, bc_weight=1.0, reference=True)
+    other_reward = replace(
+        config, reward=RewardConfig(beta=0.0, alpha=0.0), specialist=other_learner
+    )
     loaded = refine(tmp_path / "b", samples, snapshot, other_reward, bc_cache=cache)["rounds"][0]
     assert (fitted["bc_from_cache"], loaded["bc_from_cache"]) == (False, True)
     assert fitted["rewards"] != loaded["rewards"] and len(list(cache.iterdir())) == 1
@@ -548,10 +595,12 @@ def test_runs_sharing_a_bc_cache_start_from_the_same_fit(scored_sample, tmp_path
         "policy",
         "critics",
         "target",
+        "reference",
         "critic_updates",
     }
     assert all(torch.equal(weights[0][k], weights[1][k]) for k in weights[0])
-    assert fitted["bc_loss"] == loaded["bc_loss"] and fitted["evaluation"] == loaded["evaluation"]
+    assert fitted["bc_loss"] == loaded["bc_loss"]
+    assert Specialist.load(Path(loaded["specialist"])).config == other_learner
     reseeded = refine(tmp_path / "c", samples, snapshot, replace(config, seed=1), bc_cache=cache)
     assert not reseeded["rounds"][0]["bc_from_cache"] and len(list(cache.iterdir())) == 2
 

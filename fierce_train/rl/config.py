@@ -46,6 +46,7 @@ class SpecialistConfig:
     bc_steps: int = 10_000  # 2 000 imitate far worse (benchmarks/bc_probe.py)
     bc_batch: int = 64
     bc_weight: float = 0.4  # of the BC term of the actor loss (TD3+BC's 1 / 2.5)
+    reference: bool = False  # IBRL: the critics pick the BC actor's chunk or the RL actor's
     augment_pad: int = 4  # BC's random image shift (DrQ), pixels
     seed: int = 0
 
@@ -55,6 +56,11 @@ class SpecialistConfig:
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+
+# the fields BC does not read and that change no tensor's shape: runs that differ only in
+# them share a BC fit (refine's bc_cache)
+LEARNER_ONLY = ("target_critics", "utd", "batch", "tau", "warmup_updates", "bc_weight", "reference")
 
 
 @dataclass(frozen=True)

@@ -18,6 +18,11 @@ with Qbar the Polyak-averaged target ensemble, S a random subset of ``target_cri
 members (RLPD; all of them for E = 2: TD3's clipped double Q) and A' the current actor's mean
 chunk with clipped target-policy smoothing noise (TD3). Every member regresses y_t.
 
+**IBRL's reference actor** (``reference``): the BC actor's head is kept frozen beside the one
+RL trains, and the critics choose between their chunks, for acting (the higher mean Q) and in
+the target (the higher min over S), so the specialist acts as BC wherever the critics do not
+value the RL chunk higher.
+
 **The actor** is the deterministic mean chunk mu(z) = tanh(mean head), explored by fixed
 Gaussian noise of ``collect_noise`` on every command when rollouts are collected (IBRL's fixed
 exploration: the fitted spread of a 32-dimensional chunk destroyed the BC chunk, 2 successes of
@@ -125,6 +130,8 @@ class Learner:
 
     def __init__(self, head: nn.Module, feature_dim: int, config: SpecialistConfig):
         self.config, self.head = config, head
+        # the BC actor's head, frozen (IBRL's reference; set by keep_reference after BC)
+        self.reference = copy.deepcopy(head).requires_grad_(False)
         self.critics = CriticEnsemble(feature_dim + config.chunk_dim, config.hidden, config.critics)
         self.target = copy.deepcopy(self.critics).requires_grad_(False)
         self.critic_optimizer = torch.optim.Adam(self.critics.parameters(), lr=config.learning_rate)
@@ -132,17 +139,39 @@ class Learner:
         self.critic_updates = 0  # over the learner's whole life (the warm-up counts them)
         self.generator = torch.Generator().manual_seed(config.seed)
 
+    def keep_reference(self) -> None:
+        """Freeze the actor's head as it is now (after BC) as the reference actor."""
+        self.reference.load_state_dict(self.head.state_dict())
+
     def mean_chunk(self, features: torch.Tensor) -> torch.Tensor:
         return torch.tanh(self.head(features))
+
+    @torch.no_grad()
+    def acting_chunk(self, features: torch.Tensor) -> torch.Tensor:
+        """The chunk the specialist executes: the actor's mean chunk, or with ``reference``
+        (IBRL) whichever of it and the BC reference's the critics value higher."""
+        mean = self.mean_chunk(features)
+        if not self.config.reference:
+            return mean
+        bc = torch.tanh(self.reference(features))
+        better = self.critics(features, bc).mean(0) > self.critics(features, mean).mean(0)
+        return torch.where(better[:, None], bc, mean)
+
+    def _smoothed(self, chunk: torch.Tensor) -> torch.Tensor:
+        noise = torch.randn(chunk.shape, generator=self.generator) * TARGET_NOISE
+        return (chunk + noise.clamp(-TARGET_NOISE_CLIP, TARGET_NOISE_CLIP)).clamp(-1, 1)
 
     def critic_loss(self, batch: Transitions) -> torch.Tensor:
         c = self.config
         with torch.no_grad():
-            mean = self.mean_chunk(batch.next_features)
-            noise = torch.randn(mean.shape, generator=self.generator) * TARGET_NOISE
-            next_actions = (mean + noise.clamp(-TARGET_NOISE_CLIP, TARGET_NOISE_CLIP)).clamp(-1, 1)
             members = torch.randperm(c.critics, generator=self.generator)[: c.target_critics]
+            next_actions = self._smoothed(self.mean_chunk(batch.next_features))
             next_values = self.target(batch.next_features, next_actions)[members]
+            if c.reference:  # IBRL: the better of the two actors' chunks bootstraps
+                bc = self._smoothed(torch.tanh(self.reference(batch.next_features)))
+                bc_values = self.target(batch.next_features, bc)[members]
+                pick = bc_values.min(0).values > next_values.min(0).values
+                next_values = torch.where(pick[None], bc_values, next_values)
             target = bellman_target(batch.rewards, batch.done, batch.discount, next_values)
         return ((self.critics(batch.features, batch.actions) - target) ** 2).mean()
 

@@ -59,7 +59,7 @@ from fierce_data.source_config import load_config
 from ..evaluator.config import TrainConfig
 from ..evaluator.snapshot import load_snapshot
 from ..evaluator.stages import calibrate, refresh
-from .config import RefineConfig, SpecialistConfig
+from .config import LEARNER_ONLY, RefineConfig, SpecialistConfig
 from .learner import symmetric_batches
 from .oracle import oracle_rewards, recorded_sidecars
 from .relabel import relabel
@@ -249,11 +249,13 @@ def refine(
 
 
 def _bc_key(demos: Replay, config: SpecialistConfig) -> str:
-    """What a BC fit depends on: the demonstrations' frames, states and chunks, the actor's
-    config, lerobot's version and the checkpoint format it is stored in."""
+    """What a BC fit depends on: the demonstrations' frames, states and chunks, the config
+    but its learner-only fields (:data:`~.config.LEARNER_ONLY`), lerobot's version and the
+    checkpoint format it is stored in."""
     from importlib.metadata import version
 
-    key = [config.to_dict(), version("lerobot"), CHECKPOINT_VERSION]
+    fitted = {k: v for k, v in config.to_dict().items() if k not in LEARNER_ONLY}
+    key = [fitted, version("lerobot"), CHECKPOINT_VERSION]
     digest = hashlib.sha256(json.dumps(key).encode())
     for array in (demos.frames, demos.states, demos.actions):
         digest.update(np.ascontiguousarray(array).data)
@@ -268,7 +270,8 @@ def _behaviour_cloned(
     entry = None if cache is None else cache / _bc_key(demos, config)
     if entry is not None and (entry / "bc.json").exists():
         losses = json.loads((entry / "bc.json").read_text())["bc_loss"]
-        return Specialist.load(entry), losses, True
+        learner = {name: getattr(config, name) for name in LEARNER_ONLY}
+        return Specialist.load(entry, **learner), losses, True
     specialist = Specialist(config)
     losses = specialist.behaviour_clone(demos)
     losses = [losses[0], losses[-1]] if losses else []

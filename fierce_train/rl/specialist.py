@@ -238,7 +238,7 @@ class Specialist:
         if frame.shape[:2] != (size, size):
             frame = cv2.resize(frame, (size, size), interpolation=cv2.INTER_AREA)
         features = self.features(frame[None], np.asarray(state, np.float32)[None])
-        chunk = self.learner.mean_chunk(features)[0]
+        chunk = self.learner.acting_chunk(features)[0]
         if noise:
             chunk = (chunk + noise * torch.randn_like(chunk)).clamp(-1.0, 1.0)
         return chunk.view(self.config.horizon, self.config.action_dim).cpu().numpy()
@@ -294,6 +294,7 @@ class Specialist:
             loss.backward()
             optimizer.step()
             losses.append(float(loss.detach()))
+        self.learner.keep_reference()  # the BC actor, IBRL's reference
         return losses
 
     def augment(self, images: torch.Tensor) -> torch.Tensor:
@@ -307,10 +308,10 @@ class Specialist:
 
     def save(self, path: Path) -> None:
         """The checkpoint in ``path``: every tensor in ``specialist.safetensors`` (keys
-        ``policy.*``, ``critics.*``, ``target.*`` and ``critic_updates``; the optimizers' moments
-        are not kept) and the config in
-        ``specialist.json`` (:data:`CHECKPOINT_VERSION`, the weights' sha256), each written
-        aside and renamed, the weights first. A ``specialist.pt`` of an earlier version in
+        ``policy.*``, ``critics.*``, ``target.*``, ``reference.*`` and ``critic_updates``;
+        the optimizers' moments are not kept) and the config in ``specialist.json``
+        (:data:`CHECKPOINT_VERSION`, the weights' sha256), each written aside and renamed, the
+        weights first. A ``specialist.pt`` of an earlier version in
         ``path`` is removed: it is the checkpoint this one replaces."""
         path.mkdir(parents=True, exist_ok=True)
         with atomic_path(path / WEIGHTS) as tmp:
@@ -331,6 +332,7 @@ class Specialist:
             "policy": self.policy.state_dict(),
             "critics": self.learner.critics.state_dict(),
             "target": self.learner.target.state_dict(),
+            "reference": self.learner.reference.state_dict(),
         }
         state = {f"{part}.{k}": v for part, entries in parts.items() for k, v in entries.items()}
         return {**state, COUNTER: torch.tensor(self.learner.critic_updates)}
@@ -359,6 +361,7 @@ class Specialist:
             "policy": specialist.policy,
             "critics": specialist.learner.critics,
             "target": specialist.learner.target,
+            "reference": specialist.learner.reference,
         }
         for part, module in parts.items():
             prefix = f"{part}."
