@@ -125,6 +125,11 @@ def setup(workdir: Path, args) -> tuple[Path, dict[str, Path]]:
     return samples, evaluators
 
 
+def run_name(condition: str, seed: int, budget: dict) -> str:
+    """A run's directory under ``WORKDIR/runs``: the learner variant is part of its name."""
+    return f"{condition}{'-ibrl' if budget['reference'] else ''}-seed{seed}"
+
+
 def run_one(item: tuple) -> dict:
     """One (condition, seed) run of refine; its run manifest."""
     import torch
@@ -148,12 +153,14 @@ def run_one(item: tuple) -> dict:
         learner=spec.get("learner", "rl"),
         reward=RewardConfig(**spec["reward"]),
         specialist=SpecialistConfig(
-            image_size=budget["actor_image_size"], bc_steps=budget["bc_steps"]
+            image_size=budget["actor_image_size"],
+            bc_steps=budget["bc_steps"],
+            reference=budget["reference"],
         ),
     )
     started = time.perf_counter()
     manifest = refine(
-        Path(workdir) / "runs" / f"{condition}-seed{seed}",
+        Path(workdir) / "runs" / run_name(condition, seed, budget),
         Path(samples),
         Path(evaluators[spec["evaluator"]]),
         config,
@@ -413,6 +420,8 @@ def record(summary: dict, png: Path) -> None:
         f"{' '.join(p['arguments'])} ({p['seconds']} s, {p['date']})" for p in summary["parts"]
     )
     notes = (
+        f"Learner: TD3+BC on the frozen BC encoder's features"
+        f"{' with IBRL reference actor' if budget.get('reference') else ''}. "
         f"Budget per run: BC {budget['bc_steps']} steps on {budget['demos']} demonstrations, "
         f"{budget['rounds']} rounds of {budget['rollouts']} collected rollouts (collection "
         f"noise {budget['collect_noise']}), {budget['updates_per_decision']} learner steps per "
@@ -464,6 +473,11 @@ def main() -> None:
         "--report-only", action="store_true", help="summarize the runs finished so far"
     )
     parser.add_argument(
+        "--reference",
+        action="store_true",
+        help="IBRL: the critics pick the BC actor's chunk or the RL actor's (runs named -ibrl)",
+    )
+    parser.add_argument(
         "--record",
         action="store_true",
         help="write the table, every run's curve and the PNG under docs/results/",
@@ -484,6 +498,7 @@ def main() -> None:
         "actor_image_size": args.actor_image_size,
         "eval_episodes": args.eval_episodes,
         "bc_steps": args.bc_steps,
+        "reference": args.reference,
         "collect_noise": args.collect_noise,
     }
     items = [
@@ -494,7 +509,7 @@ def main() -> None:
     runs = []
     if args.report_only:  # every run whose run.json has all its rounds
         for item in items:
-            path = workdir / "runs" / f"{item[3]}-seed{item[4]}" / "run.json"
+            path = workdir / "runs" / run_name(item[3], item[4], budget) / "run.json"
             manifest = json.loads(path.read_text()) if path.exists() else {"rounds": []}
             if len(manifest["rounds"]) == args.rounds + 1:
                 runs.append({"condition": item[3], "seed": item[4], "manifest": manifest})
