@@ -391,6 +391,49 @@ def _today() -> str:
     return date.today().isoformat()
 
 
+def write_profile(summary: dict, write_result) -> None:
+    """Where a round's time goes: the wall seconds of each stage (``run.json``'s ``seconds``)
+    per round, mean and range over every round of every recorded run, by learner."""
+    import numpy as np
+
+    rows = []
+    for learner in ("rl", "filtered-bc"):
+        rounds = [
+            laps
+            for condition, found in summary["results"].items()
+            if (CONDITIONS[condition].get("learner", "rl") == learner)
+            for seed in found["seeds"]
+            for laps in seed["round_seconds"]
+            if laps
+        ]
+        if not rounds:
+            continue
+        total = np.mean([sum(laps.values()) for laps in rounds])
+        stages = ("collect", "restore_audit_label", "snapshot", "relabel", "replay", "update")
+        for stage in (*stages, "evaluation"):
+            values = [laps[stage] for laps in rounds]
+            rows.append(
+                [
+                    learner,
+                    stage,
+                    f"{np.mean(values):.1f} ({min(values):.1f}-{max(values):.1f})",
+                    f"{np.mean(values) / total:.0%}",
+                ]
+            )
+        rows.append([learner, "whole round", f"{total:.0f}", "100%"])
+    budget = summary["budget"]
+    write_result(
+        "specialist_round_profile",
+        "Where a refinement round's time goes (wall seconds per round)",
+        "benchmarks/specialist_curves.py --workdir DIR --record",
+        ["learner", "stage", "seconds per round, mean (min-max)", "share"],
+        rows,
+        f"Rounds of {budget['rollouts']} collected rollouts, {budget['updates_per_decision']} "
+        f"learner steps per collected decision, {budget['eval_episodes']} evaluation rollouts; "
+        "runs side by side on the machine's cores, one torch thread each.",
+    )
+
+
 def record(summary: dict, png: Path) -> None:
     """The grid's table as ``docs/results/specialist_curves.json`` (rendered into
     docs/results.md), every run's curve and figures as ``docs/results/specialist_curves/
@@ -444,6 +487,7 @@ def record(summary: dict, png: Path) -> None:
         rows,
         notes,
     )
+    write_profile(summary, write_result)
     runs = DATA / "specialist_curves"
     runs.mkdir(exist_ok=True)
     (runs / "runs.json").write_text(json.dumps(summary, indent=2) + "\n")
