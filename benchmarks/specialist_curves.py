@@ -7,7 +7,7 @@ Conditions, all with the same actor, BC initialization, demonstrations and budge
 * ``oracle-dense`` - the simulator's own shaped reward (MetaWorld's, recorded in every
   rollout's sidecar, :mod:`fierce_train.rl.oracle`) plus the outcome: a reward whose answer is
   known; if this does not rise above BC, the learner is at fault, not the feedback;
-* ``filtered-bc`` - no RL: BC fitted again every round on the demonstrations and every
+* ``filtered-bc`` - no RL: BC continued every round on the demonstrations and every
   collected success (the bar every RL condition has to beat);
 * ``sparse``     - the terminal outcome only (alpha = beta = 0);
 * ``progress``   - progress-potential shaping from a progress-only evaluator (trained without
@@ -23,8 +23,13 @@ trained on it. Each (condition, seed) run is :func:`fierce_train.rl.refine.refin
 ``--rounds`` rounds of ``--rollouts`` collected rollouts, each evaluated after the round on
 ``--eval-episodes`` fixed evaluation tasks with the mean chunk. The conditions of a seed share
 its BC fit (``WORKDIR/bc``, :func:`refine`'s ``bc_cache``): it is fitted once, by the first
-condition's run. A run resumes after its last finished round (``run.json``), so the grid can
-span sessions: run the same command again.
+condition's run. A run resumes after its last finished round (``run.json``), and a run given
+more ``--rounds`` than it has goes on from its last, so the grid runs in parts: each part is
+the same command with its own ``--conditions`` and ``--seeds`` (``parts.json`` in the work
+directory records each part's arguments and wall time); ``--report-only --record`` then
+summarizes every finished run and writes the tables, every run's curve and the PNG under
+``docs/results/``. ``--reference`` runs the RL conditions with IBRL's reference actor
+(:mod:`fierce_train.rl.learner`), as runs of their own (``CONDITION-ibrl-seedS``).
 
 Metrics per run (:mod:`fierce_train.evaluation.metrics`, from the evaluation curve over collected
 rollouts, x = 0 after BC): final success, normalized AUC (trapezoidal area under the curve
