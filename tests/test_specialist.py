@@ -148,6 +148,7 @@ def test_with_a_reference_the_better_valued_of_the_bc_and_rl_chunks_acts_and_boo
         ).mean(0)
     chosen = learner.acting_chunk(batch.features)
     assert 0 < int(better.sum()) < 32  # both kinds of rows: the choice is exercised
+    assert learner.reference_picks == int(better.sum())  # counted for the rounds' records
     assert torch.equal(chosen[better], bc[better]) and torch.equal(chosen[~better], rl[~better])
     state = learner.generator.get_state()
     loss = float(learner.critic_loss(batch).detach())

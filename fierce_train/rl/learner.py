@@ -137,6 +137,7 @@ class Learner:
         self.critic_optimizer = torch.optim.Adam(self.critics.parameters(), lr=config.learning_rate)
         self.actor_optimizer = torch.optim.Adam(head.parameters(), lr=config.learning_rate)
         self.critic_updates = 0  # over the learner's whole life (the warm-up counts them)
+        self.reference_picks = 0  # acting chunks that were the reference's (a diagnostic)
         self.generator = torch.Generator().manual_seed(config.seed)
 
     def keep_reference(self) -> None:
@@ -155,6 +156,7 @@ class Learner:
             return mean
         bc = torch.tanh(self.reference(features))
         better = self.critics(features, bc).mean(0) > self.critics(features, mean).mean(0)
+        self.reference_picks += int(better.sum())
         return torch.where(better[:, None], bc, mean)
 
     def _smoothed(self, chunk: torch.Tensor) -> torch.Tensor:

@@ -180,7 +180,8 @@ def _rollouts(
     torch.manual_seed(seed)  # the specialist samples its chunks
     if logs is not None:
         logs.mkdir(parents=True, exist_ok=True)
-    outcomes = []
+    outcomes, decisions = [], 0
+    picks = specialist.learner.reference_picks
     for index in range(spec.rollouts):
         rollout = run_rollout(
             sim,
@@ -191,8 +192,13 @@ def _rollouts(
         if logs is not None:
             write_rollout(logs, rollout, spec, verified=True)
         outcomes.append(rollout.termination)
+        decisions += len(rollout.chunks)
+    picked = specialist.learner.reference_picks - picks
+    acted = specialist.config.reference and decisions
     return {
         "rollouts": len(outcomes),
+        # with IBRL's reference: the share of decisions that acted with the BC chunk
+        "reference_share": picked / decisions if acted else None,
         "successes": outcomes.count("success"),
         "success_fraction": outcomes.count("success") / max(1, len(outcomes)),
         "terminations": {t: outcomes.count(t) for t in sorted(set(outcomes))},
