@@ -132,7 +132,9 @@ def setup(workdir: Path, args) -> tuple[Path, dict[str, Path]]:
 
 def run_name(condition: str, seed: int, budget: dict) -> str:
     """A run's directory under ``WORKDIR/runs``: the learner variant is part of its name."""
-    return f"{condition}{'-ibrl' if budget['reference'] else ''}-seed{seed}"
+    variant = "-ibrl" if budget["reference"] else ""
+    variant += f"-residual{budget['residual']:g}" if budget["residual"] else ""
+    return f"{condition}{variant}-seed{seed}"
 
 
 def run_one(item: tuple) -> dict:
@@ -161,6 +163,7 @@ def run_one(item: tuple) -> dict:
             image_size=budget["actor_image_size"],
             bc_steps=budget["bc_steps"],
             reference=budget["reference"],
+            residual=budget["residual"],
         ),
     )
     started = time.perf_counter()
@@ -467,9 +470,11 @@ def record(summary: dict, png: Path) -> None:
     parts = "; ".join(
         f"{' '.join(p['arguments'])} ({p['seconds']} s, {p['date']})" for p in summary["parts"]
     )
+    residual = budget.get("residual")
     notes = (
         f"Learner: TD3+BC on the frozen BC encoder's features"
-        f"{' with IBRL reference actor' if budget.get('reference') else ''}. "
+        f"{' with IBRL reference actor' if budget.get('reference') else ''}"
+        f"{f', a residual of at most {residual} on the BC chunk' if residual else ''}. "
         f"Budget per run: BC {budget['bc_steps']} steps on {budget['demos']} demonstrations, "
         f"{budget['rounds']} rounds of {budget['rollouts']} collected rollouts (collection "
         f"noise {budget['collect_noise']}), {budget['updates_per_decision']} learner steps per "
@@ -527,6 +532,13 @@ def main() -> None:
         help="IBRL: the critics pick the BC actor's chunk or the RL actor's (runs named -ibrl)",
     )
     parser.add_argument(
+        "--residual",
+        type=float,
+        default=0.0,
+        help="> 0: a bounded residual on the BC chunk, at most this per command (runs named "
+        "-residualEPS)",
+    )
+    parser.add_argument(
         "--record",
         action="store_true",
         help="write the table, every run's curve and the PNG under docs/results/",
@@ -548,6 +560,7 @@ def main() -> None:
         "eval_episodes": args.eval_episodes,
         "bc_steps": args.bc_steps,
         "reference": args.reference,
+        "residual": args.residual,
         "collect_noise": args.collect_noise,
     }
     items = [

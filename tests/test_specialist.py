@@ -170,6 +170,28 @@ def test_with_a_reference_the_better_valued_of_the_bc_and_rl_chunks_acts_and_boo
     assert torch.equal(plain.acting_chunk(batch.features), plain.mean_chunk(batch.features))
 
 
+def test_a_residual_actor_starts_as_bc_and_stays_within_its_bound():
+    """With residual eps the chunk is the frozen reference's plus eps * tanh(head - ref): BC
+    exactly while the head is BC's, never more than eps from it on any command however far
+    the head moves, and the actor step's gradient reaches the head only."""
+    config = replace(SMALL, residual=0.2)
+    specialist = Specialist(config)
+    learner = specialist.learner
+    batch = _transitions(64, specialist.actor.encoder.output_dim, config.chunk_dim)
+    with torch.no_grad():
+        bc = torch.tanh(learner.reference(batch.features))
+    assert torch.allclose(learner.mean_chunk(batch.features), bc)
+    with torch.no_grad():
+        for parameter in learner.head.parameters():
+            parameter.mul_(50.0)  # a head pushed far from BC's
+    moved = learner.mean_chunk(batch.features)
+    assert float((moved - bc).abs().max()) <= 0.2 + 1e-6
+    assert float((moved - bc).abs().max()) > 0.1  # and it did move
+    learner.actor_loss(batch, torch.arange(64) < 32).backward()
+    assert all(p.grad is None for p in learner.reference.parameters())
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in learner.head.parameters())
+
+
 def test_the_critic_ensemble_members_are_independent_mlps():
     """Member j of the batched ensemble is the MLP of its own weights, by hand."""
     specialist = Specialist(SMALL)

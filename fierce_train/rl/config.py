@@ -47,6 +47,7 @@ class SpecialistConfig:
     bc_batch: int = 64
     bc_weight: float = 0.4  # of the BC term of the actor loss (TD3+BC's 1 / 2.5)
     reference: bool = False  # IBRL: the critics pick the BC actor's chunk or the RL actor's
+    residual: float = 0.0  # > 0: the actor's chunk is BC's plus at most this per command
     augment_pad: int = 4  # BC's random image shift (DrQ), pixels
     seed: int = 0
 
@@ -60,7 +61,16 @@ class SpecialistConfig:
 
 # the fields BC does not read and that change no tensor's shape: runs that differ only in
 # them share a BC fit (refine's bc_cache)
-LEARNER_ONLY = ("target_critics", "utd", "batch", "tau", "warmup_updates", "bc_weight", "reference")
+LEARNER_ONLY = (
+    "target_critics",
+    "utd",
+    "batch",
+    "tau",
+    "warmup_updates",
+    "bc_weight",
+    "reference",
+    "residual",
+)
 
 
 @dataclass(frozen=True)

@@ -23,6 +23,13 @@ RL trains, and the critics choose between their chunks, for acting (the higher m
 the target (the higher min over S), so the specialist acts as BC wherever the critics do not
 value the RL chunk higher.
 
+**A bounded residual** (``residual`` eps > 0, Policy Decorator / ResFiT): the actor's chunk is
+the frozen BC reference's plus eps * tanh(head(z) - reference(z)); the head starts as BC's,
+so RL starts from BC exactly and can move no command further than eps from it. Measured
+without it (oracle reward, IBRL's selection, first round): the RL chunk sat 0.5 per command
+from BC's, the critics valued it above BC's at every online state and the evaluation did not
+rise: the critics' extrapolation, not a better chunk.
+
 **The actor** is the deterministic mean chunk mu(z) = tanh(mean head), explored by fixed
 Gaussian noise of ``collect_noise`` on every command when rollouts are collected (IBRL's fixed
 exploration: the fitted spread of a 32-dimensional chunk destroyed the BC chunk, 2 successes of
@@ -145,7 +152,13 @@ class Learner:
         self.reference.load_state_dict(self.head.state_dict())
 
     def mean_chunk(self, features: torch.Tensor) -> torch.Tensor:
-        return torch.tanh(self.head(features))
+        """The actor's chunk: tanh of the head, or with ``residual`` eps the BC reference's
+        chunk plus eps * tanh(head - reference), within eps of BC on every command."""
+        raw = self.head(features)
+        if not self.config.residual:
+            return torch.tanh(raw)
+        base = self.reference(features)
+        return (torch.tanh(base) + self.config.residual * torch.tanh(raw - base)).clamp(-1, 1)
 
     @torch.no_grad()
     def acting_chunk(self, features: torch.Tensor) -> torch.Tensor:
