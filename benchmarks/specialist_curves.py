@@ -130,11 +130,15 @@ def setup(workdir: Path, args) -> tuple[Path, dict[str, Path]]:
     return samples, evaluators
 
 
+def variant(budget: dict) -> str:
+    """The learner variant's part of run and result names ("" for the default learner)."""
+    name = "-ibrl" if budget["reference"] else ""
+    return name + (f"-residual{budget['residual']:g}" if budget["residual"] else "")
+
+
 def run_name(condition: str, seed: int, budget: dict) -> str:
     """A run's directory under ``WORKDIR/runs``: the learner variant is part of its name."""
-    variant = "-ibrl" if budget["reference"] else ""
-    variant += f"-residual{budget['residual']:g}" if budget["residual"] else ""
-    return f"{condition}{variant}-seed{seed}"
+    return f"{condition}{variant(budget)}-seed{seed}"
 
 
 def run_one(item: tuple) -> dict:
@@ -431,7 +435,7 @@ def write_profile(summary: dict, write_result) -> None:
         rows.append([learner, "whole round", f"{total:.0f}", "100%"])
     budget = summary["budget"]
     write_result(
-        "specialist_round_profile",
+        f"specialist_round_profile{variant(budget)}",
         "Where a refinement round's time goes (wall seconds per round)",
         "benchmarks/specialist_curves.py --workdir DIR --record",
         ["learner", "stage", "seconds per round, mean (min-max)", "share"],
@@ -443,9 +447,9 @@ def write_profile(summary: dict, write_result) -> None:
 
 
 def record(summary: dict, png: Path) -> None:
-    """The grid's table as ``docs/results/specialist_curves.json`` (rendered into
-    docs/results.md), every run's curve and figures as ``docs/results/specialist_curves/
-    runs.json`` and the curves as ``curves.png`` beside it."""
+    """The grid's table as ``docs/results/specialist_curvesVARIANT.json`` (rendered into
+    docs/results.md), every run's curve and figures as ``docs/results/specialist_curvesVARIANT/
+    runs.json`` and the curves as ``curves.png`` beside it (VARIANT: :func:`variant`)."""
     import shutil
 
     from benchmarks.results_tables import DATA, write_result
@@ -482,7 +486,7 @@ def record(summary: dict, png: Path) -> None:
         f"Mean (min-max) over seeds. Setup {summary['setup_s'] or 0:.0f} s. Parts: {parts}."
     )
     write_result(
-        "specialist_curves",
+        f"specialist_curves{variant(budget)}",
         "Evaluation success of the specialist on peg-insert-side-v3, by reward condition",
         "benchmarks/specialist_curves.py --workdir DIR --record",
         [
@@ -498,7 +502,7 @@ def record(summary: dict, png: Path) -> None:
         notes,
     )
     write_profile(summary, write_result)
-    runs = DATA / "specialist_curves"
+    runs = DATA / f"specialist_curves{variant(budget)}"
     runs.mkdir(exist_ok=True)
     (runs / "runs.json").write_text(json.dumps(summary, indent=2) + "\n")
     shutil.copyfile(png, runs / "curves.png")
