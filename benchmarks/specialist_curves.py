@@ -446,7 +446,7 @@ def write_profile(summary: dict, write_result) -> None:
     )
 
 
-def record(summary: dict, png: Path) -> None:
+def record(summary: dict, png: Path, note: str = "") -> None:
     """The grid's table as ``docs/results/specialist_curvesVARIANT.json`` (rendered into
     docs/results.md), every run's curve and figures as ``docs/results/specialist_curvesVARIANT/
     runs.json`` and the curves as ``curves.png`` beside it (VARIANT: :func:`variant`)."""
@@ -469,6 +469,10 @@ def record(summary: dict, png: Path) -> None:
                 _spread([s["normalized_auc"] for s in seeds]),
                 ", ".join("NR" if s["n80"] is None else f"{s['n80']:g}" for s in seeds),
                 "; ".join(str(sum(s["collected_successes"])) for s in seeds),
+                "; ".join(
+                    " ".join(f"{round(y * budget['eval_episodes'])}" for y in s["success"])
+                    for s in seeds
+                ),
             ]
         )
     parts = "; ".join(
@@ -483,11 +487,13 @@ def record(summary: dict, png: Path) -> None:
         f"{budget['rounds']} rounds of {budget['rollouts']} collected rollouts (collection "
         f"noise {budget['collect_noise']}), {budget['updates_per_decision']} learner steps per "
         f"collected decision, {budget['eval_episodes']} evaluation tasks after every round. "
-        f"Mean (min-max) over seeds. Setup {summary['setup_s'] or 0:.0f} s. Parts: {parts}."
+        f"Mean (min-max) over seeds. Setup {summary['setup_s'] or 0:.0f} s. Parts: "
+        f"{parts or 'not recorded (stopped runs)'}. {note}"
     )
     write_result(
         f"specialist_curves{variant(budget)}",
-        "Evaluation success of the specialist on peg-insert-side-v3, by reward condition",
+        "Evaluation success of the specialist on peg-insert-side-v3, by reward condition"
+        + (f" ({variant(budget)[1:]})" if variant(budget) else ""),
         "benchmarks/specialist_curves.py --workdir DIR --record",
         [
             "condition",
@@ -497,6 +503,7 @@ def record(summary: dict, png: Path) -> None:
             "normalized AUC",
             "N80 per seed",
             "collected successes per seed",
+            f"evaluation successes of {budget['eval_episodes']}, x = 0 to the end, per seed",
         ],
         rows,
         notes,
@@ -538,10 +545,11 @@ def main() -> None:
     parser.add_argument(
         "--residual",
         type=float,
-        default=0.0,
-        help="> 0: a bounded residual on the BC chunk, at most this per command (runs named "
-        "-residualEPS)",
+        default=0.2,
+        help="a bounded residual on the BC chunk, at most this per command (0: unbounded; "
+        "runs named -residualEPS)",
     )
+    parser.add_argument("--note", default="", help="a sentence added to the recorded table")
     parser.add_argument(
         "--record",
         action="store_true",
@@ -604,7 +612,7 @@ def main() -> None:
     summary = {"budget": budget, "results": results, "parts": parts, **timings}
     path.write_text(json.dumps(summary, indent=2))
     if args.record:
-        record(summary, workdir / "curves.png")
+        record(summary, workdir / "curves.png", args.note)
 
 
 if __name__ == "__main__":

@@ -87,7 +87,7 @@ def main() -> None:
             f"benchmarks/specialist_drift.py RUN_DIR --record {args.record}",
             [
                 "round",
-                "mean |A_rl - A_bc|",
+                "mean abs(A_rl - A_bc)",
                 "Q prefers A_bc",
                 "Q(A_rl)",
                 "Q(A_bc)",

@@ -118,7 +118,7 @@ def test_the_critic_loss_regresses_the_hand_computed_target():
     learner.generator.set_state(state)
     with torch.no_grad():
         members = torch.randperm(3, generator=learner.generator)[:2]
-        mean = torch.tanh(learner.head(batch.next_features))
+        mean = learner.mean_chunk(batch.next_features)  # the residual's bound: tested below
         noise = torch.randn(mean.shape, generator=learner.generator) * 0.1
         action = (mean + noise.clamp(-0.3, 0.3)).clamp(-1, 1)
         q_next = learner.target(batch.next_features, action)[members].min(0).values
@@ -131,7 +131,7 @@ def test_with_a_reference_the_better_valued_of_the_bc_and_rl_chunks_acts_and_boo
     """IBRL: the acting chunk is, per row, whichever of the RL head's and the frozen BC
     reference's mean chunk the critics' mean values higher; the target bootstraps from the
     chunk whose min over the target subset is higher. By hand, with the heads made to differ."""
-    config = replace(SMALL, critics=3, target_critics=2, reference=True)
+    config = replace(SMALL, critics=3, target_critics=2, reference=True, residual=0.0)
     specialist = Specialist(config)
     learner = specialist.learner
     with torch.no_grad():
@@ -247,7 +247,7 @@ def test_the_actor_loss_adds_the_bc_term_on_the_demonstrations_rows_only():
     rows = torch.arange(16) < 8
     loss = float(learner.actor_loss(batch, rows).detach())
     with torch.no_grad():
-        mean = torch.tanh(learner.head(batch.features))
+        mean = learner.mean_chunk(batch.features)
         q = learner.critics(batch.features, mean).mean(0)
         bc = ((mean[:8] - batch.actions[:8]) ** 2).mean()
         expected = float(-(q / q.abs().mean()).mean() + 2.0 * bc)

@@ -47,7 +47,7 @@ class SpecialistConfig:
     bc_batch: int = 64
     bc_weight: float = 0.4  # of the BC term of the actor loss (TD3+BC's 1 / 2.5)
     reference: bool = False  # IBRL: the critics pick the BC actor's chunk or the RL actor's
-    residual: float = 0.0  # > 0: the actor's chunk is BC's plus at most this per command
+    residual: float = 0.2  # > 0: the actor's chunk is BC's plus at most this per command
     augment_pad: int = 4  # BC's random image shift (DrQ), pixels
     seed: int = 0
 

@@ -23,12 +23,14 @@ RL trains, and the critics choose between their chunks, for acting (the higher m
 the target (the higher min over S), so the specialist acts as BC wherever the critics do not
 value the RL chunk higher.
 
-**A bounded residual** (``residual`` eps > 0, Policy Decorator / ResFiT): the actor's chunk is
-the frozen BC reference's plus eps * tanh(head(z) - reference(z)); the head starts as BC's,
-so RL starts from BC exactly and can move no command further than eps from it. Measured
-without it (oracle reward, IBRL's selection, first round): the RL chunk sat 0.5 per command
-from BC's, the critics valued it above BC's at every online state and the evaluation did not
-rise: the critics' extrapolation, not a better chunk.
+**A bounded residual** (``residual`` eps, 0.2 by default; Policy Decorator / ResFiT): the
+actor's chunk is the frozen BC reference's plus eps * tanh(head(z) - reference(z)); the head
+starts as BC's, so RL starts from BC exactly and can move no command further than eps from
+it. Measured without it (``benchmarks/specialist_drift.py``; oracle reward, IBRL's
+selection): the RL chunk sat 0.5-0.66 per command from BC's from the first round on, the
+critics valued it above BC's at 99-100 % of the visited states and the evaluation fell below
+BC's: the actor followed the critics' extrapolation, not a better chunk. With eps = 0.2 the
+same reward lifted the evaluation above BC's (docs/results.md).
 
 **The actor** is the deterministic mean chunk mu(z) = tanh(mean head), explored by fixed
 Gaussian noise of ``collect_noise`` on every command when rollouts are collected (IBRL's fixed
