@@ -446,6 +446,14 @@ def write_profile(summary: dict, write_result) -> None:
     )
 
 
+def _part_variant(arguments: list[str]) -> str:
+    """The learner variant a recorded part ran (:func:`variant`), from its arguments."""
+    residual = 0.2  # the default
+    if "--residual" in arguments:
+        residual = float(arguments[arguments.index("--residual") + 1])
+    return variant({"reference": "--reference" in arguments, "residual": residual})
+
+
 def record(summary: dict, png: Path, note: str = "") -> None:
     """The grid's table as ``docs/results/specialist_curvesVARIANT.json`` (rendered into
     docs/results.md), every run's curve and figures as ``docs/results/specialist_curvesVARIANT/
@@ -476,7 +484,9 @@ def record(summary: dict, png: Path, note: str = "") -> None:
             ]
         )
     parts = "; ".join(
-        f"{' '.join(p['arguments'])} ({p['seconds']} s, {p['date']})" for p in summary["parts"]
+        f"{' '.join(p['arguments'])} ({p['seconds']} s, {p['date']})"
+        for p in summary["parts"]
+        if _part_variant(p["arguments"]) == variant(budget)
     )
     residual = budget.get("residual")
     notes = (
@@ -487,7 +497,7 @@ def record(summary: dict, png: Path, note: str = "") -> None:
         f"{budget['rounds']} rounds of {budget['rollouts']} collected rollouts (collection "
         f"noise {budget['collect_noise']}), {budget['updates_per_decision']} learner steps per "
         f"collected decision, {budget['eval_episodes']} evaluation tasks after every round. "
-        f"Mean (min-max) over seeds. Setup {summary['setup_s'] or 0:.0f} s. Parts: "
+        "Mean (min-max) over seeds. Parts (each run's own wall time, setup cached): "
         f"{parts or 'not recorded (stopped runs)'}. {note}"
     )
     write_result(
