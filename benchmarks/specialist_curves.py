@@ -387,12 +387,17 @@ def report(results: dict, path: Path) -> None:
             continue
         xs = seeds[0]["rollouts"]
         mean = [sum(s["success"][i] for s in seeds) / len(seeds) for i in range(len(xs))]
-        axis.plot(xs, mean, marker="o", label=f"{condition} ({len(seeds)} seeds)")
+        (line,) = axis.plot(xs, mean, marker="o", label=f"{condition} ({len(seeds)} seeds)")
+        low = [min(s["success"][i] for s in seeds) for i in range(len(xs))]
+        high = [max(s["success"][i] for s in seeds) for i in range(len(xs))]
+        axis.fill_between(xs, low, high, color=line.get_color(), alpha=0.15)  # min-max
+        bc = sum(s["bc_success"] for s in seeds) / len(seeds)
+        axis.axhline(bc, color=line.get_color(), linestyle=":", linewidth=1)  # BC held flat
     axis.set_xlabel("collected rollouts")
     axis.set_ylabel("evaluation success fraction")
     axis.set_ylim(-0.02, 1.02)
     axis.legend()
-    axis.set_title("peg-insert-side-v3: specialist learning curves")
+    axis.set_title("peg-insert-side-v3: mean over seeds, min-max shaded, BC dotted")
     figure.tight_layout()
     figure.savefig(path, dpi=120)
 
