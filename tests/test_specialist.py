@@ -184,7 +184,7 @@ def test_a_residual_actor_starts_as_bc_and_stays_within_its_bound():
     with torch.no_grad():
         for parameter in learner.head.parameters():
             parameter.mul_(50.0)  # a head pushed far from BC's
-    moved = learner.mean_chunk(batch.features)
+    moved = learner.mean_chunk(batch.features).detach()
     assert float((moved - bc).abs().max()) <= 0.2 + 1e-6
     assert float((moved - bc).abs().max()) > 0.1  # and it did move
     learner.actor_loss(batch, torch.arange(64) < 32).backward()
