@@ -460,6 +460,7 @@ def _part_variant(arguments: list[str]) -> str:
 
 
 def record(summary: dict, png: Path, note: str = "") -> None:
+    workdir = str(png.parent)  # named DIR in what is recorded
     """The grid's table as ``docs/results/specialist_curvesVARIANT.json`` (rendered into
     docs/results.md), every run's curve and figures as ``docs/results/specialist_curvesVARIANT/
     runs.json`` and the curves as ``curves.png`` beside it (VARIANT: :func:`variant`)."""
@@ -489,7 +490,7 @@ def record(summary: dict, png: Path, note: str = "") -> None:
             ]
         )
     parts = "; ".join(
-        f"{' '.join(p['arguments'])} ({p['seconds']} s, {p['date']})"
+        f"{' '.join(p['arguments']).replace(workdir, 'DIR')} ({p['seconds']} s, {p['date']})"
         for p in summary["parts"]
         if _part_variant(p["arguments"]) == variant(budget)
     )
@@ -526,7 +527,8 @@ def record(summary: dict, png: Path, note: str = "") -> None:
     write_profile(summary, write_result)
     runs = DATA / f"specialist_curves{variant(budget)}"
     runs.mkdir(exist_ok=True)
-    (runs / "runs.json").write_text(json.dumps(summary, indent=2) + "\n")
+    text = json.dumps(summary, indent=2).replace(json.dumps(workdir)[1:-1], "DIR")
+    (runs / "runs.json").write_text(text + "\n")
     shutil.copyfile(png, runs / "curves.png")
 
 
@@ -622,7 +624,8 @@ def main() -> None:
         timings = {key: previous.get(key) for key in timings}
     else:
         print(f"setup {setup_s:.0f} s; this part {total:.0f} s ({args.workers} workers)")
-        parts.append({"arguments": sys.argv[1:], "seconds": round(total), "date": _today()})
+        arguments = [str(a).replace(str(workdir), "DIR") for a in sys.argv[1:]]
+        parts.append({"arguments": arguments, "seconds": round(total), "date": _today()})
         parts_path.write_text(json.dumps(parts, indent=2))
     summary = {"budget": budget, "results": results, "parts": parts, **timings}
     path.write_text(json.dumps(summary, indent=2))
