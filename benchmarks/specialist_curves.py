@@ -62,6 +62,8 @@ from pathlib import Path
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # benchmarks.results_tables
 
+from fierce_train.rl.config import SpecialistConfig  # noqa: E402  (torch-free)
+
 ORACLE = 0.01  # the oracle's coefficient: a per-step reward of 0-0.1, a success worth ~9
 CONDITIONS = {
     "oracle-dense": {
@@ -145,7 +147,7 @@ def run_one(item: tuple) -> dict:
     """One (condition, seed) run of refine; its run manifest."""
     import torch
 
-    from fierce_train.rl.config import RefineConfig, RewardConfig, SpecialistConfig
+    from fierce_train.rl.config import RefineConfig, RewardConfig
     from fierce_train.rl.refine import refine
 
     torch.set_num_threads(1)
@@ -453,7 +455,7 @@ def write_profile(summary: dict, write_result) -> None:
 
 def _part_variant(arguments: list[str]) -> str:
     """The learner variant a recorded part ran (:func:`variant`), from its arguments."""
-    residual = 0.2  # the default
+    residual = SpecialistConfig.residual
     if "--residual" in arguments:
         residual = float(arguments[arguments.index("--residual") + 1])
     return variant({"reference": "--reference" in arguments, "residual": residual})
@@ -562,7 +564,7 @@ def main() -> None:
     parser.add_argument(
         "--residual",
         type=float,
-        default=0.2,
+        default=SpecialistConfig.residual,
         help="a bounded residual on the BC chunk, at most this per command (0: unbounded; "
         "runs named -residualEPS)",
     )
@@ -624,8 +626,7 @@ def main() -> None:
         timings = {key: previous.get(key) for key in timings}
     else:
         print(f"setup {setup_s:.0f} s; this part {total:.0f} s ({args.workers} workers)")
-        arguments = [str(a).replace(str(workdir), "DIR") for a in sys.argv[1:]]
-        parts.append({"arguments": arguments, "seconds": round(total), "date": _today()})
+        parts.append({"arguments": sys.argv[1:], "seconds": round(total), "date": _today()})
         parts_path.write_text(json.dumps(parts, indent=2))
     summary = {"budget": budget, "results": results, "parts": parts, **timings}
     path.write_text(json.dumps(summary, indent=2))

@@ -233,7 +233,6 @@ class Specialist:
         """The deployed specialist: a uint8 RGB frame (any size) and the proprio state -> the
         mean chunk (H, D) in native command units; ``noise`` > 0 adds Gaussian noise of that
         std to every command (clipped to [-1, 1]), as rollouts that collect replay do."""
-        self.policy.eval()
         size = self.config.image_size
         if frame.shape[:2] != (size, size):
             frame = cv2.resize(frame, (size, size), interpolation=cv2.INTER_AREA)
