@@ -135,7 +135,8 @@ def setup(workdir: Path, args) -> tuple[Path, dict[str, Path]]:
 def variant(budget: dict) -> str:
     """The learner variant's part of run and result names ("" for the default learner)."""
     name = "-ibrl" if budget["reference"] else ""
-    return name + (f"-residual{budget['residual']:g}" if budget["residual"] else "")
+    name += f"-residual{budget['residual']:g}" if budget["residual"] else ""
+    return name + ("-awac" if budget.get("actor", "td3bc") == "awac" else "")
 
 
 def run_name(condition: str, seed: int, budget: dict) -> str:
@@ -170,6 +171,7 @@ def run_one(item: tuple) -> dict:
             bc_steps=budget["bc_steps"],
             reference=budget["reference"],
             residual=budget["residual"],
+            actor=budget.get("actor", "td3bc"),
         ),
     )
     started = time.perf_counter()
@@ -458,7 +460,8 @@ def _part_variant(arguments: list[str]) -> str:
     residual = SpecialistConfig.residual
     if "--residual" in arguments:
         residual = float(arguments[arguments.index("--residual") + 1])
-    return variant({"reference": "--reference" in arguments, "residual": residual})
+    actor = arguments[arguments.index("--actor") + 1] if "--actor" in arguments else "td3bc"
+    return variant({"reference": "--reference" in arguments, "residual": residual, "actor": actor})
 
 
 def record(summary: dict, png: Path, note: str = "") -> None:
@@ -498,7 +501,8 @@ def record(summary: dict, png: Path, note: str = "") -> None:
     )
     residual = budget.get("residual")
     notes = (
-        f"Learner: TD3+BC on the frozen BC encoder's features"
+        f"Learner: {'AWAC' if budget.get('actor') == 'awac' else 'TD3+BC'} on the frozen BC "
+        "encoder's features"
         f"{' with IBRL reference actor' if budget.get('reference') else ''}"
         f"{f', a residual of at most {residual} on the BC chunk' if residual else ''}. "
         f"Budget per run: BC {budget['bc_steps']} steps on {budget['demos']} demonstrations, "
@@ -568,6 +572,12 @@ def main() -> None:
         help="a bounded residual on the BC chunk, at most this per command (0: unbounded; "
         "runs named -residualEPS)",
     )
+    parser.add_argument(
+        "--actor",
+        choices=("td3bc", "awac"),
+        default=SpecialistConfig.actor,
+        help="the actor's objective (awac: advantage-weighted regression; runs named -awac)",
+    )
     parser.add_argument("--note", default="", help="a sentence added to the recorded table")
     parser.add_argument(
         "--record",
@@ -592,6 +602,7 @@ def main() -> None:
         "bc_steps": args.bc_steps,
         "reference": args.reference,
         "residual": args.residual,
+        "actor": args.actor,
         "collect_noise": args.collect_noise,
     }
     items = [

@@ -256,6 +256,30 @@ def test_the_actor_loss_adds_the_bc_term_on_the_demonstrations_rows_only():
     assert none == pytest.approx(float(-(q / q.abs().mean()).mean()), rel=1e-5)
 
 
+def test_the_awac_actor_regresses_onto_the_batch_chunks_weighted_by_their_advantage():
+    """awac: L = mean_i min(exp(A_i / (T std A)), 20) ||mu(z_i) - A_i||^2 with
+    A_i = Q(z_i, A_i) - Q(z_i, mu(z_i)) (the critics' means), by hand; its gradient reaches the
+    head only (the critics give weights, not a gradient), and an unknown objective is refused."""
+    specialist = Specialist(replace(SMALL, actor="awac", awac_temperature=0.5))
+    learner = specialist.learner
+    batch = _transitions(16, specialist.actor.encoder.output_dim, SMALL.chunk_dim)
+    loss = learner.actor_loss(batch, torch.arange(16) < 8)
+    with torch.no_grad():
+        mean = learner.mean_chunk(batch.features)
+        q_data = learner.critics(batch.features, batch.actions).mean(0)
+        q_mean = learner.critics(batch.features, mean).mean(0)
+        advantage = (q_data - q_mean).numpy().astype(np.float64)
+        weights = np.minimum(np.exp(advantage / (0.5 * advantage.std(ddof=1))), 20.0)
+        squared = ((mean - batch.actions) ** 2).mean(-1).numpy()
+    assert float(loss.detach()) == pytest.approx(float((weights * squared).mean()), rel=1e-4)
+    assert weights.std() > 0  # the rows are weighted, not averaged
+    loss.backward()
+    assert all(p.grad is None for p in learner.critics.parameters())
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in learner.head.parameters())
+    with pytest.raises(ValueError, match="unknown actor objective 'sac'"):
+        Specialist(replace(SMALL, actor="sac"))
+
+
 def test_the_features_are_the_encoders_output_and_the_replay_reads_them(rewards):
     """Frozen features: transitions() holds exactly the encoder's output (eval mode) for every
     frame and next frame, and the learner's steps leave the encoder as BC left it."""

@@ -45,7 +45,11 @@ class SpecialistConfig:
     warmup_updates: int = 2_000  # critic updates before the first actor update
     bc_steps: int = 10_000  # 2 000 imitate far worse (benchmarks/bc_probe.py)
     bc_batch: int = 64
-    bc_weight: float = 0.4  # of the BC term of the actor loss (TD3+BC's 1 / 2.5)
+    # the actor's objective: "td3bc" (the critics' gradient plus a BC term) or "awac"
+    # (regression onto the replay's own chunks, weighted by their advantage)
+    actor: str = "td3bc"
+    bc_weight: float = 0.4  # td3bc: of the BC term of the actor loss (TD3+BC's 1 / 2.5)
+    awac_temperature: float = 1.0  # awac: of the weights exp(A / (T * std A))
     reference: bool = False  # IBRL: the critics pick the BC actor's chunk or the RL actor's
     residual: float = 0.2  # > 0: the actor's chunk is BC's plus at most this per command
     augment_pad: int = 4  # BC's random image shift (DrQ), pixels
@@ -67,7 +71,9 @@ LEARNER_ONLY = (
     "batch",
     "tau",
     "warmup_updates",
+    "actor",
     "bc_weight",
+    "awac_temperature",
     "reference",
     "residual",
 )

@@ -40,7 +40,17 @@ exploration: the fitted spread of a 32-dimensional chunk destroyed the BC chunk,
     L_actor = -mean_j Q_j(z, mu(z)) / mean|Q| + bc_weight * ||mu(z_demo) - A_demo||^2
 
 the Q term normalized by its own magnitude (so ``bc_weight`` keeps its meaning whatever the
-reward's scale) and the BC term on the batch's demonstration rows only.
+reward's scale) and the BC term on the batch's demonstration rows only. With ``actor="awac"``
+(AWAC, Nair et al. 2020, built for RL from demonstrations) the actor never follows the
+critics' gradient: it regresses onto the chunks the batch holds, demonstrations' and
+collected alike, each weighted by how much better the critics value it than the actor's own::
+
+    A_i = mean_j Q_j(z_i, A_i) - mean_j Q_j(z_i, mu(z_i)),
+    L_actor = mean_i min(exp(A_i / (T * std A)), 20) * ||mu(z_i) - A_i||^2
+
+so the actor can only move toward chunks that were executed (no extrapolation of the critics
+to chunks nobody tried), and T, read in units of the batch's spread of advantages, keeps its
+meaning whatever the reward's scale.
 
 **The schedule** (:meth:`Learner.update`): ``utd`` critic updates per actor update; the first
 ``warmup_updates`` critic updates leave the actor untouched (WSRL / IBRL's critic warm-up: a
@@ -66,6 +76,8 @@ from torch import nn
 from .config import SpecialistConfig
 
 TARGET_NOISE, TARGET_NOISE_CLIP = 0.1, 0.3  # TD3's target-policy smoothing (native units)
+AWAC_MAX_WEIGHT = 20.0  # of a row's advantage weight (AWAC / IQL clip theirs alike)
+ACTORS = ("td3bc", "awac")
 
 
 @dataclass
@@ -138,6 +150,8 @@ class Learner:
     part of it); its parameters are the ones the actor step changes."""
 
     def __init__(self, head: nn.Module, feature_dim: int, config: SpecialistConfig):
+        if config.actor not in ACTORS:
+            raise ValueError(f"unknown actor objective {config.actor!r}: one of {ACTORS}")
         self.config, self.head = config, head
         # the BC actor's head, frozen (IBRL's reference; set by keep_reference after BC)
         self.reference = copy.deepcopy(head).requires_grad_(False)
@@ -194,6 +208,16 @@ class Learner:
 
     def actor_loss(self, batch: Transitions, demo_rows: torch.Tensor) -> torch.Tensor:
         mean = self.mean_chunk(batch.features)
+        if self.config.actor == "awac":
+            with torch.no_grad():
+                advantage = self.critics(batch.features, batch.actions).mean(0) - self.critics(
+                    batch.features, mean
+                ).mean(0)
+                scaled = advantage / (
+                    self.config.awac_temperature * advantage.std().clamp_min(1e-6)
+                )
+                weights = torch.exp(scaled).clamp(max=AWAC_MAX_WEIGHT)
+            return (weights * ((mean - batch.actions) ** 2).mean(-1)).mean()
         q = self.critics(batch.features, mean).mean(0)
         loss = -(q / q.abs().mean().detach().clamp_min(1e-6)).mean()
         if self.config.bc_weight and demo_rows.any():
