@@ -116,6 +116,17 @@ def refine_command(
     refit_steps: Annotated[
         int, typer.Option(min=1, help="filtered-bc: BC steps of each round's refit.")
     ] = RefineConfig.refit_steps,
+    actor: Annotated[
+        Literal["td3bc", "awac"],
+        typer.Option(
+            help="rl: the actor's objective, the critics' gradient plus a BC term (td3bc) or "
+            "regression onto the replay's chunks weighted by their advantage (awac)."
+        ),
+    ] = SpecialistConfig.actor,
+    device: Annotated[
+        str,
+        typer.Option(help="Where the specialist learns and acts: cpu, cuda, cuda:N or auto."),
+    ] = "cpu",
     eta: Eta = RewardConfig.eta,
     rho: Rho = RewardConfig.rho,
     beta: Beta = RewardConfig.beta,
@@ -140,10 +151,10 @@ def refine_command(
         learner=learner,
         refit_steps=refit_steps,
         reward=RewardConfig(eta=eta, rho=rho, beta=beta, alpha=alpha, gamma=gamma, oracle=oracle),
-        specialist=SpecialistConfig(bc_steps=bc_steps),
+        specialist=SpecialistConfig(bc_steps=bc_steps, actor=actor),
     )
     with progress_bars() as progress:
-        manifest = refine(run, demos, snapshot, config, Bars(progress), bc_cache)
+        manifest = refine(run, demos, snapshot, config, Bars(progress), bc_cache, device)
     for entry in manifest["rounds"]:
         evaluation = entry.get("evaluation")
         shown = f", evaluation success {evaluation['success_fraction']:.2f}" if evaluation else ""

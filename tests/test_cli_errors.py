@@ -174,6 +174,11 @@ def _cases(p):
             2,
             "does not exist",
         ),
+        "rl refine: a CUDA device this machine does not have": (
+            ["rl", "refine", p / "run", "--demos", s, "--snapshot", p, "--device", "cuda:99"],
+            2,
+            "device 'cuda:99'",
+        ),
         "sim generate: output under a file": (
             ["sim", "generate", "--out", p / "a-file" / "corpus", "--rollouts", "1"],
             1,

@@ -95,7 +95,7 @@ class Transitions:
         return len(self.rewards)
 
     def rows(self, index: np.ndarray) -> Transitions:
-        i = torch.as_tensor(index)
+        i = torch.as_tensor(index, device=self.rewards.device)
         return Transitions(*(getattr(self, f)[i] for f in self.__dataclass_fields__))
 
     @staticmethod
@@ -149,19 +149,27 @@ class Learner:
     ``head`` maps features to the actor's pre-tanh mean chunk (the encoder is frozen and not
     part of it); its parameters are the ones the actor step changes."""
 
-    def __init__(self, head: nn.Module, feature_dim: int, config: SpecialistConfig):
+    def __init__(
+        self,
+        head: nn.Module,
+        feature_dim: int,
+        config: SpecialistConfig,
+        device: torch.device | str = "cpu",
+    ):
         if config.actor not in ACTORS:
             raise ValueError(f"unknown actor objective {config.actor!r}: one of {ACTORS}")
         self.config, self.head = config, head
         # the BC actor's head, frozen (IBRL's reference; set by keep_reference after BC)
         self.reference = copy.deepcopy(head).requires_grad_(False)
-        self.critics = CriticEnsemble(feature_dim + config.chunk_dim, config.hidden, config.critics)
+        self.critics = CriticEnsemble(
+            feature_dim + config.chunk_dim, config.hidden, config.critics
+        ).to(device)
         self.target = copy.deepcopy(self.critics).requires_grad_(False)
         self.critic_optimizer = torch.optim.Adam(self.critics.parameters(), lr=config.learning_rate)
         self.actor_optimizer = torch.optim.Adam(head.parameters(), lr=config.learning_rate)
         self.critic_updates = 0  # over the learner's whole life (the warm-up counts them)
         self.reference_picks = 0  # acting chunks that were the reference's (a diagnostic)
-        self.generator = torch.Generator().manual_seed(config.seed)
+        self.generator = torch.Generator(device).manual_seed(config.seed)
 
     def keep_reference(self) -> None:
         """Freeze the actor's head as it is now (after BC) as the reference actor."""
@@ -189,13 +197,17 @@ class Learner:
         return torch.where(better[:, None], bc, mean)
 
     def _smoothed(self, chunk: torch.Tensor) -> torch.Tensor:
-        noise = torch.randn(chunk.shape, generator=self.generator) * TARGET_NOISE
+        noise = torch.randn(chunk.shape, generator=self.generator, device=chunk.device)
+        noise = noise * TARGET_NOISE
         return (chunk + noise.clamp(-TARGET_NOISE_CLIP, TARGET_NOISE_CLIP)).clamp(-1, 1)
 
     def critic_loss(self, batch: Transitions) -> torch.Tensor:
         c = self.config
         with torch.no_grad():
-            members = torch.randperm(c.critics, generator=self.generator)[: c.target_critics]
+            members = torch.randperm(
+                c.critics, generator=self.generator, device=self.generator.device
+            )
+            members = members[: c.target_critics]
             next_actions = self._smoothed(self.mean_chunk(batch.next_features))
             next_values = self.target(batch.next_features, next_actions)[members]
             if c.reference:  # IBRL: the better of the two actors' chunks bootstraps
@@ -262,7 +274,7 @@ def symmetric_batches(
     online replay (all demonstrations while online replay is empty), with the mask of the
     demonstrations' rows."""
     half = size // 2 if len(online) else size
-    mark = torch.arange(size) < half
+    mark = torch.arange(size, device=demos.rewards.device) < half
     while True:
         batch = demos.rows(generator.integers(0, len(demos), half))
         if half < size:

@@ -64,7 +64,7 @@ from .learner import symmetric_batches
 from .oracle import oracle_rewards, recorded_sidecars
 from .relabel import relabel
 from .replay import CommandScale, Replay, command_scale_of, read_rewards
-from .specialist import CHECKPOINT_VERSION, Specialist
+from .specialist import CHECKPOINT_VERSION, Specialist, specialist_device
 
 Progress = Callable[[str, int, int], None]
 RUN = "run.json"
@@ -222,10 +222,14 @@ def refine(
     config: RefineConfig = RefineConfig(),
     progress: Progress | None = None,
     bc_cache: Path | None = None,
+    device: str = "cpu",
 ) -> dict:
     """Run (or resume) the refinement rounds; returns the run manifest. The specialist's
     native command units are those the demonstrations' dataset recorded
-    (:func:`command_scale_of`); every round's restored rollouts must record the same."""
+    (:func:`command_scale_of`); every round's restored rollouts must record the same. The
+    specialist learns and acts on ``device`` (each round records which); the evaluator scores
+    on its own choice of device (a GPU when there is one)."""
+    specialist_device(device)  # an unusable device is refused before any round
     scale = command_scale_of(demo_samples)
     run_dir.mkdir(parents=True, exist_ok=True)
     manifest_path = run_dir / RUN
@@ -243,25 +247,31 @@ def refine(
 
     if not rounds:
         rounds.append(
-            _initialize(run_dir / "round-000", demo_samples, snapshot, config, scale, bc_cache)
+            _initialize(
+                run_dir / "round-000", demo_samples, snapshot, config, scale, bc_cache, device
+            )
         )
         atomic_write_json(manifest_path, manifest)
     for k in range(len(rounds), config.rounds + 1):
-        rounds.append(_round(run_dir / f"round-{k:03d}", k, rounds, demo_samples, config, scale))
+        directory = run_dir / f"round-{k:03d}"
+        rounds.append(_round(directory, k, rounds, demo_samples, config, scale, device))
         atomic_write_json(manifest_path, manifest)
         if progress:
             progress("rounds", k, config.rounds)
     return manifest
 
 
-def _bc_key(demos: Replay, config: SpecialistConfig) -> str:
+def _bc_key(demos: Replay, config: SpecialistConfig, device: str) -> str:
     """What a BC fit depends on: the demonstrations' frames, states and chunks, the config
-    but its learner-only fields (:data:`~.config.LEARNER_ONLY`), lerobot's version and the
-    checkpoint format it is stored in."""
+    but its learner-only fields (:data:`~.config.LEARNER_ONLY`), lerobot's version, the
+    checkpoint format it is stored in and the kind of device it ran on (a GPU's arithmetic
+    is not the CPU's; CPU fits keep the key they had before devices were chosen)."""
     from importlib.metadata import version
 
     fitted = {k: v for k, v in config.to_dict().items() if k not in LEARNER_ONLY}
     key = [fitted, version("lerobot"), CHECKPOINT_VERSION]
+    if specialist_device(device).type != "cpu":
+        key.append(specialist_device(device).type)
     digest = hashlib.sha256(json.dumps(key).encode())
     for array in (demos.frames, demos.states, demos.actions):
         digest.update(np.ascontiguousarray(array).data)
@@ -269,16 +279,16 @@ def _bc_key(demos: Replay, config: SpecialistConfig) -> str:
 
 
 def _behaviour_cloned(
-    demos: Replay, config: SpecialistConfig, cache: Path | None
+    demos: Replay, config: SpecialistConfig, cache: Path | None, device: str
 ) -> tuple[Specialist, list[float], bool]:
     """BC on ``demos`` (:meth:`Specialist.behaviour_clone`), or its fit loaded from ``cache``;
     the specialist, its first and last BC losses and whether it came from the cache."""
-    entry = None if cache is None else cache / _bc_key(demos, config)
+    entry = None if cache is None else cache / _bc_key(demos, config, device)
     if entry is not None and (entry / "bc.json").exists():
         losses = json.loads((entry / "bc.json").read_text())["bc_loss"]
         learner = {name: getattr(config, name) for name in LEARNER_ONLY}
-        return Specialist.load(entry, **learner), losses, True
-    specialist = Specialist(config)
+        return Specialist.load(entry, device, **learner), losses, True
+    specialist = Specialist(config, device)
     losses = specialist.behaviour_clone(demos)
     losses = [losses[0], losses[-1]] if losses else []
     if entry is not None:  # written aside, then renamed: a run beside this one may race it
@@ -300,6 +310,7 @@ def _initialize(
     config: RefineConfig,
     scale: CommandScale,
     bc_cache: Path | None,
+    device: str,
 ) -> dict:
     """Round 0: the demonstrations relabelled by the initial snapshot, BC on the successful
     ones."""
@@ -309,7 +320,7 @@ def _initialize(
     demo_ids = _successful_demos(table, config.demos)
     specialist_config = replace(config.specialist, seed=config.seed)
     demos, _ = _replays(table, demo_ids, [], scale, specialist_config)
-    specialist, losses, cached = _behaviour_cloned(demos, specialist_config, bc_cache)
+    specialist, losses, cached = _behaviour_cloned(demos, specialist_config, bc_cache, device)
     specialist.save(directory / "specialist")
     return {
         "round": 0,
@@ -320,6 +331,7 @@ def _initialize(
         "demo_trajectories": demo_ids,
         "bc_loss": losses or None,
         "bc_from_cache": cached,
+        "device": str(specialist.device),
         "evaluation": _evaluation(specialist, config, 0),
     }
 
@@ -346,12 +358,13 @@ def _round(
     demo_samples: Path,
     config: RefineConfig,
     scale: CommandScale,
+    device: str,
 ) -> dict:
     """Round k: collect, restore, audit, label, refresh + calibrate, relabel, update."""
     from fierce_data.demo import SAMPLE_CONFIG
 
     previous = rounds[-1]
-    specialist = Specialist.load(Path(previous["specialist"]))
+    specialist = Specialist.load(Path(previous["specialist"]), device)
     policy_id = f"specialist-seed{config.seed}-round{k}"
     logs, dataset, samples = (directory / n for n in ("logs", "dataset", "samples"))
     seed = config.seed * 1000 + k
@@ -420,6 +433,7 @@ def _round(
     return {
         "round": k,
         "policy_id": policy_id,
+        "device": str(specialist.device),
         **collected,
         "logs": str(logs),
         "dataset": str(dataset),

@@ -203,16 +203,16 @@ class Replay:
             table["transition_id"].to_list() if table.height else [],
         )
 
-    def batch(self, rows: np.ndarray, augment=None) -> dict:
-        """BC's batch of ``rows``: the observation at t (``augment`` applied to its images) and
-        the chunk."""
-        images = preprocess(self.frames[rows])
+    def batch(self, rows: np.ndarray, augment=None, device: torch.device | None = None) -> dict:
+        """BC's batch of ``rows`` on ``device`` (the CPU by default): the observation at t
+        (``augment`` applied to its images there) and the chunk."""
+        images = preprocess(self.frames[rows]).to(device)
         return {
             "state": {
                 IMAGE: augment(images) if augment else images,
-                STATE: torch.from_numpy(self.states[rows]),
+                STATE: torch.from_numpy(self.states[rows]).to(device),
             },
-            "action": torch.from_numpy(self.actions[rows]),
+            "action": torch.from_numpy(self.actions[rows]).to(device),
         }
 
 

@@ -46,6 +46,7 @@ from fierce_data.dataset.shards import atomic_path, atomic_write_bytes
 from fierce_data.errors import FierceError
 from fierce_data.hashing import sha256_file
 
+from ..evaluator.devices import resolve_device
 from .config import SpecialistConfig
 from .learner import Learner, Transitions
 from .replay import IMAGE, STATE, Replay, preprocess
@@ -199,15 +200,31 @@ class MeanHead(nn.Module):
 FEATURE_BATCH = 512  # frames encoded at a time
 
 
-class Specialist:
-    """The actor and its learner (:class:`~.learner.Learner`)."""
+def specialist_device(name: str) -> torch.device:
+    """The device a name means (``auto``: CUDA when available, else the CPU); a name torch
+    does not know, or a CUDA device this machine does not have, is refused here in one line,
+    not at the first tensor."""
+    try:
+        device = resolve_device(name)
+    except RuntimeError:  # torch's message lists every device type it was built for
+        raise FierceError(f"device {name!r}: not a device name (cpu, cuda, cuda:N, auto)") from None
+    if device.type == "cuda" and (device.index or 0) >= torch.cuda.device_count():
+        found = torch.cuda.device_count()
+        raise FierceError(f"device {name!r}: this machine has {found} CUDA device(s)")
+    return device
 
-    def __init__(self, config: SpecialistConfig = SpecialistConfig()):
+
+class Specialist:
+    """The actor and its learner (:class:`~.learner.Learner`), on ``device`` (a name, see
+    :func:`specialist_device`): the actor, the critics and every feature tensor live there;
+    frames, chunks and checkpoints are on the CPU."""
+
+    def __init__(self, config: SpecialistConfig = SpecialistConfig(), device: str = "cpu"):
         feature_type, feature, actor_network, actor_config, policy_class, self._shift = (
             _require_lerobot()
         )
         torch.manual_seed(config.seed)
-        self.config = config
+        self.config, self.device = config, specialist_device(device)
         size = config.image_size
         policy_config = actor_config(
             input_features={
@@ -223,9 +240,11 @@ class Specialist:
             shared_encoder=True,  # no critic encoder: the critics read the frozen features
             actor_network_kwargs=actor_network(hidden_dims=list(config.hidden)),
         )
-        self.policy = policy_class(policy_config)
+        self.policy = policy_class(policy_config).to(self.device)
         self.actor = self.policy.actor
-        self.learner = Learner(MeanHead(self.actor), self.actor.encoder.output_dim, config)
+        self.learner = Learner(
+            MeanHead(self.actor), self.actor.encoder.output_dim, config, self.device
+        )
 
     # acting ---------------------------------------------------------------------------------
     @torch.no_grad()
@@ -250,23 +269,24 @@ class Specialist:
         parts = [
             self.actor.encoder(
                 {
-                    IMAGE: preprocess(frames[i : i + FEATURE_BATCH]),
-                    STATE: torch.from_numpy(states[i : i + FEATURE_BATCH]),
+                    IMAGE: preprocess(frames[i : i + FEATURE_BATCH]).to(self.device),
+                    STATE: torch.from_numpy(states[i : i + FEATURE_BATCH]).to(self.device),
                 }
             )
             for i in range(0, len(frames), FEATURE_BATCH)
         ]
         width = self.actor.encoder.output_dim
-        return torch.cat(parts) if parts else torch.zeros(0, width)
+        return torch.cat(parts) if parts else torch.zeros(0, width, device=self.device)
 
     def transitions(self, replay: Replay) -> Transitions:
         """A replay's transitions as the learner reads them: each frame encoded once."""
+        on_device = [
+            torch.from_numpy(a).to(self.device)
+            for a in (replay.actions, replay.rewards, replay.done, replay.discount)
+        ]
         return Transitions(
             self.features(replay.frames, replay.states),
-            torch.from_numpy(replay.actions),
-            torch.from_numpy(replay.rewards),
-            torch.from_numpy(replay.done),
-            torch.from_numpy(replay.discount),
+            *on_device,
             self.features(replay.next_frames, replay.next_states),
         )
 
@@ -286,7 +306,7 @@ class Specialist:
         losses = []
         for _ in range(c.bc_steps if steps is None else steps):
             rows = generator.integers(0, len(demos), min(c.bc_batch, len(demos)))
-            batch = demos.batch(rows, self.augment)
+            batch = demos.batch(rows, self.augment, self.device)
             mean, std = _distribution(self.actor, batch["state"])
             loss = bc_loss(mean, std, batch["action"]).mean()
             optimizer.zero_grad()
@@ -344,8 +364,9 @@ class Specialist:
         return {k: v.detach().clone().contiguous().cpu() for k, v in self._state().items()}
 
     @classmethod
-    def load(cls, path: Path, **overrides) -> Specialist:
-        """A saved specialist (:meth:`save`); ``overrides`` replace config fields that leave
+    def load(cls, path: Path, device: str = "cpu", **overrides) -> Specialist:
+        """A saved specialist (:meth:`save`) on ``device``; ``overrides`` replace config fields
+        that leave
         the weights' shapes alone (a learner variant of the same weights, e.g. ``bc_weight``).
         Reads ``specialist.json`` and ``specialist.safetensors`` only, never a pickle: a
         directory without them (one holding an earlier version's ``specialist.pt``), or whose
@@ -354,7 +375,7 @@ class Specialist:
         stored = _read_card(path)
         config = {**stored, **overrides}
         config["hidden"] = tuple(config["hidden"])
-        specialist = cls(SpecialistConfig(**config))
+        specialist = cls(SpecialistConfig(**config), device)
         tensors = _read_tensors(path / WEIGHTS, specialist._state())
         parts = {
             "policy": specialist.policy,
