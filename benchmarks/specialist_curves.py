@@ -28,8 +28,10 @@ more ``--rounds`` than it has goes on from its last, so the grid runs in parts: 
 the same command with its own ``--conditions`` and ``--seeds`` (``parts.json`` in the work
 directory records each part's arguments and wall time); ``--report-only --record`` then
 summarizes every finished run and writes the tables, every run's curve and the PNG under
-``docs/results/``. ``--reference`` runs the RL conditions with IBRL's reference actor
-(:mod:`fierce_train.rl.learner`), as runs of their own (``CONDITION-ibrl-seedS``).
+``docs/results/``. Learner variants run as runs of their own, named after the variant
+(:func:`variant`): ``--reference`` (IBRL's reference actor, ``-ibrl``), ``--residual EPS``
+(``-residualEPS``), ``--actor awac`` (``-awac``) and ``--device cuda`` (the specialists on a
+GPU, ``-cuda``; the evaluator scores on the GPU whenever there is one).
 
 Metrics per run (:mod:`fierce_train.evaluation.metrics`, from the evaluation curve over collected
 rollouts, x = 0 after BC): final success, normalized AUC (trapezoidal area under the curve
@@ -46,7 +48,7 @@ summed shaping terms (risk + potential, what the reward adds to the outcome) for
 is chance), and the mean summed shaping of successes, failures and the collected rollouts.
 Plot: ``curves.png``; figures: ``results.json``.
 
-    .venv/bin/python benchmarks/specialist_curves.py --workdir DIR [--seeds 3] [--workers 2]
+    .venv/bin/python benchmarks/specialist_curves.py --workdir DIR [--seeds 0,1,2] [--workers 2]
 """
 
 from __future__ import annotations
@@ -136,7 +138,8 @@ def variant(budget: dict) -> str:
     """The learner variant's part of run and result names ("" for the default learner)."""
     name = "-ibrl" if budget["reference"] else ""
     name += f"-residual{budget['residual']:g}" if budget["residual"] else ""
-    return name + ("-awac" if budget.get("actor", "td3bc") == "awac" else "")
+    name += "-awac" if budget.get("actor", "td3bc") == "awac" else ""
+    return name + ("-cuda" if budget.get("device", "cpu").startswith("cuda") else "")
 
 
 def run_name(condition: str, seed: int, budget: dict) -> str:
@@ -181,6 +184,7 @@ def run_one(item: tuple) -> dict:
         Path(evaluators[spec["evaluator"]]),
         config,
         bc_cache=Path(workdir) / "bc",
+        device=budget.get("device", "cpu"),
     )
     return {
         "condition": condition,
@@ -460,8 +464,18 @@ def _part_variant(arguments: list[str]) -> str:
     residual = SpecialistConfig.residual
     if "--residual" in arguments:
         residual = float(arguments[arguments.index("--residual") + 1])
-    actor = arguments[arguments.index("--actor") + 1] if "--actor" in arguments else "td3bc"
-    return variant({"reference": "--reference" in arguments, "residual": residual, "actor": actor})
+
+    def value(option: str, default: str) -> str:
+        return arguments[arguments.index(option) + 1] if option in arguments else default
+
+    return variant(
+        {
+            "reference": "--reference" in arguments,
+            "residual": residual,
+            "actor": value("--actor", "td3bc"),
+            "device": value("--device", "cpu"),
+        }
+    )
 
 
 def record(summary: dict, png: Path, note: str = "") -> None:
@@ -578,6 +592,11 @@ def main() -> None:
         default=SpecialistConfig.actor,
         help="the actor's objective (awac: advantage-weighted regression; runs named -awac)",
     )
+    parser.add_argument(
+        "--device",
+        default="cpu",
+        help="where the specialists learn and act (cpu, cuda, auto; runs on a GPU named -cuda)",
+    )
     parser.add_argument("--note", default="", help="a sentence added to the recorded table")
     parser.add_argument(
         "--record",
@@ -603,6 +622,7 @@ def main() -> None:
         "reference": args.reference,
         "residual": args.residual,
         "actor": args.actor,
+        "device": args.device,
         "collect_noise": args.collect_noise,
     }
     items = [
