@@ -8,6 +8,15 @@ mean Q of both and of the chunk that was executed. Reported per round: the mean 
 difference |A_rl - A_bc| per command, the share of states where Q(A_bc) > Q(A_rl), the three
 mean Q values and the round's evaluation successes.
 
+Whether the critics could steer the actor: each round's critics on the *next* round's
+collected decisions, which they never trained on, against what those decisions returned (the
+Monte-Carlo return G_t = r_t + (1 - d_t) gamma^l G_{t+l} of the run's own reward, the oracle's
+for an oracle run, 0 after a trajectory's last decision): the Spearman correlation of
+Q(z, A_executed) with G beside that of the decision's elapsed step (a value that knows only
+the clock), and of the critics' advantage Q(z, A) - Q(z, mu(z)) with G - Q(z, mu(z)) (how well
+they tell a better chunk from a worse one at the same state: the signal an actor step follows;
+0 is none).
+
     .venv/bin/python benchmarks/specialist_drift.py RUN_DIR [--demo-samples DIR]
 """
 
@@ -21,6 +30,26 @@ from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
+HELD_OUT = ("q_return", "step_return", "advantage_return")
+
+
+def with_returns(table):
+    """``table`` sorted by trajectory and decision, with ``mc_return``: G_t = r_t + (1 - d_t)
+    gamma^l G_{t+l} over each trajectory's rows, 0 after its last (a trajectory cut by the
+    deadline is not bootstrapped)."""
+    import numpy as np
+    import polars as pl
+
+    table = table.sort("trajectory_id", "anchor_step")
+    reward, done = table["reward"].to_numpy(), table["done"].to_numpy()
+    discount, trajectory = table["discount"].to_numpy(), table["trajectory_id"].to_numpy()
+    returns = np.zeros(table.height)
+    for i in range(table.height - 1, -1, -1):
+        last = i == table.height - 1 or trajectory[i + 1] != trajectory[i]
+        later = 0.0 if last or done[i] else discount[i] * returns[i + 1]
+        returns[i] = reward[i] + later
+    return table.with_columns(pl.Series("mc_return", returns))
+
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -32,7 +61,10 @@ def main() -> None:
     args = parser.parse_args()
     import polars as pl
     import torch
+    from scipy.stats import spearmanr
 
+    from fierce_data.label.manifest import read_sample_manifest
+    from fierce_train.rl.oracle import oracle_rewards, recorded_sidecars
     from fierce_train.rl.replay import Replay, command_scale_of, read_rewards
     from fierce_train.rl.specialist import Specialist
 
@@ -40,10 +72,19 @@ def main() -> None:
     manifest = json.loads((args.run / "run.json").read_text())
     rounds = manifest["rounds"]
     table = read_rewards([Path(rounds[-1]["rewards"])])
-    scale = command_scale_of(args.demo_samples or Path(manifest["demo_samples"]))
+    demo_samples = args.demo_samples or Path(manifest["demo_samples"])
+    scale = command_scale_of(demo_samples)
+    reward = manifest["config"]["reward"]
+    if reward["oracle"]:  # the reward the run learned from (refine's own computation)
+        datasets = [Path(read_sample_manifest(demo_samples)["dataset"])]
+        datasets += [Path(r["dataset"]) for r in rounds[1:]]
+        sidecars = recorded_sidecars(*datasets)
+        table = oracle_rewards(table, sidecars, reward["oracle"], reward["eta"], reward["gamma"])
+    table = with_returns(table)
     print(
         f"{'round':<6} {'|A_rl - A_bc|':<14} {'Q prefers BC':<13} {'Q(A_rl)':<8} "
-        f"{'Q(A_bc)':<8} {'Q(executed)':<12} evaluation"
+        f"{'Q(A_bc)':<8} {'Q(executed)':<12} {'evaluation':<11} held out: rho(Q, G) "
+        "rho(step, G) rho(A, G - V)"
     )
     found = []
     for entry in rounds[1:]:
@@ -57,6 +98,21 @@ def main() -> None:
             bc = torch.tanh(learner.reference(z))
             q_rl, q_bc = learner.critics(z, rl).mean(0), learner.critics(z, bc).mean(0)
             q_data = learner.critics(z, torch.from_numpy(visited.actions)).mean(0)
+        ahead = {}
+        if entry["round"] < len(rounds) - 1:  # the next round's decisions: held out
+            held = pl.col("policy_id") == rounds[entry["round"] + 1]["policy_id"]
+            unseen = Replay.from_table(table, scale, specialist.config, held)
+            returns = table.filter(pl.col("bootstrap_valid") & held)
+            with torch.no_grad():
+                z = specialist.features(unseen.frames, unseen.states)
+                q = learner.critics(z, torch.from_numpy(unseen.actions)).mean(0).numpy()
+                v = learner.critics(z, learner.mean_chunk(z)).mean(0).numpy()
+            g = returns["mc_return"].to_numpy()
+            ahead = {
+                "q_return": float(spearmanr(q, g).statistic),
+                "step_return": float(spearmanr(returns["anchor_step"].to_numpy(), g).statistic),
+                "advantage_return": float(spearmanr(q - v, g - v).statistic),
+            }
         row = {
             "round": entry["round"],
             "distance": float((rl - bc).abs().mean()),
@@ -65,12 +121,14 @@ def main() -> None:
             "q_bc": float(q_bc.mean()),
             "q_executed": float(q_data.mean()),
             "evaluation_successes": entry["evaluation"]["successes"],
+            **ahead,
         }
         found.append(row)
         print(
             f"{row['round']:<6} {row['distance']:<14.3f} {row['prefers_bc']:<13.2f} "
             f"{row['q_rl']:<8.2f} {row['q_bc']:<8.2f} {row['q_executed']:<12.2f} "
-            f"{row['evaluation_successes']}/{entry['evaluation']['rollouts']}"
+            f"{row['evaluation_successes']}/{entry['evaluation']['rollouts']:<8} "
+            + "  ".join(f"{row[k]:.2f}" for k in HELD_OUT if k in row)
         )
     (args.run / "drift.json").write_text(json.dumps(found, indent=2))
     if args.record:
@@ -93,6 +151,9 @@ def main() -> None:
                 "Q(A_bc)",
                 "Q(executed)",
                 "evaluation successes",
+                "next round: rho(Q, G)",
+                "rho(elapsed step, G)",
+                "rho(Q - V, G - V)",
             ],
             [
                 [
@@ -103,11 +164,14 @@ def main() -> None:
                     f"{r['q_bc']:.2f}",
                     f"{r['q_executed']:.2f}",
                     r["evaluation_successes"],
+                    *(f"{r[k]:.2f}" if k in r else "-" for k in HELD_OUT),
                 ]
                 for r in found
             ],
             "On the states each round's rollouts visited; Q the critics' mean; native command "
-            "units, [-1, 1] per command.",
+            "units, [-1, 1] per command. The last three columns: the round's critics on the "
+            "next round's collected decisions (never trained on), Spearman correlations with "
+            "the decisions' Monte-Carlo return G of the run's reward; V = Q(z, mu(z)).",
         )
 
 
