@@ -523,7 +523,7 @@ def record(summary: dict, png: Path, note: str = "") -> None:
         f"{budget['rounds']} rounds of {budget['rollouts']} collected rollouts (collection "
         f"noise {budget['collect_noise']}), {budget['updates_per_decision']} learner steps per "
         f"collected decision, {budget['eval_episodes']} evaluation tasks after every round. "
-        "Mean (min-max) over seeds. Parts (each run's own wall time, setup cached): "
+        "Mean (min-max) over seeds. Parts (each part's wall time, setup cached): "
         f"{parts or 'not recorded (stopped runs)'}. {note}"
     )
     write_result(
