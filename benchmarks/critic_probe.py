@@ -60,33 +60,21 @@ def main() -> None:
     import torch
     from scipy.stats import spearmanr
 
-    from benchmarks.specialist_drift import with_returns
-    from fierce_data.label.manifest import read_sample_manifest
+    from benchmarks.specialist_drift import run_table
     from fierce_train.rl.learner import (
         TARGET_NOISE,
         TARGET_NOISE_CLIP,
         CriticEnsemble,
         bellman_target,
     )
-    from fierce_train.rl.oracle import oracle_rewards, recorded_sidecars
-    from fierce_train.rl.replay import Replay, command_scale_of, read_rewards
+    from fierce_train.rl.replay import Replay
     from fierce_train.rl.specialist import Specialist
 
     torch.set_num_threads(1)
-    manifest = json.loads((args.run / "run.json").read_text())
+    manifest, _, scale, table = run_table(args.run)
     rounds, k = manifest["rounds"], args.round
     if not 1 <= k < len(rounds) - 1:
         parser.error(f"--round must be 1..{len(rounds) - 2} (round K+1 is held out)")
-    demo_samples = Path(manifest["demo_samples"])
-    scale = command_scale_of(demo_samples)
-    table = read_rewards([Path(rounds[-1]["rewards"])])
-    reward = manifest["config"]["reward"]
-    if reward["oracle"]:
-        datasets = [Path(read_sample_manifest(demo_samples)["dataset"])]
-        datasets += [Path(r["dataset"]) for r in rounds[1:]]
-        sidecars = recorded_sidecars(*datasets)
-        table = oracle_rewards(table, sidecars, reward["oracle"], reward["eta"], reward["gamma"])
-    table = with_returns(table)
     specialist = Specialist.load(Path(rounds[k]["specialist"]))
     actor = specialist.learner
 

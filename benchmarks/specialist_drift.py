@@ -51,6 +51,24 @@ def with_returns(table):
     return table.with_columns(pl.Series("mc_return", returns))
 
 
+def run_table(run: Path, demo_samples: Path | None = None):
+    """A finished run's manifest, its demonstrations' samples, their command scale and the
+    last round's reward table (every decision of the run) with the reward the run learned from
+    (the oracle's for an oracle run, as refine computes it) and ``mc_return``."""
+    from fierce_train.rl.oracle import run_oracle_rewards
+    from fierce_train.rl.replay import command_scale_of, read_rewards
+
+    manifest = json.loads((run / "run.json").read_text())
+    rounds = manifest["rounds"]
+    table = read_rewards([Path(rounds[-1]["rewards"])])
+    demo_samples = demo_samples or Path(manifest["demo_samples"])
+    r = manifest["config"]["reward"]
+    if r["oracle"]:
+        datasets = [Path(entry["dataset"]) for entry in rounds[1:]]
+        table = run_oracle_rewards(table, demo_samples, datasets, r["oracle"], r["eta"], r["gamma"])
+    return manifest, demo_samples, command_scale_of(demo_samples), with_returns(table)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("run", type=Path)
@@ -63,24 +81,12 @@ def main() -> None:
     import torch
     from scipy.stats import spearmanr
 
-    from fierce_data.label.manifest import read_sample_manifest
-    from fierce_train.rl.oracle import oracle_rewards, recorded_sidecars
-    from fierce_train.rl.replay import Replay, command_scale_of, read_rewards
+    from fierce_train.rl.replay import Replay
     from fierce_train.rl.specialist import Specialist
 
     torch.set_num_threads(1)
-    manifest = json.loads((args.run / "run.json").read_text())
+    manifest, _, scale, table = run_table(args.run, args.demo_samples)
     rounds = manifest["rounds"]
-    table = read_rewards([Path(rounds[-1]["rewards"])])
-    demo_samples = args.demo_samples or Path(manifest["demo_samples"])
-    scale = command_scale_of(demo_samples)
-    reward = manifest["config"]["reward"]
-    if reward["oracle"]:  # the reward the run learned from (refine's own computation)
-        datasets = [Path(read_sample_manifest(demo_samples)["dataset"])]
-        datasets += [Path(r["dataset"]) for r in rounds[1:]]
-        sidecars = recorded_sidecars(*datasets)
-        table = oracle_rewards(table, sidecars, reward["oracle"], reward["eta"], reward["gamma"])
-    table = with_returns(table)
     print(
         f"{'round':<6} {'|A_rl - A_bc|':<14} {'Q prefers BC':<13} {'Q(A_rl)':<8} "
         f"{'Q(A_bc)':<8} {'Q(executed)':<12} {'evaluation':<11} held out: rho(Q, G) "

@@ -222,13 +222,10 @@ class Learner:
         mean = self.mean_chunk(batch.features)
         if self.config.actor == "awac":
             with torch.no_grad():
-                advantage = self.critics(batch.features, batch.actions).mean(0) - self.critics(
-                    batch.features, mean
-                ).mean(0)
-                scaled = advantage / (
-                    self.config.awac_temperature * advantage.std().clamp_min(1e-6)
-                )
-                weights = torch.exp(scaled).clamp(max=AWAC_MAX_WEIGHT)
+                q_data = self.critics(batch.features, batch.actions).mean(0)
+                advantage = q_data - self.critics(batch.features, mean).mean(0)
+                spread = self.config.awac_temperature * advantage.std().clamp_min(1e-6)
+                weights = torch.exp(advantage / spread).clamp(max=AWAC_MAX_WEIGHT)
             return (weights * ((mean - batch.actions) ** 2).mean(-1)).mean()
         q = self.critics(batch.features, mean).mean(0)
         loss = -(q / q.abs().mean().detach().clamp_min(1e-6)).mean()

@@ -30,7 +30,7 @@ in the sum. Excluded transitions keep a null reward. A corpus recorded without
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -41,6 +41,7 @@ from fierce_data.dataset.verify import read_manifest
 from fierce_data.errors import FierceError
 from fierce_data.hashing import sha256_file
 from fierce_data.ingest.ros_streams import log_name
+from fierce_data.label.manifest import read_sample_manifest
 from fierce_data.sim.peg_insert import CONTROL_DT_NS
 from fierce_data.sim.peg_insert_log import EPOCH_NS
 
@@ -140,3 +141,18 @@ def oracle_rewards(
     return terms.with_columns(reward=pl.when("bootstrap_valid").then(total)).cast(
         {name: pl.Float32 for name in ("outcome_term", "oracle_term", "success_term", "reward")}
     )
+
+
+def run_oracle_rewards(
+    table: pl.DataFrame,
+    demo_samples: Path,
+    datasets: Sequence[Path],
+    coefficient: float,
+    eta: float,
+    gamma: float,
+) -> pl.DataFrame:
+    """:func:`oracle_rewards` of a refinement run's replay: the sidecars of the dataset the
+    demonstrations' samples were labelled from and of every round's restored ``datasets``."""
+    demos = Path(read_sample_manifest(demo_samples)["dataset"])
+    sidecars = recorded_sidecars(demos, *datasets)
+    return oracle_rewards(table, sidecars, coefficient, eta, gamma)

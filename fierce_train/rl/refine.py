@@ -61,7 +61,7 @@ from ..evaluator.snapshot import load_snapshot
 from ..evaluator.stages import calibrate, refresh
 from .config import LEARNER_ONLY, RefineConfig, SpecialistConfig
 from .learner import symmetric_batches
-from .oracle import oracle_rewards, recorded_sidecars
+from .oracle import run_oracle_rewards
 from .relabel import relabel
 from .replay import CommandScale, Replay, command_scale_of, read_rewards
 from .specialist import CHECKPOINT_VERSION, Specialist, specialist_device
@@ -270,8 +270,9 @@ def _bc_key(demos: Replay, config: SpecialistConfig, device: str) -> str:
 
     fitted = {k: v for k, v in config.to_dict().items() if k not in LEARNER_ONLY}
     key = [fitted, version("lerobot"), CHECKPOINT_VERSION]
-    if specialist_device(device).type != "cpu":
-        key.append(specialist_device(device).type)
+    kind = specialist_device(device).type
+    if kind != "cpu":
+        key.append(kind)
     digest = hashlib.sha256(json.dumps(key).encode())
     for array in (demos.frames, demos.states, demos.actions):
         digest.update(np.ascontiguousarray(array).data)
@@ -395,10 +396,9 @@ def _round(
     relabel(frozen, replay, directory / "rewards", config.reward)
     table = read_rewards([directory / "rewards"])  # read once: both replays, the decisions
     if config.reward.oracle:  # the simulator's reward of every log the replay came from
-        datasets = [Path(read_sample_manifest(demo_samples)["dataset"])]
-        datasets += [Path(r["dataset"]) for r in rounds[1:]] + [dataset]
+        datasets = [Path(r["dataset"]) for r in rounds[1:]] + [dataset]
         r = config.reward
-        table = oracle_rewards(table, recorded_sidecars(*datasets), r.oracle, r.eta, r.gamma)
+        table = run_oracle_rewards(table, demo_samples, datasets, r.oracle, r.eta, r.gamma)
     clock.lap("relabel")
     online_policies = [r["policy_id"] for r in rounds[1:]] + [policy_id]
     demo_ids = rounds[0]["demo_trajectories"]
