@@ -61,12 +61,7 @@ def main() -> None:
     from scipy.stats import spearmanr
 
     from benchmarks.specialist_drift import run_table
-    from fierce_train.rl.learner import (
-        TARGET_NOISE,
-        TARGET_NOISE_CLIP,
-        CriticEnsemble,
-        bellman_target,
-    )
+    from fierce_train.rl.learner import CriticEnsemble, bellman_target, smoothed
     from fierce_train.rl.replay import Replay
     from fierce_train.rl.specialist import Specialist
 
@@ -133,11 +128,8 @@ def main() -> None:
                     y.append(p["G"][i])
                     continue
                 with torch.no_grad():
-                    chunk = actor.mean_chunk(t.next_features[i])
-                    noise = (torch.randn_like(chunk) * TARGET_NOISE).clamp(
-                        -TARGET_NOISE_CLIP, TARGET_NOISE_CLIP
-                    )
-                    values = target(inputs(name, p, i, next_=True), (chunk + noise).clamp(-1, 1))
+                    chunk = smoothed(actor.mean_chunk(t.next_features[i]))
+                    values = target(inputs(name, p, i, next_=True), chunk)
                     y.append(bellman_target(t.rewards[i], t.done[i], t.discount[i], values))
             loss = ((critics(torch.cat(x), torch.cat(a)) - torch.cat(y)) ** 2).mean()
             optimizer.zero_grad()

@@ -138,8 +138,8 @@ def variant(budget: dict) -> str:
     """The learner variant's part of run and result names ("" for the default learner)."""
     name = "-ibrl" if budget["reference"] else ""
     name += f"-residual{budget['residual']:g}" if budget["residual"] else ""
-    name += "-awac" if budget.get("actor", "td3bc") == "awac" else ""
-    return name + ("-cuda" if budget.get("device", "cpu").startswith("cuda") else "")
+    name += "-awac" if budget["actor"] == "awac" else ""
+    return name + ("-cuda" if budget["device"].startswith("cuda") else "")
 
 
 def run_name(condition: str, seed: int, budget: dict) -> str:
@@ -174,7 +174,7 @@ def run_one(item: tuple) -> dict:
             bc_steps=budget["bc_steps"],
             reference=budget["reference"],
             residual=budget["residual"],
-            actor=budget.get("actor", "td3bc"),
+            actor=budget["actor"],
         ),
     )
     started = time.perf_counter()
@@ -184,7 +184,7 @@ def run_one(item: tuple) -> dict:
         Path(evaluators[spec["evaluator"]]),
         config,
         bc_cache=Path(workdir) / "bc",
-        device=budget.get("device", "cpu"),
+        device=budget["device"],
     )
     return {
         "condition": condition,
@@ -513,11 +513,11 @@ def record(summary: dict, png: Path, note: str = "") -> None:
         for p in summary["parts"]
         if _part_variant(p["arguments"]) == variant(budget)
     )
-    residual = budget.get("residual")
+    residual = budget["residual"]
     notes = (
-        f"Learner: {'AWAC' if budget.get('actor') == 'awac' else 'TD3+BC'} on the frozen BC "
+        f"Learner: {'AWAC' if budget['actor'] == 'awac' else 'TD3+BC'} on the frozen BC "
         "encoder's features"
-        f"{' with IBRL reference actor' if budget.get('reference') else ''}"
+        f"{' with IBRL reference actor' if budget['reference'] else ''}"
         f"{f', a residual of at most {residual} on the BC chunk' if residual else ''}. "
         f"Budget per run: BC {budget['bc_steps']} steps on {budget['demos']} demonstrations, "
         f"{budget['rounds']} rounds of {budget['rollouts']} collected rollouts (collection "

@@ -132,6 +132,14 @@ class CriticEnsemble(nn.Module):
         return x.squeeze(-1)
 
 
+def smoothed(chunk: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+    """TD3's target-policy smoothing: ``chunk`` plus Gaussian noise of std ``TARGET_NOISE``
+    clipped to +-``TARGET_NOISE_CLIP``, within [-1, 1] (drawn from ``generator``, or torch's
+    own)."""
+    noise = torch.randn(chunk.shape, generator=generator, device=chunk.device) * TARGET_NOISE
+    return (chunk + noise.clamp(-TARGET_NOISE_CLIP, TARGET_NOISE_CLIP)).clamp(-1, 1)
+
+
 def bellman_target(
     rewards: torch.Tensor,
     done: torch.Tensor,
@@ -196,11 +204,6 @@ class Learner:
         self.reference_picks += int(better.sum())
         return torch.where(better[:, None], bc, mean)
 
-    def _smoothed(self, chunk: torch.Tensor) -> torch.Tensor:
-        noise = torch.randn(chunk.shape, generator=self.generator, device=chunk.device)
-        noise = noise * TARGET_NOISE
-        return (chunk + noise.clamp(-TARGET_NOISE_CLIP, TARGET_NOISE_CLIP)).clamp(-1, 1)
-
     def critic_loss(self, batch: Transitions) -> torch.Tensor:
         c = self.config
         with torch.no_grad():
@@ -208,10 +211,10 @@ class Learner:
                 c.critics, generator=self.generator, device=self.generator.device
             )
             members = members[: c.target_critics]
-            next_actions = self._smoothed(self.mean_chunk(batch.next_features))
+            next_actions = smoothed(self.mean_chunk(batch.next_features), self.generator)
             next_values = self.target(batch.next_features, next_actions)[members]
             if c.reference:  # IBRL: the better of the two actors' chunks bootstraps
-                bc = self._smoothed(torch.tanh(self.reference(batch.next_features)))
+                bc = smoothed(torch.tanh(self.reference(batch.next_features)), self.generator)
                 bc_values = self.target(batch.next_features, bc)[members]
                 pick = bc_values.min(0).values > next_values.min(0).values
                 next_values = torch.where(pick[None], bc_values, next_values)
