@@ -30,8 +30,9 @@ directory records each part's arguments and wall time); ``--report-only --record
 summarizes every finished run and writes the tables, every run's curve and the PNG under
 ``docs/results/``. Learner variants run as runs of their own, named after the variant
 (:func:`variant`): ``--reference`` (IBRL's reference actor, ``-ibrl``), ``--residual EPS``
-(``-residualEPS``), ``--actor awac`` (``-awac``) and ``--device cuda`` (the specialists on a
-GPU, ``-cuda``; the evaluator scores on the GPU whenever there is one).
+(``-residualEPS``), ``--actor awac`` (``-awac``), ``--mc-bound`` (``-mc``) and ``--device
+cuda`` (the specialists on a GPU, ``-cuda``; the evaluator scores on the GPU whenever there is
+one).
 
 Metrics per run (:mod:`fierce_train.evaluation.metrics`, from the evaluation curve over collected
 rollouts, x = 0 after BC): final success, normalized AUC (trapezoidal area under the curve
@@ -139,6 +140,7 @@ def variant(budget: dict) -> str:
     name = "-ibrl" if budget["reference"] else ""
     name += f"-residual{budget['residual']:g}" if budget["residual"] else ""
     name += "-awac" if budget["actor"] == "awac" else ""
+    name += "-mc" if budget["mc_bound"] else ""
     return name + ("-cuda" if budget["device"].startswith("cuda") else "")
 
 
@@ -175,6 +177,7 @@ def run_one(item: tuple) -> dict:
             reference=budget["reference"],
             residual=budget["residual"],
             actor=budget["actor"],
+            mc_bound=budget["mc_bound"],
         ),
     )
     started = time.perf_counter()
@@ -473,6 +476,7 @@ def _part_variant(arguments: list[str]) -> str:
             "reference": "--reference" in arguments,
             "residual": residual,
             "actor": value("--actor", "td3bc"),
+            "mc_bound": "--mc-bound" in arguments,
             "device": value("--device", "cpu"),
         }
     )
@@ -518,7 +522,8 @@ def record(summary: dict, png: Path, note: str = "") -> None:
         f"Learner: {'AWAC' if budget['actor'] == 'awac' else 'TD3+BC'} on the frozen BC "
         "encoder's features"
         f"{' with IBRL reference actor' if budget['reference'] else ''}"
-        f"{f', a residual of at most {residual} on the BC chunk' if residual else ''}. "
+        f"{f', a residual of at most {residual} on the BC chunk' if residual else ''}"
+        f"{', a Monte-Carlo lower bound on the target' if budget['mc_bound'] else ''}. "
         f"Budget per run: BC {budget['bc_steps']} steps on {budget['demos']} demonstrations, "
         f"{budget['rounds']} rounds of {budget['rollouts']} collected rollouts (collection "
         f"noise {budget['collect_noise']}), {budget['updates_per_decision']} learner steps per "
@@ -593,6 +598,12 @@ def main() -> None:
         help="the actor's objective (awac: advantage-weighted regression; runs named -awac)",
     )
     parser.add_argument(
+        "--mc-bound",
+        action="store_true",
+        help="the critics' target never below the decision's Monte-Carlo return (MCAC; runs "
+        "named -mc)",
+    )
+    parser.add_argument(
         "--device",
         default="cpu",
         help="where the specialists learn and act (cpu, cuda, auto; runs on a GPU named -cuda)",
@@ -622,6 +633,7 @@ def main() -> None:
         "reference": args.reference,
         "residual": args.residual,
         "actor": args.actor,
+        "mc_bound": args.mc_bound,
         "device": args.device,
         "collect_noise": args.collect_noise,
     }

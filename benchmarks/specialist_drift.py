@@ -34,21 +34,14 @@ HELD_OUT = ("q_return", "step_return", "advantage_return")
 
 
 def with_returns(table):
-    """``table`` sorted by trajectory and decision, with ``mc_return``: G_t = r_t + (1 - d_t)
-    gamma^l G_{t+l} over each trajectory's rows, 0 after its last (a trajectory cut by the
-    deadline is not bootstrapped)."""
-    import numpy as np
+    """``table`` sorted by trajectory and decision, with ``mc_return``
+    (:func:`fierce_train.rl.replay.returns_to_go`)."""
     import polars as pl
 
+    from fierce_train.rl.replay import returns_to_go
+
     table = table.sort("trajectory_id", "anchor_step")
-    reward, done = table["reward"].to_numpy(), table["done"].to_numpy()
-    discount, trajectory = table["discount"].to_numpy(), table["trajectory_id"].to_numpy()
-    returns = np.zeros(table.height)
-    for i in range(table.height - 1, -1, -1):
-        last = i == table.height - 1 or trajectory[i + 1] != trajectory[i]
-        later = 0.0 if last or done[i] else discount[i] * returns[i + 1]
-        returns[i] = reward[i] + later
-    return table.with_columns(pl.Series("mc_return", returns))
+    return table.with_columns(pl.Series("mc_return", returns_to_go(table)))
 
 
 def run_table(run: Path, demo_samples: Path | None = None):

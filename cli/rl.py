@@ -123,6 +123,12 @@ def refine_command(
             "regression onto the replay's chunks weighted by their advantage (awac)."
         ),
     ] = SpecialistConfig.actor,
+    mc_bound: Annotated[
+        bool,
+        typer.Option(
+            help="rl: the critics' target never below the decision's own Monte-Carlo return (MCAC)."
+        ),
+    ] = SpecialistConfig.mc_bound,
     device: Annotated[
         str,
         typer.Option(help="Where the specialist learns and acts: cpu, cuda, cuda:N or auto."),
@@ -151,7 +157,7 @@ def refine_command(
         learner=learner,
         refit_steps=refit_steps,
         reward=RewardConfig(eta=eta, rho=rho, beta=beta, alpha=alpha, gamma=gamma, oracle=oracle),
-        specialist=SpecialistConfig(bc_steps=bc_steps, actor=actor),
+        specialist=SpecialistConfig(bc_steps=bc_steps, actor=actor, mc_bound=mc_bound),
     )
     with progress_bars() as progress:
         manifest = refine(run, demos, snapshot, config, Bars(progress), bc_cache, device)

@@ -30,7 +30,13 @@ from fierce_train.rl.config import RefineConfig, RewardConfig, SpecialistConfig
 from fierce_train.rl.learner import Transitions, bellman_target, symmetric_batches
 from fierce_train.rl.refine import bc_trajectories, refine
 from fierce_train.rl.relabel import relabel
-from fierce_train.rl.replay import CommandScale, Replay, command_scale_of, read_rewards
+from fierce_train.rl.replay import (
+    CommandScale,
+    Replay,
+    command_scale_of,
+    read_rewards,
+    returns_to_go,
+)
 from fierce_train.rl.specialist import NotASpecialistError, Specialist
 
 from .conftest import episodes_of
@@ -102,14 +108,17 @@ def _transitions(n: int, width: int, chunk: int, seed: int = 0) -> Transitions:
         (torch.rand(n, generator=g) < 0.2).float(),
         torch.full((n,), 0.99**8),
         torch.randn(n, width, generator=g),
+        torch.where(torch.arange(n) % 3 == 0, torch.nan, torch.randn(n, generator=g) + 1),
     )
 
 
-def test_the_critic_loss_regresses_the_hand_computed_target():
+@pytest.mark.parametrize("mc_bound", [False, True])
+def test_the_critic_loss_regresses_the_hand_computed_target(mc_bound):
     """The learner's critic loss is the ensemble's squared error against r + (1 - d) gamma^l
     min_S Qbar(z', A'), A' the actor's mean chunk at z' plus clipped smoothing noise: with
-    the smoothing noise's draw and the subset repeated by hand, the same number."""
-    config = replace(SMALL, critics=3, target_critics=2)
+    the smoothing noise's draw and the subset repeated by hand, the same number. With the
+    Monte-Carlo bound the target is max(y, G) where G is known and y where it is not."""
+    config = replace(SMALL, critics=3, target_critics=2, mc_bound=mc_bound)
     specialist = Specialist(config)
     learner = specialist.learner
     batch = _transitions(8, specialist.actor.encoder.output_dim, config.chunk_dim)
@@ -123,8 +132,31 @@ def test_the_critic_loss_regresses_the_hand_computed_target():
         action = (mean + noise.clamp(-0.3, 0.3)).clamp(-1, 1)
         q_next = learner.target(batch.next_features, action)[members].min(0).values
         y = batch.rewards + (1 - batch.done) * batch.discount * q_next
+        if mc_bound:
+            known = ~batch.returns.isnan()
+            assert known.any() and (batch.returns[known] > y[known]).any()  # the bound bites
+            y = torch.where(known, torch.maximum(y, batch.returns.nan_to_num(-1e9)), y)
         expected = float(((learner.critics(batch.features, batch.actions) - y) ** 2).mean())
-    assert loss == pytest.approx(expected, rel=1e-6)
+    assert np.isfinite(loss) and loss == pytest.approx(expected, rel=1e-6)
+
+
+def test_the_monte_carlo_return_is_summed_by_hand_along_each_trajectory():
+    """G_t = r_t + (1 - d_t) gamma^l G_{t+l} in anchor-step order whatever the row order, 0
+    after a trajectory's last decision, NaN before a decision without a reward (excluded)."""
+    table = pl.DataFrame(
+        {
+            "trajectory_id": ["b", "a", "a", "b", "a", "c", "c"],
+            "anchor_step": [8, 16, 0, 0, 8, 0, 8],
+            "reward": [1.0, 2.0, 0.5, -0.5, 0.25, 0.3, None],
+            "done": [True, False, False, False, False, False, False],
+            "discount": [0.9, 0.8, 0.7, 0.6, 0.5, 0.4, 0.3],
+        }
+    )
+    a16 = 2.0
+    a8 = 0.25 + 0.5 * a16
+    a0 = 0.5 + 0.7 * a8
+    expected = [1.0, a16, a0, -0.5 + 0.6 * 1.0, a8, np.nan, np.nan]
+    assert returns_to_go(table) == pytest.approx(expected, nan_ok=True)
 
 
 def test_with_a_reference_the_better_valued_of_the_bc_and_rl_chunks_acts_and_bootstraps():
@@ -216,6 +248,9 @@ def test_the_replay_holds_the_bootstrap_valid_transitions_in_native_commands(rew
     assert len(replay) == valid.height < table.height  # the sample has excluded transitions
     assert set(replay.transition_ids) == set(valid["transition_id"])
     assert np.array_equal(replay.rewards, valid["reward"].to_numpy().astype(np.float32))
+    every = table.with_columns(pl.Series("G", returns_to_go(table))).filter("bootstrap_valid")
+    assert np.array_equal(replay.returns, every["G"].to_numpy().astype(np.float32), equal_nan=True)
+    assert np.isfinite(replay.returns).any()
     # the first command of each chunk back in the sim's units: metres / 0.01, closedness * 2 - 1
     first = np.array([c[0] for c in valid["chunk"].to_list()])
     expected = np.clip((first - [0, 0, 0, 0.5]) / [0.01, 0.01, 0.01, 0.5], -1, 1)

@@ -38,6 +38,8 @@ class SpecialistConfig:
     hidden: tuple[int, ...] = (256, 256)
     critics: int = 2  # the critic ensemble's members (E)
     target_critics: int = 2  # the random subset of the target (RLPD; all of E = 2: TD3)
+    # the Bellman target never below the decision's own Monte-Carlo return (MCAC)
+    mc_bound: bool = False
     utd: int = 4  # critic updates per actor update (SERL's critic:actor ratio)
     batch: int = 256
     learning_rate: float = 3e-4
@@ -67,6 +69,7 @@ class SpecialistConfig:
 # them share a BC fit (refine's bc_cache)
 LEARNER_ONLY = (
     "target_critics",
+    "mc_bound",
     "utd",
     "batch",
     "tau",

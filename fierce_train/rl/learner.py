@@ -4,9 +4,10 @@ a BC-regularized actor step, read top to bottom.
 **What it learns from.** A transition is one decision: the features z_t of the observation at
 t (the BC-fitted encoder's output, frozen after BC and computed once per frame, see
 :mod:`.specialist`), the chunk A_t of H commands in native units, the reward r_t of the whole
-chunk (:mod:`.relabel`, or the simulator's own for the oracle condition), d_t, gamma^l and
-z_{t+l}. With the encoder frozen every update is an MLP step on vectors, which is what makes
-several critic updates per collected transition affordable on a CPU.
+chunk (:mod:`.relabel`, or the simulator's own for the oracle condition), d_t, gamma^l,
+z_{t+l} and the Monte-Carlo return G_t its trajectory earned from t on. With the encoder
+frozen every update is an MLP step on vectors, which is what makes several critic updates per
+collected transition affordable on a CPU.
 
 **The critic** (:class:`CriticEnsemble`): E LayerNorm MLPs Q_j(z, A) evaluated as one batched
 matrix product. Its target, with the chunk's own discount (:func:`bellman_target`)::
@@ -17,6 +18,13 @@ matrix product. Its target, with the chunk's own discount (:func:`bellman_target
 with Qbar the Polyak-averaged target ensemble, S a random subset of ``target_critics`` of its
 members (RLPD; all of them for E = 2: TD3's clipped double Q) and A' the current actor's mean
 chunk with clipped target-policy smoothing noise (TD3). Every member regresses y_t.
+
+**A Monte-Carlo lower bound** (``mc_bound``; MCAC, Wilcox et al. 2022, for sparse rewards
+from demonstrations): y_t is replaced by max(y_t, G_t), the return the decision's own
+trajectory earned, where G_t is known (not after an excluded transition). The return of a
+chunk that was executed is a value the critics need not wait for bootstrapping to carry
+back, one decision per target update; fitted afresh on a run's replay, critics regressed onto G_t
+ranked held-out returns better than Bellman ones (``benchmarks/critic_probe.py``).
 
 **IBRL's reference actor** (``reference``): the BC actor's head is kept frozen beside the one
 RL trains, and the critics choose between their chunks, for acting (the higher mean Q) and in
@@ -82,7 +90,8 @@ ACTORS = ("td3bc", "awac")
 
 @dataclass
 class Transitions:
-    """Decisions as feature tensors: z_t (N, F), chunk (N, H*D), r_t, d_t, gamma^l, z_{t+l}."""
+    """Decisions as feature tensors: z_t (N, F), chunk (N, H*D), r_t, d_t, gamma^l, z_{t+l}
+    and G_t (NaN where unknown)."""
 
     features: torch.Tensor
     actions: torch.Tensor
@@ -90,6 +99,7 @@ class Transitions:
     done: torch.Tensor
     discount: torch.Tensor
     next_features: torch.Tensor
+    returns: torch.Tensor
 
     def __len__(self) -> int:
         return len(self.rewards)
@@ -219,6 +229,8 @@ class Learner:
                 pick = bc_values.min(0).values > next_values.min(0).values
                 next_values = torch.where(pick[None], bc_values, next_values)
             target = bellman_target(batch.rewards, batch.done, batch.discount, next_values)
+            if c.mc_bound:  # fmax: an unknown (NaN) return leaves the Bellman target
+                target = torch.fmax(target, batch.returns)
         return ((self.critics(batch.features, batch.actions) - target) ** 2).mean()
 
     def actor_loss(self, batch: Transitions, demo_rows: torch.Tensor) -> torch.Tensor:

@@ -129,7 +129,8 @@ def decode_frame(jpeg: bytes, size: int) -> np.ndarray:
 @dataclass
 class Replay:
     """Bootstrap-valid transitions as tensors: uint8 frames (N, S, S, 3) at t and t + l, states,
-    native chunks (N, H * D), rewards, d_t and gamma^l."""
+    native chunks (N, H * D), rewards, d_t, gamma^l and the Monte-Carlo return G_t of the
+    decision's own trajectory (:func:`returns_to_go`)."""
 
     frames: np.ndarray
     next_frames: np.ndarray
@@ -139,6 +140,7 @@ class Replay:
     rewards: np.ndarray
     done: np.ndarray
     discount: np.ndarray
+    returns: np.ndarray
     transition_ids: list[str] = field(default_factory=list)
 
     def __len__(self) -> int:
@@ -165,7 +167,8 @@ class Replay:
         where: pl.Expr | None = None,
     ) -> Replay:
         """:meth:`from_rewards` of reward rows already read (:func:`read_rewards`)."""
-        if table.height:
+        if table.height:  # G_t over every decision of a trajectory, then the valid ones
+            table = table.with_columns(pl.Series("mc_return", returns_to_go(table)))
             table = table.filter(pl.col("bootstrap_valid"))
             if where is not None:
                 table = table.filter(where)
@@ -200,6 +203,7 @@ class Replay:
             column("reward"),
             column("done"),
             column("discount"),
+            column("mc_return"),
             table["transition_id"].to_list() if table.height else [],
         )
 
@@ -214,6 +218,28 @@ class Replay:
             },
             "action": torch.from_numpy(self.actions[rows]).to(device),
         }
+
+
+def returns_to_go(table: pl.DataFrame) -> np.ndarray:
+    """The Monte-Carlo return of every row of a reward table, in the table's row order:
+    G_t = r_t + (1 - d_t) * gamma^l * G_{t+l} along each trajectory's decisions (by
+    ``anchor_step``), 0 after its last. NaN where a decision at or after t has no reward (an
+    excluded transition: an unknown outcome, a truncation): the return is unknown there, not 0."""
+    if not table.height:
+        return np.zeros(0)
+    rows = table.select("trajectory_id", "anchor_step", "reward", "done", "discount")
+    rows = rows.with_row_index("row").sort("trajectory_id", "anchor_step")
+    reward = rows["reward"].to_numpy().astype(np.float64)
+    done = rows["done"].to_numpy()
+    discount = rows["discount"].to_numpy().astype(np.float64)
+    trajectory = rows["trajectory_id"].to_numpy()
+    returns = np.zeros(rows.height)
+    for i in range(rows.height - 1, -1, -1):
+        last = i == rows.height - 1 or trajectory[i + 1] != trajectory[i]
+        returns[i] = reward[i] + (0.0 if last or done[i] else discount[i] * returns[i + 1])
+    out = np.empty_like(returns)
+    out[rows["row"].to_numpy()] = returns
+    return out
 
 
 def read_rewards(directories: Sequence[Path]) -> pl.DataFrame:

@@ -288,6 +288,7 @@ class Specialist:
             self.features(replay.frames, replay.states),
             *on_device,
             self.features(replay.next_frames, replay.next_states),
+            torch.from_numpy(replay.returns).to(self.device),
         )
 
     # learning -------------------------------------------------------------------------------
