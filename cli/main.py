@@ -13,7 +13,7 @@ import typer
 
 from fierce_data import __version__
 
-from . import audit, demo, export, label, restore, rl, sim, train
+from . import audit, demo, export, inspect, label, restore, rl, sim, train
 from .console import OneLineErrors, moved, out_console, reported
 
 app = typer.Typer(
@@ -30,6 +30,7 @@ app.add_typer(export.export_app, name="export")
 app.add_typer(sim.sim_app, name="sim")
 app.add_typer(train.train_app, name="train")
 app.add_typer(rl.rl_app, name="rl")
+app.command("inspect")(inspect.inspect_command)
 app.command("restore")(restore.restore_command)
 app.command("verify")(restore.verify_command)
 app.command("demo")(demo.demo_command)

@@ -135,6 +135,11 @@ def _cases(p):
             2,
             "does not exist",
         ),
+        "inspect: a file that is not a log": (
+            ["inspect", p / "a-file"],
+            2,
+            "not a log or dataset fierce reads",
+        ),
         "verify: a file": (["verify", p / "a-file"], 2, "is a file"),
         "verify: an empty directory": (["verify", empty], 2, "no manifest.json"),
         "split check: an empty directory": (["split", "check", empty], 2, "not a fierce dataset"),

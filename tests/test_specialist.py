@@ -539,7 +539,7 @@ def test_the_cli_runs_a_round_with_the_options_given(scored_sample, tmp_path):
     options += ["--rollouts", "2", "--demo-count", "5", "--updates-per-decision", "0.05"]
     options += ["--bc-steps", "10", "--beta", "0.25", "--frozen-evaluator"]
     options += ["--bc-cache", str(tmp_path / "bc"), "--collect-noise", "0.5"]
-    options += ["--actor", "awac", "--device", "cpu"]
+    options += ["--actor", "awac", "--mc-bound", "--device", "cpu"]
     result = CliRunner().invoke(app, ["rl", "refine", str(run), *options])
     assert result.exit_code == 0, result.output
     manifest = json.loads((run / "run.json").read_text())
@@ -547,6 +547,7 @@ def test_the_cli_runs_a_round_with_the_options_given(scored_sample, tmp_path):
     assert (config["rollouts_per_round"], config["demos"], config["rounds"]) == (2, 5, 1)
     assert config["specialist"]["bc_steps"] == 10 and config["reward"]["beta"] == 0.25
     assert config["collect_noise"] == 0.5 and config["specialist"]["actor"] == "awac"
+    assert config["specialist"]["mc_bound"]
     zero, one = manifest["rounds"]
     assert zero["device"] == one["device"] == "cpu"
     assert len(zero["demo_trajectories"]) == 5 and one["rollouts"] == 2

@@ -117,6 +117,17 @@ class RosLog:
     def __init__(self, path: Path, topics: dict[str, str], store: Typestore, fallback: Typestore):
         self.path, self.topics, self._store, self._fallback = path, topics, store, fallback
 
+    @property
+    def reader(self):
+        """The underlying reader (rosbags' for bags, mcap's for a bare MCAP file), for
+        reading a few messages by their index (``fierce inspect``)."""
+        return self._reader
+
+    @property
+    def typestore(self) -> Typestore:
+        """The type store this log's messages deserialize with."""
+        return self._store
+
     def _decoders(self, topics: list[str], fields: dict[str, tuple[str, ...]] | None) -> dict:
         """A decoder per topic: only ``fields[topic]`` of its messages where
         :func:`field_decoder` can (see there), else rosbags' whole message."""
