@@ -13,7 +13,7 @@ import typer
 
 from fierce_data import __version__
 
-from . import audit, demo, export, inspect, label, restore, rl, sim, train
+from . import audit, config, demo, export, inspect, label, restore, rl, sim, train
 from .console import OneLineErrors, moved, out_console, reported
 
 app = typer.Typer(
@@ -24,6 +24,7 @@ app = typer.Typer(
     context_settings={"help_option_names": ["-h", "--help"]},
     rich_markup_mode="markdown",
 )
+app.add_typer(config.config_app, name="config")
 app.add_typer(restore.manifest_app, name="manifest")
 app.add_typer(restore.split_app, name="split")
 app.add_typer(export.export_app, name="export")
@@ -43,6 +44,7 @@ app.command("calibrate", hidden=True)(moved(train.calibrate_command, "train cali
 app.command("relabel", hidden=True)(moved(rl.relabel_command, "rl relabel"))
 GROUPS = (
     app,
+    config.config_app,
     restore.manifest_app,
     restore.split_app,
     export.export_app,

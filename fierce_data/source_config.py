@@ -2,7 +2,10 @@
 
 A source config is a YAML file under ``manifests/sources/``. It is validated with pydantic; a
 bad file is rejected with :class:`ConfigError`, whose message names the file and every offending
-key (``command.space: Input should be 'joint_position', ...``).
+key (``command.space: Input should be 'joint_position', ...``). A config that still holds a
+placeholder (a string beginning with :data:`PLACEHOLDER`, as ``fierce config draft`` writes
+for every declaration the data cannot settle) is refused before anything else is checked, in
+one line naming the file and the key path of every placeholder left.
 """
 
 from __future__ import annotations
@@ -46,6 +49,7 @@ DimKind = Literal["position", "angle", "gripper", "other"]
 StampSource = Literal["header", "receive"]
 Termination = Literal["success", "deadline", "failure", "truncation", "intervention", "unknown"]
 
+PLACEHOLDER = "FILL-IN"  # a value beginning with this is a declaration still to be made
 LENGTH_UNITS = {"m": 1.0, "cm": 1e-2, "mm": 1e-3}
 ANGLE_UNITS = {"rad": 1.0, "deg": 0.017453292519943295}
 
@@ -369,10 +373,35 @@ def _describe(err: ValidationError) -> str:
     return "\n".join(lines)
 
 
+def placeholders(data: object, path: str = "") -> list[str]:
+    """Key paths (``command.space``, ``cameras[0].max_age_ms``) of the values of ``data``
+    that are still placeholders, in document order."""
+    if isinstance(data, str):
+        return [path or "(top level)"] if data.lstrip().startswith(PLACEHOLDER) else []
+    if isinstance(data, dict):
+        return [
+            found
+            for key, value in data.items()
+            for found in placeholders(value, f"{path}.{key}" if path else str(key))
+        ]
+    if isinstance(data, list):
+        return [
+            found for i, value in enumerate(data) for found in placeholders(value, f"{path}[{i}]")
+        ]
+    return []
+
+
 def parse_config(data: object, origin: str) -> SourceConfig:
-    """Validate a mapping as a source config; ``origin`` names it in errors."""
+    """Validate a mapping as a source config; ``origin`` names it in errors. A config with
+    placeholders left is refused first, in one line naming every one."""
     if not isinstance(data, dict):
         raise ConfigError(f"{origin}: a source config must be a mapping, got {type(data).__name__}")
+    if unfilled := placeholders(data):
+        raise ConfigError(
+            f"{origin}: {len(unfilled)} {PLACEHOLDER} placeholder"
+            f"{'s' if len(unfilled) > 1 else ''} left to fill: {', '.join(unfilled)} (replace "
+            "each with the declaration it asks for, or delete an optional key)"
+        )
     try:
         return SourceConfig.model_validate(data)
     except ValidationError as err:

@@ -135,6 +135,11 @@ def _cases(p):
             2,
             "does not exist",
         ),
+        "config draft: a file that is not a log": (
+            ["config", "draft", p / "a-file", "--out", p / "draft.yaml"],
+            2,
+            "not a log or dataset fierce reads",
+        ),
         "inspect: a file that is not a log": (
             ["inspect", p / "a-file"],
             2,
