@@ -1,6 +1,7 @@
 """``fierce inspect`` on a large ROS 2 MCAP bag against a full read of every message.
 
     python benchmarks/inspect_speed.py [--size-mb 1000] [--repeats 3] [--sample 20] [--tmp DIR]
+                                       [--record]
 
 Records one ROS 2 bag (MCAP storage) of about ``--size-mb`` MB with the real rosbags writer
 (``fierce_data.sim.log_writer.LogWriter``) in a temporary directory outside the repository,
@@ -13,7 +14,8 @@ the same run and alternating, ``--repeats`` times each:
   message indexes, ``--sample`` messages per topic at the start and spread over the log).
 
 Both start from a fresh type store each repeat. Prints the median seconds of each and their
-ratio (baseline / inspect: how many times faster inspect is). The bag was just written, so
+ratio (baseline / inspect: how many times faster inspect is); ``--record`` writes them to
+``docs/results/inspect_speed.json`` (rendered into docs/results.md). The bag was just written, so
 both read it from the page cache; on a cold disk the baseline reads every byte and inspect
 only its indexes and a few chunks, so the ratio is larger there.
 """
@@ -76,7 +78,7 @@ def write_bag(path: Path, size_mb: float) -> dict[str, int]:
 def _message(log: LogWriter, topic: str, t: float, base: np.ndarray):
     header = log.header(START + int(t * 1e9), "base_link")
     if topic == "/camera/color/image_raw":
-        frame = np.repeat((base + int(t * 30))[:, :, None], 3, axis=2)
+        frame = np.repeat((base + np.uint8(int(t * 30) % 256))[:, :, None], 3, axis=2)
         return log.types("sensor_msgs/msg/Image")(
             header=header,
             height=HEIGHT,
@@ -141,6 +143,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--sample", type=int, default=20)
     parser.add_argument("--tmp", type=Path, default=None, help="where the bag is written")
+    parser.add_argument("--record", action="store_true", help="write docs/results/inspect_speed")
     args = parser.parse_args()
     workdir = Path(tempfile.mkdtemp(prefix="fierce-inspect-bench-", dir=args.tmp))
     try:
@@ -170,6 +173,25 @@ def main() -> None:
         print(f"baseline (rosbags, every message deserialized): {full:.3f} s (median)")
         print(f"inspect (sample {args.sample}, {sampled} messages decoded): {quick:.3f} s")
         print(f"ratio baseline / inspect: {full / quick:.1f}x")
+        if args.record:
+            from benchmarks.results_tables import write_result
+
+            write_result(
+                "inspect_speed",
+                "`fierce inspect` on a large ROS 2 MCAP bag against a full read",
+                f"benchmarks/inspect_speed.py --size-mb {args.size_mb:g} --repeats "
+                f"{args.repeats} --sample {args.sample} --record",
+                ["bag", "messages", "read", "seconds (median)", "ratio"],
+                [
+                    [f"{size / 1e6:.0f} MB", sum(written.values()), what, f"{t:.3f}", ratio]
+                    for what, t, ratio in (
+                        ("rosbags, every message deserialized", full, "1.0x"),
+                        (f"inspect ({sampled} messages decoded)", quick, f"{full / quick:.1f}x"),
+                    )
+                ],
+                f"Median of {args.repeats} alternating repeats, each from a fresh type store; "
+                "the bag was just written, so both read it from the page cache.",
+            )
     finally:
         shutil.rmtree(workdir, ignore_errors=True)
 
