@@ -738,5 +738,17 @@ def test_an_oracle_round_learns_from_the_simulators_reward(scored_sample, tmp_pa
     assert set(one["seconds"]) >= {"collect", "relabel", "update", "evaluation"}
     with pytest.raises(RefineError, match="another config"):
         refine(run, samples, snapshot, replace(config, demos=9))
+    # a run recorded before a field existed resumes at the field's default, and only there
+    manifest = json.loads((run / "run.json").read_text())
+    del manifest["config"]["specialist"]["mc_bound"]
+    (run / "run.json").write_text(json.dumps(manifest))
+    assert refine(run, samples, snapshot, config)["rounds"][1] == one
+    with pytest.raises(RefineError, match="another config"):
+        refine(
+            run,
+            samples,
+            snapshot,
+            replace(config, specialist=replace(config.specialist, mc_bound=True)),
+        )
     longer = refine(run, samples, snapshot, replace(config, rounds=2))
     assert len(longer["rounds"]) == 3 and longer["rounds"][1] == one

@@ -215,6 +215,21 @@ def _evaluation(specialist: Specialist, config: RefineConfig, k: int) -> dict | 
     return _rollouts(specialist, config.eval_episodes, seed, config.image_size, "eval", k, None)
 
 
+def _with_defaults(stored: dict, defaults: dict | None = None) -> dict:
+    """A run's recorded config with every key it lacks at today's default: a field added to
+    :class:`RefineConfig` after the run began is added with the default that keeps the
+    behaviour the run had, so the run resumes; any recorded value that differs still refuses."""
+    if defaults is None:
+        defaults = json.loads(json.dumps(RefineConfig().to_dict()))
+    filled = dict(stored)
+    for key, value in defaults.items():
+        if key not in filled:
+            filled[key] = value
+        elif isinstance(value, dict) and isinstance(filled[key], dict):
+            filled[key] = _with_defaults(filled[key], value)
+    return filled
+
+
 def refine(
     run_dir: Path,
     demo_samples: Path,
@@ -236,7 +251,7 @@ def refine(
     as_json = json.loads(json.dumps(config.to_dict()))
     if manifest_path.exists():
         manifest = json.loads(manifest_path.read_text())
-        stored = {**manifest["config"], "rounds": config.rounds}
+        stored = {**_with_defaults(manifest["config"]), "rounds": config.rounds}
         if stored != as_json:
             raise RefineError(f"{manifest_path}: a run with another config; use another directory")
         if config.rounds > manifest["config"]["rounds"]:  # more rounds extend the run
