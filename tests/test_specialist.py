@@ -750,5 +750,7 @@ def test_an_oracle_round_learns_from_the_simulators_reward(scored_sample, tmp_pa
             snapshot,
             replace(config, specialist=replace(config.specialist, mc_bound=True)),
         )
+    stale = run / "round-002" / "logs" / "rollout-000"  # a round killed before it was recorded
+    stale.mkdir(parents=True)
     longer = refine(run, samples, snapshot, replace(config, rounds=2))
     assert len(longer["rounds"]) == 3 and longer["rounds"][1] == one

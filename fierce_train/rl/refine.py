@@ -269,6 +269,8 @@ def refine(
         atomic_write_json(manifest_path, manifest)
     for k in range(len(rounds), config.rounds + 1):
         directory = run_dir / f"round-{k:03d}"
+        if directory.exists():  # a round killed before run.json recorded it: begun afresh
+            shutil.rmtree(directory)
         rounds.append(_round(directory, k, rounds, demo_samples, config, scale, device))
         atomic_write_json(manifest_path, manifest)
         if progress:
