@@ -102,18 +102,13 @@ def _draft_log(root: Section, report: InputReport, path: Path, sample: int, used
         root.add("cameras", _cameras(cameras, names, True, used), after=also_seen(other_images))
     else:
         root.add("cameras", [], "no sensor_msgs/Image or CompressedImage topic with frames")
-    if state is not None:
-        add_state(root, state, states[1:], logs=True)
-        used.add(state.stream.name)
-    else:
-        root.add("state", fill_in("a proprio state topic: none was found"))
-    if command is not None:
-        add_command(root, command, commands[1:], logs=True)
-        used.add(command.stream.name)
-    else:
-        root.items[-1].after.append(
-            "no command topic found: a passive recording (no command or chunk columns)"
-        )
+    _state_and_command(
+        root,
+        (state, states, "a proprio state topic"),
+        (command, commands, "no command topic found"),
+        True,
+        used,
+    )
     _log_grippers(root, roles, command, finger_gripper, used)
     _log_task(root, roles, sidecar, used)
     _log_outcome(root, roles, path, sidecar, used)
@@ -252,19 +247,15 @@ def _draft_dataset(root: Section, report: InputReport, used: set) -> None:
         root.add("cameras", _cameras(cameras, _camera_names(cameras), False, used))
     else:
         root.add("cameras", [], "no image or video feature")
-    if state is not None:
-        add_state(root, state, states[1:], logs=False)
-        used.add(state.stream.name)
-    else:
-        root.add("state", fill_in("the proprio state feature: none was found"))
-    if command is not None:
-        add_command(root, command, commands[1:], logs=False)
-        used.add(command.stream.name)
+    _state_and_command(
+        root,
+        (state, states, "the proprio state feature"),
+        (command, commands, "no action feature"),
+        False,
+        used,
+    )
+    if command is not None:  # a dict action's sub-keys are features of their own
         used.update(f"{command.stream.name}/{f}" for f in command.fields)
-    else:
-        root.items[-1].after.append(
-            "no action feature: a passive recording (no command or chunk columns)"
-        )
     grippers = roles.grippers(state)
     if grippers:
         add_gripper_stream(root.section("gripper"), "state", grippers[0], False, grippers[1:])
@@ -283,6 +274,25 @@ def _draft_dataset(root: Section, report: InputReport, used: set) -> None:
 
 
 # -- both ----------------------------------------------------------------------------------
+
+
+def _state_and_command(root: Section, state_role, command_role, logs: bool, used: set) -> None:
+    """The state and command sections, each (chosen, candidates, what is said when none was
+    chosen) from its chosen stream with the other candidates as alternatives."""
+    state, states, no_state = state_role
+    command, commands, no_command = command_role
+    if state is not None:
+        add_state(root, state, states[1:], logs=logs)
+        used.add(state.stream.name)
+    else:
+        root.add("state", fill_in(f"{no_state}: none was found"))
+    if command is not None:
+        add_command(root, command, commands[1:], logs=logs)
+        used.add(command.stream.name)
+    else:
+        root.items[-1].after.append(
+            f"{no_command}: a passive recording (no command or chunk columns)"
+        )
 
 
 def _cameras(cameras: list[StreamReport], names: list[str], logs: bool, used: set) -> list:
