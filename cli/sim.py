@@ -14,7 +14,14 @@ sim_app = typer.Typer(help="Simulator corpora (needs the \\[sim] extra).", no_ar
 
 @sim_app.command("generate")
 def sim_generate(
-    out: Annotated[Path, typer.Option("--out", "-o", help="Corpus directory (must not exist).")],
+    out: Annotated[
+        Path,
+        typer.Option(
+            "--out",
+            "-o",
+            help="Corpus directory (new, or an unfinished one of the same options to resume).",
+        ),
+    ],
     rollouts: Annotated[int, typer.Option(min=1, help="Number of rollouts.")] = 30,
     seed: Annotated[int, typer.Option(help="Seed of everything random in the corpus.")] = 0,
     image_size: Annotated[int, typer.Option(min=16, help="Camera side in pixels.")] = 128,
@@ -30,13 +37,12 @@ def sim_generate(
     ] = 1,
 ) -> None:
     """Record MetaWorld peg-insert-side rollouts as ROS2 MCAP logs, with outcome sidecars and
-    same-state branches (needs the \\[sim] extra and an off-screen OpenGL such as OSMesa)."""
+    same-state branches (needs the \\[sim] extra and an off-screen OpenGL such as OSMesa).
+    A run that stopped part way resumes with the same command and --out."""
     try:
         from fierce_data.sim.peg_insert_corpus import cli_spec, generate_corpus
     except RuntimeError as err:
         fail(f"{err}", EXIT_USAGE)
-    if out.exists():
-        fail(f"{out} exists; choose a new directory", EXIT_USAGE)
     spec = cli_spec(
         branch_rollouts,
         rollouts=rollouts,
@@ -49,7 +55,7 @@ def sim_generate(
     with progress_bars() as progress:
         try:
             summary = generate_corpus(out, spec, progress=Bars(progress), workers=workers)
-        except RuntimeError as err:
+        except (RuntimeError, FileExistsError) as err:
             fail(f"{err}", EXIT_USAGE)
     out_console.print(
         f"{out}: outcomes {summary['outcomes']} (failures {summary['failure_modes']}), "

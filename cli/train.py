@@ -267,6 +267,20 @@ def calibrate_command(
     _print_snapshot(result)
 
 
+def _cell(row: dict, metric: str) -> str:
+    """A metric of an evaluate row as printed: 3 decimals (a p-value in 2 significant digits),
+    its bootstrap interval in brackets where it has one."""
+    value = row[metric]
+    if value is None:
+        return "-"
+    if metric == "ranking_p_value":
+        return f"{value:.2g}"
+    if not isinstance(value, float):
+        return str(value)
+    interval = row.get("intervals", {}).get(metric)
+    return f"{value:.3f}" + (f" [{interval[0]:.3f}–{interval[1]:.3f}]" if interval else "")
+
+
 def evaluate_command(
     samples: Annotated[Path, typer.Argument(help="Sample directory.", exists=True)],
     snapshot: Annotated[
@@ -294,13 +308,17 @@ def evaluate_command(
         list[str] | None,
         typer.Option(help="Splits whose branch sets rank the candidates (repeatable; --split)."),
     ] = None,
+    resamples: Annotated[
+        int,
+        typer.Option(min=0, help="Bootstrap resamples of the held-out executions (0: none)."),
+    ] = 1000,
 ) -> None:
     """Score held-out executions: rollout AUROC, prefix AUROC@50%, time-matched AUROC,
     conformal balanced accuracy, ECE, VOC (Pearson and Spearman), Kendall tau_a, and the
-    candidate ranking of the same-state branch sets of the split (or of --ranking-split),
-    beside the elapsed-time,
-    chunk-magnitude and policy-id baselines on the same executions; metrics.json +
-    signals.png."""
+    candidate ranking of the same-state branch sets of the split (or of --ranking-split) with
+    its binomial p-value against a coin, beside the elapsed-time, chunk-magnitude and
+    policy-id baselines on the same executions; each metric with a 95 % bootstrap interval
+    over the held-out executions [in brackets]; metrics.json + signals.png."""
     from fierce_train.evaluation.evaluate import METRICS, evaluate, write_results
 
     snapshots = {k: Path(v) for k, v in parse_pairs(snapshot, "--snapshot").items()}
@@ -313,6 +331,7 @@ def evaluate_command(
         plot=out / "signals.png",
         all_policies=all_policies,
         ranking_splits=tuple(ranking_split) if ranking_split else None,
+        resamples=resamples,
     )
     write_results(results, out / "metrics.json")
     metrics = (
@@ -322,6 +341,8 @@ def evaluate_command(
         "ranking_pairwise_accuracy",
         "ranking_kendall_tau",
         "ranking_sets",
+        "ranking_pairs",
+        "ranking_p_value",
     )
     rows = results["evaluators"]
     # the evaluators, then the trivial baselines on the same executions: two tables of a few
@@ -341,14 +362,7 @@ def evaluate_command(
         for name in names:
             table.add_column(name, justify="right", no_wrap=True)
         for metric in metrics:
-            cells = [rows[name][metric] for name in names]
-            table.add_row(
-                metric,
-                *(
-                    "-" if v is None else f"{v:.3f}" if isinstance(v, float) else str(v)
-                    for v in cells
-                ),
-            )
+            table.add_row(metric, *(_cell(rows[name], metric) for name in names))
         out_console.print(table)
     for name, row in rows.items():
         if row.get("unavailable"):

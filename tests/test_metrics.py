@@ -475,3 +475,74 @@ def test_candidate_ranking_pairwise_accuracy_and_kendall_tau():
     assert constant.pairwise_accuracy == 0.5 and constant.kendall_tau == 0.0
     with pytest.raises(ValueError, match="risk has 1 sets, success 2"):
         metrics.candidate_ranking([[0.1]], [[0.1], [0.2]])
+
+
+# --------------------------------------------------------------------------------------------
+# bootstrap interval and binomial p-value
+
+
+@pytest.mark.parametrize(
+    ("successes", "trials", "p"),
+    [(12, 18, 0.5), (70, 100, 0.5), (0, 5, 0.5), (5, 5, 0.5), (130, 200, 0.6), (3, 1000, 0.01)],
+)
+def test_binomial_p_value_matches_scipy(successes, trials, p):
+    expected = stats.binomtest(successes, trials, p, alternative="greater").pvalue
+    assert metrics.binomial_p_value(successes, trials, p) == pytest.approx(expected, rel=1e-9)
+
+
+def test_a_half_counted_tie_rounds_the_successes_down():
+    assert metrics.binomial_p_value(12.5, 18) == metrics.binomial_p_value(12, 18)
+    assert metrics.binomial_p_value(12.5, 18) > metrics.binomial_p_value(13, 18)
+    with pytest.raises(ValueError, match="successes"):
+        metrics.binomial_p_value(19, 18)
+    with pytest.raises(ValueError, match="trials"):
+        metrics.binomial_p_value(0, 0)
+
+
+def test_bootstrap_interval_of_a_mean_matches_scipy_percentile_bootstrap():
+    x = np.random.default_rng(4).normal(size=300)
+    ours = metrics.bootstrap_interval(lambda i: float(x[i].mean()), x.size, resamples=4000)
+    theirs = stats.bootstrap(
+        (x,), np.mean, n_resamples=4000, method="percentile", random_state=1
+    ).confidence_interval
+    assert ours.low == pytest.approx(theirs.low, abs=0.012)  # Monte-Carlo error of both
+    assert ours.high == pytest.approx(theirs.high, abs=0.012)
+    assert ours.low < x.mean() < ours.high and len(ours.replicates) == 4000
+
+
+def test_bootstrap_interval_of_an_auroc_over_paired_units_matches_scipy():
+    rng = np.random.default_rng(5)
+    labels = rng.integers(0, 2, size=120)
+    scores = rng.normal(size=120) + labels  # AUROC about 0.76
+
+    def ours(i):
+        y = labels[i]
+        return metrics.auroc(scores[i], y) if 0 < y.sum() < y.size else None
+
+    interval = metrics.bootstrap_interval(ours, labels.size, resamples=3000)
+    theirs = stats.bootstrap(
+        (scores, labels),
+        lambda s, y: roc_auc_score(y, s),
+        paired=True,
+        vectorized=False,
+        n_resamples=3000,
+        method="percentile",
+        random_state=2,
+    ).confidence_interval
+    assert interval.low == pytest.approx(theirs.low, abs=0.015)
+    assert interval.high == pytest.approx(theirs.high, abs=0.015)
+
+
+def test_bootstrap_draws_are_shared_by_statistics_of_the_same_units():
+    x = np.arange(10.0)
+    a = metrics.bootstrap_interval(lambda i: float(x[i].sum()), 10, resamples=50, seed=3)
+    b = metrics.bootstrap_interval(lambda i: float(2 * x[i].sum()), 10, resamples=50, seed=3)
+    assert [2 * r for r in a.replicates] == list(b.replicates)
+
+
+def test_bootstrap_leaves_undefined_resamples_out_and_gives_none_when_most_are():
+    flip = iter(range(10**6))
+    half = metrics.bootstrap_interval(lambda i: 1.0 if next(flip) % 3 else None, 5, resamples=60)
+    assert half.low == half.high == 1.0 and half.replicates.count(None) == 20
+    none = metrics.bootstrap_interval(lambda i: None, 5, resamples=10)
+    assert none.low is None and none.high is None

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+from dataclasses import replace
 
 import numpy as np
 import polars as pl
@@ -13,7 +14,7 @@ from rosbags.highlevel import AnyReader
 from fierce_data.restore.canonical import gripper_closedness
 from fierce_data.restore.run import restore
 from fierce_data.sim.peg_insert import COMMAND_SCALE, CorpusSpec, PolicySpec, observation_state
-from fierce_data.sim.peg_insert_corpus import generate_corpus
+from fierce_data.sim.peg_insert_corpus import PARTIAL, generate_corpus
 from fierce_data.sim.peg_insert_log import TOPICS
 from fierce_data.source_config import load_config
 
@@ -57,6 +58,28 @@ def test_generation_is_deterministic_for_a_seed_and_any_number_of_workers(tiny):
     assert _digests(root / "a") == _digests(root / "b")
     generate_corpus(root / "c", TINY, workers=2)  # rollouts recorded side by side
     assert _digests(root / "a") == _digests(root / "c")
+
+
+def test_a_generation_stopped_part_way_resumes_to_the_same_bytes(tiny):
+    root, _ = tiny
+
+    def stop_after_two(_, done, total):
+        if done == 2:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        generate_corpus(root / "d", TINY, progress=stop_after_two)
+    assert len(list((root / "d" / PARTIAL).glob("rollout-*.json"))) == 2
+    (root / "d" / "rollout-003").mkdir()  # a log its worker had begun when it was stopped
+    (root / "d" / "rollout-003" / "metadata.yaml").write_text("half")
+    with pytest.raises(FileExistsError, match="another spec"):
+        generate_corpus(root / "d", replace(TINY, repeats=3))
+    seen = []
+    generate_corpus(root / "d", TINY, progress=lambda _, done, total: seen.append(done))
+    assert seen == [2, 3, 4]  # only the two unfinished rollouts were recorded again
+    assert _digests(root / "a") == _digests(root / "d")
+    with pytest.raises(FileExistsError, match="not an unfinished corpus"):
+        generate_corpus(root / "d", TINY)
 
 
 def test_tiny_corpus_has_both_outcomes_and_a_branch_set(tiny):

@@ -15,6 +15,7 @@ import numpy as np
 import polars as pl
 import pytest
 import torch
+from scipy import stats
 
 from fierce_data.demo import run_demo
 from fierce_train.evaluation.evaluate import evaluate, isotonic_fit
@@ -327,6 +328,18 @@ def test_evaluate_reports_all_evaluators(general, no_action, samples, tmp_path):
     assert clock["time_matched_points"] > 0
     assert clock["time_matched_auroc"] == pytest.approx(0.5, abs=0.05)
     assert (tmp_path / "signals.png").stat().st_size > 10_000
+    # every metric of every scored row has a bootstrap interval; ranking has its p-value
+    assert results["bootstrap"]["resamples"] == 1000
+    for key, interval in rows["full"]["intervals"].items():
+        if rows["full"][key] is not None and interval is not None:
+            assert interval[0] <= interval[1], key
+    low, high = rows["full"]["intervals"]["rollout_auroc"]
+    assert 0 <= low <= high <= 1
+    right = rows["full"]["ranking_pairwise_accuracy"] * rows["full"]["ranking_pairs"]
+    assert rows["full"]["ranking_p_value"] == pytest.approx(
+        stats.binomtest(int(right), rows["full"]["ranking_pairs"], alternative="greater").pvalue
+    )
+    assert rows["no-action"]["ranking_p_value"] > 0.5  # every pair tied: a coin's lot
     # a split without a branch set reports no ranking, and says it scored none
     bare = next(
         s
@@ -364,6 +377,27 @@ def _synthetic_runs(magnitudes: list[float], outcomes: list[int], policies=None)
         }
         for m, y, policy in zip(magnitudes, outcomes, policies, strict=True)
     ]
+
+
+def test_the_bootstrap_interval_resamples_the_held_out_executions():
+    from fierce_train.evaluation import metrics
+    from fierce_train.evaluation.evaluate import BOOTSTRAP_SEED, chunk_magnitude_scores, report
+
+    runs = chunk_magnitude_scores(
+        _synthetic_runs([0.9, 0.4, 0.7, 0.2, 0.1, 0.8, 0.3, 0.5], [0, 0, 0, 1, 1, 1, 1, 0])
+    )
+    row = report(runs, runs, resamples=40, replicates=True)
+    draws = metrics.bootstrap_draws(len(runs), 40, BOOTSTRAP_SEED)
+    for k in (0, 17, 39):  # each replicate is the metric of the executions drawn
+        again = report([runs[i] for i in draws[k]], runs)["rollout_auroc"]
+        assert row["replicates"]["rollout_auroc"][k] == again
+    assert row["intervals"]["rollout_auroc"] == metrics.percentile_interval(
+        row["replicates"]["rollout_auroc"]
+    )
+    low, high = row["intervals"]["rollout_auroc"]
+    assert low < row["rollout_auroc"] < high  # 0.8125 on 8 executions: a wide interval
+    assert row["intervals"]["ece"] is None  # a rank score has no ECE, nor its interval
+    assert "intervals" not in report(runs, runs)
 
 
 def test_the_chunk_magnitude_baseline_scores_the_executed_chunk():

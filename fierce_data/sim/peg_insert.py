@@ -159,6 +159,11 @@ class CorpusSpec:
         return asdict(self)
 
 
+def rollout_name(index: int) -> str:
+    """The log name of rollout ``index`` (its sidecar is ``<name>.outcome.yaml``)."""
+    return f"rollout-{index:03d}"
+
+
 def reference_policy(spec: CorpusSpec) -> PolicySpec:
     """The failure reference policy of the corpus's labels: the latest round's."""
     return max(spec.policies, key=lambda p: p.round)
@@ -378,7 +383,7 @@ def run_rollout(
     the proprio state."""
     policy = planner[0] if planner else spec.policies[index % len(spec.policies)]
     rng = np.random.default_rng([spec.seed, index])
-    rollout = Rollout(f"rollout-{index:03d}", index, policy)
+    rollout = Rollout(rollout_name(index), index, policy)
     monitor = FailureMonitor(sim.reset(index))
     rollout.speed = float(rng.uniform(*policy.speed))
     hardware = np.random.default_rng([spec.seed, index, 5])

@@ -2,10 +2,17 @@
 log with its sidecar and branch rows (:func:`record_rollout`, one work item, in worker
 processes), then ``branches.parquet`` and ``corpus.yaml``; and the spec of a ``fierce sim
 generate`` command line (:func:`cli_spec`) and back (:func:`command_line`).
+
+A generation that stops part way resumes: each finished rollout leaves its result in
+``<out>/.generating/`` beside the spec, and a second call with the same spec and directory
+records only the rollouts without one (a log left half written is removed first), then writes
+the same bytes a single run would have.
 """
 
 from __future__ import annotations
 
+import json
+import shutil
 from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
@@ -17,7 +24,14 @@ import yaml
 
 from ..dataset.schema import BRANCH_SCHEMA
 from ..engine import LocalEngine
-from .peg_insert import ENV_NAME, FAILURE_MODES, CorpusSpec, PegInsertSim, run_rollout
+from .peg_insert import (
+    ENV_NAME,
+    FAILURE_MODES,
+    CorpusSpec,
+    PegInsertSim,
+    rollout_name,
+    run_rollout,
+)
 from .peg_insert_branches import run_branches
 from .peg_insert_log import write_rollout
 
@@ -56,6 +70,8 @@ def command_line(spec: CorpusSpec, out: Path) -> str | None:
     return None
 
 
+PARTIAL = ".generating"  # finished rollouts' results while a corpus is being recorded
+
 _SIMULATORS: dict[tuple[int, int], PegInsertSim] = {}  # per process, by (image size, seed)
 
 
@@ -74,13 +90,40 @@ def record_rollout(item: tuple[Path, CorpusSpec, int]) -> dict:
     states = spec.branch_states if index in spec.branch_rollouts else 0
     rollout = run_rollout(sim, spec, index, stop_at, states)
     write_rollout(out, rollout, spec, verified=index not in spec.unverified)
-    return {
+    result = {
         "index": index,
         "termination": rollout.termination,
         "failure": rollout.failure,
         "policy_id": rollout.policy.policy_id,
         "branches": run_branches(sim, spec, rollout),
     }
+    record = out / PARTIAL / f"{rollout.name}.json"
+    record.with_suffix(".part").write_text(json.dumps(result))
+    record.with_suffix(".part").rename(record)  # present only once the rollout is whole
+    return result
+
+
+def _finished(out: Path, spec: CorpusSpec) -> dict[int, dict]:
+    """The results of the rollouts an earlier call recorded into ``out`` (none for a new
+    directory); refuses a directory that is not an unfinished corpus of ``spec``."""
+    partial = out / PARTIAL
+    if not out.exists():
+        partial.mkdir(parents=True)
+        (partial / "spec.json").write_text(json.dumps(spec.to_json()))
+        return {}
+    if not (partial / "spec.json").exists():
+        raise FileExistsError(f"{out} exists and is not an unfinished corpus; choose a new one")
+    if json.loads((partial / "spec.json").read_text()) != json.loads(json.dumps(spec.to_json())):
+        raise FileExistsError(f"{out} holds an unfinished corpus of another spec")
+    results = {}
+    for index in range(spec.rollouts):
+        record = partial / f"{rollout_name(index)}.json"
+        if record.exists():
+            results[index] = json.loads(record.read_text())
+        else:  # not finished: whatever its worker had written goes
+            shutil.rmtree(out / rollout_name(index), ignore_errors=True)
+            (out / f"{rollout_name(index)}.outcome.yaml").unlink(missing_ok=True)
+    return results
 
 
 def generate_corpus(
@@ -90,12 +133,16 @@ def generate_corpus(
     workers: int = 1,
 ) -> dict:
     """Write ``spec.rollouts`` rollouts, their sidecars, ``branches.parquet`` and
-    ``corpus.yaml`` (the spec and a summary) into ``out``, which must not exist; ``workers``
-    processes record rollouts side by side (the same bytes for any number)."""
-    out.mkdir(parents=True, exist_ok=False)
-    items = [(out, spec, index) for index in range(spec.rollouts)]
-    results: list[dict] = [{}] * spec.rollouts
-    for done, result in enumerate(LocalEngine(workers).map_unordered(record_rollout, items), 1):
+    ``corpus.yaml`` (the spec and a summary) into ``out``, which must not exist or hold an
+    unfinished corpus of the same spec (it is resumed); ``workers`` processes record rollouts
+    side by side (the same bytes for any number, and for a resumed run)."""
+    finished = _finished(out, spec)
+    items = [(out, spec, index) for index in range(spec.rollouts) if index not in finished]
+    results: list[dict] = [finished.get(index, {}) for index in range(spec.rollouts)]
+    if progress:
+        progress("rollouts", len(finished), spec.rollouts)
+    engine = LocalEngine(workers).map_unordered(record_rollout, items)
+    for done, result in enumerate(engine, len(finished) + 1):
         results[result["index"]] = result
         if progress:
             progress("rollouts", done, spec.rollouts)
@@ -122,4 +169,5 @@ def generate_corpus(
         "branch_rows": len(rows),
     }
     (out / "corpus.yaml").write_text(yaml.safe_dump(summary, sort_keys=True))
+    shutil.rmtree(out / PARTIAL)
     return summary

@@ -201,11 +201,14 @@ def ranking_report(runs: list[dict], key: str | None = "risk") -> dict:
     sets = [b for run in runs for b in run.get("branch_sets", ())]
     risk = [np.zeros(len(b["success"])) if key is None else b[key] for b in sets]
     result = metrics.candidate_ranking(risk, [b["success"] for b in sets])
+    right = None if result.pairs == 0 else round(2 * result.pairwise_accuracy * result.pairs) / 2
     return {
         "ranking_pairwise_accuracy": result.pairwise_accuracy,
         "ranking_kendall_tau": result.kendall_tau,
         "ranking_sets": result.sets,
         "ranking_pairs": result.pairs,
+        # the chance that a coin orders at least as many pairs right (ties count one half)
+        "ranking_p_value": None if right is None else metrics.binomial_p_value(right, result.pairs),
     }
 
 
@@ -223,6 +226,7 @@ def unavailable(runs: list[dict], why: str) -> dict:
     }
 
 
+BOOTSTRAP_SEED = 0  # the resamples of held-out executions (the same for every evaluator)
 METRICS = (
     "rollout_auroc",
     "prefix_auroc_50",
@@ -235,7 +239,7 @@ METRICS = (
 )
 
 
-def report(runs: list[dict], calib_runs: list[dict]) -> dict:
+def _metrics(runs: list[dict], calib_runs: list[dict]) -> dict:
     """The metrics of one evaluator on scored executions: ECE on ``scores`` (None for a rank-
     only baseline), the rank metrics (AUROCs, conformal thresholds) on ``rank_scores`` where a
     run has them (a strictly monotone calibrator changes none of them)."""
@@ -304,6 +308,30 @@ def report(runs: list[dict], calib_runs: list[dict]) -> dict:
     return out
 
 
+def report(
+    runs: list[dict],
+    calib_runs: list[dict],
+    resamples: int = 0,
+    replicates: bool = False,
+) -> dict:
+    """:func:`_metrics` of the executions, with a 95 % percentile bootstrap interval of each
+    metric over the held-out executions (``intervals``, from ``resamples`` resamples of
+    ``runs``; the calibration executions stay as they are) when ``resamples`` > 0; the
+    resamples' values too (``replicates``) when asked. The draws depend only on the number of
+    executions, so every evaluator of one split, and every training seed, gets the same ones."""
+    out = _metrics(runs, calib_runs)
+    if resamples and runs:
+        draws = [
+            _metrics([runs[i] for i in indices], calib_runs)
+            for indices in metrics.bootstrap_draws(len(runs), resamples, BOOTSTRAP_SEED)
+        ]
+        values = {key: [d[key] for d in draws] for key in METRICS}
+        out["intervals"] = {key: metrics.percentile_interval(v) for key, v in values.items()}
+        if replicates:
+            out["replicates"] = values
+    return out
+
+
 def evaluate(
     snapshots: dict[str, Path],
     samples: Path,
@@ -314,6 +342,8 @@ def evaluate(
     all_policies: bool = False,
     measured: dict[str, Callable[[dict], np.ndarray]] | None = None,
     ranking_splits: tuple[str, ...] | None = None,
+    resamples: int = 1000,
+    replicates: bool = False,
 ) -> dict:
     """Metrics per evaluator: each named snapshot scored by its risk head, plus the
     progress-only baseline (1 - p_t, isotonic on ``calib_split``) from the snapshot
@@ -323,7 +353,11 @@ def evaluate(
     and a function from a run (:func:`~fierce_train.evaluator.scoring.failure_logits`) to
     one rank score per decision, e.g. of its measured ``states``. Every row has the
     candidate-ranking metrics of the branch sets of ``ranking_splits`` (default: ``split``;
-    e.g. every held-out split, where one holds few sets: module docstring)."""
+    e.g. every held-out split, where one holds few sets: module docstring) and the one-sided
+    binomial p-value of its pairwise accuracy against a coin. Every metric of every row has a
+    95 % bootstrap interval over the held-out executions from ``resamples`` resamples (the same
+    for every row; 0: none), and with ``replicates`` the resamples' values (:func:`report`)."""
+    boot = {"resamples": resamples, "replicates": replicates}
     keep = (lambda runs: runs) if all_policies else (lambda runs: reference_runs(runs, samples))
     ranking_splits = tuple(ranking_splits or (split,))
     results, scored, excluded = {}, {}, 0
@@ -339,7 +373,7 @@ def evaluate(
         excluded = len(verified) - len(runs)
         results[name] = {
             "snapshot_id": snapshot.id,
-            **report(runs, calib),
+            **report(runs, calib, **boot),
             **ranking_report(ranked),
         }
         scored[name] = (runs, calib, ranked)
@@ -348,17 +382,17 @@ def evaluate(
         runs, calib, ranked = next(iter(scored.values()))
         ties = ranking_report(ranked, None)
         results["elapsed time"] = {
-            **report(elapsed_time_scores(runs), elapsed_time_scores(calib)),
+            **report(elapsed_time_scores(runs), elapsed_time_scores(calib), **boot),
             **ties,  # one state, one time
         }
         results["chunk magnitude"] = {
-            **report(chunk_magnitude_scores(runs), chunk_magnitude_scores(calib)),
+            **report(chunk_magnitude_scores(runs), chunk_magnitude_scores(calib), **boot),
             **ranking_report(ranked, "chunk_magnitude"),
         }
         policies = {r["policy_id"] for r in runs if r["policy_id"] is not None}
         results["policy id"] = {
             **(
-                report(policy_id_scores(runs, calib), policy_id_scores(calib, calib))
+                report(policy_id_scores(runs, calib), policy_id_scores(calib, calib), **boot)
                 if len(policies) > 1 and calib
                 else unavailable(
                     runs,
@@ -370,14 +404,17 @@ def evaluate(
             **ties,
         }
         for label, score in (measured or {}).items():
-            results[label] = {**report(rank_only(runs, score), rank_only(calib, score)), **ties}
+            results[label] = {
+                **report(rank_only(runs, score), rank_only(calib, score), **boot),
+                **ties,
+            }
     if progress_only is not None:
         snapshot = load_snapshot(progress_only)
         verified = progress_only_scores(snapshot, samples, split, calib_split)
         calib = keep(progress_only_scores(snapshot, samples, calib_split, calib_split))
         results["progress-only"] = {
             "snapshot_id": snapshot.id,
-            **report(keep(verified), calib),
+            **report(keep(verified), calib, **boot),
             **(ties or ranking_report(verified, None)),  # progress ignores the candidate
         }
     if plot is not None and scored:
@@ -386,6 +423,7 @@ def evaluate(
     return {
         "split": split,
         "calibration_split": calib_split,
+        "bootstrap": {"resamples": resamples, "level": 0.95, "seed": BOOTSTRAP_SEED},
         "policies": "all" if all_policies else "reference",
         "excluded_other_policies": excluded,
         "evaluators": results,

@@ -19,7 +19,9 @@ Feedback*, Tan et al.):
 - probability calibration of the calibrated failure head: expected calibration error (the
   paper's AUROC/BalAcc "do not measure probability calibration", so ECE is reported apart);
 - specialist learning (Table "Component contributions to specialist learning"): normalized
-  trapezoidal learning-curve AUC and N80 with "NR" censoring.
+  trapezoidal learning-curve AUC and N80 with "NR" censoring;
+- how far a figure can be trusted: a percentile bootstrap interval over held-out executions
+  and an exact one-sided binomial p-value (a ranking accuracy against a coin).
 
 Conventions shared by all functions: inputs are array-likes; a NaN anywhere in a score,
 probability, label or curve raises ``ValueError`` naming the argument (unknown values must be
@@ -33,7 +35,7 @@ The module depends only on numpy.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Literal
 
@@ -42,6 +44,11 @@ from numpy.typing import ArrayLike
 
 __all__ = [
     "PAPER_CONFORMAL_ALPHAS",
+    "BootstrapInterval",
+    "binomial_p_value",
+    "bootstrap_draws",
+    "bootstrap_interval",
+    "percentile_interval",
     "ConformalBalancedAccuracy",
     "N80Result",
     "auroc",
@@ -442,21 +449,20 @@ def time_matched_auroc(
             f"durations has {duration.size}"
         )
     grid = _float_vector("times", times)
-    starts = np.concatenate(([0], np.cumsum(lengths)[:-1]))
+    decided = lengths > 0  # an execution without decisions never counts
+    starts = np.concatenate(([0], np.cumsum(lengths)[:-1]))[decided]
+    position = np.arange(values.size)
     kept_times, per_time, running = [], [], []
     for tau in grid:
-        scores, labels = [], []
-        for i, start in enumerate(starts):
-            if not duration[i] > tau:
-                continue
-            seen = clock[start : start + lengths[i]] <= tau
-            if seen.any():
-                scores.append(values[start + int(np.flatnonzero(seen)[-1])])
-                labels.append(y[i])
-        labels_array = np.array(labels, dtype=bool)
+        # per execution, the position of its latest decision at or before tau (-1: none yet)
+        latest = np.full(lengths.size, -1)
+        if starts.size:
+            latest[decided] = np.maximum.reduceat(np.where(clock <= tau, position, -1), starts)
+        counted = (duration > tau) & (latest >= 0)
+        labels_array = y[counted].astype(bool)
         if labels_array.size and 0 < labels_array.sum() < labels_array.size:
             kept_times.append(float(tau))
-            per_time.append(auroc(np.array(scores), ~labels_array))
+            per_time.append(auroc(values[latest[counted]], ~labels_array))
             running.append(labels_array.size)
     mean = float(np.mean(per_time)) if per_time else None
     return TimeMatchedAUROC(tuple(kept_times), tuple(per_time), tuple(running), mean)
@@ -751,3 +757,84 @@ def n80(budgets: ArrayLike, success_rates: ArrayLike, target: float = 0.8) -> N8
     if hits.size == 0:
         return N80Result(budget=None, target=float(target))
     return N80Result(budget=np.asarray(budgets)[hits[0]].item(), target=float(target))
+
+
+# --------------------------------------------------------------------------------------------
+# how far a figure can be trusted
+
+
+def binomial_p_value(successes: float, trials: int, p: float = 0.5) -> float:
+    """Exact one-sided binomial test: P(X >= k) for X ~ Binomial(``trials``, ``p``), with k
+    ``successes`` rounded down (a ranking accuracy's half-counted ties make it fractional;
+    rounding down can only raise the p-value). The chance that a coin (``p`` = 0.5) gets at
+    least this many of ``trials`` pairs right. Raises ``ValueError`` for no trials or k
+    outside [0, trials]."""
+    if trials < 1:
+        raise ValueError(f"trials must be >= 1, got {trials}")
+    if not 0 <= successes <= trials:
+        raise ValueError(f"successes must lie in [0, {trials}], got {successes}")
+    if not 0.0 < p < 1.0:
+        raise ValueError(f"p must lie in (0, 1), got {p}")
+    k = math.floor(successes)
+    log_p, log_q = math.log(p), math.log1p(-p)
+    terms = [
+        math.lgamma(trials + 1)
+        - math.lgamma(i + 1)
+        - math.lgamma(trials - i + 1)
+        + i * log_p
+        + (trials - i) * log_q
+        for i in range(k, trials + 1)
+    ]
+    top = max(terms)
+    return min(1.0, math.exp(top) * math.fsum(math.exp(t - top) for t in terms))
+
+
+@dataclass(frozen=True)
+class BootstrapInterval:
+    """A percentile bootstrap interval (see :func:`bootstrap_interval`)."""
+
+    low: float | None
+    high: float | None
+    replicates: tuple[float | None, ...]  # the statistic of each resample, None where undefined
+    level: float
+
+
+def bootstrap_draws(items: int, resamples: int = 1000, seed: int = 0) -> np.ndarray:
+    """``resamples`` rows of ``items`` indices into the units, drawn with replacement. They
+    depend only on (``items``, ``resamples``, ``seed``): two statistics of the same units get
+    the same resamples, so their replicates can be combined (e.g. averaged over training
+    seeds)."""
+    if items < 1 or resamples < 1:
+        raise ValueError(f"need items >= 1 and resamples >= 1, got {items}, {resamples}")
+    return np.random.default_rng(seed).integers(0, items, size=(resamples, items))
+
+
+def percentile_interval(
+    replicates: Sequence[float | None], level: float = 0.95
+) -> tuple[float, float] | None:
+    """The ((1 - level) / 2, (1 + level) / 2) quantiles (numpy's linear interpolation) of the
+    defined replicates (None: the statistic was undefined on that resample, e.g. one outcome
+    class only); None where fewer than half of them are defined."""
+    if not 0.0 < level < 1.0:
+        raise ValueError(f"level must lie in (0, 1), got {level}")
+    defined = np.array([r for r in replicates if r is not None], dtype=float)
+    if defined.size == 0 or defined.size * 2 < len(replicates):
+        return None
+    low, high = np.quantile(defined, [(1 - level) / 2, (1 + level) / 2])
+    return float(low), float(high)
+
+
+def bootstrap_interval(
+    statistic: Callable[[np.ndarray], float | None],
+    items: int,
+    resamples: int = 1000,
+    level: float = 0.95,
+    seed: int = 0,
+) -> BootstrapInterval:
+    """Percentile bootstrap interval of a statistic of ``items`` units (held-out executions):
+    ``statistic(indices)`` computes the figure on the units at ``indices``
+    (:func:`bootstrap_draws`), or None where it is undefined on that resample; the interval is
+    :func:`percentile_interval` of the replicates (low and high None where it is None)."""
+    replicates = tuple(statistic(indices) for indices in bootstrap_draws(items, resamples, seed))
+    low, high = percentile_interval(replicates, level) or (None, None)
+    return BootstrapInterval(low, high, replicates, level)
