@@ -21,6 +21,10 @@ those of docs/design.md:
 * unknown or unverified outcomes, interventions and external stops (time-limit truncation)
   are never failure labels;
 * dynamics needs a fully executed prefix (``chunk_length == H``) and a valid frame at t+H;
+  a recording without a camera has no frames at all, so every sample of it masks dynamics
+  (its target is the embedding of the frame at t+H), while the other losses keep what the
+  other rules give them: their targets (progress, outcome, branch order) need no frame, and
+  the window still holds the proprio states and the commands before t;
 * failure labels need the episode's policy and collection round to be the reference
   policy of its source (by default the latest round recorded for that source);
 * severe audit findings mask what they affect: on a camera, every loss of that view; on the
@@ -61,6 +65,8 @@ REASONS = {
     "no_command_logged": "a passive recording: the source logged no command",
     "prefix_not_fully_executed": "realized chunk length below H",
     "no_future_frame": "no valid frame at t+H",
+    "no_camera_logged": "a recording without a camera: its samples have no frames, so no "
+    "frame at t+H",
     "outcome_unknown": "no outcome recorded",
     "outcome_unverified": "outcome reported but not independently verified",
     "intervention": "an operator intervened: not a policy failure",

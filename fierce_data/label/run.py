@@ -48,7 +48,7 @@ from .ranking import ranking_pairs
 from .rules import AuditMasks, LabelConfig, reference_policies
 from .samples import SampleBuilder
 from .schema import PREFERENCE_SCHEMA, SAMPLE_SCHEMA, SAMPLE_SCHEMA_VERSION
-from .trajectories import TrajectoryInfo, episode_trajectories
+from .trajectories import TrajectoryInfo, episode_trajectories, episode_views
 
 Progress = Callable[[str, int, int], None]
 MATCHES = "matches.parquet"  # the parent-match record of a labelled corpus
@@ -201,7 +201,7 @@ def _write_samples(
             ep["split"],
             ep["source"],
             ep["task"],
-            tuple(ep["camera_views"]),
+            episode_views(ep),
             {1: "successful", 0: "failure"}.get(ep["outcome"]),
         )
         for ep in episodes.values()

@@ -8,7 +8,8 @@ and the per-loss masks of :mod:`fierce_data.label.rules` (columns in
   known at t with its realized length, b_t, the frame at t+H, the verified outcome as a
   failure target with its episode-normalized weight, and the same-state branch pairs at t
   (a passive recording, with no command logged, has no decisions and no chunk: its windows
-  are anchored at every valid step, their action losses masked);
+  are anchored at every valid step, their action losses masked; a recording without a camera
+  has windows without frames, their dynamics masked);
 * ``trajectory`` - ``preference_frames`` frames spread over the whole trajectory (first and
   last included), the unit that preference pairs compare;
 * ``rewound`` / ``reversed`` / ``instruction_mismatch`` - derived from a successful
@@ -37,7 +38,7 @@ from .rules import (
     progress_targets,
 )
 from .schema import REASON_SEPARATOR, sample_id
-from .trajectories import Trajectory
+from .trajectories import NO_VIEW, Trajectory
 
 PREFERENCE_FRAMES = 8  # frames of a trajectory sample (and of the samples derived from it)
 
@@ -96,12 +97,10 @@ def _step_inputs(traj: Trajectory) -> tuple[list | None, list | None]:
     return states, traj.step_rows["command"].to_list() if logged else None
 
 
-def _frame_at(frames: list[bytes | None], index: int) -> tuple[int, bytes | None]:
+def _frame_at(traj: Trajectory, index: int) -> tuple[int, bytes | None]:
     """The frame at ``index``, or the latest earlier one when that step has none."""
-    for i in range(index, -1, -1):
-        if frames[i] is not None:
-            return i, frames[i]
-    return index, None
+    latest = int(traj.latest_frames[index])
+    return (latest, traj.frames[latest]) if latest >= 0 else (index, None)
 
 
 class SampleBuilder:
@@ -148,13 +147,15 @@ class SampleBuilder:
             if not command_logged(traj.episode):  # a passive recording: every sample
                 for loss in ACTION_LOSSES:
                     self._mask(row, loss, "no_command_logged")
+            if traj.view == NO_VIEW:  # a recording without a camera: every sample
+                self._mask(row, "dynamics", "no_camera_logged")
         return rows
 
     # -- common parts ---------------------------------------------------------------
     def _base(self, traj: Trajectory, kind: str, anchor: int, order: list[int]) -> dict:
         used, frames = [], []
         for i in order:
-            j, frame = _frame_at(traj.frames, i)
+            j, frame = _frame_at(traj, i)
             used.append(j)
             frames.append(frame)
         steps = [int(traj.steps[i]) if traj.steps[i] >= 0 else None for i in used]
@@ -330,7 +331,9 @@ class SampleBuilder:
             if reason := failure_reason(ep, self.reference):
                 self._mask(row, "failure", reason)  # the outcome's reason is kept too
             return
-        row["chunk"], row["chunk_length"] = at["chunk"], at["chunk_length"]
+        # A_t: the rows planned at t (the step table pads a shorter chunk to H with NaN)
+        row["chunk"] = at["chunk"][: at["chunk_planned"]]
+        row["chunk_length"] = at["chunk_length"]
         period = ep.get("command_period_ns") or self._step_period(traj)
         row["chunk_end_ns"] = int(at["timestamp_ns"] + at["chunk_length"] * period)
         # dynamics: a fully executed prefix and the frame at t + H command periods

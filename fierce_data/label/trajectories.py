@@ -1,7 +1,9 @@
 """The unit the label stage cuts samples from: one camera view of one trajectory.
 
-A trajectory is a restored parent episode seen through one camera (:func:`episode_trajectories`)
-or an action-free corpus video (:mod:`fierce_data.label.corpus`), matched to a parent or not.
+A trajectory is a restored parent episode seen through one camera (:func:`episode_trajectories`;
+an episode of a source without a camera is one trajectory without frames, its view
+:data:`NO_VIEW`) or an action-free corpus video (:mod:`fierce_data.label.corpus`), matched to a
+parent or not.
 :class:`TrajectoryInfo` is what pair planning needs before any frame is decoded. Both the
 sample builder and the corpus side use these types, so they live here, imported by both.
 """
@@ -9,11 +11,15 @@ sample builder and the corpus side use these types, so they live here, imported 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import polars as pl
 
 from ..dataset.schema import camera_column
+
+# the view of an episode whose source logged no camera (a camera's name is never empty)
+NO_VIEW = ""
 
 
 @dataclass
@@ -44,6 +50,13 @@ class Trajectory:
     def num_frames(self) -> int:
         return len(self.frames)
 
+    @cached_property
+    def latest_frames(self) -> np.ndarray:
+        """Per frame index i: the latest index at or before i that holds a frame (-1: none)."""
+        held = np.array([f is not None for f in self.frames], dtype=bool)
+        index = np.where(held, np.arange(len(held)), -1)
+        return np.maximum.accumulate(index) if len(index) else index
+
     def runs_forward(self, first: int, last: int) -> bool:
         """Whether the parent steps of frames ``first`` .. ``last`` never decrease."""
         return bool(np.all(np.diff(self.steps[first : last + 1]) >= 0))
@@ -64,10 +77,18 @@ class TrajectoryInfo:
     doubts: tuple[str, ...] = ()  # marks of a matched corpus video (label.rules.DOUBTS)
 
 
+def episode_views(episode: dict) -> tuple[str, ...]:
+    """The views a restored episode is labelled through: its cameras, or :data:`NO_VIEW`
+    alone where its source logged none."""
+    return tuple(episode["camera_views"]) or (NO_VIEW,)
+
+
 def episode_trajectories(episode: dict, split: str, steps: pl.DataFrame) -> list[Trajectory]:
-    """One :class:`Trajectory` per camera view of a restored episode (steps sorted)."""
+    """One :class:`Trajectory` per camera view of a restored episode (steps sorted); one
+    without frames (:data:`NO_VIEW`) for an episode without a camera."""
     quality = {1: "successful", 0: "failure"}.get(episode["outcome"])
     index = np.arange(len(steps))
+    views = episode_views(episode)
     return [
         Trajectory(
             trajectory_id=episode["parent_id"],
@@ -76,13 +97,13 @@ def episode_trajectories(episode: dict, split: str, steps: pl.DataFrame) -> list
             source=episode["source"],
             task=episode["task"],
             view=view,
-            frames=steps[camera_column(view)].to_list(),
+            frames=steps[camera_column(view)].to_list() if view else [None] * len(steps),
             steps=index,
             timestamps_ns=steps["timestamp_ns"].to_numpy(),
             quality=quality,
             episode=episode,
             step_rows=steps,
-            view_count=len(episode["camera_views"]),
+            view_count=len(views),
         )
-        for view in episode["camera_views"]
+        for view in views
     ]

@@ -450,10 +450,18 @@ def _chunks(config: SourceConfig, command: Stream, layout: CommandLayout, end: i
     cmd = config.command
     period = int(cmd.period_ms * MS) if cmd.period_ms else None
     if cmd.message == "trajectory":
+        for stamp, offsets in zip(command.stamps, command.offsets, strict=True):
+            back = np.flatnonzero(np.diff(offsets) < 0) if offsets is not None else ()
+            if len(back):  # the chunks of a plan need its points in time order
+                point = int(back[0]) + 1
+                raise EpisodeError(
+                    f"the trajectory message stamped {int(stamp)} ns goes back in time at "
+                    f"point {point} ({int(offsets[point - 1])} ns, then {int(offsets[point])} ns)",
+                    cmd.topic,
+                    "command.time_from_start_field",
+                )
         canonical = [layout.to_canonical(m) for m in command.values]
-        return align.trajectory_chunks(
-            command.stamps, canonical, command.offsets, config.horizon, period, end
-        )
+        return align.trajectory_chunks(command.stamps, canonical, command.offsets, period, end)
     vectors = layout.to_canonical(np.stack(command.values))
     if cmd.open_loop:
         assert period is not None
@@ -464,32 +472,30 @@ def _chunks(config: SourceConfig, command: Stream, layout: CommandLayout, end: i
 def _chunk_columns(
     chunks: align.Chunks, times: np.ndarray, max_age_ns: int, horizon: int, dim: int
 ) -> dict[str, pa.Array]:
-    """The chunk current at each step: planned at or before t and still executing (its last
-    realized row at most max_age before t)."""
+    """The chunk each step sees (:func:`align.step_chunks`): at most H rows from its start
+    row, how many its plan holds there (``chunk_planned``) and how many of those were
+    realized (``chunk_length``), the plan's stamp, and whether the step is a decision."""
     n = len(times)
-    k = np.searchsorted(chunks.stamps, times, side="right") - 1
-    last_row = np.array(
-        [s[max(r, 1) - 1] for s, r in zip(chunks.schedules, chunks.realized, strict=True)],
-        dtype=np.int64,
-    )
-    current = (k >= 0) & (times <= last_row[np.maximum(k, 0)] + max_age_ns)
-    k = np.where(current, k, -1)
+    seen = align.step_chunks(chunks, times, max_age_ns, horizon)
+    current = seen.plan >= 0
     block = np.full((n, horizon, dim), np.nan, dtype=np.float32)
     planned = np.zeros(n, dtype=np.int16)
     realized = np.zeros(n, dtype=np.int16)
     for i in np.flatnonzero(current):
-        rows = chunks.rows[k[i]]
+        k, start = seen.plan[i], seen.start[i]
+        rows = chunks.rows[k][start : start + horizon]
         block[i, : len(rows)] = rows
         planned[i] = len(rows)
-        realized[i] = chunks.realized[k[i]]
+        realized[i] = min(max(int(chunks.realized[k]) - start, 0), horizon)
     inner = pa.FixedSizeListArray.from_arrays(pa.array(block.ravel(), pa.float32()), dim)
     mask = pa.array(~current)
+    stamps = chunks.stamps[np.maximum(seen.plan, 0)]
     return {
         "chunk": pa.FixedSizeListArray.from_arrays(inner, horizon, mask=mask),
         "chunk_planned": pa.array(planned, pa.int16(), mask=~current),
         "chunk_length": pa.array(realized, pa.int16(), mask=~current),
-        "chunk_stamp_ns": pa.array(chunks.stamps[np.maximum(k, 0)], pa.int64(), mask=~current),
-        "decision": pa.array(align.decision_steps(k), pa.bool_()),
+        "chunk_stamp_ns": pa.array(stamps, pa.int64(), mask=~current),
+        "decision": pa.array(seen.decision, pa.bool_()),
     }
 
 
