@@ -1,39 +1,65 @@
-"""The README's evaluator table: the full evaluator against its baselines on held-out
-MetaWorld peg-insert-side executions.
+"""The evaluator table: the full evaluator against its baselines and its ablations on
+held-out MetaWorld peg-insert-side executions, with the statistics that say what chance and
+the clock could have given.
 
-The bundled sample holds too few test executions for a stable AUROC, so this script records a
-larger corpus with the same generator, by the command the README gives (``fierce sim
-generate --rollouts 400 --seed 1 --branch-rollouts 60 --branch-states 2 --repeats 24``: the
-predefined failures, the lapses, the speeds and the fading grippers make failures early and
-successes late; up to 120 branch states with K = 4 candidates drawn from the policies, each
-continued M = 24 times by the reference policy), restores it with a 45 / 5 / 20 / 30
-train / val / test / calib split by parent (the calib split holds more than 50 verified
-executions of the reference policy), audits and labels it, then trains on the train split:
+**Corpus** (cached under ``--out``; a generation that stops resumes): ``--rollouts`` rollouts
+recorded by the command ``fierce sim generate --rollouts 1200 --seed 1 --branch-rollouts 360
+--branch-states 2 --repeats 24`` (the predefined failures, the lapses, the speeds and the
+fading grippers make failures early and successes late; the first 360 rollouts branch at up
+to two states with K = 4 candidates drawn from the policies, each continued M = 24 times by the
+reference policy), restored with a 50 / 5 / 20 / 25 train / val / test / calib split by
+parent, audited and labelled. Half the rollouts are the reference policy's, the only ones
+whose outcomes supervise the risk head.
 
-* full        - the evaluator with every loss (eq. general_loss), then calibrated on calib;
-* no-action   - the same model without candidate-action conditioning, calibrated on calib;
-* progress-only - the evaluator trained with progress and preference only; failure score
-  1 - p_t, isotonic-fitted on the calib split.
+**Evaluators** (``--variants``, each trained on the train split for every training seed
+0 .. ``--seeds`` - 1, then calibrated on calib; a rerun reuses every snapshot):
 
-and evaluates all three on the test split, beside every trivial baseline of ``fierce
-evaluate`` and two hand-made scores of the robot's own measurements (the gripper opening and
-the distance the hand has travelled: how much there is to read at a fixed elapsed time),
-for ``--seeds`` training seeds on the same data: the table gives the mean and the range over
-seeds. Candidate ranking pools the branch sets of every held-out split (val, test, calib: the
-test split alone holds few ordered sets). Needs the [sim] and [train] extras; the corpus takes
-24 minutes with 2 workers (``--workers``); the evaluators see 32 × 32 frames by default
-(``--image-size``). A second run with the same ``--out`` reuses the corpus, the samples and
-the trained snapshots.
+* full          - every loss (eq. general_loss);
+* no-action     - without candidate-action conditioning;
+* progress-only - progress and preference only; failure score 1 - p_t, isotonic on calib;
+* ablations of the full evaluator, one change each: ``full-64px`` (frames at 64 px through
+  the frame cache), ``full-24-epochs``, ``full-frames-only`` (E reads no proprio state and no
+  past commands: neither does the risk head, which reads E's predictions),
+  ``full-failure-x3`` (the failure loss weighted 3), ``full-backbone`` (a pretrained frozen
+  frame encoder from ``--backbone DIR``, a saved transformers vision model),
+  ``full-risk-reads-progress`` and ``full-risk-reads-z`` (the risk head reads, beside F's
+  predictions, the decision's own observed progress p_t, gradient stopped, or its z_t).
 
-    .venv/bin/python benchmarks/evaluator_table.py --out fierce-eval
+All are scored on the test split beside every trivial baseline of ``fierce evaluate`` and two
+hand-made scores of the robot's own measurements; candidate ranking pools the branch sets of
+every held-out split (val, test, calib).
+
+**Statistics**: every cell is the mean over the training seeds, their range in parentheses,
+and in brackets the 95 % percentile bootstrap interval of that mean over the held-out
+executions (``--resamples`` resamples of the test executions, the same for every evaluator
+and seed: each resample's metric averaged over the seeds). Ranking gives its pair count and
+the largest over the seeds of the one-sided binomial p-value against a coin. The 50 %-prefix
+AUROC is labelled for what it leaks: half an execution's own length tells how long it is
+(elapsed time leads it).
+
+**Out of distribution** (``--ood``): a second corpus of ``--ood-rollouts`` rollouts from
+another seed whose grippers fade faster than any of the main corpus (fade drawn from
+``--ood-grip-fade``, the main corpus's is 0 - 0.006), restored 70 / 30 test / calib, scored by
+the snapshots trained on the main corpus (full and progress-only; conformal thresholds and the
+progress-only isotonic from its own calib split, the snapshots' calibration from the main one).
+
+The goals, checked on every seed and printed at the end: full time-matched AUROC >= progress-
+only + 0.05 and >= 0.70; full rollout AUROC >= 0.85 with elapsed time below it; ranking
+accuracy >= 0.70 on >= 100 held-out pairs with p < 0.01; ECE <= 0.05.
+
+Needs the [sim] and [train] extras. ``--record`` writes ``docs/results/evaluator_table.json``.
+
+    .venv/bin/python benchmarks/evaluator_table.py --out fierce-eval [--ood] [--record]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import sys
 import time
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -41,6 +67,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from benchmarks.results_tables import write_result  # noqa: E402
 from fierce_data.audit.checks import audit_dataset  # noqa: E402
 from fierce_data.audit.report import write_report  # noqa: E402
 from fierce_data.dataset.split import SplitSpec  # noqa: E402
@@ -48,25 +75,45 @@ from fierce_data.demo import SAMPLE_CONFIG  # noqa: E402
 from fierce_data.label.run import label_dataset  # noqa: E402
 from fierce_data.restore.run import restore  # noqa: E402
 from fierce_data.source_config import load_config  # noqa: E402
+from fierce_train.evaluation import metrics  # noqa: E402
 from fierce_train.evaluation.evaluate import evaluate, write_results  # noqa: E402
 from fierce_train.evaluator.config import TrainConfig  # noqa: E402
-from fierce_train.evaluator.stages import (  # noqa: E402
-    calibrate,
-    model_config_for,
-    train_general,
-)
+from fierce_train.evaluator.stages import calibrate, model_config_for, train_general  # noqa: E402
 
 COLUMNS = (
     ("rollout_auroc", "rollout AUROC"),
-    ("prefix_auroc_50", "prefix AUROC@50%"),
+    ("prefix_auroc_50", "prefix AUROC@50% (reads the execution's length)"),
     ("time_matched_auroc", "time-matched AUROC"),
     ("balanced_accuracy_conformal", "BalAcc (conformal)"),
     ("ece", "ECE"),
-    ("voc_pearson", "VOC (Pearson)"),
-    ("voc_spearman", "VOC (Spearman)"),
     ("ranking_pairwise_accuracy", "ranking pairwise acc."),
     ("ranking_kendall_tau", "ranking Kendall τ"),
 )
+MAIN_SPLIT = {"train": 0.5, "val": 0.05, "test": 0.2, "calib": 0.25}
+OOD_SPLIT = {"test": 0.7, "calib": 0.3}
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One evaluator of the table: what it changes from the full evaluator."""
+
+    train: dict = field(default_factory=dict)  # TrainConfig fields
+    model: dict = field(default_factory=dict)  # EvaluatorConfig fields
+    loss_weights: dict = field(default_factory=dict)  # overrides of TrainConfig.weights
+
+
+VARIANTS = {
+    "full": Variant(),
+    "no-action": Variant(model={"action_conditioning": False}),
+    "progress-only": Variant(loss_weights={"dynamics": 0.0, "failure": 0.0, "ranking": 0.0}),
+    "full-64px": Variant(model={"image_size": 64}),
+    "full-24-epochs": Variant(train={"epochs": 24}),
+    "full-frames-only": Variant(model={"proprio": False}),
+    "full-failure-x3": Variant(loss_weights={"failure": 3.0}),
+    "full-backbone": Variant(model={"backbone": None}),  # hf:DIR from --backbone
+    "full-risk-reads-progress": Variant(model={"risk_reads": ("progress",)}),
+    "full-risk-reads-z": Variant(model={"risk_reads": ("latent",)}),
+}
 
 
 def measured_opening(run: dict) -> np.ndarray:
@@ -83,107 +130,298 @@ def measured_lag(run: dict) -> np.ndarray:
     return -np.concatenate([[0.0], np.cumsum(steps)])
 
 
-def table(per_seed: list[dict]) -> str:
-    """Mean over seeds, with the range when there are several."""
-    head = "| evaluator | executions (failures) | " + " | ".join(t for _, t in COLUMNS) + " |"
-    lines = [head, "|" + "---|" * (len(COLUMNS) + 2)]
-    for name, first in per_seed[0]["evaluators"].items():
-        cells = []
-        for key, _ in COLUMNS:
-            values = [r["evaluators"][name][key] for r in per_seed]
-            values = [v for v in values if v is not None]
-            if not values:
-                cells.append("-")
-            elif len(per_seed) == 1:
-                cells.append(f"{values[0]:.3f}")
-            else:
-                cells.append(
-                    f"{sum(values) / len(values):.3f} ({min(values):.3f}–{max(values):.3f})"
-                )
-        lines.append(
-            f"| {name} | {first['executions']} ({first['failures']}) | " + " | ".join(cells) + " |"
+def timed(out: Path, step: str, work) -> float:
+    """Run ``work()`` and add its seconds to ``out/timings.json`` under ``step`` (summed over
+    resumed runs); the step's total."""
+    path = out / "timings.json"
+    timings = json.loads(path.read_text()) if path.exists() else {}
+    started = time.perf_counter()
+    work()
+    timings[step] = timings.get(step, 0.0) + time.perf_counter() - started
+    path.write_text(json.dumps(timings, indent=2))
+    return timings[step]
+
+
+def prepared(out: Path, spec, split: dict, workers: int) -> Path:
+    """The samples of a corpus: generated (or resumed), restored, audited and labelled under
+    ``out`` unless already there; a restore or label stopped part way is begun again."""
+    from fierce_data.sim.peg_insert_corpus import generate_corpus
+
+    corpus, dataset, samples = out / "corpus", out / "dataset", out / "samples"
+    if not (corpus / "corpus.yaml").exists():
+
+        def report(_, done: int, total: int) -> None:
+            if done % 50 == 0 or done == total:
+                print(f"{corpus}: {done} / {total} rollouts", flush=True)
+
+        took = timed(
+            out, "generate", lambda: generate_corpus(corpus, spec, report, workers=workers)
         )
-    return "\n".join(lines)
+        print(f"{corpus}: generated in {took:.0f} s")
+    if not (samples / "manifest.json").exists():
+        shutil.rmtree(dataset, ignore_errors=True)
+        shutil.rmtree(samples, ignore_errors=True)
+
+        def label() -> None:
+            restore(
+                [corpus],
+                load_config(SAMPLE_CONFIG),
+                dataset,
+                workers=workers,
+                split_spec=SplitSpec(ratios=split),
+                branches=[corpus / "branches.parquet"],
+            )
+            write_report(dataset, audit_dataset(dataset))
+            label_dataset(dataset, samples)
+
+        print(f"{samples}: restored, audited, labelled in {timed(out, 'label', label):.0f} s")
+    return samples
+
+
+def trained(out: Path, samples: Path, name: str, seed: int, args) -> Path:
+    """The snapshot of one variant and seed (calibrated on calib unless progress-only),
+    trained unless already there."""
+    variant = VARIANTS[name]
+    base = TrainConfig(epochs=args.epochs, seed=seed)
+    config = TrainConfig(
+        **{
+            **base.to_dict(),
+            **variant.train,
+            "weights": {**base.weights, **variant.loss_weights},
+        }
+    )
+    model = {"image_size": args.image_size, **variant.model}
+    if "backbone" in model:
+        if args.backbone is None:
+            raise SystemExit(f"{name} needs --backbone DIR (a saved transformers vision model)")
+        model["backbone"] = f"hf:{args.backbone}"
+    path = out / "snapshots" / f"seed{seed}" / name
+    if not (path / "card.json").exists():
+        shutil.rmtree(path, ignore_errors=True)
+        started = time.perf_counter()
+        train_general(samples, path, config, model_config_for(samples, **model))
+        print(f"seed {seed}: trained {name} in {time.perf_counter() - started:.0f} s")
+    if name == "progress-only":
+        return path
+    calibrated = path.with_name(f"{name}-cal")
+    if not (calibrated / "card.json").exists():
+        shutil.rmtree(calibrated, ignore_errors=True)
+        calibrate(path, samples, calibrated)
+    card = json.loads((calibrated / "card.json").read_text())
+    print(f"seed {seed} {name}: calibration: {card['calibration']['note']}")
+    return calibrated
+
+
+def held_out(samples: Path) -> tuple[str, ...]:
+    """The held-out splits that hold samples: their branch sets are pooled for ranking (the
+    test split alone holds few ordered sets)."""
+    splits = ("val", "test", "calib")
+    return tuple(s for s in splits if any((samples / s).glob("samples-*.parquet")))
+
+
+def scored(samples: Path, snapshots: dict[str, Path], seed: int, args, **options) -> dict:
+    """``fierce evaluate``'s rows for one seed's snapshots (progress-only apart), with every
+    resample's metrics kept for the seed-mean interval."""
+    return {
+        "seed": seed,
+        **evaluate(
+            {n: p for n, p in snapshots.items() if n != "progress-only"},
+            samples,
+            split="test",
+            calib_split="calib",
+            progress_only=snapshots.get("progress-only"),
+            measured={"measured opening": measured_opening, "measured lag": measured_lag},
+            ranking_splits=held_out(samples),
+            resamples=args.resamples,
+            replicates=True,
+            **options,
+        ),
+    }
+
+
+def seed_mean_interval(per_seed: list[dict], name: str, key: str) -> tuple[float, float] | None:
+    """The 95 % bootstrap interval of the seed-mean of one metric: each resample's value
+    averaged over the seeds (the resamples are the same for every seed), undefined where a
+    seed's is."""
+    draws = [r["evaluators"][name].get("replicates", {}).get(key) for r in per_seed]
+    if any(d is None for d in draws):
+        return None
+    means = [
+        None if None in values else float(np.mean(values)) for values in zip(*draws, strict=True)
+    ]
+    return metrics.percentile_interval(means)
+
+
+def cell(per_seed: list[dict], name: str, key: str) -> str:
+    """mean (range over seeds) [bootstrap interval of the mean]; '-' where undefined."""
+    values = [r["evaluators"][name][key] for r in per_seed]
+    if any(v is None for v in values):
+        return "-"
+    text = f"{np.mean(values):.3f}"
+    if len(values) > 1 and max(values) > min(values):
+        text += f" ({min(values):.3f}–{max(values):.3f})"
+    interval = seed_mean_interval(per_seed, name, key)
+    if interval:
+        text += f" [{interval[0]:.3f}–{interval[1]:.3f}]"
+    if key == "ranking_pairwise_accuracy":
+        p = max(r["evaluators"][name]["ranking_p_value"] for r in per_seed)
+        text += f", {per_seed[0]['evaluators'][name]['ranking_pairs']} pairs, p ≤ {p:.2g}"
+    return text
+
+
+def rows(per_seed: list[dict]) -> list[list[str]]:
+    first = per_seed[0]["evaluators"]
+    return [
+        [name, f"{row['executions']} ({row['failures']})"]
+        + [cell(per_seed, name, key) for key, _ in COLUMNS]
+        for name, row in first.items()
+        if not row.get("unavailable")
+    ]
+
+
+def markdown(table: list[list[str]]) -> str:
+    head = ["evaluator", "executions (failures)", *(title for _, title in COLUMNS)]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    return "\n".join(lines + ["| " + " | ".join(row) + " |" for row in table])
+
+
+def goals(per_seed: list[dict]) -> list[str]:
+    """Each goal of the table, met or not on every seed, with the worst seed's margin."""
+
+    def worst(name: str, key: str, reference=None) -> float:
+        gaps = []
+        for r in per_seed:
+            rows = r["evaluators"]
+            value = rows[name][key]
+            other = 0.0 if reference is None else rows[reference][key]
+            gaps.append(-np.inf if value is None or other is None else value - other)
+        return float(min(gaps))
+
+    full = [r["evaluators"]["full"] for r in per_seed]
+    lines = []
+    checks = [
+        (
+            "full time-matched AUROC - progress-only's >= 0.05",
+            worst("full", "time_matched_auroc", "progress-only") - 0.05,
+        ),
+        ("full time-matched AUROC >= 0.70", worst("full", "time_matched_auroc") - 0.70),
+        ("full rollout AUROC >= 0.85", worst("full", "rollout_auroc") - 0.85),
+        ("full rollout AUROC above elapsed time's", worst("full", "rollout_auroc", "elapsed time")),
+        ("ranking pairwise accuracy >= 0.70", worst("full", "ranking_pairwise_accuracy") - 0.70),
+        ("ranking pairs >= 100", float(min(r["ranking_pairs"] for r in full) - 100)),
+        ("ranking p < 0.01", 0.01 - max(r["ranking_p_value"] or 1.0 for r in full)),
+        ("ECE <= 0.05", 0.05 - max(r["ece"] if r["ece"] is not None else np.inf for r in full)),
+    ]
+    for text, margin in checks:
+        if not np.isfinite(margin):
+            lines.append(f"{text}: NOT met (undefined on a seed)")
+        else:
+            verdict = "met on every seed" if margin >= 0 else "NOT met"
+            lines.append(f"{text}: {verdict} (worst seed's margin {margin:+.3f})")
+    return lines
+
+
+def lean(per_seed: list[dict]) -> list[dict]:
+    """The per-seed results without the resamples' values (metrics.json stays readable)."""
+    return [
+        {
+            **r,
+            "evaluators": {
+                n: {k: v for k, v in row.items() if k != "replicates"}
+                for n, row in r["evaluators"].items()
+            },
+        }
+        for r in per_seed
+    ]
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, required=True)
-    parser.add_argument("--rollouts", type=int, default=400)
-    parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--rollouts", type=int, default=1200)
+    parser.add_argument("--branch-rollouts", type=int, default=360)
+    parser.add_argument("--seed", type=int, default=1, help="the corpus's seed")
     parser.add_argument("--epochs", type=int, default=12)
     parser.add_argument("--image-size", type=int, default=32, help="frames fed to the evaluator")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--seeds", type=int, default=3, help="training seeds 0 .. N-1")
+    parser.add_argument("--variants", default="full,no-action,progress-only")
+    parser.add_argument("--backbone", type=Path, help="saved vision model for full-backbone")
+    parser.add_argument("--resamples", type=int, default=1000)
+    parser.add_argument("--ood", action="store_true", help="also score the held-out corpus")
+    parser.add_argument("--ood-rollouts", type=int, default=300)
+    parser.add_argument("--ood-grip-fade", type=float, nargs=2, default=(0.006, 0.010))
+    parser.add_argument("--record", action="store_true", help="write docs/results/")
     args = parser.parse_args()
-    from fierce_data.sim.peg_insert_corpus import cli_spec, generate_corpus
+    names = args.variants.split(",")
+    if unknown := set(names) - set(VARIANTS):
+        raise SystemExit(f"unknown variants {sorted(unknown)}; choose from {list(VARIANTS)}")
+    if not {"full", "progress-only"} <= set(names):
+        raise SystemExit("--variants must hold full and progress-only (the goals compare them)")
+    from fierce_data.sim.peg_insert_corpus import cli_spec
 
     started = time.perf_counter()
-    corpus = args.out / "corpus"
-    if not (corpus / "corpus.yaml").exists():
-        spec = cli_spec(60, rollouts=args.rollouts, seed=args.seed, branch_states=2, repeats=24)
-        generate_corpus(corpus, spec, workers=args.workers)
-    print(f"corpus: {corpus} ({time.perf_counter() - started:.0f} s)")
-    dataset = args.out / "dataset"
-    samples = args.out / "samples"
-    if not (samples / "manifest.json").exists():
-        spec = SplitSpec(ratios={"train": 0.45, "val": 0.05, "test": 0.2, "calib": 0.3})
-        restore(
-            [corpus],
-            load_config(SAMPLE_CONFIG),
-            dataset,
-            workers=args.workers,
-            split_spec=spec,
-            branches=[corpus / "branches.parquet"],
+    args.out.mkdir(parents=True, exist_ok=True)
+    spec = cli_spec(
+        args.branch_rollouts, rollouts=args.rollouts, seed=args.seed, branch_states=2, repeats=24
+    )
+    samples = prepared(args.out, spec, MAIN_SPLIT, args.workers)
+    if args.ood:
+        ood_spec = replace(
+            cli_spec(60, rollouts=args.ood_rollouts, seed=args.seed + 1, repeats=24),
+            grip_fade=tuple(args.ood_grip_fade),
         )
-        write_report(dataset, audit_dataset(dataset))
-        label_dataset(dataset, samples)
-    print(f"restored, audited, labelled ({time.perf_counter() - started:.0f} s)")
+        ood_samples = prepared(args.out / "ood", ood_spec, OOD_SPLIT, args.workers)
 
-    per_seed, size = [], {"image_size": args.image_size}
+    per_seed, ood = [], []
     for seed in range(args.seeds):
-        config = TrainConfig(epochs=args.epochs, seed=seed)
-        progress_only = TrainConfig(
-            **{
-                **config.to_dict(),
-                "weights": {**config.weights, "dynamics": 0.0, "failure": 0.0, "ranking": 0.0},
-            }
-        )
-        snapshots = {}
-        for name, train_config, model_config in (
-            ("full", config, model_config_for(samples, **size)),
-            ("no-action", config, model_config_for(samples, **size, action_conditioning=False)),
-            ("progress-only", progress_only, model_config_for(samples, **size)),
-        ):
-            trained = args.out / "snapshots" / f"seed{seed}" / name
-            if not (trained / "card.json").exists():
-                train_general(samples, trained, train_config, model_config)
-            if name != "progress-only":
-                calibrated = trained.with_name(f"{name}-cal")
-                if not (calibrated / "card.json").exists():
-                    calibrate(trained, samples, calibrated)
-                card = json.loads((calibrated / "card.json").read_text())
-                print(f"seed {seed} {name}: calibration: {card['calibration']['note']}")
-                trained = calibrated
-            snapshots[name] = trained
-            print(f"seed {seed}: trained {name} ({time.perf_counter() - started:.0f} s)")
-        results = evaluate(
-            {"full": snapshots["full"], "no-action": snapshots["no-action"]},
-            samples,
-            split="test",
-            calib_split="calib",
-            progress_only=snapshots["progress-only"],
-            measured={"measured opening": measured_opening, "measured lag": measured_lag},
-            ranking_splits=("val", "test", "calib"),  # test alone holds few ordered sets
-            plot=args.out / "signals.png" if seed == 0 else None,
-        )
-        results["seed"] = seed
-        per_seed.append(results)
-        print(table([results]))
-    summary = {"command": " ".join(sys.argv), "seeds": per_seed}
+        snapshots = {name: trained(args.out, samples, name, seed, args) for name in names}
+        plot = args.out / "signals.png" if seed == 0 else None
+        per_seed.append(scored(samples, snapshots, seed, args, plot=plot))
+        print(markdown(rows(per_seed[-1:])))
+        if args.ood:
+            chosen = {n: snapshots[n] for n in ("full", "progress-only")}
+            ood.append(scored(ood_samples, chosen, seed, args))
+    table = rows(per_seed)
+    print(markdown(table))
+    checks = goals(per_seed)
+    print("\n".join(checks))
+    summary = {"command": " ".join(sys.argv), "seeds": lean(per_seed), "goals": checks}
+    if ood:
+        ood_table = [r for r in rows(ood) if r[0] in ("full", "progress-only", "elapsed time")]
+        print("out of distribution:\n" + markdown(ood_table))
+        summary["ood"] = lean(ood)
+    summary["timings"] = json.loads((args.out / "timings.json").read_text())
     write_results(summary, args.out / "metrics.json")
-    print(table(per_seed))
     print(f"done in {time.perf_counter() - started:.0f} s; {args.out / 'metrics.json'}")
+    if args.record:
+        record(args, per_seed, table, ood_table if ood else [], summary)
+
+
+def record(args, per_seed: list[dict], table, ood_table, summary: dict) -> None:
+    """docs/results/evaluator_table.json: the table, the out-of-distribution rows, the goals."""
+    full = per_seed[0]["evaluators"]["full"]
+    corpus = summary["timings"]
+    notes = (
+        f"Mean over {len(per_seed)} training seeds (range over seeds) [95 % bootstrap interval "
+        f"of the mean over the {full['executions']} held-out test executions, "
+        f"{args.resamples} resamples]. Corpus: {args.rollouts} rollouts, generated in "
+        f"{corpus.get('generate', 0) / 60:.0f} min with {args.workers} workers; restored, "
+        f"audited and labelled in {corpus.get('label', 0) / 60:.0f} min. Ranking over the "
+        "branch sets of val + test + calib. Goals: " + "; ".join(summary["goals"]) + "."
+    )
+    rows_out = [*table]
+    if ood_table:
+        rows_out += [[f"out of distribution: {r[0]}", *r[1:]] for r in ood_table]
+    write_result(
+        "evaluator_table",
+        f"The evaluator table: {args.rollouts}-rollout corpus, {args.epochs} epochs, "
+        f"{args.image_size} px, held-out test split",
+        " ".join(["benchmarks/evaluator_table.py", *sys.argv[1:]]),
+        ["evaluator", "executions (failures)", *(title for _, title in COLUMNS)],
+        rows_out,
+        notes,
+    )
 
 
 if __name__ == "__main__":

@@ -25,6 +25,14 @@ def sim_generate(
     rollouts: Annotated[int, typer.Option(min=1, help="Number of rollouts.")] = 30,
     seed: Annotated[int, typer.Option(help="Seed of everything random in the corpus.")] = 0,
     image_size: Annotated[int, typer.Option(min=16, help="Camera side in pixels.")] = 128,
+    grip_strength: Annotated[
+        tuple[float, float] | None,
+        typer.Option(help="Range of the gripper's strength s, drawn per rollout [0.3 1.0]."),
+    ] = None,
+    grip_fade: Annotated[
+        tuple[float, float] | None,
+        typer.Option(help="Range of the gripper's fade r, drawn per rollout [0.0 0.006]."),
+    ] = None,
     branch_rollouts: Annotated[
         int | None,
         typer.Option(min=0, help="Branch from the first N rollouts (default: 0-4 and 6)."),
@@ -43,6 +51,7 @@ def sim_generate(
         from fierce_data.sim.peg_insert_corpus import cli_spec, generate_corpus
     except RuntimeError as err:
         fail(f"{err}", EXIT_USAGE)
+    grip = {"grip_strength": grip_strength, "grip_fade": grip_fade}
     spec = cli_spec(
         branch_rollouts,
         rollouts=rollouts,
@@ -51,6 +60,7 @@ def sim_generate(
         branch_states=branch_states,
         candidates=candidates,
         repeats=repeats,
+        **{k: tuple(v) for k, v in grip.items() if v is not None},
     )
     with progress_bars() as progress:
         try:

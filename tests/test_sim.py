@@ -216,3 +216,21 @@ def test_a_learned_planner_sees_the_state_as_restore_writes_it():
     state = observation_state(obs)
     assert np.allclose(state[:3], obs[:3])
     assert state[3] == pytest.approx(float(gripper_closedness(np.array(obs[3]), convention)))
+
+
+def test_the_gripper_ranges_are_options_the_corpus_records_and_regenerates_from(tmp_path):
+    from typer.testing import CliRunner
+
+    from cli.main import app
+
+    out = tmp_path / "worn"
+    args = ["sim", "generate", "--out", out, "--rollouts", 1, "--seed", 3, "--image-size", 32]
+    args += ["--branch-rollouts", 0, "--grip-fade", 0.006, 0.01, "--grip-strength", 0.2, 0.3]
+    result = CliRunner().invoke(app, [str(a) for a in args])
+    assert result.exit_code == 0, result.output
+    corpus = yaml.safe_load((out / "corpus.yaml").read_text())
+    assert corpus["spec"]["grip_fade"] == [0.006, 0.01]
+    assert corpus["spec"]["grip_strength"] == [0.2, 0.3]
+    assert "--grip-strength 0.2 0.3 --grip-fade 0.006 0.01" in corpus["regenerate"]
+    again = CliRunner().invoke(app, [str(a) for a in args])  # a finished corpus is refused
+    assert again.exit_code == 2 and "not an unfinished corpus" in again.output

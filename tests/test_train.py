@@ -71,13 +71,60 @@ def test_risk_head_is_causal():
     assert not torch.allclose(before[:, 4:], after[:, 4:])
 
 
+@pytest.mark.parametrize("reads", [("progress",), ("latent",), ("progress", "latent")])
+def test_what_the_risk_head_reads_of_the_decision_itself(reads):
+    torch.manual_seed(0)
+    model = Evaluator(EvaluatorConfig(horizon=4, action_dim=3, risk_reads=reads))
+    z = torch.randn(5, model.config.latent_dim, requires_grad=True)
+    predicted = torch.randn(5, model.config.predicted_dim)
+    features = model.risk_inputs(predicted, z)
+    widths = {"progress": 1, "latent": model.config.latent_dim}
+    assert features.shape == (5, model.config.predicted_dim + sum(widths[r] for r in reads))
+    assert torch.equal(features[:, : model.config.predicted_dim], predicted)
+    if "progress" in reads:  # p_t as the progress head gives it, its gradient stopped
+        column = features[:, model.config.predicted_dim]
+        assert torch.allclose(column, model.progress(z))
+        logits, _ = model.risk_logits(features.unsqueeze(0), torch.rand(1, 5))
+        model.zero_grad()
+        logits.sum().backward(retain_graph=True)
+        assert all(p.grad is None for p in model.progress_head.parameters())
+    if "latent" in reads:
+        assert torch.equal(features[:, -model.config.latent_dim :], z)
+    # the risk head stays causal whatever it reads
+    inputs = features.detach().unsqueeze(0)
+    before, _ = model.risk_logits(inputs, torch.ones(1, 5))
+    changed = inputs.clone()
+    changed[:, 3:] += 5.0
+    after, _ = model.risk_logits(changed, torch.ones(1, 5))
+    assert torch.equal(before[:, :3], after[:, :3]) and not torch.allclose(before, after)
+    config = EvaluatorConfig.from_dict(json.loads(json.dumps(model.config.to_dict())))
+    assert config == model.config  # a snapshot's card gives the tuple back
+    with pytest.raises(ValueError, match="risk_reads"):
+        EvaluatorConfig(risk_reads=("future",))
+
+
+def test_a_risk_head_reading_progress_and_z_trains_scores_and_ranks(samples, tmp_path):
+    from fierce_train.evaluator.scoring import failure_logits
+
+    config = model_config_for(samples, **SMALL, risk_reads=("progress", "latent"))
+    train_general(samples, tmp_path / "reads", FAST, config)
+    snapshot = load_snapshot(tmp_path / "reads")
+    assert snapshot.model.config.risk_reads == ("progress", "latent")
+    runs = failure_logits(snapshot.model, samples, "train")
+    assert runs and all(np.isfinite(r["failure_logits"]).all() for r in runs)
+    sets = [b for r in runs for b in r["branch_sets"]]
+    assert sets and all(len(b["risk"]) == len(b["success"]) >= 2 for b in sets)
+    assert len({tuple(b["risk"]) for b in sets}) > 1  # the candidates are told apart
+
+
 def _run_logits(model: Evaluator, run: list[dict]) -> torch.Tensor:
     from fierce_train.data.batching import collate
 
     batch = collate(run)
     z = model.encode_batch(batch, torch.zeros(len(run), model.config.text_dim))
     predicted = model.predict_latent(z, batch["chunk"], batch["chunk_valid"])
-    logits, _ = model.risk_logits(predicted.unsqueeze(0), batch["remaining"].unsqueeze(0))
+    features = model.risk_inputs(predicted, z)
+    logits, _ = model.risk_logits(features.unsqueeze(0), batch["remaining"].unsqueeze(0))
     return logits[0]
 
 
@@ -582,6 +629,10 @@ def test_the_cli_trains_calibrates_and_evaluates(samples, tmp_path):
     assert clock["ece"] is None and clock["voc_pearson"] is None  # a rank score, no progress
     assert clock["time_matched_auroc"] == pytest.approx(0.5)
     assert (tmp_path / "eval" / "signals.png").exists()
+    # the printed figures carry their bootstrap interval, the ranking its p-value
+    low, high = full["intervals"]["rollout_auroc"]
+    assert f"{full['rollout_auroc']:.3f} [{low:.3f}–{high:.3f}]" in evaluated
+    assert "ranking_p_value" in evaluated and full["ranking_p_value"] is not None
 
 
 def test_the_shuffle_buffer_streams_a_permutation():

@@ -40,6 +40,8 @@ CLI_OPTIONS = {
     "--rollouts": "rollouts",
     "--seed": "seed",
     "--image-size": "image_size",
+    "--grip-strength": "grip_strength",
+    "--grip-fade": "grip_fade",
     "--branch-states": "branch_states",
     "--candidates": "candidates",
     "--repeats": "repeats",
@@ -63,7 +65,7 @@ def command_line(spec: CorpusSpec, out: Path) -> str | None:
     for branch in (None, len(first)):
         if cli_spec(branch, **options) == spec:
             words = [f"fierce sim generate --out {out}"]
-            words += [f"{o} {getattr(spec, f)}" for o, f in CLI_OPTIONS.items()]
+            words += [f"{o} {_words(getattr(spec, f))}" for o, f in CLI_OPTIONS.items()]
             if branch is not None:
                 words.append(f"--branch-rollouts {branch}")
             return " ".join(words)
@@ -71,6 +73,12 @@ def command_line(spec: CorpusSpec, out: Path) -> str | None:
 
 
 PARTIAL = ".generating"  # finished rollouts' results while a corpus is being recorded
+
+
+def _words(value) -> str:
+    """A spec value as the command line gives it (a range as its two bounds)."""
+    return " ".join(map(str, value)) if isinstance(value, tuple) else str(value)
+
 
 _SIMULATORS: dict[tuple[int, int], PegInsertSim] = {}  # per process, by (image size, seed)
 

@@ -25,6 +25,8 @@ under load). ``future_state=False`` is the frame-only target (and the config eve
 written before it existed loads as). D is a unidirectional GRU over the sequence
 of (z^_{t+H}, b_t) of one execution's decisions: the risk at decision t depends only on
 predictions formed at decisions <= t, never on later inputs or observed future frames.
+``risk_reads`` (empty by default: the paper's D) lets D also read what the decision itself
+holds — its observed progress p_t (gradient stopped) and/or z_t — an ablation of the table.
 """
 
 from __future__ import annotations
@@ -36,6 +38,8 @@ import torch
 from torch import nn
 
 from .losses import expected_progress
+
+RISK_READS = ("progress", "latent")  # what the risk head may read from the decision itself
 
 
 @dataclass(frozen=True)
@@ -55,6 +59,11 @@ class EvaluatorConfig:
     state_dim: int = 16  # Q_max the proprio states are padded to
     proprio_hidden: int = 64
     future_state: bool = True  # with proprio: F also predicts the state embedding of q_{t+H}
+    risk_reads: tuple[str, ...] = ()  # what D reads from t itself beside z^: "progress", "latent"
+
+    def __post_init__(self) -> None:
+        if unknown := set(self.risk_reads) - set(RISK_READS):
+            raise ValueError(f"risk_reads: unknown {sorted(unknown)}; choose from {RISK_READS}")
 
     @property
     def state_target(self) -> bool:
@@ -67,6 +76,12 @@ class EvaluatorConfig:
         """Width of F's prediction z^_{t+H}: the frame embedding, plus the state's."""
         return self.frame_dim + (self.proprio_hidden if self.state_target else 0)
 
+    @property
+    def risk_input_dim(self) -> int:
+        """Width of D's input per decision, the remaining time left out."""
+        extra = {"progress": 1, "latent": self.latent_dim}
+        return self.predicted_dim + sum(extra[r] for r in self.risk_reads)
+
     def to_dict(self) -> dict:
         return asdict(self)
 
@@ -75,7 +90,8 @@ class EvaluatorConfig:
         """A config as ``to_dict`` wrote it; one from before the proprio inputs (no
         ``proprio`` key) or the state target (no ``future_state`` key) is the model it was
         trained as."""
-        return cls(**{"proprio": False, "future_state": False, **data})
+        data = {"proprio": False, "future_state": False, **data}
+        return cls(**{**data, "risk_reads": tuple(data.get("risk_reads", ()))})
 
 
 class SmallCNN(nn.Module):
@@ -139,7 +155,7 @@ class Evaluator(nn.Module):
         self.predictor = nn.Sequential(
             nn.Linear(d + config.action_hidden, d), nn.GELU(), nn.Linear(d, config.predicted_dim)
         )
-        self.risk_rnn = nn.GRU(config.predicted_dim + 1, config.risk_hidden, batch_first=True)
+        self.risk_rnn = nn.GRU(config.risk_input_dim + 1, config.risk_hidden, batch_first=True)
         self.risk_out = nn.Linear(config.risk_hidden, 1)
         self.target_frame_encoder = copy.deepcopy(self.frame_encoder).requires_grad_(False)
         if config.state_target:
@@ -253,20 +269,34 @@ class Evaluator(nn.Module):
         return self.predictor(torch.cat([z, action], dim=-1))
 
     # D -------------------------------------------------------------------------------------
+    def risk_inputs(self, predicted: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        """D's input at each decision: F's prediction z^_{t+H} (..., predicted_dim) and, per
+        ``risk_reads``, what the decision itself holds: the observed progress p_t (its gradient
+        stopped, so the failure loss cannot bend the progress head) and z_t (..., d) ->
+        (..., risk_input_dim)."""
+        parts = [predicted]
+        if "progress" in self.config.risk_reads:
+            parts.append(self.progress(z).detach().unsqueeze(-1))
+        if "latent" in self.config.risk_reads:
+            parts.append(z)
+        return torch.cat(parts, dim=-1)
+
     def risk_logits(
-        self, predicted: torch.Tensor, remaining: torch.Tensor, hidden: torch.Tensor | None = None
+        self, features: torch.Tensor, remaining: torch.Tensor, hidden: torch.Tensor | None = None
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Failure logits of a sequence of decisions. predicted (B, T, predicted_dim), remaining
-        (B, T) as a fraction of T_max; returns (logits (B, T), hidden states (B, T, h)). The
-        GRU is unidirectional, so logit t sees decisions <= t only."""
-        inputs = torch.cat([predicted, remaining.unsqueeze(-1)], dim=-1)
+        """Failure logits of a sequence of decisions. features (B, T, risk_input_dim) from
+        :meth:`risk_inputs`, remaining (B, T) as a fraction of T_max; returns (logits (B, T),
+        hidden states (B, T, h)). The GRU is unidirectional, so logit t sees decisions <= t
+        only."""
+        inputs = torch.cat([features, remaining.unsqueeze(-1)], dim=-1)
         states, _ = self.risk_rnn(inputs, None if hidden is None else hidden.unsqueeze(0))
         return self.risk_out(states).squeeze(-1), states
 
     def risk_step(
-        self, predicted: torch.Tensor, remaining: torch.Tensor, hidden: torch.Tensor | None
+        self, features: torch.Tensor, remaining: torch.Tensor, hidden: torch.Tensor | None
     ) -> torch.Tensor:
-        """The failure logit of one more decision after the history summarized by ``hidden``
-        (B, h) or none: used to score candidate chunks at a state (ranking)."""
-        logits, _ = self.risk_logits(predicted.unsqueeze(1), remaining.unsqueeze(1), hidden)
+        """The failure logit of one more decision (features (B, risk_input_dim)) after the
+        history summarized by ``hidden`` (B, h) or none: used to score candidate chunks at a
+        state (ranking)."""
+        logits, _ = self.risk_logits(features.unsqueeze(1), remaining.unsqueeze(1), hidden)
         return logits[:, 0]

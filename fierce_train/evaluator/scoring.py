@@ -63,7 +63,7 @@ def scored_executions(
             z = model.encode_batch(batch, text(batch["task"]).to(target))
             predicted = model.predict_latent(z, batch["chunk"], batch["chunk_valid"])
             logits, states = model.risk_logits(
-                predicted.unsqueeze(0), batch["remaining"].unsqueeze(0)
+                model.risk_inputs(predicted, z).unsqueeze(0), batch["remaining"].unsqueeze(0)
             )
             yield run, batch, z, logits[0], states[0]
     finally:
@@ -150,7 +150,10 @@ def _branch_sets(model: Evaluator, run: list[dict], batch: dict, z, states) -> l
         risk = torch.cat(
             [
                 model.risk_step(
-                    model.predict_latent(z[i : i + 1], chunks[j : j + 1], valid[j : j + 1]),
+                    model.risk_inputs(
+                        model.predict_latent(z[i : i + 1], chunks[j : j + 1], valid[j : j + 1]),
+                        z[i : i + 1],
+                    ),
                     batch["remaining"][i : i + 1],
                     hidden.unsqueeze(0),
                 )

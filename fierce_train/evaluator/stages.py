@@ -175,12 +175,12 @@ class Trainer:
         # the risk head runs over each execution in order
         lengths = [len(run) for run in runs]
         longest = max(lengths)
-        dim = predicted.shape[-1]
-        padded = predicted.new_zeros(len(runs), longest, dim)
-        remaining = predicted.new_zeros(len(runs), longest)
+        features = model.risk_inputs(predicted, z)
+        padded = features.new_zeros(len(runs), longest, features.shape[-1])
+        remaining = features.new_zeros(len(runs), longest)
         start = 0
         for i, n in enumerate(lengths):
-            padded[i, :n] = predicted[start : start + n]
+            padded[i, :n] = features[start : start + n]
             remaining[i, :n] = batch["remaining"][start : start + n]
             start += n
         logits, states = model.risk_logits(padded, remaining)
@@ -197,8 +197,12 @@ class Trainer:
             history = torch.cat([states.new_zeros(1, states.shape[-1]), states[i, : n - 1]])
             previous.append(history)
         hidden = torch.cat(previous)
-        plus = model.predict_latent(z, batch["rank_plus"], batch["rank_plus_valid"])
-        minus = model.predict_latent(z, batch["rank_minus"], batch["rank_minus_valid"])
+        plus = model.risk_inputs(
+            model.predict_latent(z, batch["rank_plus"], batch["rank_plus_valid"]), z
+        )
+        minus = model.risk_inputs(
+            model.predict_latent(z, batch["rank_minus"], batch["rank_minus_valid"]), z
+        )
         losses["ranking"] = ranking_loss(
             model.risk_step(plus, batch["remaining"], hidden),
             model.risk_step(minus, batch["remaining"], hidden),
