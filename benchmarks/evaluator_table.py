@@ -12,7 +12,8 @@ parent, audited and labelled. Half the rollouts are the reference policy's, the 
 whose outcomes supervise the risk head.
 
 **Evaluators** (``--variants``, each trained on the train split for every training seed
-0 .. ``--seeds`` - 1, then calibrated on calib; a rerun reuses every snapshot):
+0 .. ``--seeds`` - 1, then calibrated on calib; a rerun reuses every snapshot; the frames are
+decoded once per frame size into the samples' frame cache):
 
 * full          - every loss (eq. general_loss);
 * no-action     - without candidate-action conditioning;
@@ -75,6 +76,7 @@ from fierce_data.demo import SAMPLE_CONFIG  # noqa: E402
 from fierce_data.label.run import label_dataset  # noqa: E402
 from fierce_data.restore.run import restore  # noqa: E402
 from fierce_data.source_config import load_config  # noqa: E402
+from fierce_train.data.frame_cache import build_frame_cache, cache_dir  # noqa: E402
 from fierce_train.evaluation import metrics  # noqa: E402
 from fierce_train.evaluation.evaluate import evaluate, write_results  # noqa: E402
 from fierce_train.evaluator.config import TrainConfig  # noqa: E402
@@ -195,6 +197,13 @@ def trained(out: Path, samples: Path, name: str, seed: int, args) -> Path:
         if args.backbone is None:
             raise SystemExit(f"{name} needs --backbone DIR (a saved transformers vision model)")
         model["backbone"] = f"hf:{args.backbone}"
+    if not (cache_dir(samples, model["image_size"]) / "manifest.json").exists():
+        took = timed(
+            out,
+            f"frame cache {model['image_size']} px",
+            lambda: build_frame_cache(samples, model["image_size"]),
+        )
+        print(f"{samples}: frames decoded once at {model['image_size']} px in {took:.0f} s")
     path = out / "snapshots" / f"seed{seed}" / name
     if not (path / "card.json").exists():
         shutil.rmtree(path, ignore_errors=True)
