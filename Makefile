@@ -2,7 +2,7 @@
 # `test` adds the [sim] extra (MetaWorld + MuJoCo), the [lerobot] extra (lerobot writes the
 # datasets the LeRobot reader is tested on), the [train] extra (torch, peft, safetensors)
 # and the [ray] extra (a local Ray instance for the Ray engine's tests), after
-# scripts/system-deps.sh has installed OSMesa (or said how to).
+# scripts/system-deps.sh has installed OSMesa and FFmpeg's shared libraries (or said how to).
 .PHONY: demo test test-all bench system-deps
 OUT ?= fierce-demo
 TEST_EXTRAS = --extra sim --extra lerobot --extra train --extra ray

@@ -5,6 +5,7 @@ the run failed (the disk: full, read-only, missing); 2 bad usage, an invalid con
 input that is not what the command reads (a directory whose files fail verification, a path in
 a data file that leads outside its folder); 3 finished, but some inputs or episodes were
 quarantined (see ``quarantine.parquet``). Every error is one line on stderr, ``error: ...``.
+``fierce`` (or a command group) with no command prints its help and exits 0.
 """
 
 from __future__ import annotations
@@ -61,10 +62,28 @@ class Bars:
         self.progress.update(self.tasks[phase], completed=done, total=total)
 
 
+class _LazyProgress(Progress):
+    """rich's Progress, drawn from its first bar on: a command that fails before any work
+    (or that has none) leaves stderr to its error line, with no blank line that an empty
+    display would print when it stops."""
+
+    def start(self) -> None:  # at the first add_task
+        pass
+
+    def add_task(self, *args, **kwargs):
+        if not self.disable and not self.live.is_started:
+            self.live.start(refresh=True)
+        return super().add_task(*args, **kwargs)
+
+    def stop(self) -> None:
+        if self.live.is_started:
+            super().stop()
+
+
 def progress_bars(enabled: bool = True) -> Progress:
-    """Progress bars on stderr (none drawn when not ``enabled``: a torchrun rank but the
-    first)."""
-    return Progress(
+    """Progress bars on stderr, from the first one on (none drawn when not ``enabled``: a
+    torchrun rank but the first)."""
+    return _LazyProgress(
         TextColumn("{task.description}"),
         BarColumn(),
         MofNCompleteColumn(),
@@ -73,6 +92,11 @@ def progress_bars(enabled: bool = True) -> Progress:
         transient=False,
         disable=not enabled,
     )
+
+
+def plural(count: int, noun: str) -> str:
+    """``1 split``, ``2 splits``: a count and its noun (a regular plural)."""
+    return f"{count} {noun}" if count == 1 else f"{count} {noun}s"
 
 
 def parse_pairs(values: list[str], option: str) -> dict[str, str]:
@@ -126,16 +150,18 @@ def reported(command: Callable) -> Callable:
 
 class OneLineErrors(typer.core.TyperGroup):
     """The root command: a usage error (a bad option value, a missing argument) is one line
-    naming the command's help, like every other error."""
+    naming the command's help, like every other error; ``fierce`` or a command group given
+    no command prints its help on stdout and exits 0."""
 
     def main(self, *args, standalone_mode: bool = True, **kwargs):
         if not standalone_mode:
             return super().main(*args, standalone_mode=False, **kwargs)
         try:
             code = super().main(*args, standalone_mode=False, **kwargs)
-        except click_errors.NoArgsIsHelpError as err:
-            err.show()  # the help text, as click prints it
-            sys.exit(err.exit_code)
+        except click_errors.NoArgsIsHelpError as err:  # bare `fierce` or group: its help
+            if err.format_message():  # rich help is printed as it is made, plain is returned
+                typer.echo(err.format_message())
+            sys.exit(EXIT_OK)
         except click_errors.ClickException as err:
             hint = f" (see {err.ctx.command_path} --help)" if getattr(err, "ctx", None) else ""
             err_console.print(

@@ -32,6 +32,7 @@ from .console import (
     fail,
     make_engine,
     out_console,
+    plural,
     progress_bars,
 )
 
@@ -61,15 +62,22 @@ def print_report(report: RestoreReport) -> None:
         out_console.print("shards were already up to date; nothing rewritten")
 
 
+WHOLE_INPUT = "*"  # the episode_key of a quarantine record about a whole input
+
+
 def print_quarantine(out: Path) -> None:
+    """One line per quarantine record: the input, the episode (or the whole input, where no
+    episode of it could be read), the stage, the topic and field, and the reason."""
     frame = pl.read_parquet(out / "quarantine.parquet")
     if frame.is_empty():
         return
     out_console.print(f"[yellow]quarantined[/yellow] (all rows: {out / 'quarantine.parquet'}):")
     for row in frame.iter_rows(named=True):
+        key = row["episode_key"]
+        what = "whole input" if key == WHOLE_INPUT else f"episode {key}"
         where = " ".join(f"{k} {row[k]}" for k in ("topic", "field") if row[k])
         line = (
-            f"  {row['input_path']} episode {row['episode_key']} ({row['stage']})"
+            f"  {row['input_path']} {what} ({row['stage']})"
             f"{' ' + where if where else ''}: {row['reason']}"
         )
         out_console.print(escape(line), soft_wrap=True)
@@ -228,8 +236,8 @@ def split_check(
     read_manifest(dataset)  # not a dataset: one line, exit 2 (console.reported)
     check = check_splits(dataset)
     checked = (
-        f"{check.parents} parents in {check.files} files of {len(check.splits)} splits "
-        f"({', '.join(check.splits) or 'none'})"
+        f"{plural(check.parents, 'parent')} in {plural(check.files, 'file')} of "
+        f"{plural(len(check.splits), 'split')} ({', '.join(check.splits) or 'none'})"
     )
     if not check.leaks and not check.copies:
         out_console.print(f"{dataset}: every parent and its recorded content in one split")

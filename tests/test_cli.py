@@ -43,6 +43,16 @@ def test_every_command_has_help(command):
     assert "Usage" in result.output and len(result.output) > 200
 
 
+@pytest.mark.parametrize("group", [[], ["export"], ["train"]])
+def test_a_group_without_a_command_prints_its_help_and_exits_0(group):
+    """Bare ``fierce`` (or a bare group) as a user types it: the help on stdout, nothing on
+    stderr, exit 0."""
+    fierce = os.path.join(os.path.dirname(sys.executable), "fierce")
+    done = subprocess.run([fierce, *group], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert "Usage" in done.stdout and "Commands" in done.stdout and done.stderr == ""
+
+
 def test_restore_exit_codes_and_manifest_show(tmp_path):
     logs = tmp_path / "logs"
     logs.mkdir()
@@ -64,6 +74,37 @@ def test_restore_exit_codes_and_manifest_show(tmp_path):
     )
     assert partial.exit_code == EXIT_QUARANTINED
     assert "broken.bag" in partial.output
+
+
+def test_split_check_counts_one_of_each_in_the_singular(tmp_path):
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    write_reaching_log(logs, "only", "ros2_mcap", ReachingEpisode(seed=1, duration_s=1.5))
+    out = tmp_path / "out"
+    restored = runner.invoke(app, ["restore", str(logs), "-c", str(EXAMPLE_CONFIG), "-o", str(out)])
+    assert restored.exit_code == 0, restored.output
+    checked = runner.invoke(app, ["split", "check", str(out)])
+    assert checked.exit_code == 0, checked.output
+    [split] = pl.read_parquet(out / "*" / "episodes.parquet")["split"].to_list()
+    # the files: splits.parquet, and the split's episodes.parquet and one steps shard
+    assert f"checked 1 parent in 3 files of 1 split ({split})" in checked.output, checked.output
+
+
+def test_a_quarantined_input_that_gave_no_episode_is_named_as_the_whole_input(tmp_path):
+    """A record about a whole input (``episode_key`` ``*`` in quarantine.parquet: no episode
+    of it could be read) is listed as the whole input, not as an episode named ``*``."""
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    write_reaching_log(logs, "good", "ros2_mcap", ReachingEpisode(seed=1, duration_s=1.5))
+    (logs / "broken.bag").write_bytes(b"#ROSBAG V2.0\n" + b"\0" * 64)
+    out = tmp_path / "out"
+    result = runner.invoke(app, ["restore", str(logs), "-c", str(EXAMPLE_CONFIG), "-o", str(out)])
+    assert result.exit_code == EXIT_QUARANTINED, result.output
+    [row] = pl.read_parquet(out / "quarantine.parquet").to_dicts()
+    assert row["input_path"] == str(logs / "broken.bag") and row["episode_key"] == "*"
+    [line] = [line for line in result.output.splitlines() if "broken.bag" in line]
+    assert line.startswith(f"  {logs / 'broken.bag'} whole input (ingest): not a readable"), line
+    assert "episode *" not in result.output
 
 
 def test_bad_config_exits_2_and_names_the_key(tmp_path):

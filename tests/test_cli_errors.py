@@ -8,6 +8,7 @@ from __future__ import annotations
 import errno
 import json
 import shutil
+from pathlib import Path
 
 import pytest
 import yaml
@@ -242,6 +243,25 @@ def test_bad_arguments_and_inputs_give_one_line_and_the_exit_code(place, case):
         assert errors == [] and fragment in result.output
     else:
         assert len(errors) == 1 and fragment in errors[0], result.output
+        assert "" not in result.output.splitlines(), result.output  # no blank line before it
+
+
+@pytest.mark.parametrize(
+    "arguments", [["verify", "empty"], ["export", "lerobot", "empty", "--out", "lerobot"]]
+)
+def test_an_error_before_any_work_is_the_only_line_on_stderr(place, arguments):
+    """The command as a user runs it: progress bars are drawn from the first bar on, so a
+    directory refused at once leaves stderr to its one error line."""
+    import subprocess
+    import sys
+
+    fierce = Path(sys.executable).parent / "fierce"
+    done = subprocess.run(
+        [str(fierce), *arguments], cwd=place, capture_output=True, text=True, timeout=300
+    )
+    assert done.returncode == 2 and done.stdout == ""
+    assert done.stderr.startswith("error: empty: no manifest.json"), repr(done.stderr)
+    assert done.stderr.count("\n") == 1, repr(done.stderr)
 
 
 def test_a_full_disk_is_one_line_naming_the_file(place, monkeypatch):

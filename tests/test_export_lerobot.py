@@ -79,6 +79,30 @@ def test_lerobot_loads_what_the_shards_hold(exported):
             assert np.abs(video - source).mean() < FRAME_TOLERANCE
 
 
+LOAD_AND_DECODE = """
+import sys
+from lerobot.datasets.lerobot_dataset import LeRobotDataset
+loaded = LeRobotDataset("fierce/metaworld_peg_insert_side", root=sys.argv[1])
+print(loaded._video_backend, tuple(loaded[0]["observation.images.corner"].shape))
+"""
+
+
+def test_lerobot_decodes_an_export_with_torchcodec_and_no_traceback(exported):
+    """lerobot prefers torchcodec, which loads FFmpeg's shared libraries (installed by
+    scripts/system-deps.sh); without them it prints torchcodec's loading traceback whenever a
+    dataset is opened and decodes with PyAV. A fresh process, as a user's script runs."""
+    import subprocess
+    import sys
+
+    env = {**os.environ, "HF_HUB_OFFLINE": "1"}
+    command = [sys.executable, "-c", LOAD_AND_DECODE, str(exported[1])]
+    done = subprocess.run(command, env=env, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "Traceback" not in done.stderr and "cannot be loaded" not in done.stderr, done.stderr
+    assert done.stdout.split()[0] == "torchcodec", done.stdout
+    assert done.stdout.strip().endswith("(3, 128, 128)"), done.stdout
+
+
 def test_stats_agree_with_a_recomputation(exported):
     _, path, _ = exported
     loaded = _load(path)
@@ -303,15 +327,39 @@ def test_an_interrupted_export_leaves_nothing_and_a_killed_ones_files_are_remove
     assert sorted(p.name for p in tmp_path.iterdir()) == ["lerobot"]
 
 
+def _files_that_differ(first: Path, second: Path) -> list[str]:
+    """The files of two exports whose bytes differ (after checking they have the same files)."""
+    files = sorted(str(p.relative_to(first)) for p in first.rglob("*") if p.is_file())
+    assert files == sorted(str(p.relative_to(second)) for p in second.rglob("*") if p.is_file())
+    assert {"meta/fierce_export.json", "meta/stats.json", "meta/info.json"} <= set(files)
+    return [f for f in files if (first / f).read_bytes() != (second / f).read_bytes()]
+
+
 def test_two_exports_of_one_dataset_are_byte_identical(exported, tmp_path):
     dataset = exported[0]
     first, second = tmp_path / "a" / "lerobot", tmp_path / "b" / "elsewhere"
     export_lerobot(dataset, first)
     export_lerobot(dataset, second)
-    files = sorted(p.relative_to(first) for p in first.rglob("*") if p.is_file())
-    assert files == sorted(p.relative_to(second) for p in second.rglob("*") if p.is_file())
-    assert [f for f in files if (first / f).read_bytes() != (second / f).read_bytes()] == []
-    assert "meta/fierce_export.json" in map(str, files)
+    assert _files_that_differ(first, second) == []
+
+
+def test_exports_by_processes_of_different_hash_seeds_are_byte_identical(exported, tmp_path):
+    """Python salts the hashes of strings per process (PYTHONHASHSEED), so whatever a set
+    orders differs between runs; two runs of the CLI with different seeds write the same bytes,
+    meta/stats.json included."""
+    import subprocess
+    import sys
+
+    dataset = exported[0]
+    fierce = Path(sys.executable).parent / "fierce"
+    outs = []
+    for seed in ("1", "2"):
+        outs.append(tmp_path / f"seed-{seed}")
+        env = {**os.environ, "PYTHONHASHSEED": seed, "HF_HUB_OFFLINE": "1"}
+        command = [str(fierce), "export", "lerobot", str(dataset), "--out", str(outs[-1])]
+        done = subprocess.run(command, env=env, capture_output=True, text=True, timeout=600)
+        assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
+    assert _files_that_differ(*outs) == []
 
 
 def _frames_by_episode(path) -> dict[int, set[tuple[str, str]]]:

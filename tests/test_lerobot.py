@@ -196,6 +196,37 @@ def test_feature_names_are_the_default_dimension_names(written, tmp_path):
     assert row["command_names"][:3] == ["dx", "dy", "dz"]
 
 
+STATE_JOINTS = ["kLeftShoulderPitch", "kLeftShoulderRoll", "kLeftShoulderYaw"]
+ACTION_JOINTS = ["kLeftShoulderPitch", "kLeftShoulderRoll", "kLeftShoulderYaw", "kLeftHand"]
+
+
+def test_names_given_as_a_list_holding_one_list_are_the_dimension_names(tmp_path):
+    """Unitree's v2.1 datasets write a feature's names as ``[[...]]`` in meta/info.json:
+    the inner list names the dimensions, for the restored dataset and for inspect."""
+    import json
+
+    from fierce_data.inspect import inspect_input
+
+    root = write_v2_dataset(tmp_path / "unitree", "v2.1")
+    info_path = root / "meta" / "info.json"
+    info = json.loads(info_path.read_text())
+    info["features"]["observation.state"]["names"] = [STATE_JOINTS]
+    info["features"]["action"]["names"] = [ACTION_JOINTS]
+    info_path.write_text(json.dumps(info, indent=4))
+    config = {
+        **CONFIG,
+        "state": {"topic": "observation.state"},
+        "command": {k: v for k, v in CONFIG["command"].items() if k != "names"},
+    }
+    report = restore([root], parse_config(config, "lerobot"), tmp_path / "out")
+    assert (report.episodes, report.quarantined) == (len(LENGTHS), 0)
+    episodes = episodes_of(tmp_path / "out")
+    assert episodes["state_names"].to_list() == [STATE_JOINTS] * len(LENGTHS)
+    assert episodes["command_names"].to_list() == [ACTION_JOINTS] * len(LENGTHS)
+    [state] = inspect_input(root).stream("observation.state").fields
+    assert state.names == STATE_JOINTS
+
+
 def test_a_corrupt_video_is_quarantined_not_shifted(written, tmp_path):
     import shutil
 

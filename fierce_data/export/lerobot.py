@@ -12,7 +12,7 @@ ordered by split, and ``info.json``'s ``splits`` gives each split's episode rang
 held-out parent reaches ``lerobot-train`` unasked. Every frame names its parent and split
 (``fierce.parent_id``, ``fierce.split``, :mod:`.features`); ``meta/fierce_episodes.parquet``
 holds the same per episode with its outcome and termination, valid for the export as
-written.
+written. Two exports of one dataset are byte-identical, whatever the process's hash seed.
 
 A dataset of passive recordings (no command logged, ``command_convention`` null) is refused:
 a LeRobot dataset needs an ``action`` feature.
@@ -184,6 +184,19 @@ def _record_splits(out: Path, provenance: list[dict]) -> dict[str, str]:
     return info.splits
 
 
+def _order_stats_by_feature(out: Path) -> None:
+    """Rewrite ``meta/stats.json`` with its features in ``info.json``'s order. lerobot
+    aggregates the statistics over a set of feature names, so its order changes with the
+    process's hash seed (``PYTHONHASHSEED``), and two exports would differ."""
+    from lerobot.datasets.utils import INFO_PATH, STATS_PATH
+    from lerobot.utils.io_utils import load_json, write_json
+
+    stats = load_json(out / STATS_PATH)
+    features = list(load_json(out / INFO_PATH)["features"])
+    rank = {key: (features.index(key) if key in features else len(features), key) for key in stats}
+    write_json({key: stats[key] for key in sorted(stats, key=rank.get)}, out / STATS_PATH)
+
+
 def _staging(out: Path) -> Path:
     """A fresh directory beside ``out`` to write into, after removing those of exports
     that were killed (their process is gone)."""
@@ -261,6 +274,7 @@ def _write_export(
     if sink is None:
         raise ExportError(f"{dataset}: every episode was skipped: {report.skipped[:3]}")
     sink.finish()
+    _order_stats_by_feature(out)
     report.splits = _record_splits(out, provenance)
     pq.write_table(pa.Table.from_pylist(provenance), out / "meta" / "fierce_episodes.parquet")
     (out / "meta" / "fierce_export.json").write_text(

@@ -79,10 +79,13 @@ def dataset_root(data_file: Path) -> Path:
 
 def feature_names(spec: dict) -> list[str] | None:
     """A feature's per-dimension names: LeRobot writes a list, or a mapping with one list
-    (``{"motors": [...]}``), or nothing."""
+    (``{"motors": [...]}``), or a list holding one list (``[[...]]``, as Unitree's v2.1
+    datasets do), or nothing."""
     names = spec.get("names")
     if isinstance(names, dict) and len(names) == 1:
         names = next(iter(names.values()))
+    if isinstance(names, list) and len(names) == 1 and isinstance(names[0], list):
+        names = names[0]
     if isinstance(names, list) and names and all(isinstance(n, str) for n in names):
         return names
     return None
