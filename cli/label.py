@@ -62,6 +62,15 @@ def print_masks(samples: Path) -> None:
             counts = dict(zip(group["split"], group["samples"], strict=True))
             table.add_row(loss, reason, *(str(counts.get(split, "")) for split in splits))
         out_console.print(table)
+        frameless = mine.filter(pl.col("reason") == "no_camera_logged")["samples"].sum()
+        if frameless:
+            total = rates.filter(pl.col("source") == source)["samples"].sum()
+            out_console.print(
+                f"{source}: {frameless} of {total} samples are of recordings without a camera: "
+                "no frames (dynamics masked)"
+            )
+    if rates.is_empty():
+        out_console.print(f"{samples}: no samples (every input was quarantined or empty)")
 
 
 def label_command(
@@ -252,15 +261,17 @@ def _print_matches(corpus) -> None:
 
 
 def print_label_report(report) -> None:
-    splits = ", ".join(f"{k}={v}" for k, v in report.samples.items())
+    splits = ", ".join(f"{k}={v}" for k, v in report.samples.items()) or "none"
     kinds = ", ".join(f"{k} {v}" for k, v in sorted(report.pairs_by_kind.items()))
-    out_console.print(f"samples: {splits}; preference pairs: {report.preference_pairs} ({kinds})")
+    pairs = f"{report.preference_pairs}" + (f" ({kinds})" if kinds else "")
+    out_console.print(f"samples: {splits}; preference pairs: {pairs}")
     for reason, count in sorted(report.skipped_pairs.items()):
         out_console.print(f"  pairs not formed: {reason}: {count}")
     for skipped in report.ranking_sets_skipped:
         out_console.print(f"  branch set {skipped['branch_set']}: {skipped['reason']}")
     policies = ", ".join(f"{s}: {p}@{r}" for s, (p, r) in report.reference_policy.items())
-    out_console.print(f"failure labels follow the reference policy of each source: {policies}")
+    if policies:
+        out_console.print(f"failure labels follow the reference policy of each source: {policies}")
 
 
 def masks_command(

@@ -118,6 +118,8 @@ def test_fierce_label_on_a_recording_without_camera_says_its_samples_have_no_fra
         assert sorted(out.glob("*/samples-*.parquet")), name
         total = samples_of(out).height
         assert "no_camera_logged" in result.output and "ComputeError" not in result.output
+        words = " ".join(result.output.split())
+        assert f"{total} of {total} samples are of recordings without a camera" in words
         counted = reason_counts(out).filter(pl.col("reason") == "no_camera_logged")
         assert counted["loss"].to_list() == ["dynamics"] and counted["samples"].sum() == total
         assert (mask_table(out)["dynamics"] == 0).all()
@@ -138,5 +140,8 @@ def test_the_mask_tables_of_a_sample_directory_without_samples_are_empty(dataset
     result = runner.invoke(app, ["label", str(dataset), "--out", str(out)], terminal_width=200)
     assert result.exit_code == 0, result.output
     assert not list(out.glob("*/samples-*.parquet"))
+    words = " ".join(result.output.split())
+    assert "samples: none; preference pairs: 0" in words
+    assert "no samples (every input was quarantined or empty)" in words
     assert mask_table(out).is_empty() and reason_counts(out).is_empty()
     assert set(mask_table(out).columns) >= {"source", "split", "sample_kind", "samples", *LOSSES}
