@@ -8,8 +8,10 @@ twins of the audit's ground-truth tests (a noise-free camera on a trembling arm,
 never settles), the same logs restored as passive recordings (the config without its command)
 and the Bridge fixture (25 real episodes). A severe finding on any of them is a false
 positive, except where the data really has the defect: Bridge's ``image_3`` holds the
-dataset's all-black placeholder frames (flagged ``frozen_stream``), listed separately. Prints
-episodes, episodes with a severe finding and the checks that fired, per set and in total.
+dataset's all-black placeholder frames (flagged ``blank_stream``), listed separately. Prints
+episodes, episodes with a severe finding and the checks that fired, per set and in total, and
+per set the warnings and info of the timing and camera checks (``TIMING_AND_CAMERA``) with the
+range of the measured command lag: how close clean episodes come to a warning.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import sys
 import tempfile
 from collections import Counter
 from pathlib import Path
+from statistics import median
 
 import yaml
 
@@ -33,7 +36,8 @@ from fierce_data.source_config import SourceConfig, load_config  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 BRIDGE = ROOT / "tests" / "fixtures" / "rlds" / "bridge_dataset" / "1.0.0"
 REACHING_CONFIG = ROOT / "manifests" / "sources" / "example_reaching.yaml"
-KNOWN_DEFECTS = {("bridge", "camera_image_3", "frozen_stream")}  # all-black placeholder frames
+KNOWN_DEFECTS = {("bridge", "camera_image_3", "blank_stream")}  # all-black placeholder frames
+TIMING_AND_CAMERA = ("command_timing", "command_lags_state", "frozen_stream", "blank_stream")
 
 
 def reaching_logs(directory: Path, count: int) -> list[Path]:
@@ -101,10 +105,25 @@ def main() -> None:
             if known:
                 kinds = sorted({f.check for f in known})
                 print(f"{'':<24} (true findings: {len(known)} x {kinds})")
+            print(f"{'':<24} {_timing_and_camera(findings)}")
         print(
             f"{'total':<24} {total_episodes:>8} {total_flagged:>8}  "
             f"false-positive rate {total_flagged / max(1, total_episodes):.1%}"
         )
+
+
+def _timing_and_camera(findings: list) -> str:
+    """Counts of the non-severe findings of TIMING_AND_CAMERA, and the measured lags."""
+    counts = Counter(
+        f"{f.check}/{f.severity}"
+        for f in findings
+        if f.check in TIMING_AND_CAMERA and f.severity != "severe"
+    )
+    lags = sorted(f.value for f in findings if f.check == "command_timing")
+    text = ", ".join(f"{k} {n}" for k, n in sorted(counts.items())) or "no timing or camera finding"
+    if lags:
+        text += f"; command lag {lags[0]:.0f} .. {lags[-1]:.0f} ms (median {median(lags):.0f})"
+    return text
 
 
 if __name__ == "__main__":

@@ -4,8 +4,10 @@ with the right severity, and the clean version of the same data has no severe fi
 from __future__ import annotations
 
 import copy
+import re
 from dataclasses import replace
 
+import cv2
 import numpy as np
 import polars as pl
 import pytest
@@ -19,11 +21,12 @@ from fierce_data.demo import SAMPLE, SAMPLE_CONFIG
 from fierce_data.restore.run import restore
 from fierce_data.sim.log_writer import LogWriter
 from fierce_data.sim.reaching import ReachingEpisode, write_reaching_log
-from fierce_data.source_config import parse_config
+from fierce_data.source_config import load_config, parse_config
 
-from .conftest import config_with
+from .conftest import BRIDGE, ROOT, config_with
 from .test_alignment import MS, T0, base_config
 
+BRIDGE_CONFIG = ROOT / "manifests" / "sources" / "oxe" / "bridge.yaml"
 SAMPLE_LOGS = sorted(p for p in SAMPLE.iterdir() if p.is_dir())[:10]
 
 
@@ -312,10 +315,76 @@ def test_commands_logged_after_the_motion_they_caused_are_flagged(tmp_path, dela
     [finding] = severe(findings)  # the twin, logged when sent, has none
     assert (finding.check, finding.field) == ("command_lags_state", "command")
     assert "late" in finding.parent_id
-    # ms, in 100 ms steps; the smooth motion of a 320 ms trajectory blurs long delays
-    assert 150 <= finding.value <= delay_s * 1000 + 100
+    # ms, negative: the state moves first, by the delay less the controller's own (~50 ms)
+    assert -delay_s * 1000 - 30 <= finding.value <= -delay_s * 1000 + 100
     [timing] = [f for f in findings if f.check == "command_timing"]
     assert "clean" in timing.parent_id and timing.value >= 0
+
+
+def _timing(findings):
+    """The one command timing finding of a single-episode audit."""
+    [finding] = [f for f in findings if f.check in ("command_timing", "command_lags_state")]
+    return finding
+
+
+def _timed_reaching(tmp_path, name, stamp_delay_s):
+    """The reaching episode of the timing tests, its trajectories stamped ``stamp_delay_s``
+    after they were applied (negative: before; the motion is the same at any delay)."""
+    (tmp_path / "logs").mkdir(exist_ok=True)
+    episode = ReachingEpisode(seed=4, duration_s=4.0, hold_s=1.0, command_log_delay_s=stamp_delay_s)
+    return write_reaching_log(tmp_path / "logs", name, "ros2_mcap", episode)
+
+
+OFFSET_MS = re.compile(r"command\.offset_ms: (-?[0-9.]+)")
+
+
+@pytest.mark.parametrize("late_s, severity", [(0.1, "warning"), (0.2, "severe")])
+def test_a_command_clock_running_late_is_measured_at_the_stamps_and_its_offset_corrects_it(
+    tmp_path, late_s, severity
+):
+    """Trajectories stamped 100 or 200 ms after they were applied: the state moves before
+    its command. The lag is measured on a 10 ms grid, not in 100 ms steps: the late log's lag
+    is its clean twin's (the same motion, stamped when sent: the controller's own delay) less
+    the delay, within 30 ms; under a step it is a warning, from a step on severe. The finding
+    names the offset that corrects it, and declaring it leaves a state that follows its
+    command (info, within 30 ms of 0)."""
+    late = _timed_reaching(tmp_path, "late", late_s)
+    clean = _timed_reaching(tmp_path, "clean", 0.0)
+    findings, _ = audit(tmp_path, [late], config_with(), "late")
+    twin, _ = audit(tmp_path, [clean], config_with(), "clean")
+    lagged, own = _timing(findings), _timing(twin)
+    assert (own.check, own.severity, own.field) == ("command_timing", "info", "command")
+    assert 0 <= own.value <= 100 and not OFFSET_MS.search(own.evidence)
+    assert (lagged.check, lagged.field) == ("command_lags_state", "command")
+    assert lagged.severity == severity
+    assert abs(lagged.value - (own.value - late_s * 1000)) <= 30
+    assert severe(findings) == ([lagged] if severity == "severe" else []) and severe(twin) == []
+    [offset] = OFFSET_MS.findall(lagged.evidence)
+    assert float(offset) == lagged.value  # brings each command to the start of its motion
+    declared = config_with({"command.offset_ms": float(offset)})
+    corrected, out = audit(tmp_path, [late], declared, "fix")
+    fixed = _timing(corrected)
+    assert (fixed.check, fixed.severity) == ("command_timing", "info") and abs(fixed.value) <= 30
+    assert severe(corrected) == []
+    [row] = pl.read_parquet(out / "*" / "episodes.parquet").iter_rows(named=True)
+    [command] = [s for s in row["streams"] if s["role"] == "command"]
+    assert command["stamp_offset_ns"] == round(float(offset) * 1e6)
+
+
+def test_a_control_delay_is_a_figure_not_a_defect(tmp_path):
+    """Trajectories stamped 150 ms before the arm acts on them (a controller that applies each
+    command 150 ms after it arrives): the state follows its command by the clean twin's delay
+    plus 150 ms (within 30 ms: finer than the 100 ms steps), reported as info with no offset
+    to declare."""
+    delayed = _timed_reaching(tmp_path, "delayed", -0.15)
+    clean = _timed_reaching(tmp_path, "clean", 0.0)
+    findings, _ = audit(tmp_path, [delayed], config_with(), "delayed")
+    twin, _ = audit(tmp_path, [clean], config_with(), "clean")
+    delay, own = _timing(findings), _timing(twin)
+    assert (delay.check, delay.severity, delay.field) == ("command_timing", "info", "command")
+    assert abs(delay.value - (own.value + 150)) <= 30
+    assert not OFFSET_MS.search(delay.evidence) and "follows the command by" in delay.evidence
+    assert severe(findings) == []
 
 
 def test_a_camera_frozen_for_a_while_masks_only_the_samples_in_that_time(tmp_path):
@@ -428,3 +497,163 @@ def test_the_state_declared_as_the_arm_command_is_flagged(tmp_path):
     assert [f.check for f in severe(findings)] == ["command_is_state"]
     findings, _ = audit(tmp_path, [log], config_with(), "twin")
     assert severe(findings) == [] and not [f for f in findings if f.check == "command_is_state"]
+
+
+def _camera_findings(findings):
+    return [f for f in findings if f.field.startswith("camera_")]
+
+
+def test_a_camera_frozen_while_the_arm_still_moves_is_severe_and_masks_that_time(tmp_path):
+    """A camera with sensor noise repeats one frame from 1.1 s to 1.9 s while the arm settles
+    on its target (the state covers 7 % of its episode range: under the 10 % any camera shows,
+    above the 5 % that a camera whose frames never repeat cannot be still for): severe over
+    the repeated frames, and the label stage masks the samples whose frames reach into them.
+    Its twin, the same motion with a live camera, has no camera finding."""
+    from fierce_data.label.run import label_dataset
+
+    (tmp_path / "logs").mkdir()
+    settling = ReachingEpisode(seed=0, duration_s=3.0, hold_s=2.0)
+    frozen, live = (
+        write_reaching_log(tmp_path / "logs", name, "ros2_mcap", episode)
+        for name, episode in (
+            ("frozen", replace(settling, freeze_camera_after_s=1.2, freeze_camera_until_s=2.0)),
+            ("live", settling),
+        )
+    )
+    findings, out = audit(tmp_path, [frozen], config_with(), "frozen")
+    [finding] = severe(findings)
+    assert (finding.check, finding.field) == ("frozen_stream", "camera_front")
+    first, last = finding.first_ns, finding.last_ns
+    assert abs(first - settling.start_ns - 1.1e9) < 5e6  # the last live frame, then repeated
+    assert abs(last - settling.start_ns - 1.9e9) < 5e6
+    assert "the camera is frozen" in finding.evidence
+    twin, _ = audit(tmp_path, [live], config_with(), "live")
+    assert _camera_findings(twin) == [] and severe(twin) == []
+    write_report(out, findings)
+    label_dataset(out, tmp_path / "samples")
+    windows = pl.read_parquet(tmp_path / "samples" / "*" / "samples-*.parquet").filter(
+        pl.col("sample_kind") == "window"
+    )
+    anchors = windows["timestamp_ns"]
+    corrupt = windows["reason_progress"].fill_null("").str.contains("observation_corrupt")
+    inside = (anchors >= first) & (anchors <= last)
+    # a window's frames run from 400 ms before its anchor to its chunk's end, 320 ms after
+    apart = (anchors < first - 320_000_000) | (anchors > last + 400_000_000)
+    assert inside.any() and corrupt.filter(inside).all()
+    assert apart.any() and not corrupt.filter(apart).any()
+
+
+def test_identical_frames_at_rest_are_a_warning_from_a_noisy_camera_a_static_scene_if_rendered(
+    tmp_path,
+):
+    """The arm at rest from about 1 s (no planner noise). A camera with sensor noise repeats
+    one frame from 1.2 s to 1.7 s: its frames otherwise always differ, so it froze (a
+    warning over those frames). A rendered camera (no noise) repeats its frame from when the
+    arm stops to the end: a static scene (info). Their twin, the noisy camera live, has no
+    camera finding; none of them has a severe finding."""
+    (tmp_path / "logs").mkdir()
+    rest = ReachingEpisode(seed=4, duration_s=3.0, hold_s=1.5, command_noise=0.0)
+    logs = {
+        name: write_reaching_log(tmp_path / "logs", name, "ros2_mcap", episode)
+        for name, episode in (
+            ("frozen", replace(rest, freeze_camera_after_s=1.3, freeze_camera_until_s=1.8)),
+            ("rendered", replace(rest, camera_noise=0.0)),
+            ("live", rest),
+        )
+    }
+    found = {name: audit(tmp_path, [log], config_with(), name) for name, log in logs.items()}
+    assert all(severe(findings) == [] for findings, _ in found.values())
+    [frozen] = _camera_findings(found["frozen"][0])
+    assert (frozen.check, frozen.field) == ("frozen_stream", "camera_front")
+    assert frozen.severity == "warning"
+    assert abs(frozen.first_ns - rest.start_ns - 1.2e9) < 5e6
+    assert abs(frozen.last_ns - rest.start_ns - 1.7e9) < 5e6
+    assert "sensor noise" in frozen.evidence
+    [static] = _camera_findings(found["rendered"][0])
+    assert (static.check, static.severity) == ("frozen_stream", "info")
+    assert "static scene" in static.evidence
+    end = pl.read_parquet(found["rendered"][1] / "*" / "steps-*.parquet")["timestamp_ns"].max()
+    assert 0.6e9 < static.first_ns - rest.start_ns < 1.3e9 and static.last_ns == end
+    assert _camera_findings(found["live"][0]) == []
+
+
+def _two_view_log(path, blank_side: bool):
+    """4 s at 10 Hz: /cam, a live view with sensor noise; /side, live too or the all-black
+    placeholder frames of a missing camera; joint states on a sine and a joint command one step
+    ahead of them, all stamped in their headers."""
+    rng = np.random.default_rng(3)
+    with LogWriter(path, "ros2_mcap") as log:
+        for topic, msgtype in [
+            ("/cam", "sensor_msgs/msg/CompressedImage"),
+            ("/side", "sensor_msgs/msg/CompressedImage"),
+            ("/state", "sensor_msgs/msg/JointState"),
+            ("/cmd", "std_msgs/msg/Float64MultiArray"),
+        ]:
+            log.topic(topic, msgtype)
+        layout = log.types("std_msgs/msg/MultiArrayLayout")(dim=[], data_offset=0)
+        angles = lambda k: np.array([np.sin(k / 8), np.cos(k / 11)])  # noqa: E731
+        for k in range(40):
+            now = T0 + k * 100 * MS
+            for topic, blank in (("/cam", False), ("/side", blank_side)):
+                image = np.zeros((32, 32, 3), np.uint8)
+                if not blank:
+                    image[:] = 120
+                    image[8 + k % 16 : 12 + k % 16, 8:12] = 250
+                    image = np.clip(image + rng.normal(0, 2, image.shape), 0, 255)
+                ok, jpeg = cv2.imencode(".jpg", image.astype(np.uint8))
+                assert ok
+                message = log.types("sensor_msgs/msg/CompressedImage")(
+                    header=log.header(now), format="jpeg", data=jpeg.ravel()
+                )
+                log.write(topic, now, message)
+            state = log.types("sensor_msgs/msg/JointState")(
+                header=log.header(now),
+                name=["j0", "j1"],
+                position=angles(k),
+                velocity=np.zeros(0),
+                effort=np.zeros(0),
+            )
+            log.write("/state", now, state)
+            command = log.types("std_msgs/msg/Float64MultiArray")(layout=layout, data=angles(k + 1))
+            log.write("/cmd", now, command)
+    return path
+
+
+def test_a_blank_view_is_a_blank_stream_not_a_frozen_camera(tmp_path):
+    """A second view that holds only all-black placeholder frames is one ``blank_stream``
+    (severe: the view shows nothing), over the time of its frames, and no ``frozen_stream``;
+    the twin with that view live has no camera finding. On the Bridge fixture the all-black
+    ``image_3`` of every episode is a blank stream and its three cameras have no finding."""
+    config = parse_config(
+        base_config(
+            cameras=[
+                {"name": "cam", "topic": "/cam", "stamp": "header", "max_age_ms": 60},
+                {"name": "side", "topic": "/side", "stamp": "header", "max_age_ms": 60},
+            ],
+            state__fields=["position"],
+            state__stamp="header",
+            state__max_age_ms=60,
+        ),
+        "two views",
+    )
+    findings, _ = audit(tmp_path, [_two_view_log(tmp_path / "blank-log", True)], config, "blank")
+    [blank] = _camera_findings(findings)
+    assert (blank.check, blank.severity, blank.field) == ("blank_stream", "severe", "camera_side")
+    assert (blank.first_ns, blank.last_ns) == (T0, T0 + 39 * 100 * MS)
+    assert "every pixel 0" in blank.evidence
+    twin, _ = audit(tmp_path, [_two_view_log(tmp_path / "live-log", False)], config, "live")
+    assert _camera_findings(twin) == [] and severe(twin) == []
+    findings, out = audit(tmp_path, [BRIDGE], load_config(BRIDGE_CONFIG), "bridge")
+    steps = (
+        pl.read_parquet(out / "*" / "steps-*.parquet")
+        .group_by("parent_id")
+        .agg(
+            pl.col("timestamp_ns").min().alias("first"), pl.col("timestamp_ns").max().alias("last")
+        )
+    )
+    spans = {row["parent_id"]: (row["first"], row["last"]) for row in steps.iter_rows(named=True)}
+    cameras = _camera_findings(findings)
+    assert {(f.check, f.severity, f.field) for f in cameras} == {
+        ("blank_stream", "severe", "camera_image_3")
+    }
+    assert {f.parent_id: (f.first_ns, f.last_ns) for f in cameras} == spans  # one per episode

@@ -6,10 +6,10 @@ value, evidence)`` in ``audit/findings.parquet``, with ``audit/report.json``, a 
 feeds in the label stage. Each check is one function of one episode, in the module of its
 concern: :mod:`.value_checks` (finite values, quaternion norms, invalid steps),
 :mod:`.gripper_checks`, :mod:`.unit_checks` (angles, positions, the state's units),
-:mod:`.command_checks` (action semantics, command = state, command timing) and
-:mod:`.stream_checks` (timestamps, clock skew, frozen streams), all reading the
-:class:`~.episode.EpisodeData` view and emitting :class:`~.episode.Finding` rows
-(:mod:`.episode`). :mod:`.checks` holds the registry (``CHECKS``, ``COMMAND_CHECKS``) and runs
-it over a dataset (:func:`~.checks.audit_dataset`); a new check goes into the module of its
-concern and into ``CHECKS`` (docs/design.md).
+:mod:`.command_checks` (action semantics, command = state, command timing, measured by
+:mod:`.command_lag`) and :mod:`.stream_checks` (timestamps, clock skew, blank and frozen
+streams), all reading the :class:`~.episode.EpisodeData` view and emitting
+:class:`~.episode.Finding` rows (:mod:`.episode`). :mod:`.checks` holds the registry
+(``CHECKS``, ``COMMAND_CHECKS``) and runs it over a dataset (:func:`~.checks.audit_dataset`);
+a new check goes into the module of its concern and into ``CHECKS`` (docs/design.md).
 """

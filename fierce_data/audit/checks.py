@@ -11,10 +11,11 @@ measured gripper (an inverted convention); a gripper or arm "command" that equal
 measured state; angle magnitudes against radians / degrees; position scale against metres /
 millimetres; the state's units (magnitudes, and its scale against an absolute command);
 absolute against delta commands; commands that are really measured displacement (command =
-state[t+1] - state[t]); commands logged after the motion they caused; header clocks skewed
-against the recorder's; timestamp jitter and gaps per stream; frozen streams (over the time
-range of the repeated frames); raw quaternion norms; the share of invalid steps; and, from the
-quarantine, non-monotonic timestamps.
+state[t+1] - state[t]); the state's lag behind its command at the streams' own stamps (a state
+that moves first: a command clock running late); header clocks skewed against the recorder's;
+timestamp jitter and gaps per stream; blank camera views (one image all episode long) and
+frozen streams (over the time range of the repeated frames); raw quaternion norms; the share
+of invalid steps; and, from the quarantine, non-monotonic timestamps.
 
 A passive recording (no command logged, ``command_convention`` null) has nothing the command
 checks (``COMMAND_CHECKS``) could test: they are skipped for it, and one ``info`` finding
@@ -26,8 +27,8 @@ episode (:func:`episode_findings`) and of a dataset (:func:`audit_dataset`, with
 function of one episode each, live by concern: :mod:`.value_checks` (finite values, quaternion
 norms, invalid steps), :mod:`.gripper_checks`, :mod:`.unit_checks` (angles, positions, the
 state), :mod:`.command_checks` (action semantics, command = state, command timing) and
-:mod:`.stream_checks` (timestamps, clock skew, frozen streams); what they read and emit is in
-:mod:`.episode`.
+:mod:`.stream_checks` (timestamps, clock skew, blank and frozen streams); what they read and
+emit is in :mod:`.episode`, the state's lag behind the command in :mod:`.command_lag`.
 """
 
 from __future__ import annotations

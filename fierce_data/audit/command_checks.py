@@ -2,7 +2,8 @@
 dimensions (:func:`~fierce_data.audit.episode.paired_dims`): absolute against delta commands
 and measured displacement (:func:`check_action_semantics`), an absolute command that is the
 measured state (:func:`check_command_is_state`), and commands logged after the motion they
-caused (:func:`check_command_timing`).
+caused, measured at the streams' own stamps (:func:`check_command_timing`, with
+:mod:`.command_lag`).
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ from collections.abc import Iterator
 
 import numpy as np
 
+from .command_lag import SHARPNESS, measure_lag
 from .episode import EpisodeData, Finding, correlation, paired_dims
 
 
@@ -117,56 +119,60 @@ def check_command_is_state(ep: EpisodeData) -> Iterator[Finding]:
         )
 
 
+LEAD_WARNING_MS = 30.0  # clean logs measure 30-60 ms, never below 0 (on a 10 ms grid)
+LEAD_SEVERE_MS = 100.0  # a lead of a reference step, and at least this, misaligns every label
+FIT_R = 0.5  # the shifted command must explain the state's motion this well
+
+
 def check_command_timing(ep: EpisodeData) -> Iterator[Finding]:
-    """When the state moves relative to the command that should cause it: the lag k (in steps,
-    up to 1 s either way) that best correlates the command's change at t (absolute commands;
-    the command itself for deltas and velocities) with the state's change from t + k to
-    t + k + 1. A controller's motion follows its command (k >= 0); a best k < 0 that clearly
-    beats every k >= 0 means the command was logged after the motion it caused."""
-    pairs, times = paired_dims(ep), ep.column("timestamp_ns")
-    if not pairs or len(times) < 12:
+    """When the state moves relative to the command that should cause it, at the streams' own
+    stamps (:func:`~fierce_data.audit.command_lag.measure_lag`). A controller's motion follows
+    its command (a lag >= 0, its control delay: reported as info, ``command_timing``). A state
+    that moves first is a clock defect, ``command_lags_state``: the command stream's stamps run
+    late (or the commands record the motion, not what was sent). It is a warning when the state
+    leads by LEAD_WARNING_MS or more over the whole interval of shifts that fit (r >= FIT_R),
+    severe from one reference step (and LEAD_SEVERE_MS) on, where each step is paired with a
+    command whose motion its frame already shows. The evidence names the config offset that
+    brings the command to its motion (``command.offset_ms`` of a log; a dataset's commands are
+    whole steps late)."""
+    lag = measure_lag(ep)
+    if lag is None:
         return
-    step = float(np.median(np.diff(times)))
-    command = ep.matrix("command")[:, [i for i, _, _ in pairs]]
-    state = ep.matrix("state")[:, [j for _, j, _ in pairs]]
-    absolute = ep.convention["space"] in ("joint_position", "eef_pose_absolute")
-    # lag 0: an absolute command's change over (t-1, t] against the motion over (t-1, t]; a
-    # delta or velocity command sent at t against the motion over (t, t+1]
-    cause = np.diff(command, axis=0, prepend=np.nan) if absolute else command
-    motion = np.diff(state, axis=0, prepend=np.nan)
-    if not absolute:
-        motion = np.roll(motion, -1, axis=0)
-        motion[-1] = np.nan
-    reach = int(min(10, max(1, round(1e9 / step)), len(times) // 4))
-
-    def corr(k: int) -> float:
-        a, b = (cause[: len(cause) - k], motion[k:]) if k >= 0 else (cause[-k:], motion[:k])
-        return float(np.nanmean([correlation(a[:, d], b[:, d]) for d in range(a.shape[1])]))
-
-    lags = {k: corr(k) for k in range(-reach, reach + 1)}
-    finite = {k: r for k, r in lags.items() if np.isfinite(r)}
-    if not finite:
-        return
-    best = max(finite, key=finite.get)
-    lead_ms = best * step / 1e6
-    at_zero = finite.get(0, float("nan"))
-    # two steps and 150 ms at least: stamping latency and one-step jitter are not a lag
-    if best <= -2 and lead_ms <= -150 and finite[best] >= 0.5 and not finite[best] < at_zero + 0.05:
-        yield ep.finding(
-            "command",
-            "command_lags_state",
-            "severe",
-            -lead_ms,
-            f"the state moves {-lead_ms:.0f} ms before the command that should cause it "
-            f"(r = {finite[best]:.2f} at {best} steps, {at_zero:.2f} at 0): the commands are "
-            "logged late, or record the motion, not what was sent",
-        )
-    else:
+    fit = (
+        f"best match at {lag.ms:.0f} ms, {lag.low_ms:.0f} to {lag.high_ms:.0f} ms within "
+        f"{SHARPNESS:.0%} of it; r = {lag.r:.2f} there, {lag.r_at_zero:.2f} at 0"
+    )
+    leads = lag.ms <= -LEAD_WARNING_MS and lag.high_ms < 0 and lag.r >= FIT_R
+    if not leads:
         yield ep.finding(
             "command",
             "command_timing",
             "info",
-            lead_ms,
-            f"the state's motion follows the command by {best} steps ({lead_ms:.0f} ms, r = "
-            f"{finite[best]:.2f})",
+            lag.ms,
+            f"the state's motion follows the command by {lag.ms:.0f} ms ({fit})",
         )
+        return
+    step_ms = float(np.median(np.diff(ep.column("timestamp_ns")))) / 1e6
+    severe = -lag.ms >= max(step_ms, LEAD_SEVERE_MS)
+    yield ep.finding(
+        "command",
+        "command_lags_state",
+        "severe" if severe else "warning",
+        lag.ms,
+        f"the state moves {-lag.ms:.0f} ms before the command that should cause it ({fit}): "
+        "the command stream's stamps run late, or the commands record the motion, not what "
+        f"was sent; {_correction(ep, lag.ms, step_ms)}",
+    )
+
+
+def _correction(ep: EpisodeData, lag_ms: float, step_ms: float) -> str:
+    """The config change that puts each command at or before the motion it causes."""
+    [stream] = [s for s in ep.row["streams"] if s["role"] == "command"] or [{"msgtype": ""}]
+    if "/" in (stream["msgtype"] or ""):  # a log's topic, whose stamps offset_ms shifts
+        declared = (stream.get("stamp_offset_ns") or 0) / 1e6
+        return (
+            f"declare command.offset_ms: {declared + lag_ms:g} to bring each command to the "
+            "start of its motion (the clock's true error is larger by the controller's own delay)"
+        )
+    steps = max(1, round(-lag_ms / step_ms))
+    return f"the dataset's commands are {steps} step(s) late against its states"
