@@ -330,6 +330,23 @@ def goals(per_seed: list[dict]) -> list[str]:
     return lines
 
 
+def per_seed_figures(per_seed: list[dict]) -> str:
+    """The figures the goals are checked on, seed by seed."""
+    figures = (
+        ("full", "time_matched_auroc", "full time-matched"),
+        ("progress-only", "time_matched_auroc", "progress-only time-matched"),
+        ("full", "rollout_auroc", "full rollout"),
+        ("elapsed time", "rollout_auroc", "elapsed time rollout"),
+        ("full", "ranking_pairwise_accuracy", "full ranking"),
+        ("full", "ece", "full ECE"),
+    )
+    parts = []
+    for name, key, text in figures:
+        values = [r["evaluators"][name][key] for r in per_seed]
+        parts.append(text + " " + " / ".join("-" if v is None else f"{v:.3f}" for v in values))
+    return "Per seed: " + "; ".join(parts) + "."
+
+
 def lean(per_seed: list[dict]) -> list[dict]:
     """The per-seed results without the resamples' values (metrics.json stays readable)."""
     return [
@@ -395,6 +412,7 @@ def main() -> None:
     print(markdown(table))
     checks = goals(per_seed)
     print("\n".join(checks))
+    print(per_seed_figures(per_seed))
     summary = {"command": " ".join(sys.argv), "seeds": lean(per_seed), "goals": checks}
     if ood:
         ood_table = [r for r in rows(ood) if r[0] in ("full", "progress-only", "elapsed time")]
@@ -417,7 +435,10 @@ def record(args, per_seed: list[dict], table, ood_table, summary: dict) -> None:
         f"{args.resamples} resamples]. Corpus: {args.rollouts} rollouts, generated in "
         f"{corpus.get('generate', 0) / 60:.0f} min with {args.workers} workers; restored, "
         f"audited and labelled in {corpus.get('label', 0) / 60:.0f} min. Ranking over the "
-        "branch sets of val + test + calib. Goals: " + "; ".join(summary["goals"]) + "."
+        "branch sets of the held-out splits. Goals: "
+        + "; ".join(summary["goals"])
+        + ". "
+        + per_seed_figures(per_seed)
     )
     rows_out = [*table]
     if ood_table:
