@@ -1,16 +1,23 @@
 """Scale: (a) the engines side by side, (b) matching against a parent index of 10 M frames.
 
     python benchmarks/scale.py [--parts a,b] [--repeats 3] [--logs 50] [--frames 10000000]
-                               [--videos 1000] [--workdir DIR]
+                               [--videos 1000] [--workdir DIR] [--record]
 
-(a) Restore and parent-matching throughput with the local engine at 1 and 2 workers and with
-Ray on 2 CPUs, as ratios against one local process measured in the same run. Restore: the
-bundled sample's logs (``--logs``) into a fresh dataset per run (nothing is skipped).
-Matching: one corpus video per parent of the restored sample (re-timed to 15 fps, cropped to
-90 %, H.264), matched against the index of every parent. The engines alternate within each
-repeat; the table gives the median wall time and its ratio to one local process. Ray starts
-once (its start-up, a few seconds, is not timed: a cluster is started once for many runs)
-with ``num_cpus=2``.
+(a) Restore and parent-matching throughput with the local engine at 1 and 2 workers, with
+Ray's own local instance of 2 CPUs, and with an external cluster of two nodes of 1 CPU each
+(a head and a worker node started by ``ray start`` in processes of their own, each in its own
+working directory: ``tests/ray_cluster.py``) joined by its address, as ratios against one
+local process measured in the same run. Restore: the bundled sample's logs (``--logs``, by
+their paths relative to the project's root) into a fresh dataset per run (nothing is
+skipped). Matching: one corpus video per parent of the restored sample (re-timed to 15 fps,
+cropped to 90 %, H.264), matched against the index of every parent. Two rounds, one per Ray:
+the local engine and Ray's local instance, then one local process and the cluster; the engines
+alternate within each repeat, and one local process is measured in both rounds. The table
+gives the median wall time and its ratio to one local process. Each Ray is started and joined
+once per round (its start-up, a few seconds, and a first trivial task are not timed: a
+cluster is started once for many runs), and stopped after it; the cluster's nodes are killed
+by their process ids. ``--record`` writes the table to ``docs/results/scale_engines.json``
+(rendered into docs/results.md by ``benchmarks/results_tables.py``).
 
 (b) A synthetic on-disk parent index (:class:`~fierce_data.match.disk_index.DiskParentIndex`)
 of ``--frames`` parent frames: task k of source "synthetic" holds the bundled sample's 50
@@ -28,6 +35,7 @@ disk index and once against the same fingerprints loaded into an in-memory
 from __future__ import annotations
 
 import argparse
+import os
 import shutil
 import statistics
 import sys
@@ -56,19 +64,65 @@ SOURCE = "metaworld_peg_insert_side"
 SYNTHETIC = "synthetic"
 
 
+LOCAL = "local, 1 worker"
+
+
 def engines_part(args, dataset: Path, corpus: Path, logs: list[Path]) -> None:
     """Part (a)."""
     import ray
 
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
-    # None: the stages' own one-process path (restore's LocalEngine(1), matching in-process)
-    engines = {"local, 1 worker": None, "local, 2 workers": LocalEngine(2)}
-    engines["ray, 2 CPUs"] = RayEngine()
+    from tests.ray_cluster import RayNodes
+
     config = load_config(SAMPLE_CONFIG)
     index = ParentIndex.build([dataset])
     times: dict[tuple[str, str], list[float]] = {}
+    # None: the stages' own one-process path (restore's LocalEngine(1), matching in-process)
+    engines = {LOCAL: None, "local, 2 workers": LocalEngine(2)}
+    engines["ray, a local instance of 2 CPUs"] = RayEngine(num_cpus=2)
+    time_engines(args.repeats, engines, logs, config, corpus, index, times)
+    ray.shutdown()
+    names = list(engines)
+    with RayNodes() as nodes:
+        address = nodes.start_head(cpus=1)
+        nodes.add_node(cpus=1)
+        engines = {LOCAL: None, "ray, a cluster of 2 nodes of 1 CPU": RayEngine(address)}
+        time_engines(args.repeats, engines, logs, config, corpus, index, times)
+        ray.shutdown()
+    names += list(engines)[1:]
+    videos = len(open_robometer(corpus).trajectories)
+    print(f"(a) {len(logs)} logs, {videos} corpus videos, {args.repeats} repeats (median s)\n")
+    columns = ["stage", "engine", "median s", "throughput vs 1 local worker"]
+    rows = []
+    for stage, items in (("restore", "logs"), ("matching", "videos")):
+        base = statistics.median(times[(stage, LOCAL)])
+        for name in names:
+            median = statistics.median(times[(stage, name)])
+            rows.append([f"{stage} ({items})", name, f"{median:.2f}", f"{base / median:.2f}"])
+    print("| " + " | ".join(columns) + " |\n" + "|---" * len(columns) + "|")
+    for row in rows:
+        print("| " + " | ".join(row) + " |")
+    if args.record:
+        from benchmarks.results_tables import write_result
+
+        command = f"benchmarks/scale.py --parts a --repeats {args.repeats} --logs {args.logs}"
+        title = "Restore and matching throughput per engine"
+        notes = (
+            f"{len(logs)} logs and {videos} corpus videos; one local process measured in both "
+            "rounds (with the local Ray, then with the cluster), its median over both; the "
+            "cluster's two nodes run on this machine."
+        )
+        print(write_result("scale_engines", title, command, columns, rows, notes))
+
+
+def time_engines(repeats, engines, logs, config, corpus, index, times) -> None:
+    """``repeats`` rounds of restoring ``logs`` and matching ``corpus`` on each engine in
+    turn, their wall times appended to ``times[(stage, engine name)]``. A Ray engine first
+    connects and runs one trivial task, not timed."""
+    for engine in engines.values():
+        if isinstance(engine, RayEngine):
+            list(engine.map_unordered(abs, [0]))
     with tempfile.TemporaryDirectory() as tmp:
-        for repeat in range(args.repeats):
+        for repeat in range(repeats):
             for name, engine in engines.items():
                 out = Path(tmp) / f"restore-{repeat}"
                 start = time.perf_counter()
@@ -78,16 +132,6 @@ def engines_part(args, dataset: Path, corpus: Path, logs: list[Path]) -> None:
                 start = time.perf_counter()
                 match_corpus(open_robometer(corpus), index, {"corpus": SOURCE}, engine=engine)
                 times.setdefault(("matching", name), []).append(time.perf_counter() - start)
-    ray.shutdown()
-    videos = len(open_robometer(corpus).trajectories)
-    print(f"(a) {len(logs)} logs, {videos} corpus videos, {args.repeats} repeats (median s)\n")
-    print("| stage | engine | median s | throughput vs 1 local worker |")
-    print("|---|---|---|---|")
-    for stage, items in (("restore", "logs"), ("matching", "videos")):
-        base = statistics.median(times[(stage, "local, 1 worker")])
-        for name in engines:
-            median = statistics.median(times[(stage, name)])
-            print(f"| {stage} ({items}) | {name} | {median:.2f} | {base / median:.2f} |")
 
 
 def synthetic_index(root: Path, sample: ParentIndex, frames: int) -> DiskParentIndex:
@@ -222,9 +266,13 @@ def main() -> None:
     parser.add_argument("--videos", type=int, default=1000)
     parser.add_argument("--cores-per-node", type=int, default=16)
     parser.add_argument("--workdir", type=Path, default=None, help="where (b)'s index is kept")
+    parser.add_argument("--record", action="store_true", help="write docs/results/scale_engines")
     args = parser.parse_args()
     parts = set(args.parts.split(","))
-    logs = sorted(p for p in SAMPLE.iterdir() if p.is_dir())[: args.logs]
+    args.workdir = args.workdir.absolute() if args.workdir else None
+    root = Path(__file__).resolve().parents[1]
+    os.chdir(root)  # the logs by relative paths, as a user in the project's root gives them
+    logs = sorted(p.relative_to(root) for p in SAMPLE.iterdir() if p.is_dir())[: args.logs]
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         dataset = tmp / "dataset"

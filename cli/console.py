@@ -182,15 +182,18 @@ EngineKind = Annotated[
 RayAddress = Annotated[
     str | None,
     typer.Option(
-        help="With --engine ray: auto or HOST:PORT of a running cluster (default: start a "
-        "local Ray with --workers CPUs)."
+        help="With --engine ray: HOST:PORT (or auto) of a running cluster to join, whose "
+        "nodes see the run's files at the same paths (default: a Ray instance of its own "
+        "on this machine, with --workers CPUs)."
     ),
 ]
 
 
 def make_engine(kind: str, workers: int, ray_address: str | None):
     """The engine of ``--engine``: for local, a pool of --workers processes (None for one:
-    the stage runs in this process)."""
+    the stage runs in this process); for ray, a Ray engine that prints one line on stderr
+    when it connects, saying what it runs on (``ray: a local instance of 2 CPUs``, ``ray:
+    the cluster at HOST:PORT, 4 CPUs on 2 nodes``)."""
     import importlib.util
 
     if kind == "local":
@@ -203,4 +206,7 @@ def make_engine(kind: str, workers: int, ray_address: str | None):
         fail("--engine ray needs the [ray] extra: uv sync --extra ray", EXIT_USAGE)
     from fierce_data.engine.ray import RayEngine
 
-    return RayEngine(ray_address, num_cpus=None if ray_address else workers)
+    def connected(what: str) -> None:
+        err_console.print(f"ray: {escape(what)}", soft_wrap=True, highlight=False)
+
+    return RayEngine(ray_address, num_cpus=None if ray_address else workers, on_connect=connected)

@@ -1,6 +1,8 @@
 """The Ray engine on a local Ray instance of 2 CPUs: the same dataset, audit and sample bytes
-as the local engine, and a worker killed mid-run is retried (or, dying on every try, its log
-quarantined)."""
+as the local engine, a worker killed mid-run is retried (or, dying on every try, its log
+quarantined), tasks run in the driver's working directory, and a path a node does not see
+fails the run before any item runs (clusters of real ``ray start`` nodes:
+``tests/test_ray_cluster.py``)."""
 
 from __future__ import annotations
 
@@ -17,8 +19,8 @@ import ray
 from fierce_data.audit.checks import audit_dataset
 from fierce_data.audit.report import write_report
 from fierce_data.demo import SAMPLE, SAMPLE_CONFIG
-from fierce_data.engine import LocalEngine
-from fierce_data.engine.ray import RayEngine
+from fierce_data.engine import LocalEngine, Needing
+from fierce_data.engine.ray import ClusterError, RayEngine
 from fierce_data.label.run import label_dataset
 from fierce_data.restore.run import restore
 from fierce_data.source_config import load_config
@@ -164,3 +166,26 @@ def test_a_stages_own_error_is_raised_and_the_driver_pulls_items_as_tasks_finish
     first = next(results)
     assert len(pulled) == 3  # in flight: the bound, not the whole input
     assert sorted([first, *results]) == list(range(20))
+
+
+def _read(name: str) -> str:
+    return Path(name).read_text()
+
+
+def test_tasks_run_in_the_drivers_directory_and_a_path_no_node_sees_fails_first(
+    local_ray, tmp_path, monkeypatch
+):
+    monkeypatch.chdir(tmp_path)  # Ray's workers started in another directory
+    Path("here.txt").write_text("found")
+    engine = RayEngine()
+    assert list(engine.map_unordered(Needing.of(_read, ["here.txt"]), ["here.txt"])) == ["found"]
+    pulled = []
+
+    def items():
+        pulled.append(1)
+        yield "here.txt"
+
+    missing = tmp_path / "nowhere"
+    with pytest.raises(ClusterError, match=r"^node \S+ \([0-9a-f]{8}\) cannot see .*nowhere: "):
+        list(engine.map_unordered(Needing.of(_read, ["here.txt", missing]), items()))
+    assert pulled == [1]  # only the first item, pickled for the check; none ran

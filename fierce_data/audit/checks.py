@@ -41,7 +41,7 @@ import polars as pl
 
 from ..dataset.shards import StepBlock, step_blocks
 from ..dataset.verify import read_manifest
-from ..engine import Engine, map_ordered
+from ..engine import Engine, Needing, map_ordered
 from .command_checks import check_action_semantics, check_command_is_state, check_command_timing
 from .episode import EpisodeData, Finding
 from .gripper_checks import check_gripper_agreement, check_gripper_range
@@ -133,9 +133,9 @@ def audit_dataset(
     jobs = [
         (block, [rows[p] for p in block.parents if p in rows])
         for split in sorted(set(episodes["split"]))
-        for block in step_blocks(dataset, split, parents_per_item)
+        for block in step_blocks(Path(dataset).absolute(), split, parents_per_item)
     ]
-    results = map_ordered(engine, _audit_block, jobs)
+    results = map_ordered(engine, Needing.of(_audit_block, [dataset]), jobs)
     per_block, done = [], 0
     for found, count in results:
         per_block.extend(found)

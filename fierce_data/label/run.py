@@ -41,7 +41,7 @@ from ..dataset.shards import (
     write_table_atomic,
 )
 from ..dataset.verify import mark_verified, read_manifest
-from ..engine import Engine, LocalEngine, map_ordered
+from ..engine import Engine, LocalEngine, Needing, map_ordered
 from ..match.table import match_table
 from .pairs import plan_pairs
 from .ranking import ranking_pairs
@@ -229,8 +229,8 @@ def _write_samples(
         spool.mkdir(parents=True)
     spool_name = None if spool is None else str(spool)
 
-    def items(split: str):
-        for block in step_blocks(dataset, split, parents_per_item):
+    def items(split: str):  # blocks read by absolute path (the manifest names DATASET as given)
+        for block in step_blocks(dataset.absolute(), split, parents_per_item):
             mine = {p: attached[p] for p in block.parents if p in attached}
             videos = [v.info.trajectory_id for found in mine.values() for v in found]
             yield _LabelItem(
@@ -246,12 +246,14 @@ def _write_samples(
             ids = [v.info.trajectory_id for v in part]
             yield _LabelItem(builder.for_item([], ids), None, {}, {}, tuple(part), spool_name)
 
+    needs = [dataset, *([corpus.root] if corpus is not None else [])]
+    stage = Needing.of(_label_item, needs)  # what every worker reads
     for split in SPLITS:
         writer = ShardWriter(
             out, split, SAMPLE_SCHEMA, stem="samples", table="sample", on_create=files_out.create
         )
         count = 0
-        for result, trajectories in map_ordered(engine, _label_item, items(split), window=16):
+        for result, trajectories in map_ordered(engine, stage, items(split), window=16):
             for table in _unspooled(result):
                 writer.write(table)
                 count += table.num_rows

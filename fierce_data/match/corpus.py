@@ -34,11 +34,13 @@ def match_corpus(
     :class:`~fierce_data.match.disk_index.DiskParentIndex`. A video that does not decode gives
     an ``unreadable_video`` record and an error record. With ``workers`` > 1 (a local process
     pool) or an ``engine``, batches of ``batch`` trajectories are matched as work items; each
-    worker opens the disk index once (an in-memory one is first written to a temporary
-    directory, which the workers must see) and, when ``embedder`` is given, loads its own
+    worker opens the disk index once, by its absolute path (an in-memory one is first written
+    to a temporary directory, which the workers must see: the Ray engine checks that every
+    node sees it and the corpus) and, when ``embedder`` is given, loads its own
     sentence-embedding model."""
     import tempfile
 
+    from ..engine import Needing
     from ..engine.local import LocalEngine
     from .disk_index import DiskParentIndex
 
@@ -54,7 +56,7 @@ def match_corpus(
                 index = DiskParentIndex.write(
                     Path(tmp) / "index", index.views(), crops=index.crops, errors=index.errors
                 )
-            opened = (str(index.root), index.datasets)
+            opened = (str(Path(index.root).absolute()), index.datasets)
             embeddings = embedder is not None  # each worker loads its own model
             jobs = [
                 (
@@ -67,7 +69,8 @@ def match_corpus(
                 )
                 for start in range(0, total, batch)
             ]
-            results = engine.map_unordered(_match_batch, jobs)
+            needs = [opened[0], corpus.root]
+            results = engine.map_unordered(Needing.of(_match_batch, needs), jobs)
         else:
             results = (
                 [(n, *_match_one(t, index, source_map, settings, embedder))]

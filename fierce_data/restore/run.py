@@ -24,7 +24,7 @@ from ..dataset.schema import SCHEMA_VERSION
 from ..dataset.shards import atomic_write_json, write_ipc_atomic
 from ..dataset.split import SplitSpec
 from ..dataset.writer import DatasetReport, InputRecord, write_dataset
-from ..engine import Engine, LocalEngine
+from ..engine import Engine, LocalEngine, Needing
 from ..errors import FierceError, describe_error
 from ..ingest.array_streams import check_feature_keys
 from ..ingest.lerobot import LeRobotDatasetDir, LeRobotError, dataset_root, is_lerobot_directory
@@ -211,7 +211,10 @@ def restore(
     logs, records = discover_inputs(inputs, config.format)  # nothing to do: nothing written
     check_config_paths(logs, config)
     with exclusive(out):
-        return _restore(logs, records, config, out, workers, split_spec, engine, progress, branches)
+        stage = Needing.of(restore_input, [*inputs, out])  # what every worker must see
+        return _restore(
+            logs, records, config, out, stage, workers, split_spec, engine, progress, branches
+        )
 
 
 def check_config_paths(logs: list[Path], config: SourceConfig) -> None:
@@ -248,11 +251,14 @@ def worker_died(task: RestoreTask, error: Exception) -> InputRecord:
     return InputRecord(str(path), "", [], [], [quarantine_record(path, "*", "internal", reason)])
 
 
-def _restore(logs, records, config, out, workers, split_spec, engine, progress, branches):
+def _restore(logs, records, config, out, stage, workers, split_spec, engine, progress, branches):
+    """Restore ``logs`` with ``stage`` (:func:`restore_input`, with the paths its workers
+    need) and write the dataset. A task names its log as the inputs did (what the records
+    and the dataset say), relative or not, and its work directory by an absolute path."""
     engine = engine or LocalEngine(workers)
-    work_root = out / ".work" / config.digest()[:16]
+    work_root = out.absolute() / ".work" / config.digest()[:16]
     tasks = [RestoreTask(str(p), config, str(work_root)) for p in logs]
-    records_of = engine.map_unordered(restore_input, tasks, on_failure=worker_died)
+    records_of = engine.map_unordered(stage, tasks, on_failure=worker_died)
     for done, record in enumerate(records_of, 1):
         records.append(record)
         if progress:
