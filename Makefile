@@ -1,11 +1,13 @@
 # The README's two commands. Both install what they need from pyproject.toml + uv.lock first;
 # `test` adds the [sim] extra (MetaWorld + MuJoCo), the [lerobot] extra (lerobot writes the
-# datasets the LeRobot reader is tested on), the [train] extra (torch, peft, safetensors)
-# and the [ray] extra (a local Ray instance for the Ray engine's tests), after
-# scripts/system-deps.sh has installed OSMesa and FFmpeg's shared libraries (or said how to).
+# datasets the LeRobot reader is tested on), the [train] extra (torch, peft, safetensors),
+# the [ray] extra (a local Ray instance for the Ray engine's tests) and the [view] extra
+# (rerun-sdk, whose reader the viewer's tests read recordings back with), after
+# scripts/system-deps.sh has installed OSMesa, FFmpeg's shared libraries and Chromium (or said
+# how to).
 .PHONY: demo test test-all bench system-deps
 OUT ?= fierce-demo
-TEST_EXTRAS = --extra sim --extra lerobot --extra train --extra ray
+TEST_EXTRAS = --extra sim --extra lerobot --extra train --extra ray --extra view
 
 demo:
 	bin="$$(scripts/bootstrap.sh)" && "$$bin/fierce" demo --out "$(OUT)"

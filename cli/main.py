@@ -13,7 +13,7 @@ import typer
 
 from fierce_data import __version__
 
-from . import audit, config, demo, export, inspect, label, restore, rl, sim, train
+from . import audit, config, demo, export, inspect, label, report, restore, rl, sim, train, view
 from .console import OneLineErrors, moved, out_console, reported
 
 app = typer.Typer(
@@ -39,6 +39,8 @@ app.command("audit")(audit.audit_command)
 app.command("label")(label.label_command)
 app.command("masks")(label.masks_command)
 app.command("evaluate")(train.evaluate_command)
+app.command("view")(view.view_command)
+app.command("report")(report.report_command)
 # the spellings of the previous release, for one more: hidden, each says where it went
 app.command("calibrate", hidden=True)(moved(train.calibrate_command, "train calibrate"))
 app.command("relabel", hidden=True)(moved(rl.relabel_command, "rl relabel"))

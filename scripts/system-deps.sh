@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
-# The system libraries the test suite needs beyond Python packages: OSMesa, so MuJoCo renders
+# The system packages the test suite needs beyond Python packages: OSMesa, so MuJoCo renders
 # off-screen on the CPU in the simulator tests, and FFmpeg's shared libraries, so torchcodec
 # (lerobot's video decoder) loads instead of printing its loading traceback and leaving
-# lerobot to decode with PyAV. Installs what is missing with apt-get when it can (root, with
-# apt); otherwise stops at once with the exact command to run.
+# lerobot to decode with PyAV; and Chromium, whose headless mode renders the HTML report of
+# `fierce report` in the view tests. Installs what is missing with apt-get when it can (root,
+# with apt); otherwise stops at once with the exact command to run.
 set -euo pipefail
 
 have_library() {  # the dynamic linker's cache, as ctypes.util.find_library (PyOpenGL) reads it
@@ -64,8 +65,17 @@ ffmpeg_packages() {  # the packages of the newest supported version apt has, if 
   return 1
 }
 
+have_chromium() {  # a Chromium or Chrome the view tests can run headless (tests/test_view.py)
+  local name
+  for name in chromium chromium-browser google-chrome google-chrome-stable; do
+    command -v "$name" >/dev/null 2>&1 && return 0
+  done
+  return 1
+}
+
 missing=()
 have_library 'libOSMesa\.so' || missing+=(libosmesa6)
+have_chromium || missing+=(chromium)
 need_ffmpeg=false
 have_ffmpeg || need_ffmpeg=true
 [ "${#missing[@]}" -eq 0 ] && ! "$need_ffmpeg" && exit 0
@@ -85,12 +95,18 @@ if [ "$(id -u)" -eq 0 ] && command -v apt-get >/dev/null 2>&1; then
   exit 0
 fi
 {
-  echo "the tests need system libraries that are not installed. Install them, then run make"
+  echo "the tests need system packages that are not installed. Install them, then run make"
   echo "test again:"
-  if [ "${#missing[@]}" -gt 0 ]; then
+  if [[ " ${missing[*]} " == *" libosmesa6 "* ]]; then
     echo "- OSMesa, for MuJoCo's off-screen rendering:"
-    echo "    sudo apt-get install -y ${missing[*]}   # Debian, Ubuntu"
+    echo "    sudo apt-get install -y libosmesa6   # Debian, Ubuntu"
     echo "    sudo dnf install -y mesa-libOSMesa   # Fedora"
+  fi
+  if [[ " ${missing[*]} " == *" chromium "* ]]; then
+    echo "- Chromium, whose headless mode renders the HTML report in the view tests:"
+    echo "    sudo apt-get install -y chromium   # Debian"
+    echo "    sudo snap install chromium   # Ubuntu"
+    echo "    sudo dnf install -y chromium   # Fedora"
   fi
   if "$need_ffmpeg"; then
     echo "- FFmpeg 4 to 8's shared libraries (libavutil, libavcodec, libavformat, libavdevice,"

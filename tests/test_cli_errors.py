@@ -196,6 +196,13 @@ def _cases(p):
             "a-file",
         ),
         "demo: output under a file": (["demo", "--out", p / "a-file" / "demo"], 1, "a-file"),
+        "view: neither --out nor --spawn": (["view", d, "-e", "x"], 2, "give --out"),
+        "view: an episode the dataset does not hold": (
+            ["view", s, "-e", "nope", "--out", p / "v.rrd"],
+            2,
+            "nope: not an episode of",
+        ),
+        "report: an empty directory": (["report", empty, "--out", p / "rep"], 2, "no manifest"),
         "an unknown command": (["restor"], 2, "No such command"),
     }
 

@@ -14,7 +14,18 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = ("fierce_data", "fierce_train", "cli")
-STAGES = ("ingest", "restore", "dataset", "audit", "label", "match", "export", "sim", "engine")
+STAGES = (
+    "ingest",
+    "restore",
+    "dataset",
+    "audit",
+    "label",
+    "match",
+    "export",
+    "sim",
+    "engine",
+    "view",
+)
 
 
 def module_name(path: Path) -> str:
