@@ -36,9 +36,10 @@ from fierce_data.label.rules import LOSSES
 from fierce_data.label.run import label_dataset
 from fierce_data.restore.run import restore
 from fierce_data.sim.reaching import ReachingEpisode, write_reaching_log
-from fierce_data.view.recording import TIMELINE, mask_state
+from fierce_data.view.columns import TIMELINE, mask_state
 
-from .conftest import config_with, steps_of
+from .conftest import config_with, episodes_of, steps_of
+from .robometer_corpus import corpus_frames, encode_mp4, parent_videos, retime, write_metadata
 
 runner = CliRunner()
 BROKEN = "broken"  # a log the restore quarantines as a whole input
@@ -77,10 +78,11 @@ class Recording:
     """The temporal and static rows of every entity of an .rrd, as rerun's reader gives
     them (one record batch per chunk)."""
 
-    def __init__(self, path: Path):
+    def __init__(self, path: Path, output: str = ""):
         from rerun.experimental import RrdReader
 
         reader = RrdReader(path)
+        self.path, self.output = path, output  # and what the command printed
         self.blueprints = reader.blueprints()
         self.timelines: set[str] = set()
         self.rows: dict[str, list[dict]] = defaultdict(list)
@@ -104,13 +106,26 @@ class Recording:
         rows = [r for r in self.rows[entity] if r.get(component) is not None]
         return [r[TIMELINE] for r in rows], [r[component][0] for r in rows]
 
+    def layout(self) -> dict[str, dict]:
+        """The default blueprint's parts by entity (``view/<id>``, ``container/<id>``, as a
+        container lists its contents): the components logged on each."""
+        from rerun.experimental import RrdReader
+
+        reader = RrdReader(self.path)
+        parts: dict[str, dict] = defaultdict(dict)
+        for chunk in reader.store(store=reader.blueprints()[0]).stream():
+            for row in chunk.to_record_batch().to_pylist():
+                found = {k: v for k, v in row.items() if v is not None}
+                parts[chunk.entity_path.lstrip("/")].update(found)
+        return parts
+
 
 def record(tmp_path: Path, directory: Path, parent: str, *extra: str) -> Recording:
     out = tmp_path / "episode.rrd"
     result = runner.invoke(app, ["view", str(directory), "-e", parent, "-o", str(out), *extra])
     assert result.exit_code == 0, result.output
     assert "recording:" in result.output and out.is_file()
-    return Recording(out)
+    return Recording(out, result.output)
 
 
 def floats(values) -> np.ndarray:
@@ -288,6 +303,230 @@ def test_the_evaluator_scores_in_the_recording_are_fierce_evaluates(scored_sampl
     _, risk = rec.series("/evaluator/corner/risk", "Scalars:scalars")
     assert np.allclose(floats(risk), loaded.calibrator.apply(run["failure_logits"]), atol=1e-6)
     assert rec.rows["/episode/events"][0][TIMELINE] == 0  # the episode's start is the zero
+
+
+# -- corpus videos ------------------------------------------------------------------------
+
+SOURCE = "metaworld_peg_insert_side"  # the demo's source
+MARKS = {"plain": "", "rewound": "video_rewound", "mirrored": "video_mirrored"}
+LOST = ("elsewhere", "elsewhere_copy")  # one execution of a lab the dataset has no parent of
+
+
+@pytest.fixture(scope="module")
+def corpus(demo, tmp_path_factory):
+    """The demo's dataset labelled with a Robometer corpus by ``fierce label --robometer``:
+    three videos of one parent (plain, rewound: forward then back, mirrored), each matched
+    to it with its mark, and two re-encodes of another parent's frames from a lab whose
+    source the dataset lacks, which no parent accepts (one near-duplicate group).
+    (samples, corpus root, parent id)."""
+    root = tmp_path_factory.mktemp("view-corpus")
+    videos = parent_videos(demo.dataset, "corner")
+    parent, other = [videos[k] for k in sorted(videos) if len(videos[k].frames) >= 40][:2]
+    shown = {
+        "plain": retime(len(parent.frames), 10.0, 15.0),
+        "rewound": np.concatenate([forward := retime(40, 10.0, 15.0), forward[-2::-1]]),
+        "mirrored": np.arange(40),
+    }
+    rows = []
+    for name, steps in [*shown.items(), *((n, np.arange(30)) for n in LOST)]:
+        lost = name in LOST
+        keep = 0.95 if name == LOST[1] else 0.9
+        frames = corpus_frames(other if lost else parent, steps, keep=keep)
+        if name == "mirrored":
+            frames = [np.ascontiguousarray(f[:, ::-1]) for f in frames]
+        encode_mp4(frames, 15.0, root / "rbm" / f"videos/{name}.mp4")
+        rows.append(
+            dict(
+                id=name,
+                task="stack the cups" if lost else parent.task,
+                data_source="other_lab" if lost else "mw",
+                file_name=f"videos/{name}.mp4",
+                quality_label="successful",
+                partial_success="1.0",
+                is_robot="true",
+            )
+        )
+    write_metadata(root / "rbm" / "metadata.parquet", rows)
+    samples = root / "samples"
+    result = runner.invoke(
+        app,
+        [
+            "label",
+            str(demo.dataset),
+            "--out",
+            str(samples),
+            "--robometer",
+            str(root / "rbm"),
+            "--source-map",
+            f"mw={SOURCE}",
+            "--source-map",
+            "other_lab=other_lab_robot",
+        ],
+    )
+    assert result.exit_code == 0, result.output
+    return samples, root / "rbm", parent.parent_id
+
+
+def corpus_rows(samples: Path, trajectory: str) -> tuple[dict, pl.DataFrame]:
+    """A corpus video's match record and its window samples (with their frames)."""
+    [match] = (
+        pl.read_parquet(samples / "matches.parquet")
+        .filter(pl.col("trajectory_id") == trajectory)
+        .to_dicts()
+    )
+    windows = pl.read_parquet(samples / "*" / "samples-*.parquet").filter(
+        (pl.col("trajectory_id") == f"robometer:{trajectory}") & (pl.col("sample_kind") == "window")
+    )
+    return match, windows
+
+
+def check_frames(rec: Recording, trajectory: str, times: list[int], windows: pl.DataFrame):
+    """The video's frames are in the recording at ``times`` (frame i at times[i]; frames at
+    one time in their order), byte for byte the frames its window samples embed."""
+    order = np.argsort(times, kind="stable")
+    shown, blobs = rec.series(f"/corpus/{trajectory}/video", "EncodedImage:blob")
+    _, index = rec.series(f"/corpus/{trajectory}/frame", "Scalars:scalars")
+    assert len(blobs) == len(times) and shown == [times[i] for i in order]
+    assert index == order.astype(float).tolist()
+    frame = {int(i): bytes(b) for i, b in zip(index, blobs, strict=True)}
+    embedded = [
+        (f, b)
+        for fs, bs in windows.select("window_frames", "frames").iter_rows()
+        for f, b in zip(fs, bs, strict=True)
+    ]
+    assert len(embedded) >= len(times) and all(frame[f] == b for f, b in embedded)
+
+
+def test_corpus_videos_sit_beside_their_parents_camera_at_the_parent_times_they_matched(
+    demo, corpus, tmp_path
+):
+    samples, _, parent = corpus
+    rec = record(tmp_path, samples, parent)
+    steps = steps_of(demo.dataset).filter(pl.col("parent_id") == parent)
+    start = episodes_of(demo.dataset).filter(pl.col("parent_id") == parent)["start_ns"][0]
+    stamp = {s: t - start for s, t in steps.select("step", "timestamp_ns").iter_rows()}
+    camera, _ = rec.series("/camera/corner", "EncodedImage:blob")
+    matched = pl.read_parquet(samples / "matches.parquet").filter(
+        pl.col("accepted") & (pl.col("parent_id") == parent)
+    )
+    assert matched["trajectory_id"].to_list() == list(MARKS)
+    for trajectory, marks in MARKS.items():
+        match, windows = corpus_rows(samples, trajectory)
+        # every frame at the parent time of the step it was matched to, beside that step's frame
+        times = [stamp[s] for s in match["frame_steps"]]
+        assert len(times) == match["num_frames"]
+        check_frames(rec, trajectory, times, windows)
+        assert set(times) <= set(camera)
+        shown, confidence = rec.series(
+            f"/corpus/{trajectory}/match/frame_confidence", "Scalars:scalars"
+        )
+        order = np.argsort(times, kind="stable")
+        assert shown == sorted(times)
+        assert confidence == [match["frame_confidence"][i] for i in order]
+        # the match's confidence and marks, as the record holds them
+        values = rec.static[f"/corpus/{trajectory}/match"]
+        assert values["confidence"] == [match["confidence"]] and values["accepted"] == [True]
+        assert values["monotone"] == [match["monotone"]]
+        assert values["mirrored"] == [match["mirrored"]]
+        from_record = [
+            code
+            for code, marked in (
+                ("video_rewound", not match["monotone"]),
+                ("instruction_mismatch", match["task_match"] == "mismatch"),
+                ("video_mirrored", match["mirrored"]),
+            )
+            if marked
+        ]
+        assert values["marks"] == (from_record or ["none"]) == [marks or "none"]
+        assert values["num_frames"] == [match["num_frames"]] == values["frames_shown"]
+        # the video's progress labels at its windows, and why each loss is masked there
+        labelled = windows.filter(pl.col("progress_target").is_not_null())
+        shown, progress = rec.series(f"/corpus/{trajectory}/labels/progress", "Scalars:scalars")
+        expected = zip(
+            (labelled["timestamp_ns"] - start).to_list(),
+            labelled["progress_target"].cast(pl.Float64).to_list(),
+            strict=True,
+        )
+        assert sorted(zip(shown, progress, strict=True)) == sorted(expected) and progress
+        lanes = []
+        for loss in LOSSES:
+            _, lane = rec.series(f"/corpus/{trajectory}/why/{loss}", "StateChange:state")
+            masks = windows.select(f"mask_{loss}", f"reason_{loss}").iter_rows()
+            assert sorted(lane[:-1]) == sorted(mask_state(m, r) for m, r in masks)
+            lanes += lane
+        assert any(marks in state for state in lanes) if marks else "video_" not in str(lanes)
+        line = f"corpus video {trajectory}: accepted, confidence {match['confidence']:.3f}"
+        assert f"{line}, {marks or 'no marks'}; {len(times)} frames" in rec.output
+    # the parent's own lanes hold its own windows only; the videos' are theirs
+    assert not [e for e in rec.rows if e.startswith("/why/video")]
+    own = pl.read_parquet(samples / "*" / "samples-*.parquet").filter(
+        (pl.col("trajectory_id") == parent) & (pl.col("sample_kind") == "window")
+    )
+    assert len(rec.series("/why/corner/progress", "StateChange:state")[0]) == own.height + 1
+    # the default layout: the videos beside the camera they were matched to, in one row
+    parts = rec.layout()
+    origin = {
+        k: v["ViewBlueprint:space_origin"][0]
+        for k, v in parts.items()
+        if "ViewBlueprint:space_origin" in v
+    }
+    [view] = [k for k, o in origin.items() if o == "/camera/corner"]
+    [row] = [p for p in parts.values() if view in (p.get("ContainerBlueprint:contents") or [])]
+    assert row["ContainerBlueprint:container_kind"] == [2]  # horizontal
+    assert [origin[c] for c in row["ContainerBlueprint:contents"]] == [
+        "/camera/corner",
+        *(f"/corpus/{t}/video" for t in MARKS),
+    ]
+
+
+def test_a_corpus_video_without_a_parent_is_viewed_by_its_id_on_its_own_clock(corpus, tmp_path):
+    samples, _, parent = corpus
+    rec = record(tmp_path, samples, LOST[1])  # either id names the near-duplicate group
+    assert rec.output.startswith(f"robometer:{LOST[0]}: 2 corpus videos without a parent")
+    assert rec.timelines == {TIMELINE}
+    for trajectory in LOST:
+        match, windows = corpus_rows(samples, trajectory)
+        assert not match["accepted"] and match["frame_steps"] is None
+        # its frames on its own clock: where the label stage put its windows, 0 at its start
+        times = dict(windows.select("anchor_frame", "timestamp_ns").iter_rows())
+        assert sorted(times) == list(range(match["num_frames"])) and times[0] == 0
+        check_frames(rec, trajectory, [times[i] for i in range(match["num_frames"])], windows)
+        values = rec.static[f"/corpus/{trajectory}/match"]
+        assert values["reason"] == [match["reason"]] == ["no_candidate_parent"]
+        assert values["accepted"] == [False] and values["marks"] == ["none"]
+        assert "confidence" not in values and match["confidence"] is None
+        assert values.get("duplicate_of") == ([LOST[0]] if trajectory == LOST[1] else None)
+        _, lane = rec.series(f"/corpus/{trajectory}/why/dynamics", "StateChange:state")
+        assert set(lane[:-1]) == {"masked: parent_unmatched"}
+    assert f"robometer:{LOST[0]}" in rec.static["/episode"]["TextDocument:text"][0]
+    again = record(tmp_path, samples, f"robometer:{LOST[0]}")
+    assert again.output == rec.output
+    # a video with a parent is shown with it, and the id says which
+    out = str(tmp_path / "x.rrd")
+    result = runner.invoke(app, ["view", str(samples), "-e", "rewound", "-o", out])
+    assert result.exit_code == 2 and f"--episode {parent}" in " ".join(result.output.split())
+
+
+def test_a_moved_corpus_leaves_its_frames_out_until_robometer_names_it(corpus, tmp_path):
+    samples, root, parent = corpus
+    moved = root.with_name("moved")
+    root.rename(moved)
+    try:
+        rec = record(tmp_path, samples, parent)
+        found = record(tmp_path, samples, parent, "--robometer", str(moved))
+    finally:
+        moved.rename(root)
+    for trajectory in MARKS:
+        match, _ = corpus_rows(samples, trajectory)
+        assert not rec.rows[f"/corpus/{trajectory}/video"]
+        assert rec.static[f"/corpus/{trajectory}/match"]["frames_shown"] == [0]
+        path = f"/corpus/{trajectory}/match/frame_confidence"
+        _, confidence = rec.series(path, "Scalars:scalars")
+        assert len(confidence) == match["num_frames"]  # the match is the record's, frames or not
+        _, lines = rec.series(f"/corpus/{trajectory}/events", "TextLog:text")
+        assert any("frames not shown" in line and "--robometer" in line for line in lines)
+        assert len(found.rows[f"/corpus/{trajectory}/video"]) == match["num_frames"]
+    assert "frames not shown: plain" in " ".join(rec.output.split())
 
 
 # -- the report -----------------------------------------------------------------------------

@@ -5,19 +5,22 @@ about it, read once.
 concern it (its own and those about its whole source, from ``audit/findings.parquet``), the
 quarantine records of the input it came from (``quarantine.parquet``: other episodes of the
 same log that were refused) and, from a sample directory, its samples without their frames
-(and from a reward table, its reward rows without their frames and chunks).
+(and from a reward table, its reward rows without their frames and chunks). The corpus
+videos matched to it (:mod:`.corpus`) are added by whoever shows them (``videos``); the
+samples keep theirs beside the parent's own (:meth:`Episode.own_samples`).
 A parent id the episode tables do not hold is a ViewError; when the quarantine refused an
 input that id names, the error gives the quarantine's stage and reason instead.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import polars as pl
 
 from ..audit.episode import EpisodeData
+from ..label.corpus import ID_PREFIX
 from .sources import Sources, ViewError
 
 # sample and reward columns the viewer never reads: encoded frames and chunks stored per row
@@ -28,8 +31,9 @@ HEAVY_REWARD_COLUMNS = ("frame", "next_frame", "chunk", "state", "next_state")
 @dataclass
 class Episode:
     """One parent's episode row, steps (sorted by step), findings, quarantine records of its
-    input, samples (None without a sample directory; frames dropped) and reward rows (None
-    without a reward table)."""
+    input, samples (None without a sample directory; frames dropped; the corpus videos'
+    among them), reward rows (None without a reward table) and the corpus videos matched
+    to it (:class:`.corpus.CorpusVideo`, none unless loaded)."""
 
     row: dict
     steps: pl.DataFrame
@@ -38,6 +42,7 @@ class Episode:
     samples: pl.DataFrame | None
     sources: Sources
     rewards: pl.DataFrame | None = None
+    videos: list = field(default_factory=list)
 
     @property
     def parent_id(self) -> str:
@@ -51,6 +56,12 @@ class Episode:
     @property
     def views(self) -> list[str]:
         return list(self.row["camera_views"] or [])
+
+    def own_samples(self) -> pl.DataFrame:
+        """Its samples without those of the corpus videos matched to it (empty when none)."""
+        if self.samples is None or self.samples.is_empty():
+            return pl.DataFrame()
+        return self.samples.filter(~pl.col("trajectory_id").str.starts_with(ID_PREFIX))
 
     def audit_view(self) -> EpisodeData:
         """The audit's view of the same episode (matrices, command kinds, gripper command)."""

@@ -1,10 +1,10 @@
 """``fierce view``: one episode as a rerun recording (the ``[view]`` extra, rerun-sdk 0.33).
 
-Everything is sent with ``send_columns`` on one timeline, :data:`TIMELINE`: the episode's own
-clock, the time since its first step (``start_ns``), so the recording has no other timeline.
-Step values are placed at their step's ``timestamp_ns``, samples at their anchor's, findings
-at their ``first_ns`` / ``last_ns``. Entities (``<view>`` a camera, ``<loss>`` an evaluator
-loss, ``<name>`` a dimension name):
+Everything is sent with ``send_columns`` on one timeline, :data:`~.columns.TIMELINE`: the
+episode's own clock, the time since its first step (``start_ns``), so the recording has no
+other timeline. Step values are placed at their step's ``timestamp_ns``, samples at their
+anchor's, findings at their ``first_ns`` / ``last_ns``. Entities (``<view>`` a camera,
+``<loss>`` an evaluator loss, ``<name>`` a dimension name):
 
 * ``/camera/<view>``: each step's encoded frame, as logged (JPEG or PNG); none where null.
 * ``/command/canonical/<name>`` and ``/command/logged/<raw name>``: the executed command, and
@@ -20,15 +20,21 @@ loss, ``<name>`` a dimension name):
 * ``/audit/<k>_<check>``: each finding as a state lane (``severity: check (field)`` from its
   first to its last time, the whole episode without a time range) and a text log line with its
   evidence; ``/quarantine``: the quarantine records of the episode's input, as text log lines.
-* ``/why/<view>/<loss>`` (with samples): a state lane per loss, at each window anchor
-  ``supervised`` or ``masked: <reasons>``; ``/targets/<view>/progress``, ``/failure``: the
-  window targets; ``/targets/<view>/trajectory_progress``: the trajectory sample's per-frame
-  progress targets at the steps its frames show.
+* ``/why/<view>/<loss>`` (with samples of its own views): a state lane per loss, at each
+  window anchor ``supervised`` or ``masked: <reasons>``; ``/targets/<view>/progress``,
+  ``/failure``: the window targets; ``/targets/<view>/trajectory_progress``: the trajectory
+  sample's per-frame progress targets at the steps its frames show.
+* ``/corpus/<id>/...`` (with corpus videos matched to it): each video's frames at the parent
+  times they were matched to, its match and its labels (:mod:`.corpus_recording`).
 * ``/evaluator/<view>/progress``, ``/risk``, ``/failure_logit`` (with scores).
 * ``/rewards/<view>/reward`` and ``/rewards/<view>/<term>`` (a reward table): each decision
   transition's reward and terms, none where excluded; ``/rewards/<view>/excluded``: why.
-* ``/episode``: a Markdown summary (task, split, outcome, termination, the whole-trajectory
-  samples' masks); ``/episode/events``: its start and its end with the outcome.
+* ``/episode``: a Markdown summary (:mod:`.summary`); ``/episode/events``: its start and its
+  end with the outcome.
+
+:func:`write_corpus_recording` writes the corpus videos of a parent that is no episode (a
+video no parent accepted, and its near-duplicates) on the videos' own clock instead: the
+``/corpus/<id>/...`` entities and the ``/episode`` summary.
 
 The recording is written to a temporary file beside ``out`` and renamed when complete;
 ``--spawn`` starts rerun's viewer (the one installed beside this Python, else the first on
@@ -37,9 +43,8 @@ The recording is written to a temporary file beside ``out`` and renamed when com
 
 from __future__ import annotations
 
-import json
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -47,16 +52,16 @@ import polars as pl
 
 from ..dataset.schema import camera_column
 from ..dataset.shards import atomic_path
-from ..label.rules import LOSSES
-from .blueprint import entity_part, episode_blueprint
+from .blueprint import corpus_blueprint, entity_part, episode_blueprint
+from .columns import MEDIA_TYPES, mask_lanes, scalars, state_changes, text_log, time_column
+from .corpus import CorpusParent
+from .corpus_recording import send_videos
 from .episode import Episode
 from .logged import gripper_raw, logged_command, logged_state
 from .scores import EvaluatorTrack
 from .sources import ViewError
+from .summary import corpus_parent_markdown, outcome_of, summary_markdown
 
-TIMELINE = "episode_time"
-SUPERVISED = "supervised"
-MEDIA_TYPES = {"jpeg": "image/jpeg", "png": "image/png"}
 LEVELS = {"severe": "ERROR", "warning": "WARN", "info": "INFO"}
 VIEWER_TIMEOUT_S = 60.0  # how long a spawned viewer may take to take the data
 
@@ -67,16 +72,35 @@ def write_recording(
     spawn: bool = False,
     tracks: Sequence[EvaluatorTrack] = (),
 ) -> None:
-    """Send ``episode`` (and its evaluator ``tracks``) to an ``.rrd`` file at ``out``, to a
-    rerun viewer started for it (``spawn``), or both, with :func:`.blueprint.episode_blueprint`
-    as the default layout."""
+    """Send ``episode`` (its corpus videos, and its evaluator ``tracks``) to an ``.rrd`` file
+    at ``out``, to a rerun viewer started for it (``spawn``), or both, with
+    :func:`.blueprint.episode_blueprint` as the default layout."""
+    blueprint = episode_blueprint(episode, tracks)
+    _write(episode.parent_id, blueprint, lambda rec: _send(rec, episode, tracks), out, spawn)
+
+
+def write_corpus_recording(
+    parent: CorpusParent, out: Path | None = None, spawn: bool = False
+) -> None:
+    """Send the corpus videos of ``parent`` (a parent that is no episode) as
+    :func:`write_recording` sends an episode, with :func:`.blueprint.corpus_blueprint`."""
     import rerun as rr
 
-    recording = rr.RecordingStream("fierce_view", recording_id=episode.parent_id)
-    blueprint = episode_blueprint(episode, tracks)
+    def send(rec) -> None:
+        document = corpus_parent_markdown(parent)
+        rec.log("/episode", rr.TextDocument(document, media_type="text/markdown"), static=True)
+        send_videos(rec, parent, parent.videos, parent.end_ns)
+
+    _write(parent.parent_id, corpus_blueprint(parent), send, out, spawn)
+
+
+def _write(recording_id: str, blueprint, send: Callable, out: Path | None, spawn: bool) -> None:
+    import rerun as rr
+
+    recording = rr.RecordingStream("fierce_view", recording_id=recording_id)
     if out is None:
         _spawn_viewer(recording, blueprint, connect=True)
-        _send(recording, episode, tracks)
+        send(recording)
         recording.flush(timeout_sec=VIEWER_TIMEOUT_S)
         return
     with atomic_path(out) as temporary:
@@ -85,7 +109,7 @@ def write_recording(
             _spawn_viewer(recording, blueprint, connect=False)
             sinks.append(rr.GrpcSink())
         recording.set_sinks(*sinks, default_blueprint=blueprint)
-        _send(recording, episode, tracks)
+        send(recording)
         recording.flush(timeout_sec=VIEWER_TIMEOUT_S if spawn else 1e38)
         recording.disconnect()
 
@@ -113,54 +137,13 @@ def _send(rec, episode: Episode, tracks: Sequence[EvaluatorTrack]) -> None:
     _send_summary(rec, episode)
     _send_steps(rec, episode)
     _send_findings(rec, episode)
-    if episode.samples is not None and not episode.samples.is_empty():
+    if not episode.own_samples().is_empty():
         _send_samples(rec, episode)
+    send_videos(rec, episode, episode.videos, int(episode.row["end_ns"]))
     for track in tracks:
         _send_track(rec, episode, track)
     if episode.rewards is not None and not episode.rewards.is_empty():
         _send_rewards(rec, episode)
-
-
-def _times(episode: Episode, stamps_ns) -> object:
-    import rerun as rr
-
-    offsets = np.asarray(stamps_ns, dtype=np.int64) - episode.start_ns
-    return rr.TimeColumn(TIMELINE, duration=offsets.astype("timedelta64[ns]"))
-
-
-def _scalars(rec, episode: Episode, path: str, stamps_ns, values, name: str) -> None:
-    """One scalar series, its finite values only (a null is no point, not a zero)."""
-    import rerun as rr
-
-    values = np.asarray(values, dtype=np.float64)
-    keep = np.isfinite(values)
-    if not keep.any():
-        return
-    rec.log(path, rr.SeriesLines(names=name), static=True)
-    rec.send_columns(
-        path,
-        indexes=[_times(episode, np.asarray(stamps_ns)[keep])],
-        columns=rr.Scalars.columns(scalars=values[keep]),
-    )
-
-
-def _text_log(rec, episode: Episode, path: str, stamps_ns, texts, levels) -> None:
-    import rerun as rr
-
-    if len(texts):
-        rec.send_columns(
-            path,
-            indexes=[_times(episode, stamps_ns)],
-            columns=rr.TextLog.columns(text=list(texts), level=list(levels)),
-        )
-
-
-def _states(rec, episode: Episode, path: str, stamps_ns, states) -> None:
-    import rerun as rr
-
-    rec.send_columns(
-        path, indexes=[_times(episode, stamps_ns)], columns=rr.StateChange.columns(state=states)
-    )
 
 
 # -- steps ---------------------------------------------------------------------------------
@@ -177,7 +160,7 @@ def _send_steps(rec, episode: Episode) -> None:
         if keep.any():
             rec.send_columns(
                 f"/camera/{entity_part(view)}",
-                indexes=[_times(episode, stamps[keep])],
+                indexes=[time_column(episode, stamps[keep])],
                 columns=rr.EncodedImage.columns(
                     blob=column.filter(column.is_not_null()).to_list(),
                     media_type=[MEDIA_TYPES.get(encoding, "image/jpeg")] * int(keep.sum()),
@@ -189,13 +172,13 @@ def _send_steps(rec, episode: Episode) -> None:
         logged = logged_state(state, row["state_convention"])
         for i, name in enumerate(row["state_names"] or []):
             part = entity_part(name)
-            _scalars(rec, episode, f"/state/canonical/{part}", stamps, state[:, i], name)
-            _scalars(rec, episode, f"/state/logged/{part}", stamps, logged[:, i], name)
+            scalars(rec, episode, f"/state/canonical/{part}", stamps, state[:, i], name)
+            scalars(rec, episode, f"/state/logged/{part}", stamps, logged[:, i], name)
     if "command" in steps.columns:
         _send_command(rec, episode, data, stamps)
     _send_gripper(rec, episode, data, stamps)
     invalid = steps.filter(~pl.col("valid"))
-    _text_log(
+    text_log(
         rec,
         episode,
         "/steps/invalid",
@@ -211,18 +194,18 @@ def _send_command(rec, episode: Episode, data, stamps: np.ndarray) -> None:
     command = data.matrix("command")
     for i, name in enumerate(episode.row["command_names"] or []):
         path = f"/command/canonical/{entity_part(name)}"
-        _scalars(rec, episode, path, stamps, command[:, i], name)
+        scalars(rec, episode, path, stamps, command[:, i], name)
     logged = logged_command(command, data.convention)
     if logged is not None:
         for i, name in enumerate(data.convention["raw_names"]):
             path = f"/command/logged/{entity_part(name)}"
-            _scalars(rec, episode, path, stamps, logged[:, i], name)
+            scalars(rec, episode, path, stamps, logged[:, i], name)
     decisions = episode.steps.filter(pl.col("decision").fill_null(False))
     times = decisions["timestamp_ns"].to_numpy()
     for name in ("planned", "length"):
         label = "realized" if name == "length" else name
         values = decisions[f"chunk_{name}"].cast(pl.Float64).fill_null(np.nan).to_numpy()
-        _scalars(rec, episode, f"/command/chunk_rows/{label}", times, values, label)
+        scalars(rec, episode, f"/command/chunk_rows/{label}", times, values, label)
     for stamp, chunk in decisions.select("timestamp_ns", "chunk").iter_rows():
         if chunk is None:
             continue
@@ -231,7 +214,7 @@ def _send_command(rec, episode: Episode, data, stamps: np.ndarray) -> None:
         )
         rec.send_columns(
             "/command/chunk",
-            indexes=[_times(episode, [stamp])],
+            indexes=[time_column(episode, [stamp])],
             columns=rr.Tensor.columns(data=[tensor]),
         )
 
@@ -240,18 +223,18 @@ def _send_gripper(rec, episode: Episode, data, stamps: np.ndarray) -> None:
     steps = episode.steps
     commanded = data.gripper_command() if data.has_command else None
     if commanded is not None:
-        _scalars(rec, episode, "/gripper/commanded", stamps, commanded, "commanded closedness")
+        scalars(rec, episode, "/gripper/commanded", stamps, commanded, "commanded closedness")
         if "gripper_command_raw" in steps.columns:
             raw = data.column("gripper_command_raw")
         else:
             raw = gripper_raw(commanded, data.gripper_convention())
-        _scalars(rec, episode, "/gripper_raw/commanded", stamps, raw, "commanded (raw)")
+        scalars(rec, episode, "/gripper_raw/commanded", stamps, raw, "commanded (raw)")
     if "gripper_state" in steps.columns:
         measured = data.column("gripper_state")
-        _scalars(rec, episode, "/gripper/measured", stamps, measured, "measured closedness")
+        scalars(rec, episode, "/gripper/measured", stamps, measured, "measured closedness")
     if "gripper_state_raw" in steps.columns:
         raw = data.column("gripper_state_raw")
-        _scalars(rec, episode, "/gripper_raw/measured", stamps, raw, "measured (raw)")
+        scalars(rec, episode, "/gripper_raw/measured", stamps, raw, "measured (raw)")
 
 
 # -- findings and quarantine -----------------------------------------------------------------
@@ -269,13 +252,13 @@ def _send_findings(rec, episode: Episode) -> None:
         first = finding["first_ns"] if finding["first_ns"] is not None else start
         last = finding["last_ns"] if finding["last_ns"] is not None else end
         lane = f"{finding['severity']}: {finding['check']} ({finding['field']})"
-        _states(rec, episode, path, [first, last], [lane, ""])
+        state_changes(rec, episode, path, [first, last], [lane, ""])
         value = "" if finding["value"] is None else f" [value {finding['value']:g}]"
         whole = "" if finding["parent_id"] else " (about the whole source)"
         text = f"{lane}{whole}: {finding['evidence']}{value}"
-        _text_log(rec, episode, path, [first], [text], [LEVELS.get(finding["severity"], "INFO")])
+        text_log(rec, episode, path, [first], [text], [LEVELS.get(finding["severity"], "INFO")])
     records = episode.quarantine
-    _text_log(
+    text_log(
         rec,
         episode,
         "/quarantine",
@@ -293,37 +276,19 @@ def _send_findings(rec, episode: Episode) -> None:
 # -- samples ---------------------------------------------------------------------------------
 
 
-def mask_state(mask: int, reason: str | None) -> str:
-    """A loss's lane state at one sample: ``supervised``, or ``masked: <reasons>``."""
-    return SUPERVISED if mask else f"masked: {reason}"
-
-
 def _send_samples(rec, episode: Episode) -> None:
-    import rerun as rr
-
-    samples = episode.samples
+    samples = episode.own_samples()
     end = int(episode.row["end_ns"])
     for (view,), windows in samples.filter(pl.col("sample_kind") == "window").group_by(
         "view", maintain_order=True
     ):
         part = entity_part(view or "no-camera")
         stamps = windows["timestamp_ns"].to_list()
-        for loss in LOSSES:
-            path = f"/why/{part}/{loss}"
-            rec.log(
-                path,
-                rr.StateConfiguration(values=[SUPERVISED], colors=[(60, 170, 90)]),
-                static=True,
-            )
-            states = [
-                mask_state(m, r)
-                for m, r in windows.select(f"mask_{loss}", f"reason_{loss}").iter_rows()
-            ]
-            _states(rec, episode, path, [*stamps, end], [*states, ""])
+        mask_lanes(rec, episode, f"/why/{part}", windows, end)
         for target in ("progress", "failure"):
             values = windows[f"{target}_target"].cast(pl.Float64).fill_null(np.nan).to_numpy()
             path = f"/targets/{part}/{target}"
-            _scalars(rec, episode, path, stamps, values, f"{target} target")
+            scalars(rec, episode, path, stamps, values, f"{target} target")
         trajectory = samples.filter(
             (pl.col("sample_kind") == "trajectory") & (pl.col("view") == view)
         )
@@ -339,7 +304,7 @@ def _send_trajectory_targets(rec, episode: Episode, part: str, sample: dict) -> 
     if pairs:
         times, values = zip(*pairs, strict=True)
         path = f"/targets/{part}/trajectory_progress"
-        _scalars(rec, episode, path, times, values, "trajectory progress target")
+        scalars(rec, episode, path, times, values, "trajectory progress target")
 
 
 def _send_track(rec, episode: Episode, track: EvaluatorTrack) -> None:
@@ -350,7 +315,7 @@ def _send_track(rec, episode: Episode, track: EvaluatorTrack) -> None:
         ("failure_logit", track.failure_logits),
     ):
         path = f"/evaluator/{part}/{name}"
-        _scalars(rec, episode, path, track.timestamps_ns, values, f"evaluator {name}")
+        scalars(rec, episode, path, track.timestamps_ns, values, f"evaluator {name}")
 
 
 def _send_rewards(rec, episode: Episode) -> None:
@@ -363,9 +328,9 @@ def _send_rewards(rec, episode: Episode) -> None:
         stamps = rows["timestamp_ns"].to_numpy()
         for name in names:
             values = rows[name].cast(pl.Float64).fill_null(np.nan).to_numpy()
-            _scalars(rec, episode, f"/rewards/{part}/{name}", stamps, values, name)
+            scalars(rec, episode, f"/rewards/{part}/{name}", stamps, values, name)
         excluded = rows.filter(pl.col("excluded").is_not_null())
-        _text_log(
+        text_log(
             rec,
             episode,
             f"/rewards/{part}/excluded",
@@ -382,7 +347,7 @@ def _send_summary(rec, episode: Episode) -> None:
     import rerun as rr
 
     row = episode.row
-    outcome, termination = _outcome(episode)
+    outcome, termination = outcome_of(episode)
     rec.log(
         "/episode",
         rr.TextDocument(summary_markdown(episode), media_type="text/markdown"),
@@ -390,7 +355,7 @@ def _send_summary(rec, episode: Episode) -> None:
     )
     verified = "verified" if row["outcome_verified"] else "not verified"
     y = "unknown" if outcome is None else str(outcome)
-    _text_log(
+    text_log(
         rec,
         episode,
         "/episode/events",
@@ -402,57 +367,3 @@ def _send_summary(rec, episode: Episode) -> None:
         ],
         ["INFO", "INFO"],
     )
-
-
-def _outcome(episode: Episode) -> tuple[int | None, str]:
-    """(outcome, termination): the samples' when there are samples, else the episode row's."""
-    samples = episode.samples
-    if samples is not None and not samples.is_empty():
-        first = samples.row(0, named=True)
-        return first["outcome"], first["termination"]
-    return episode.row["outcome"], episode.row["termination"]
-
-
-def summary_markdown(episode: Episode) -> str:
-    """The ``/episode`` document: what the episode is, how it ended, and the masks of its
-    whole-trajectory samples."""
-    row = episode.row
-    outcome, termination = _outcome(episode)
-    convention = json.loads(row["command_convention"]) if row["command_convention"] else None
-    lines = [
-        f"# {row['parent_id']}",
-        "",
-        f"**task** {row['task'] or '(none)'} · **split** {row['split']} · "
-        f"**source** {row['source']} · **robot** {row['robot']}",
-        "",
-        f"**termination** {termination} · **outcome** "
-        f"{'unknown' if outcome is None else outcome} "
-        f"({'verified' if row['outcome_verified'] else 'not verified'}; reported: "
-        f"{row['outcome_reported'] or 'nothing'}) · **policy** {row['policy_id']} "
-        f"round {row['collection_round']}",
-        "",
-        f"{row['num_steps']} steps ({row['num_valid_steps']} valid), clock {row['clock']}, "
-        f"H = {row['horizon']}, T_max = {row['t_max_steps']} steps; "
-        + (
-            f"command {convention['space']} in {convention['frame']} "
-            f"({convention['position_unit']}, {convention['angle_unit']} as logged)"
-            if convention
-            else "no command logged (a passive recording)"
-        ),
-        "",
-        f"{len(episode.findings)} audit findings, "
-        f"{sum(f['severity'] == 'severe' for f in episode.findings)} severe; "
-        f"{len(episode.quarantine)} quarantine records of its input.",
-    ]
-    samples = episode.samples
-    if samples is None:
-        lines += ["", "No samples: open a sample directory to see masks and targets."]
-        return "\n".join(lines) + "\n"
-    whole = samples.filter(pl.col("sample_kind") != "window")
-    if not whole.is_empty():
-        lines += ["", "| sample | view | " + " | ".join(LOSSES) + " |"]
-        lines.append("|---|---|" + "---|" * len(LOSSES))
-        for sample in whole.iter_rows(named=True):
-            cells = [mask_state(sample[f"mask_{x}"], sample[f"reason_{x}"]) for x in LOSSES]
-            lines.append(f"| {sample['sample_kind']} | {sample['view']} | " + " | ".join(cells))
-    return "\n".join(lines) + "\n"

@@ -15,7 +15,7 @@ import polars as pl
 from .. import __version__
 from ..dataset.schema import SPLITS
 from ..label.rules import LOSSES
-from .recording import mask_state
+from .columns import mask_state
 from .report_data import Report, slug
 
 STYLE = """
