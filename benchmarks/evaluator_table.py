@@ -430,8 +430,14 @@ def record(args, per_seed: list[dict], table, ood_table, summary: dict) -> None:
     full = per_seed[0]["evaluators"]["full"]
     corpus = summary["timings"]
     notes = (
-        f"Mean over {len(per_seed)} training seeds (range over seeds) [95 % bootstrap interval "
-        f"of the mean over the {full['executions']} held-out test executions, "
+        (
+            f"Mean over {len(per_seed)} training seeds (range over seeds) "
+            if len(per_seed) > 1
+            else "One training seed (0), "
+        )
+        + "[95 % bootstrap interval"
+        + (" of the seed-mean" if len(per_seed) > 1 else "")
+        + f" over the {full['executions']} held-out test executions, "
         f"{args.resamples} resamples]. Corpus: {args.rollouts} rollouts, generated in "
         f"{corpus.get('generate', 0) / 60:.0f} min with {args.workers} workers; restored, "
         f"audited and labelled in {corpus.get('label', 0) / 60:.0f} min. Ranking over the "
