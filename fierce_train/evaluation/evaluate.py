@@ -32,6 +32,10 @@ ignores the candidate (the no-action evaluator, whose F never sees the chunk, an
 time, policy-id and progress-only baselines) ties every candidate: 0.5 and 0 by construction,
 the chance level an evaluator must beat.
 
+Every metric of every row comes with a 95 % percentile bootstrap interval over the held-out
+executions (``intervals``; :func:`report`), drawn the same for every row, and the ranking with
+the one-sided binomial p-value of its pairwise accuracy against a coin (``ranking_p_value``).
+
 Beside the evaluators, the same executions are scored by trivial baselines, each a rank score
 (no probability: no ECE): a claim of failure prediction holds only where an evaluator beats
 them all.
