@@ -24,7 +24,9 @@ decoded once per frame size into the samples' frame cache):
   ``full-failure-x3`` (the failure loss weighted 3), ``full-backbone`` (a pretrained frozen
   frame encoder from ``--backbone DIR``, a saved transformers vision model),
   ``full-risk-reads-progress`` and ``full-risk-reads-z`` (the risk head reads, beside F's
-  predictions, the decision's own observed progress p_t, gradient stopped, or its z_t).
+  predictions, the decision's own observed progress p_t, gradient stopped, or its z_t),
+  ``full-risk-reads-q`` and ``full-risk-reads-p-q`` (the measured state q_t as logged, with
+  p_t).
 
 All are scored on the test split beside every trivial baseline of ``fierce evaluate`` and two
 hand-made scores of the robot's own measurements; candidate ranking pools the branch sets of
@@ -48,7 +50,9 @@ The goals, checked on every seed and printed at the end: full time-matched AUROC
 only + 0.05 and >= 0.70; full rollout AUROC >= 0.85 with elapsed time below it; ranking
 accuracy >= 0.70 on >= 100 held-out pairs with p < 0.01; ECE <= 0.05.
 
-Needs the [sim] and [train] extras. ``--record`` writes ``docs/results/evaluator_table.json``.
+Needs the [sim], [train] and [dev] extras (the probes' trees are scikit-learn's). ``--record``
+writes ``docs/results/evaluator_table.json`` (``--name`` another name, e.g. for an ablation
+run on fewer seeds).
 
     .venv/bin/python benchmarks/evaluator_table.py --out fierce-eval [--ood] [--record]
 """
@@ -91,6 +95,7 @@ COLUMNS = (
     ("ranking_pairwise_accuracy", "ranking pairwise acc."),
     ("ranking_kendall_tau", "ranking Kendall τ"),
 )
+PROBES = {"probe (trees: p_t, q_t)": False, "oracle (trees: p_t, q_t, hidden gripper)": True}
 MAIN_SPLIT = {"train": 0.5, "val": 0.05, "test": 0.2, "calib": 0.25}
 OOD_SPLIT = {"test": 0.7, "calib": 0.3}
 
@@ -115,6 +120,8 @@ VARIANTS = {
     "full-backbone": Variant(model={"backbone": None}),  # hf:DIR from --backbone
     "full-risk-reads-progress": Variant(model={"risk_reads": ("progress",)}),
     "full-risk-reads-z": Variant(model={"risk_reads": ("latent",)}),
+    "full-risk-reads-q": Variant(model={"risk_reads": ("state",)}),
+    "full-risk-reads-p-q": Variant(model={"risk_reads": ("progress", "state")}),
 }
 
 
@@ -130,6 +137,50 @@ def measured_lag(run: dict) -> np.ndarray:
     rollout, or one whose grasp stalls, is behind)."""
     steps = np.nan_to_num(np.linalg.norm(np.diff(run["states"][:, :3], axis=0), axis=1))
     return -np.concatenate([[0.0], np.cumsum(steps)])
+
+
+def probe_inputs(run: dict, gripper=None) -> np.ndarray:
+    """Per decision of a run: the elapsed time, the evaluator's observed progress p_t and the
+    measured q_t (hand position, gripper closedness); with ``gripper`` also the rollout's
+    hidden gripper strength and fade."""
+    columns = [np.asarray(run["decision_times_s"]), run["progress"], *run["states"][:, :4].T]
+    if gripper is not None:
+        columns += [np.full(len(run["progress"]), v) for v in (gripper.strength, gripper.fade)]
+    return np.nan_to_num(np.stack(columns, axis=1))
+
+
+def probes(samples: Path, snapshot: Path, spec, seed: int) -> dict:
+    """Two rows of known answer beside the evaluators, scores per decision from gradient-
+    boosted trees fitted, like the risk head, on the outcomes of the train split's reference
+    executions (with the full evaluator's p_t): ``probe`` reads p_t and the measured state q_t
+    (how much risk the robot's own measurements hold at a fixed time, beyond progress);
+    ``oracle`` also reads the hidden gripper (what a fading grip makes predictable). The
+    oracle bounds what any evaluator can reach; neither is one."""
+    from sklearn.ensemble import HistGradientBoostingClassifier
+
+    from fierce_data.sim.peg_insert import rollout_gripper
+    from fierce_train.evaluation.evaluate import reference_runs
+    from fierce_train.evaluator.scoring import failure_logits
+    from fierce_train.evaluator.snapshot import load_snapshot
+
+    def gripper(run: dict):
+        # trajectory ids are "<source>:<log name>:<hash>:<segment>", the log rollout-<index>
+        return rollout_gripper(spec, int(run["trajectory_id"].split(":")[1].split("-")[1]))
+
+    runs = failure_logits(load_snapshot(snapshot).model, samples, "train")
+    runs = reference_runs([r for r in runs if r["outcome"] is not None], samples)
+    failed = np.concatenate([np.full(len(r["progress"]), 1 - r["outcome"]) for r in runs])
+    scores = {}
+    for name, hidden in PROBES.items():
+        trees = HistGradientBoostingClassifier(
+            learning_rate=0.05, max_leaf_nodes=15, early_stopping=False, random_state=seed
+        )
+        inputs = [probe_inputs(r, gripper(r) if hidden else None) for r in runs]
+        trees.fit(np.concatenate(inputs), failed)
+        scores[name] = lambda run, trees=trees, hidden=hidden: trees.predict_proba(
+            probe_inputs(run, gripper(run) if hidden else None)
+        )[:, 1]
+    return scores
 
 
 def timed(out: Path, step: str, work) -> float:
@@ -228,9 +279,13 @@ def held_out(samples: Path) -> tuple[str, ...]:
     return tuple(s for s in splits if any((samples / s).glob("samples-*.parquet")))
 
 
-def scored(samples: Path, snapshots: dict[str, Path], seed: int, args, **options) -> dict:
-    """``fierce evaluate``'s rows for one seed's snapshots (progress-only apart), with every
-    resample's metrics kept for the seed-mean interval."""
+def scored(
+    samples: Path, snapshots: dict[str, Path], seed: int, args, extra=None, **options
+) -> dict:
+    """``fierce evaluate``'s rows for one seed's snapshots (progress-only apart) and the
+    hand-made scores (``extra`` more of them), with every resample's metrics kept for the
+    seed-mean interval."""
+    measured = {"measured opening": measured_opening, "measured lag": measured_lag}
     return {
         "seed": seed,
         **evaluate(
@@ -239,7 +294,7 @@ def scored(samples: Path, snapshots: dict[str, Path], seed: int, args, **options
             split="test",
             calib_split="calib",
             progress_only=snapshots.get("progress-only"),
-            measured={"measured opening": measured_opening, "measured lag": measured_lag},
+            measured={**measured, **(extra or {})},
             ranking_splits=held_out(samples),
             resamples=args.resamples,
             replicates=True,
@@ -377,7 +432,8 @@ def main() -> None:
     parser.add_argument("--ood", action="store_true", help="also score the held-out corpus")
     parser.add_argument("--ood-rollouts", type=int, default=300)
     parser.add_argument("--ood-grip-fade", type=float, nargs=2, default=(0.006, 0.010))
-    parser.add_argument("--record", action="store_true", help="write docs/results/")
+    parser.add_argument("--record", action="store_true", help="write docs/results/NAME.json")
+    parser.add_argument("--name", default="evaluator_table", help="the record's NAME")
     args = parser.parse_args()
     names = args.variants.split(",")
     if unknown := set(names) - set(VARIANTS):
@@ -403,7 +459,8 @@ def main() -> None:
     for seed in range(args.seeds):
         snapshots = {name: trained(args.out, samples, name, seed, args) for name in names}
         plot = args.out / "signals.png" if seed == 0 else None
-        per_seed.append(scored(samples, snapshots, seed, args, plot=plot))
+        known = probes(samples, snapshots["full"], spec, seed)
+        per_seed.append(scored(samples, snapshots, seed, args, known, plot=plot))
         print(markdown(rows(per_seed[-1:])))
         if args.ood:
             chosen = {n: snapshots[n] for n in ("full", "progress-only")}
@@ -426,7 +483,7 @@ def main() -> None:
 
 
 def record(args, per_seed: list[dict], table, ood_table, summary: dict) -> None:
-    """docs/results/evaluator_table.json: the table, the out-of-distribution rows, the goals."""
+    """docs/results/NAME.json: the table, the out-of-distribution rows, the goals."""
     full = per_seed[0]["evaluators"]["full"]
     corpus = summary["timings"]
     notes = (
@@ -450,7 +507,7 @@ def record(args, per_seed: list[dict], table, ood_table, summary: dict) -> None:
     if ood_table:
         rows_out += [[f"out of distribution: {r[0]}", *r[1:]] for r in ood_table]
     write_result(
-        "evaluator_table",
+        args.name,
         f"The evaluator table: {args.rollouts}-rollout corpus, {args.epochs} epochs, "
         f"{args.image_size} px, held-out test split",
         " ".join(["benchmarks/evaluator_table.py", *sys.argv[1:]]),

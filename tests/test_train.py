@@ -71,14 +71,22 @@ def test_risk_head_is_causal():
     assert not torch.allclose(before[:, 4:], after[:, 4:])
 
 
-@pytest.mark.parametrize("reads", [("progress",), ("latent",), ("progress", "latent")])
+@pytest.mark.parametrize(
+    "reads", [("progress",), ("latent",), ("state",), ("progress", "latent", "state")]
+)
 def test_what_the_risk_head_reads_of_the_decision_itself(reads):
     torch.manual_seed(0)
-    model = Evaluator(EvaluatorConfig(horizon=4, action_dim=3, risk_reads=reads))
+    model = Evaluator(EvaluatorConfig(horizon=4, action_dim=3, state_dim=4, risk_reads=reads))
     z = torch.randn(5, model.config.latent_dim, requires_grad=True)
     predicted = torch.randn(5, model.config.predicted_dim)
-    features = model.risk_inputs(predicted, z)
-    widths = {"progress": 1, "latent": model.config.latent_dim}
+    batch = {  # a window of 2 frames; decision 1's last frame has no state
+        "remaining": torch.rand(5),
+        "window_states": torch.randn(5, 2, 4),
+        "window_states_valid": torch.tensor([[True, True]] + [[True, False]] + [[False, True]] * 3),
+    }
+    state = model.decision_state(batch)
+    features = model.risk_inputs(predicted, z, state)
+    widths = {"progress": 1, "latent": model.config.latent_dim, "state": 5}
     assert features.shape == (5, model.config.predicted_dim + sum(widths[r] for r in reads))
     assert torch.equal(features[:, : model.config.predicted_dim], predicted)
     if "progress" in reads:  # p_t as the progress head gives it, its gradient stopped
@@ -89,7 +97,16 @@ def test_what_the_risk_head_reads_of_the_decision_itself(reads):
         logits.sum().backward(retain_graph=True)
         assert all(p.grad is None for p in model.progress_head.parameters())
     if "latent" in reads:
-        assert torch.equal(features[:, -model.config.latent_dim :], z)
+        start = model.config.predicted_dim + ("progress" in reads)
+        assert torch.equal(features[:, start : start + model.config.latent_dim], z)
+    if "state" in reads:  # q_t of the last window frame, zero where unknown, and its flag
+        q = batch["window_states"][:, -1]
+        assert torch.equal(features[:, -5:-1], torch.cat([q[:1], torch.zeros(1, 4), q[2:]]))
+        assert features[:, -1].tolist() == [1.0, 0.0, 1.0, 1.0, 1.0]
+        with pytest.raises(ValueError, match="decision_state"):
+            model.risk_inputs(predicted, z)
+    else:
+        assert state is None
     # the risk head stays causal whatever it reads
     inputs = features.detach().unsqueeze(0)
     before, _ = model.risk_logits(inputs, torch.ones(1, 5))
@@ -103,13 +120,13 @@ def test_what_the_risk_head_reads_of_the_decision_itself(reads):
         EvaluatorConfig(risk_reads=("future",))
 
 
-def test_a_risk_head_reading_progress_and_z_trains_scores_and_ranks(samples, tmp_path):
+def test_a_risk_head_reading_progress_z_and_q_trains_scores_and_ranks(samples, tmp_path):
     from fierce_train.evaluator.scoring import failure_logits
 
-    config = model_config_for(samples, **SMALL, risk_reads=("progress", "latent"))
+    config = model_config_for(samples, **SMALL, risk_reads=("progress", "latent", "state"))
     train_general(samples, tmp_path / "reads", FAST, config)
     snapshot = load_snapshot(tmp_path / "reads")
-    assert snapshot.model.config.risk_reads == ("progress", "latent")
+    assert snapshot.model.config.risk_reads == ("progress", "latent", "state")
     runs = failure_logits(snapshot.model, samples, "train")
     assert runs and all(np.isfinite(r["failure_logits"]).all() for r in runs)
     sets = [b for r in runs for b in r["branch_sets"]]

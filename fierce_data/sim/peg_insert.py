@@ -208,6 +208,14 @@ class Gripper:
         return applied
 
 
+def rollout_gripper(spec: CorpusSpec, index: int) -> Gripper:
+    """Rollout ``index``'s gripper, strength and fade drawn from the spec's ranges by its own
+    generator: hidden from the log (an oracle that knows it reads what no evaluator can)."""
+    draws = np.random.default_rng([spec.seed, index, 5])
+    strength = float(draws.uniform(*spec.grip_strength))
+    return Gripper(strength, float(draws.uniform(*spec.grip_fade)))
+
+
 class PegInsertSim:
     """One MetaWorld environment with snapshot / restore and a CPU renderer."""
 
@@ -386,10 +394,7 @@ def run_rollout(
     rollout = Rollout(rollout_name(index), index, policy)
     monitor = FailureMonitor(sim.reset(index))
     rollout.speed = float(rng.uniform(*policy.speed))
-    hardware = np.random.default_rng([spec.seed, index, 5])
-    strength = float(hardware.uniform(*spec.grip_strength))
-    fade = float(hardware.uniform(*spec.grip_fade))
-    sim.gripper = rollout.gripper = Gripper(strength, fade)
+    sim.gripper = rollout.gripper = rollout_gripper(spec, index)
     step, solved, failure = 0, False, None
     while True:
         _observe(sim, rollout, spec, step)

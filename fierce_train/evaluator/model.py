@@ -26,7 +26,8 @@ written before it existed loads as). D is a unidirectional GRU over the sequence
 of (z^_{t+H}, b_t) of one execution's decisions: the risk at decision t depends only on
 predictions formed at decisions <= t, never on later inputs or observed future frames.
 ``risk_reads`` (empty by default: the paper's D) lets D also read what the decision itself
-holds — its observed progress p_t (gradient stopped) and/or z_t — an ablation of the table.
+holds — its observed progress p_t (gradient stopped), z_t, and/or the measured state q_t as
+logged (the last window frame's, zero-padded, with its presence flag) — ablations of the table.
 """
 
 from __future__ import annotations
@@ -39,7 +40,7 @@ from torch import nn
 
 from .losses import expected_progress
 
-RISK_READS = ("progress", "latent")  # what the risk head may read from the decision itself
+RISK_READS = ("progress", "latent", "state")  # what D may read from the decision itself
 
 
 @dataclass(frozen=True)
@@ -79,7 +80,7 @@ class EvaluatorConfig:
     @property
     def risk_input_dim(self) -> int:
         """Width of D's input per decision, the remaining time left out."""
-        extra = {"progress": 1, "latent": self.latent_dim}
+        extra = {"progress": 1, "latent": self.latent_dim, "state": self.state_dim + 1}
         return self.predicted_dim + sum(extra[r] for r in self.risk_reads)
 
     def to_dict(self) -> dict:
@@ -269,17 +270,36 @@ class Evaluator(nn.Module):
         return self.predictor(torch.cat([z, action], dim=-1))
 
     # D -------------------------------------------------------------------------------------
-    def risk_inputs(self, predicted: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+    def risk_inputs(
+        self, predicted: torch.Tensor, z: torch.Tensor, state: torch.Tensor | None = None
+    ) -> torch.Tensor:
         """D's input at each decision: F's prediction z^_{t+H} (..., predicted_dim) and, per
         ``risk_reads``, what the decision itself holds: the observed progress p_t (its gradient
-        stopped, so the failure loss cannot bend the progress head) and z_t (..., d) ->
-        (..., risk_input_dim)."""
+        stopped, so the failure loss cannot bend the progress head), z_t (..., d) and the
+        measured state (..., Q + 1) of :meth:`decision_state` -> (..., risk_input_dim)."""
         parts = [predicted]
         if "progress" in self.config.risk_reads:
             parts.append(self.progress(z).detach().unsqueeze(-1))
         if "latent" in self.config.risk_reads:
             parts.append(z)
+        if "state" in self.config.risk_reads:
+            if state is None:
+                raise ValueError("risk_reads holds 'state': pass decision_state(batch)")
+            parts.append(state)
         return torch.cat(parts, dim=-1)
+
+    def decision_state(self, batch: dict) -> torch.Tensor | None:
+        """The measured state q_t of each decision of a batch as D's ``state`` read: the last
+        window frame's state, zeroed where unknown, and its presence flag (B, Q + 1); None
+        where D does not read it."""
+        if "state" not in self.config.risk_reads:
+            return None
+        states, valid = batch.get("window_states"), batch.get("window_states_valid")
+        b = batch["remaining"].shape[0]
+        if states is None:
+            return batch["remaining"].new_zeros(b, self.config.state_dim + 1)
+        known = valid[:, -1].float().unsqueeze(-1)
+        return torch.cat([states[:, -1] * known, known], dim=-1)
 
     def risk_logits(
         self, features: torch.Tensor, remaining: torch.Tensor, hidden: torch.Tensor | None = None

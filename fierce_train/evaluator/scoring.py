@@ -62,8 +62,9 @@ def scored_executions(
             batch = to_device(collate(run), target)
             z = model.encode_batch(batch, text(batch["task"]).to(target))
             predicted = model.predict_latent(z, batch["chunk"], batch["chunk_valid"])
+            features = model.risk_inputs(predicted, z, model.decision_state(batch))
             logits, states = model.risk_logits(
-                model.risk_inputs(predicted, z).unsqueeze(0), batch["remaining"].unsqueeze(0)
+                features.unsqueeze(0), batch["remaining"].unsqueeze(0)
             )
             yield run, batch, z, logits[0], states[0]
     finally:
@@ -133,7 +134,7 @@ def chunk_magnitude(chunk: torch.Tensor, rows: torch.Tensor, dims: torch.Tensor)
 
 def _branch_sets(model: Evaluator, run: list[dict], batch: dict, z, states) -> list[dict]:
     """The candidates of each branch set of one execution scored at their decision."""
-    found = []
+    found, state = [], model.decision_state(batch)
     for i, candidates in enumerate(batch["rank_candidates"]):
         if not candidates:
             continue
@@ -153,6 +154,7 @@ def _branch_sets(model: Evaluator, run: list[dict], batch: dict, z, states) -> l
                     model.risk_inputs(
                         model.predict_latent(z[i : i + 1], chunks[j : j + 1], valid[j : j + 1]),
                         z[i : i + 1],
+                        None if state is None else state[i : i + 1],
                     ),
                     batch["remaining"][i : i + 1],
                     hidden.unsqueeze(0),

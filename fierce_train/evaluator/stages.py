@@ -175,7 +175,8 @@ class Trainer:
         # the risk head runs over each execution in order
         lengths = [len(run) for run in runs]
         longest = max(lengths)
-        features = model.risk_inputs(predicted, z)
+        state = model.decision_state(batch)
+        features = model.risk_inputs(predicted, z, state)
         padded = features.new_zeros(len(runs), longest, features.shape[-1])
         remaining = features.new_zeros(len(runs), longest)
         start = 0
@@ -198,10 +199,10 @@ class Trainer:
             previous.append(history)
         hidden = torch.cat(previous)
         plus = model.risk_inputs(
-            model.predict_latent(z, batch["rank_plus"], batch["rank_plus_valid"]), z
+            model.predict_latent(z, batch["rank_plus"], batch["rank_plus_valid"]), z, state
         )
         minus = model.risk_inputs(
-            model.predict_latent(z, batch["rank_minus"], batch["rank_minus_valid"]), z
+            model.predict_latent(z, batch["rank_minus"], batch["rank_minus_valid"]), z, state
         )
         losses["ranking"] = ranking_loss(
             model.risk_step(plus, batch["remaining"], hidden),
