@@ -26,17 +26,23 @@ decoded once per frame size into the samples' frame cache):
   ``full-risk-reads-progress`` and ``full-risk-reads-z`` (the risk head reads, beside F's
   predictions, the decision's own observed progress p_t, gradient stopped, or its z_t),
   ``full-risk-reads-q`` and ``full-risk-reads-p-q`` (the measured state q_t as logged, with
-  p_t).
+  p_t), ``risk-reads-p-q-only`` (the risk head reads p_t and q_t and not F's predictions: it
+  ignores the candidate chunk, so it cannot rank).
 
-All are scored on the test split beside every trivial baseline of ``fierce evaluate`` and two
-hand-made scores of the robot's own measurements; candidate ranking pools the branch sets of
-every held-out split (val, test, calib).
+All are scored on the test split beside every trivial baseline of ``fierce evaluate``, two
+hand-made scores of the robot's own measurements and two rows of known answer, gradient-boosted
+trees fitted like the risk head on the train split's reference executions: ``probe`` reads the
+elapsed time, the full evaluator's p_t and the measured q_t (what risk those hold at a fixed
+time), ``oracle`` also the rollout's hidden gripper strength and fade (what no log shows).
+Candidate ranking pools the branch sets of every held-out split (val, test, calib).
 
 **Statistics**: every cell is the mean over the training seeds, their range in parentheses,
 and in brackets the 95 % percentile bootstrap interval of that mean over the held-out
 executions (``--resamples`` resamples of the test executions, the same for every evaluator
 and seed: each resample's metric averaged over the seeds). Ranking gives its pair count and
-the largest over the seeds of the one-sided binomial p-value against a coin. The 50 %-prefix
+the largest over the seeds of the one-sided binomial p-value against a coin. The difference
+the goals ask for (full, probe and oracle against progress-only at a fixed time) is given with
+its paired interval: both rows on each resample's executions. The 50 %-prefix
 AUROC is labelled for what it leaks: half an execution's own length tells how long it is
 (elapsed time leads it).
 
@@ -122,6 +128,9 @@ VARIANTS = {
     "full-risk-reads-z": Variant(model={"risk_reads": ("latent",)}),
     "full-risk-reads-q": Variant(model={"risk_reads": ("state",)}),
     "full-risk-reads-p-q": Variant(model={"risk_reads": ("progress", "state")}),
+    "risk-reads-p-q-only": Variant(
+        model={"risk_reads": ("progress", "state"), "risk_predictions": False}
+    ),
 }
 
 
@@ -316,6 +325,28 @@ def seed_mean_interval(per_seed: list[dict], name: str, key: str) -> tuple[float
     return metrics.percentile_interval(means)
 
 
+def paired_difference(per_seed: list[dict], name: str, other: str, key: str) -> str:
+    """The seed-mean of ``name``'s metric minus ``other``'s, with the 95 % interval of that
+    difference over the resamples (paired: both rows are scored on each resample's
+    executions, so what the two share cancels)."""
+    gap = np.mean([r["evaluators"][name][key] - r["evaluators"][other][key] for r in per_seed])
+    draws = [
+        [
+            None if a is None or b is None else a - b
+            for a, b in zip(
+                r["evaluators"][name]["replicates"][key],
+                r["evaluators"][other]["replicates"][key],
+                strict=True,
+            )
+        ]
+        for r in per_seed
+    ]
+    means = [None if None in d else float(np.mean(d)) for d in zip(*draws, strict=True)]
+    interval = metrics.percentile_interval(means)
+    text = f"{name} - {other}, {key}: {gap:+.3f}"
+    return text + (f" [{interval[0]:+.3f} to {interval[1]:+.3f}] (paired)" if interval else "")
+
+
 def cell(per_seed: list[dict], name: str, key: str) -> str:
     """mean (range over seeds) [bootstrap interval of the mean]; '-' where undefined."""
     values = [r["evaluators"][name][key] for r in per_seed]
@@ -468,12 +499,26 @@ def main() -> None:
     table = rows(per_seed)
     print(markdown(table))
     checks = goals(per_seed)
-    print("\n".join(checks))
+    differences = [
+        paired_difference(per_seed, name, "progress-only", "time_matched_auroc")
+        for name in ("full", *PROBES)
+    ]
+    print("\n".join(checks + differences))
     print(per_seed_figures(per_seed))
-    summary = {"command": " ".join(sys.argv), "seeds": lean(per_seed), "goals": checks}
     if ood:
         ood_table = [r for r in rows(ood) if r[0] in ("full", "progress-only", "elapsed time")]
-        print("out of distribution:\n" + markdown(ood_table))
+        differences.append(
+            "out of distribution: "
+            + paired_difference(ood, "full", "progress-only", "time_matched_auroc")
+        )
+        print("out of distribution:\n" + markdown(ood_table) + "\n" + differences[-1])
+    summary = {
+        "command": " ".join(sys.argv),
+        "seeds": lean(per_seed),
+        "goals": checks,
+        "differences": differences,
+    }
+    if ood:
         summary["ood"] = lean(ood)
     summary["timings"] = json.loads((args.out / "timings.json").read_text())
     write_results(summary, args.out / "metrics.json")
@@ -502,6 +547,9 @@ def record(args, per_seed: list[dict], table, ood_table, summary: dict) -> None:
         + "; ".join(summary["goals"])
         + ". "
         + per_seed_figures(per_seed)
+        + " Differences: "
+        + "; ".join(summary["differences"])
+        + "."
     )
     rows_out = [*table]
     if ood_table:

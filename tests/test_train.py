@@ -120,6 +120,28 @@ def test_what_the_risk_head_reads_of_the_decision_itself(reads):
         EvaluatorConfig(risk_reads=("future",))
 
 
+def test_a_risk_head_without_the_predictions_reads_only_what_it_is_told_and_ignores_the_chunk():
+    torch.manual_seed(0)
+    config = EvaluatorConfig(
+        horizon=4,
+        action_dim=3,
+        state_dim=4,
+        risk_reads=("progress", "state"),
+        risk_predictions=False,
+    )
+    model = Evaluator(config)
+    assert config.risk_input_dim == 1 + 5
+    z = torch.randn(3, config.latent_dim)
+    state = torch.randn(3, 5)
+    chunks = [torch.randn(3, 4, 3) for _ in range(2)]  # two candidate chunks at the same z
+    valid = torch.ones(3, 4, dtype=torch.bool)
+    features = [model.risk_inputs(model.predict_latent(z, c, valid), z, state) for c in chunks]
+    assert torch.equal(features[0], features[1])  # the candidates tie: it cannot rank
+    assert torch.equal(features[0][:, 1:], state)
+    with pytest.raises(ValueError, match="read nothing"):
+        EvaluatorConfig(risk_predictions=False)
+
+
 def test_a_risk_head_reading_progress_z_and_q_trains_scores_and_ranks(samples, tmp_path):
     from fierce_train.evaluator.scoring import failure_logits
 

@@ -27,7 +27,9 @@ of (z^_{t+H}, b_t) of one execution's decisions: the risk at decision t depends 
 predictions formed at decisions <= t, never on later inputs or observed future frames.
 ``risk_reads`` (empty by default: the paper's D) lets D also read what the decision itself
 holds — its observed progress p_t (gradient stopped), z_t, and/or the measured state q_t as
-logged (the last window frame's, zero-padded, with its presence flag) — ablations of the table.
+logged (the last window frame's, zero-padded, with its presence flag) — ablations of the table;
+``risk_predictions=False`` drops F's predictions from D's input (D then reads only those, and
+ignores the candidate chunk: an ablation of what the predictions cost or bring).
 """
 
 from __future__ import annotations
@@ -60,11 +62,14 @@ class EvaluatorConfig:
     state_dim: int = 16  # Q_max the proprio states are padded to
     proprio_hidden: int = 64
     future_state: bool = True  # with proprio: F also predicts the state embedding of q_{t+H}
-    risk_reads: tuple[str, ...] = ()  # what D reads from t itself beside z^: "progress", "latent"
+    risk_reads: tuple[str, ...] = ()  # what D reads from t itself beside z^ (RISK_READS)
+    risk_predictions: bool = True  # D reads F's z^_{t+H} (False: only risk_reads, no action)
 
     def __post_init__(self) -> None:
         if unknown := set(self.risk_reads) - set(RISK_READS):
             raise ValueError(f"risk_reads: unknown {sorted(unknown)}; choose from {RISK_READS}")
+        if not (self.risk_predictions or self.risk_reads):
+            raise ValueError("risk_predictions=False needs risk_reads: D would read nothing")
 
     @property
     def state_target(self) -> bool:
@@ -81,7 +86,8 @@ class EvaluatorConfig:
     def risk_input_dim(self) -> int:
         """Width of D's input per decision, the remaining time left out."""
         extra = {"progress": 1, "latent": self.latent_dim, "state": self.state_dim + 1}
-        return self.predicted_dim + sum(extra[r] for r in self.risk_reads)
+        reads = sum(extra[r] for r in self.risk_reads)
+        return reads + (self.predicted_dim if self.risk_predictions else 0)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -277,7 +283,7 @@ class Evaluator(nn.Module):
         ``risk_reads``, what the decision itself holds: the observed progress p_t (its gradient
         stopped, so the failure loss cannot bend the progress head), z_t (..., d) and the
         measured state (..., Q + 1) of :meth:`decision_state` -> (..., risk_input_dim)."""
-        parts = [predicted]
+        parts = [predicted] if self.config.risk_predictions else []
         if "progress" in self.config.risk_reads:
             parts.append(self.progress(z).detach().unsqueeze(-1))
         if "latent" in self.config.risk_reads:
