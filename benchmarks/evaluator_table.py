@@ -557,7 +557,8 @@ def record(args, per_seed: list[dict], table, ood_table, summary: dict) -> None:
     write_result(
         args.name,
         f"The evaluator table: {args.rollouts}-rollout corpus, {args.epochs} epochs, "
-        f"{args.image_size} px, held-out test split",
+        f"{args.image_size} px, {len(per_seed)} training seed{'s' if len(per_seed) > 1 else ''}, "
+        "held-out test split",
         " ".join(["benchmarks/evaluator_table.py", *sys.argv[1:]]),
         ["evaluator", "executions (failures)", *(title for _, title in COLUMNS)],
         rows_out,
