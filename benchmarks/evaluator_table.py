@@ -56,9 +56,9 @@ The goals, checked on every seed and printed at the end: full time-matched AUROC
 only + 0.05 and >= 0.70; full rollout AUROC >= 0.85 with elapsed time below it; ranking
 accuracy >= 0.70 on >= 100 held-out pairs with p < 0.01; ECE <= 0.05.
 
-Needs the [sim], [train] and [dev] extras (the probes' trees are scikit-learn's). ``--record``
-writes ``docs/results/evaluator_table.json`` (``--name`` another name, e.g. for an ablation
-run on fewer seeds).
+Needs the [sim] and [train] extras and the dev group (the probes' trees are scikit-learn's).
+``--record`` writes ``docs/results/evaluator_table.json`` (``--name`` another name, e.g. for
+an ablation run on fewer seeds).
 
     .venv/bin/python benchmarks/evaluator_table.py --out fierce-eval [--ood] [--record]
 """
@@ -163,8 +163,9 @@ def probes(samples: Path, snapshot: Path, spec, seed: int) -> dict:
     boosted trees fitted, like the risk head, on the outcomes of the train split's reference
     executions (with the full evaluator's p_t): ``probe`` reads p_t and the measured state q_t
     (how much risk the robot's own measurements hold at a fixed time, beyond progress);
-    ``oracle`` also reads the hidden gripper (what a fading grip makes predictable). The
-    oracle bounds what any evaluator can reach; neither is one."""
+    ``oracle`` also reads the hidden gripper (how much more a perfect view of the worn grip
+    would tell). Neither is an evaluator. Their rows score the first snapshot's runs (the
+    full evaluator's: ``main`` puts it first)."""
     from sklearn.ensemble import HistGradientBoostingClassifier
 
     from fierce_data.sim.peg_insert import rollout_gripper
@@ -471,6 +472,7 @@ def main() -> None:
         raise SystemExit(f"unknown variants {sorted(unknown)}; choose from {list(VARIANTS)}")
     if not {"full", "progress-only"} <= set(names):
         raise SystemExit("--variants must hold full and progress-only (the goals compare them)")
+    names = ["full", *(n for n in names if n != "full")]  # the probes read the full's p_t
     from fierce_data.sim.peg_insert_corpus import cli_spec
 
     started = time.perf_counter()
