@@ -173,9 +173,10 @@ def probes(samples: Path, snapshot: Path, spec, seed: int) -> dict:
     from fierce_train.evaluator.scoring import failure_logits
     from fierce_train.evaluator.snapshot import load_snapshot
 
-    def gripper(run: dict):
+    def inputs(run: dict, hidden: bool) -> np.ndarray:
         # trajectory ids are "<source>:<log name>:<hash>:<segment>", the log rollout-<index>
-        return rollout_gripper(spec, int(run["trajectory_id"].split(":")[1].split("-")[1]))
+        index = int(run["trajectory_id"].split(":")[1].split("-")[1])
+        return probe_inputs(run, rollout_gripper(spec, index) if hidden else None)
 
     runs = failure_logits(load_snapshot(snapshot).model, samples, "train")
     runs = reference_runs([r for r in runs if r["outcome"] is not None], samples)
@@ -185,10 +186,9 @@ def probes(samples: Path, snapshot: Path, spec, seed: int) -> dict:
         trees = HistGradientBoostingClassifier(
             learning_rate=0.05, max_leaf_nodes=15, early_stopping=False, random_state=seed
         )
-        inputs = [probe_inputs(r, gripper(r) if hidden else None) for r in runs]
-        trees.fit(np.concatenate(inputs), failed)
+        trees.fit(np.concatenate([inputs(r, hidden) for r in runs]), failed)
         scores[name] = lambda run, trees=trees, hidden=hidden: trees.predict_proba(
-            probe_inputs(run, gripper(run) if hidden else None)
+            inputs(run, hidden)
         )[:, 1]
     return scores
 
@@ -313,17 +313,20 @@ def scored(
     }
 
 
+def seed_means(draws: list[list[float | None]]) -> list[float | None]:
+    """Each resample's value averaged over the seeds (the resamples are the same for every
+    seed), None where a seed's is undefined."""
+    return [
+        None if None in values else float(np.mean(values)) for values in zip(*draws, strict=True)
+    ]
+
+
 def seed_mean_interval(per_seed: list[dict], name: str, key: str) -> tuple[float, float] | None:
-    """The 95 % bootstrap interval of the seed-mean of one metric: each resample's value
-    averaged over the seeds (the resamples are the same for every seed), undefined where a
-    seed's is."""
+    """The 95 % bootstrap interval of the seed-mean of one metric."""
     draws = [r["evaluators"][name].get("replicates", {}).get(key) for r in per_seed]
     if any(d is None for d in draws):
         return None
-    means = [
-        None if None in values else float(np.mean(values)) for values in zip(*draws, strict=True)
-    ]
-    return metrics.percentile_interval(means)
+    return metrics.percentile_interval(seed_means(draws))
 
 
 def paired_difference(per_seed: list[dict], name: str, other: str, key: str) -> str:
@@ -342,8 +345,7 @@ def paired_difference(per_seed: list[dict], name: str, other: str, key: str) -> 
         ]
         for r in per_seed
     ]
-    means = [None if None in d else float(np.mean(d)) for d in zip(*draws, strict=True)]
-    interval = metrics.percentile_interval(means)
+    interval = metrics.percentile_interval(seed_means(draws))
     text = f"{name} - {other}, {key}: {gap:+.3f}"
     return text + (f" [{interval[0]:+.3f} to {interval[1]:+.3f}] (paired)" if interval else "")
 
